@@ -1,0 +1,32 @@
+//! Policies and learning agents.
+
+use crate::{ObsBatch, Result, Transition};
+
+/// How a policy chooses actions.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ActMode {
+    /// Sample from the policy's distribution (training).
+    Stochastic,
+    /// Take the distribution's mode (evaluation).
+    Deterministic,
+}
+
+/// Maps a batch of observations to a batch of normalised actions.
+pub trait Policy {
+    /// Writes one action per observation into `out` (`[obs.len(), dim]`
+    /// row-major), each component in `[-1, 1]`.
+    fn act(&mut self, obs: &ObsBatch, mode: ActMode, out: &mut [f32]) -> Result<()>;
+}
+
+/// Named scalar statistics of one update (losses, entropy coefficient, ...).
+pub type UpdateStats = Vec<(&'static str, f64)>;
+
+/// A policy that learns from the transitions it observes.
+pub trait Agent: Policy {
+    /// Records transitions (from any number of environments).
+    fn observe(&mut self, transitions: &[Transition]) -> Result<()>;
+
+    /// Performs whatever learning is due after `env_steps` environment steps
+    /// in total, and reports statistics of it (empty if nothing was done).
+    fn update(&mut self, env_steps: u64) -> Result<UpdateStats>;
+}

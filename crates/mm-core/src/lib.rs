@@ -1,0 +1,47 @@
+//! `mm-core` owns the vocabulary every other crate of the toolkit speaks.
+//!
+//! - [`Observation`] / [`ObsBatch`]: a robot-centric occupancy patch plus a flat
+//!   state vector, singly or as contiguous batches ready for a network.
+//! - [`Env`] / [`VecEnv`]: environments reset from a seed and stepped with a
+//!   normalised action in `[-1, 1]^d`; [`StepInfo`] carries the per-step flags the
+//!   paper measures (IK failure, base collision, sub-goal, success).
+//! - [`Policy`], [`Agent`], [`WorldModel`], [`QFunction`], [`Planner`]: the roles of
+//!   the method (SAC proposes and scores, the RSSM imagines, CEM picks).
+//! - [`EpisodeMetrics`] and [`aggregate`]: the paper's AIKF, ABC, TCR and PSR,
+//!   and [`ResultsTable`], the one results format used everywhere.
+//!
+//! The crate depends on nothing heavier than `serde` and `thiserror`: no
+//! neural-network, physics or linear-algebra crate may appear here.
+
+mod action;
+mod agent;
+mod env;
+mod error;
+mod metrics;
+mod model;
+mod obs;
+mod record;
+mod seed;
+mod table;
+pub mod testing;
+
+pub use action::{ActionSpec, check_action};
+pub use agent::{ActMode, Agent, Policy, UpdateStats};
+pub use env::{
+    AutoResetStep, Env, EnvSpec, SequentialVecEnv, Step, StepInfo, VecEnv, VecStep,
+    collect_vec_step, episode_seed, step_with_auto_reset,
+};
+pub use error::{Error, Result};
+pub use metrics::{
+    AggregateMetrics, EpisodeMetrics, MeanStd, SeedMetrics, TcrCriterion, aggregate,
+};
+pub use model::{Imagination, Planner, QFunction, WorldModel};
+pub use obs::{ObsBatch, ObsSpec, Observation};
+pub use record::{Episode, Transition};
+pub use seed::derive_seed;
+pub use table::{ResultsRow, ResultsTable};
+
+/// Traits only, for `use mm_core::prelude::*`.
+pub mod prelude {
+    pub use crate::{Agent, Env, Planner, Policy, QFunction, VecEnv, WorldModel};
+}

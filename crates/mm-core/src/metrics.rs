@@ -1,0 +1,244 @@
+//! The paper's evaluation metrics (section 5.1): AIKF, ABC, TCR and PSR.
+//!
+//! - AIKF: average number of IK failures per episode.
+//! - ABC: average number of base collisions per episode.
+//! - TCR: share of episodes in which the task was completed with at most
+//!   `failure_threshold` (20) IK failures and at most as many base collisions.
+//! - PSR: share of episodes completed with no IK failure and no collision.
+//!
+//! Each seed's metrics are means over its episodes; a results row reports the
+//! mean and the population standard deviation (`ddof = 0`, as `numpy.std`)
+//! of those per-seed values across seeds.
+
+use serde::{Deserialize, Serialize};
+
+/// What one episode achieved.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct EpisodeMetrics {
+    /// Steps on which IK failed.
+    pub ik_failures: u32,
+    /// Steps on which the base collided.
+    pub base_collisions: u32,
+    /// Whether the last goal was reached.
+    pub completed: bool,
+    /// Steps taken.
+    pub steps: u32,
+    /// Undiscounted return.
+    pub episode_return: f64,
+    /// Steps whose joint motion exceeded the arm's velocity limit.
+    pub joint_speed_violations: u32,
+}
+
+impl EpisodeMetrics {
+    /// Completed with no IK failure and no collision (counts towards PSR).
+    pub fn perfect(&self) -> bool {
+        self.completed && self.ik_failures == 0 && self.base_collisions == 0
+    }
+
+    /// Completed within the failure allowance (counts towards TCR).
+    pub fn task_completed(&self, criterion: TcrCriterion) -> bool {
+        self.completed
+            && self.ik_failures <= criterion.failure_threshold
+            && self.base_collisions <= criterion.failure_threshold
+    }
+}
+
+/// The allowance of failures under which a completed task counts for TCR.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct TcrCriterion {
+    /// Maximum number of IK failures, and separately of base collisions.
+    pub failure_threshold: u32,
+}
+
+impl Default for TcrCriterion {
+    /// The paper's threshold of 20.
+    fn default() -> Self {
+        Self {
+            failure_threshold: 20,
+        }
+    }
+}
+
+/// Means over the episodes of one seed. TCR and PSR are in percent.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct SeedMetrics {
+    /// Number of episodes.
+    pub episodes: usize,
+    /// Mean IK failures per episode.
+    pub aikf: f64,
+    /// Mean base collisions per episode.
+    pub abc: f64,
+    /// Task completion rate, percent.
+    pub tcr: f64,
+    /// Perfect success rate, percent.
+    pub psr: f64,
+    /// Mean undiscounted return.
+    pub mean_return: f64,
+}
+
+impl SeedMetrics {
+    /// Summarises the episodes of one seed (all zeros for no episode).
+    pub fn from_episodes(episodes: &[EpisodeMetrics], criterion: TcrCriterion) -> Self {
+        let n = episodes.len();
+        if n == 0 {
+            return Self::default();
+        }
+        let mean =
+            |f: &dyn Fn(&EpisodeMetrics) -> f64| episodes.iter().map(f).sum::<f64>() / n as f64;
+        Self {
+            episodes: n,
+            aikf: mean(&|e| f64::from(e.ik_failures)),
+            abc: mean(&|e| f64::from(e.base_collisions)),
+            tcr: 100.0 * mean(&|e| f64::from(u8::from(e.task_completed(criterion)))),
+            psr: 100.0 * mean(&|e| f64::from(u8::from(e.perfect()))),
+            mean_return: mean(&|e| e.episode_return),
+        }
+    }
+}
+
+/// A mean and a population standard deviation.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct MeanStd {
+    /// Mean.
+    pub mean: f64,
+    /// Population standard deviation (`ddof = 0`).
+    pub std: f64,
+}
+
+impl MeanStd {
+    /// Mean and population standard deviation of `values` (zeros if empty).
+    pub fn of(values: impl IntoIterator<Item = f64>) -> Self {
+        let values: Vec<f64> = values.into_iter().collect();
+        if values.is_empty() {
+            return Self::default();
+        }
+        let n = values.len() as f64;
+        let mean = values.iter().sum::<f64>() / n;
+        let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n;
+        Self {
+            mean,
+            std: var.sqrt(),
+        }
+    }
+}
+
+/// The four metrics across seeds: one results-table row.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct AggregateMetrics {
+    /// Number of seeds.
+    pub seeds: usize,
+    /// Total number of episodes over all seeds.
+    pub episodes: usize,
+    /// AIKF across seeds.
+    pub aikf: MeanStd,
+    /// ABC across seeds.
+    pub abc: MeanStd,
+    /// TCR (percent) across seeds.
+    pub tcr: MeanStd,
+    /// PSR (percent) across seeds.
+    pub psr: MeanStd,
+    /// Mean return across seeds.
+    pub mean_return: MeanStd,
+}
+
+/// Aggregates per-seed episode lists into mean and standard deviation across
+/// seeds of each seed's AIKF, ABC, TCR and PSR.
+pub fn aggregate(per_seed: &[Vec<EpisodeMetrics>], criterion: TcrCriterion) -> AggregateMetrics {
+    let seeds: Vec<SeedMetrics> = per_seed
+        .iter()
+        .map(|eps| SeedMetrics::from_episodes(eps, criterion))
+        .collect();
+    AggregateMetrics {
+        seeds: seeds.len(),
+        episodes: seeds.iter().map(|s| s.episodes).sum(),
+        aikf: MeanStd::of(seeds.iter().map(|s| s.aikf)),
+        abc: MeanStd::of(seeds.iter().map(|s| s.abc)),
+        tcr: MeanStd::of(seeds.iter().map(|s| s.tcr)),
+        psr: MeanStd::of(seeds.iter().map(|s| s.psr)),
+        mean_return: MeanStd::of(seeds.iter().map(|s| s.mean_return)),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ep(ik: u32, coll: u32, completed: bool) -> EpisodeMetrics {
+        EpisodeMetrics {
+            ik_failures: ik,
+            base_collisions: coll,
+            completed,
+            steps: 100,
+            episode_return: -f64::from(ik + coll),
+            joint_speed_violations: 0,
+        }
+    }
+
+    fn close(a: f64, b: f64) {
+        assert!((a - b).abs() < 1e-12, "{a} != {b}");
+    }
+
+    #[test]
+    fn single_seed_by_hand() {
+        // 4 episodes: perfect; completed with 3 IK failures; completed but
+        // 21 collisions (over the threshold); not completed.
+        let eps = [
+            ep(0, 0, true),
+            ep(3, 0, true),
+            ep(1, 21, true),
+            ep(20, 0, false),
+        ];
+        let s = SeedMetrics::from_episodes(&eps, TcrCriterion::default());
+        close(s.aikf, (0.0 + 3.0 + 1.0 + 20.0) / 4.0); // 6
+        close(s.abc, 21.0 / 4.0); // 5.25
+        close(s.tcr, 50.0); // episodes 1 and 2
+        close(s.psr, 25.0); // episode 1
+        close(s.mean_return, -(0.0 + 3.0 + 22.0 + 20.0) / 4.0);
+    }
+
+    #[test]
+    fn threshold_is_inclusive() {
+        let c = TcrCriterion {
+            failure_threshold: 20,
+        };
+        assert!(ep(20, 20, true).task_completed(c));
+        assert!(!ep(21, 0, true).task_completed(c));
+        assert!(!ep(0, 21, true).task_completed(c));
+        assert!(!ep(0, 0, false).task_completed(c));
+        assert!(!ep(0, 1, true).perfect());
+    }
+
+    #[test]
+    fn across_seeds_by_hand() {
+        // Seed A: TCR 100, PSR 50, AIKF 1, ABC 0.
+        // Seed B: TCR 50, PSR 0, AIKF 5, ABC 1.
+        // Seed C: TCR 0, PSR 0, AIKF 12, ABC 2.
+        let per_seed = vec![
+            vec![ep(0, 0, true), ep(2, 0, true)],
+            vec![ep(4, 1, true), ep(6, 1, false)],
+            vec![ep(12, 2, false), ep(12, 2, false)],
+        ];
+        let a = aggregate(&per_seed, TcrCriterion::default());
+        assert_eq!((a.seeds, a.episodes), (3, 6));
+        close(a.tcr.mean, 50.0);
+        // population std of {100, 50, 0} = sqrt((2500 + 0 + 2500) / 3)
+        close(a.tcr.std, (5000.0f64 / 3.0).sqrt());
+        close(a.psr.mean, 50.0 / 3.0);
+        close(
+            a.psr.std,
+            ((50.0 - 50.0 / 3.0f64).powi(2) + 2.0 * (50.0 / 3.0f64).powi(2)).sqrt() / 3.0f64.sqrt(),
+        );
+        close(a.aikf.mean, 6.0);
+        close(a.aikf.std, ((25.0 + 1.0 + 36.0) / 3.0f64).sqrt());
+        close(a.abc.mean, 1.0);
+        close(a.abc.std, (2.0f64 / 3.0).sqrt());
+    }
+
+    #[test]
+    fn empty_inputs_are_zero_not_nan() {
+        let a = aggregate(&[], TcrCriterion::default());
+        assert_eq!(a, AggregateMetrics::default());
+        let s = SeedMetrics::from_episodes(&[], TcrCriterion::default());
+        assert!(s.tcr == 0.0 && s.aikf == 0.0);
+    }
+}

@@ -1,0 +1,69 @@
+//! World models, value functions and planners: the model-based roles of the
+//! method (paper, section 4.2).
+
+use crate::{ObsBatch, Result};
+
+/// What an imagined rollout predicts, for `batch` candidates over `horizon`
+/// steps. Arrays are row-major `[batch, horizon]`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Imagination {
+    /// Number of candidates.
+    pub batch: usize,
+    /// Number of imagined steps.
+    pub horizon: usize,
+    /// Predicted rewards `r_hat`.
+    pub rewards: Vec<f32>,
+    /// Predicted probability that the episode continues.
+    pub continues: Vec<f32>,
+    /// The decoded observation after the last step, for the critic
+    /// (paper, equation 8).
+    pub final_obs: ObsBatch,
+    /// The actions that were imagined, `[batch, horizon, action_dim]`
+    /// (equal to the given ones, or produced by a policy).
+    pub actions: Vec<f32>,
+}
+
+/// A learned model that filters observations into a belief per environment
+/// and imagines futures from it.
+pub trait WorldModel {
+    /// Starts the filter of environment `env` afresh (episode start).
+    fn reset_env(&mut self, env: usize) -> Result<()>;
+
+    /// Updates the belief of every environment with its newest observation and
+    /// the action that led to it (`prev_actions` is `[obs.len(), dim]`; zeros on
+    /// the first step of an episode).
+    fn observe(&mut self, obs: &ObsBatch, prev_actions: &[f32]) -> Result<()>;
+
+    /// Imagines `batch` futures from environment `env`'s belief under the given
+    /// action sequences (`actions` is `[batch, horizon, dim]`).
+    fn imagine(
+        &mut self,
+        env: usize,
+        actions: &[f32],
+        batch: usize,
+        horizon: usize,
+    ) -> Result<Imagination>;
+
+    /// Imagines `batch` futures from environment `env`'s belief, the actions
+    /// chosen step by step by `policy` acting on the imagined observations.
+    fn imagine_with_policy(
+        &mut self,
+        env: usize,
+        batch: usize,
+        horizon: usize,
+        policy: &mut dyn FnMut(&ObsBatch, &mut [f32]) -> Result<()>,
+    ) -> Result<Imagination>;
+}
+
+/// A state-action value function `Q(o, a)`, batched.
+pub trait QFunction {
+    /// Writes `Q(obs_i, actions_i)` into `out` (one value per observation).
+    fn q_values(&mut self, obs: &ObsBatch, actions: &[f32], out: &mut [f32]) -> Result<()>;
+}
+
+/// Chooses the action to execute for each environment, possibly by search.
+pub trait Planner {
+    /// Writes the action to execute for each observation into `out`
+    /// (`[obs.len(), dim]`). `horizon` is the planning horizon in force.
+    fn plan(&mut self, obs: &ObsBatch, horizon: usize, out: &mut [f32]) -> Result<()>;
+}

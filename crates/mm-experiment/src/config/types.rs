@@ -1,0 +1,471 @@
+//! The configuration structs, with their documented defaults.
+//!
+//! Sections that belong to components not yet in the workspace are defined here
+//! and move to their crates as those arrive (the key names stay).
+
+use serde::{Deserialize, Serialize};
+
+/// The whole configuration of one (scene, method, seeds) run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct ExperimentConfig {
+    /// Seeds and bookkeeping.
+    pub run: RunConfig,
+    /// Which scene and how it is randomised.
+    pub scene: SceneConfig,
+    /// Robot, motion generator, thresholds and reward.
+    pub env: EnvConfig,
+    /// Which method acts and learns.
+    pub method: MethodConfig,
+    /// Training budget and schedule.
+    pub train: TrainConfig,
+    /// Evaluation protocol.
+    pub eval: EvalConfig,
+    /// Soft actor-critic.
+    pub sac: SacConfig,
+    /// Adaptive experience selection (paper, section 4.1).
+    pub aes: AesConfig,
+    /// Recurrent state-space world model.
+    pub rssm: RssmConfig,
+    /// CEM model-predictive forward planning (paper, section 4.2).
+    pub planner: PlannerConfig,
+}
+
+/// Seeds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunConfig {
+    /// Number of independent seeds (paper: 3).
+    pub seeds: usize,
+    /// The first seed; seed `i` of a run is `first_seed + i`.
+    pub first_seed: u64,
+}
+
+impl Default for RunConfig {
+    fn default() -> Self {
+        Self {
+            seeds: 3,
+            first_seed: 0,
+        }
+    }
+}
+
+/// The scene generators of the paper's Fig. 3.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum Layout {
+    /// Two rooms joined by a door: pick, open the door, place.
+    #[default]
+    CrossRoom,
+    /// Shelf rows and aisles: pick from one shelf, place on another.
+    Warehouse,
+    /// Furnished rooms with narrow passages: pick from a table, place on a counter.
+    HomeScene,
+    /// Pick and place among moving obstacles.
+    DynamicScene,
+}
+
+/// Scene generation.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SceneConfig {
+    /// Generator.
+    pub layout: Layout,
+    /// Number of random static obstacles (boxes) per episode.
+    pub obstacles: usize,
+    /// Number of moving obstacles per episode.
+    pub dynamic_obstacles: usize,
+    /// Largest speed of a moving obstacle, m/s.
+    pub dynamic_speed: f32,
+}
+
+impl Default for SceneConfig {
+    fn default() -> Self {
+        Self {
+            layout: Layout::CrossRoom,
+            obstacles: 4,
+            dynamic_obstacles: 0,
+            dynamic_speed: 0.3,
+        }
+    }
+}
+
+/// Reward weights (N^2M^2 defaults).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RewardConfig {
+    /// Penalty per base collision.
+    pub collision: f32,
+    /// Weight of the EE tracking term `((d / pos_scale)^2 + (theta / rot_scale)^2)`.
+    pub ee_gap: f32,
+    /// Position scale of the tracking term, m.
+    pub pos_scale: f32,
+    /// Rotation scale of the tracking term, rad.
+    pub rot_scale: f32,
+    /// Weight of the action-smoothness term `|a - a_prev|^2`.
+    pub action_change: f32,
+}
+
+impl Default for RewardConfig {
+    fn default() -> Self {
+        Self {
+            collision: 10.0,
+            ee_gap: 0.5,
+            pos_scale: 0.1,
+            rot_scale: 0.05,
+            action_change: 0.05,
+        }
+    }
+}
+
+/// Robot, EE motion generator, thresholds and reward.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EnvConfig {
+    /// Cells per side of the local occupancy map.
+    pub map_side: usize,
+    /// Cell size of the local map, m.
+    pub map_resolution: f32,
+    /// Control period, s.
+    pub dt: f32,
+    /// Forward velocity at action 1, m/s.
+    pub max_linear_speed: f32,
+    /// Yaw rate at action 1, rad/s.
+    pub max_angular_speed: f32,
+    /// Linear speed of the EE motion generator, m/s.
+    pub ee_speed: f32,
+    /// Angular rate cap of the EE motion generator, rad/s.
+    pub ee_max_angular_speed: f32,
+    /// A goal is reached within this position error, m.
+    pub goal_tolerance_m: f32,
+    /// A goal is reached within this rotation error, rad.
+    pub goal_tolerance_rad: f32,
+    /// IK fails when the best solution's position residual exceeds this, m.
+    pub ik_tolerance_m: f32,
+    /// IK fails when the best solution's rotation residual exceeds this, rad.
+    pub ik_tolerance_rad: f32,
+    /// A training episode is truncated when IK failures or collisions reach this.
+    pub train_failure_threshold: u32,
+    /// Step limit as a multiple of the EE path's nominal duration.
+    pub step_limit_factor: f32,
+    /// Reward weights.
+    pub reward: RewardConfig,
+}
+
+impl Default for EnvConfig {
+    fn default() -> Self {
+        Self {
+            map_side: 30,
+            map_resolution: 0.1,
+            dt: 0.1,
+            max_linear_speed: 0.5,
+            max_angular_speed: 1.0,
+            ee_speed: 0.2,
+            ee_max_angular_speed: 0.3,
+            goal_tolerance_m: 0.025,
+            goal_tolerance_rad: 0.05,
+            ik_tolerance_m: 0.1,
+            ik_tolerance_rad: 0.05,
+            train_failure_threshold: 20,
+            step_limit_factor: 3.0,
+            reward: RewardConfig::default(),
+        }
+    }
+}
+
+/// The methods of the paper's tables.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum MethodKind {
+    /// SAC + RSSM on AES windows + MPFP (the paper's method); its ablations are
+    /// switches in `aes` and `planner`.
+    #[default]
+    Ours,
+    /// SAC alone, end-effector-centric (the N^2M^2 baseline).
+    N2m2,
+    /// The scripted reference controller.
+    Oracle,
+    /// Uniform random actions.
+    Random,
+}
+
+/// Which method runs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct MethodConfig {
+    /// The algorithm.
+    pub kind: MethodKind,
+}
+
+/// Training budget.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainConfig {
+    /// Environment steps of training (paper: 5e6).
+    pub env_steps: u64,
+    /// Environments stepped together.
+    pub num_envs: usize,
+    /// Evaluate every this many environment steps (the TCR curve of Fig. 4).
+    pub eval_every: u64,
+    /// Episodes per intermediate evaluation.
+    pub eval_episodes: usize,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            env_steps: 5_000_000,
+            num_envs: 8,
+            eval_every: 100_000,
+            eval_episodes: 20,
+        }
+    }
+}
+
+/// Final evaluation protocol.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EvalConfig {
+    /// Episodes per seed (paper: 100).
+    pub episodes: usize,
+    /// Failure threshold for truncation and for TCR (paper: 20).
+    pub failure_threshold: u32,
+}
+
+impl Default for EvalConfig {
+    fn default() -> Self {
+        Self {
+            episodes: 100,
+            failure_threshold: 20,
+        }
+    }
+}
+
+/// The map encoder shared by actor, critic and world model (paper, section
+/// 5.1: a 3-layer CNN with max pooling; the state vector is concatenated with
+/// the map embedding and passed through an MLP).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EncoderConfig {
+    /// Output channels of the three 3x3 convolutions.
+    pub channels: [usize; 3],
+    /// Width of the MLP after concatenation.
+    pub hidden: usize,
+}
+
+impl Default for EncoderConfig {
+    fn default() -> Self {
+        Self {
+            channels: [16, 32, 32],
+            hidden: 256,
+        }
+    }
+}
+
+/// Soft actor-critic.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SacConfig {
+    /// Minibatch size.
+    pub batch_size: usize,
+    /// Replay capacity, transitions.
+    pub replay_size: usize,
+    /// Discount factor.
+    pub gamma: f32,
+    /// Polyak factor of the target critics.
+    pub tau: f32,
+    /// Initial learning rate (paper: 1e-4), decayed linearly to `lr_end`.
+    pub lr_start: f64,
+    /// Final learning rate (paper: 1e-6).
+    pub lr_end: f64,
+    /// Gradient updates per environment step.
+    pub updates_per_step: f32,
+    /// Uniform-random environment steps before learning starts.
+    pub warmup_steps: u64,
+    /// Map and state encoder.
+    pub encoder: EncoderConfig,
+}
+
+impl Default for SacConfig {
+    fn default() -> Self {
+        Self {
+            batch_size: 256,
+            replay_size: 1_000_000,
+            gamma: 0.99,
+            tau: 0.005,
+            lr_start: 1e-4,
+            lr_end: 1e-6,
+            updates_per_step: 0.1,
+            warmup_steps: 10_000,
+            encoder: EncoderConfig::default(),
+        }
+    }
+}
+
+/// Adaptive experience selection (paper, equations 3-6).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AesConfig {
+    /// AES on; off means uniform windows ("w/o all AES").
+    pub enabled: bool,
+    /// Use the informative-experience signal p_ies (LOF).
+    pub use_ies: bool,
+    /// Use the task-criticality signal p_tc (IK failures).
+    pub use_tc: bool,
+    /// Use the prediction-error signal p_per.
+    pub use_per: bool,
+    /// Weight w1 of `max(0, LOF - 1)` (paper: 1.0).
+    pub w1: f32,
+    /// Weight w2 of task criticality (paper: 1.0).
+    pub w2: f32,
+    /// Weight w3 of prediction error (paper: 1.0).
+    pub w3: f32,
+    /// Priority P_tc of a transition with an IK failure.
+    pub p_tc: f32,
+    /// Weight lambda of the state-vector cosine term in equation 3.
+    pub lambda: f32,
+    /// Neighbours k of the local outlier factor.
+    pub lof_k: usize,
+    /// Length of a window, transitions.
+    pub window: usize,
+    /// Share of an episode's candidate windows kept.
+    pub keep_fraction: f32,
+    /// Priority exponent alpha of proportional sampling.
+    pub alpha: f32,
+    /// Importance-weight exponent beta.
+    pub beta: f32,
+}
+
+impl Default for AesConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            use_ies: true,
+            use_tc: true,
+            use_per: true,
+            w1: 1.0,
+            w2: 1.0,
+            w3: 1.0,
+            p_tc: 1.0,
+            lambda: 10.0,
+            lof_k: 20,
+            window: 32,
+            keep_fraction: 0.25,
+            alpha: 0.6,
+            beta: 0.4,
+        }
+    }
+}
+
+/// Recurrent state-space model (Dreamer V3 structure and losses).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RssmConfig {
+    /// Size of the deterministic state h.
+    pub deter: usize,
+    /// Number of categorical latents in z.
+    pub stoch: usize,
+    /// Classes per categorical latent.
+    pub classes: usize,
+    /// Width of hidden layers.
+    pub hidden: usize,
+    /// Windows per batch.
+    pub batch: usize,
+    /// Window length, steps.
+    pub seq_len: usize,
+    /// Learning rate.
+    pub lr: f64,
+    /// World-model updates per environment step.
+    pub updates_per_step: f32,
+    /// Weight of the dynamics loss KL[sg(post) || prior].
+    pub dyn_scale: f32,
+    /// Weight of the representation loss KL[post || sg(prior)].
+    pub rep_scale: f32,
+    /// Free bits of both KL terms, nats.
+    pub free_bits: f32,
+    /// Uniform mixture of the categorical latents.
+    pub unimix: f32,
+    /// Gradient clipping by global norm.
+    pub grad_clip: f32,
+}
+
+impl Default for RssmConfig {
+    fn default() -> Self {
+        Self {
+            deter: 256,
+            stoch: 16,
+            classes: 16,
+            hidden: 256,
+            batch: 16,
+            seq_len: 32,
+            lr: 1e-4,
+            updates_per_step: 0.02,
+            dyn_scale: 0.5,
+            rep_scale: 0.1,
+            free_bits: 1.0,
+            unimix: 0.01,
+            grad_clip: 1000.0,
+        }
+    }
+}
+
+/// How imagined steps are taken (paper, equation 7).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum ImaginationMode {
+    /// Decode o_hat and re-encode it, so the actor acts on decoded
+    /// observations (equation 7 as written).
+    #[default]
+    DecodeReencode,
+    /// Take z from the prior: cheaper, for comparison.
+    Latent,
+}
+
+/// CEM model-predictive forward planning.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PlannerConfig {
+    /// Plan while training (off: "w/o MPFP in train").
+    pub train: bool,
+    /// Plan while evaluating (off: "w/o MPFP in eval").
+    pub eval: bool,
+    /// Candidate sequences L (paper: 50).
+    pub candidates: usize,
+    /// Elites K (paper: 10).
+    pub elites: usize,
+    /// CEM iterations (not stated in the paper).
+    pub iterations: usize,
+    /// Horizon at the start of training (paper: 1).
+    pub horizon_start: usize,
+    /// Horizon at the end of training (paper: 8).
+    pub horizon_end: usize,
+    /// Horizon in evaluation (paper: 8).
+    pub horizon_eval: usize,
+    /// Lower bound of the sampling standard deviation.
+    pub min_std: f32,
+    /// Upper bound (and initial value) of the sampling standard deviation.
+    pub max_std: f32,
+    /// Share of training steps that plan (the rest act with the actor).
+    pub train_plan_fraction: f32,
+    /// Imagination mode.
+    pub imagination: ImaginationMode,
+}
+
+impl Default for PlannerConfig {
+    fn default() -> Self {
+        Self {
+            train: true,
+            eval: true,
+            candidates: 50,
+            elites: 10,
+            iterations: 6,
+            horizon_start: 1,
+            horizon_end: 8,
+            horizon_eval: 8,
+            min_std: 0.05,
+            max_std: 1.0,
+            train_plan_fraction: 1.0,
+            imagination: ImaginationMode::DecodeReencode,
+        }
+    }
+}
