@@ -1,6 +1,9 @@
 //! `cargo xtask`: the command line of the toolkit. It parses arguments and
 //! calls the library crates; the logic it drives lives (and is tested) there.
-#![expect(clippy::print_stdout, reason = "a command-line program reports on standard output")]
+#![expect(
+    clippy::print_stdout,
+    reason = "a command-line program reports on standard output"
+)]
 
 mod experiment;
 mod verify;
