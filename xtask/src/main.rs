@@ -7,6 +7,7 @@
 
 mod experiment;
 mod verify;
+mod verify_kinematics;
 
 use std::path::PathBuf;
 

@@ -30,11 +30,23 @@ struct Check {
     run: fn(&Args) -> Result<(), String>,
 }
 
-const CHECKS: &[Check] = &[Check {
-    name: "configs",
-    about: "every scene x method x profile resolves, and the paper profile has the paper's values",
-    run: check_configs,
-}];
+const CHECKS: &[Check] = &[
+    Check {
+        name: "configs",
+        about: "every scene x method x profile resolves, and the paper profile has the paper's values",
+        run: check_configs,
+    },
+    Check {
+        name: "ik-roundtrip",
+        about: "1e6 random UR5 configurations: ik(fk(q)) contains q, every solution exact to 1e-9",
+        run: |_| crate::verify_kinematics::ik_roundtrip(),
+    },
+    Check {
+        name: "ik-fallback",
+        about: "targets 1-5 cm beyond reach: the QP fallback lands within the failure threshold",
+        run: |_| crate::verify_kinematics::ik_fallback(),
+    },
+];
 
 pub(crate) fn run(args: &Args) -> Result<ExitCode> {
     if args.list {
