@@ -3,8 +3,12 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+use std::io::IsTerminal as _;
+
 use anyhow::{Result, bail};
-use mm_experiment::{Selection, resolve};
+use indicatif::{ProgressBar, ProgressStyle};
+use mm_core::{ResultsTable, TcrCriterion, aggregate};
+use mm_experiment::{Selection, evaluate_scripted, is_scripted, resolve, write_run};
 
 /// The methods `experiment` runs when `--method` is not given.
 pub(crate) const DEFAULT_METHODS: &[&str] = &["ours", "n2m2", "oracle"];
@@ -18,7 +22,8 @@ pub(crate) struct Args {
     #[arg(long, default_value = "quick")]
     profile: String,
     /// Methods, comma-separated file stems of configs/methods/
-    /// [default: ours,n2m2,oracle].
+    /// [default: ours,n2m2,oracle]. Today `oracle` and `random` are evaluated;
+    /// learning methods are resolved and reported as not built yet.
     #[arg(long, value_delimiter = ',')]
     method: Vec<String>,
     /// Number of seeds (overrides the profile's run.seeds).
@@ -64,23 +69,69 @@ pub(crate) fn run(args: &Args) -> Result<ExitCode> {
         };
         resolved.push(resolve(&args.configs, &selection)?);
     }
+    let mut table = ResultsTable::new([args.scene.as_str()]);
     for r in &resolved {
         println!(
             "# ---- resolved configuration: {} / {} ----",
             r.scene, r.method
         );
-        println!(
-            "# output folder: {}",
-            args.out.join(&r.scene).join(&r.method).display()
-        );
         print!("{}", r.to_toml());
         println!();
+        if !is_scripted(r.config.method.kind) {
+            println!("skipped `{}`: its training loop is not built yet", r.method);
+            continue;
+        }
+        let c = &r.config;
+        let total = (c.run.seeds * c.eval.episodes) as u64;
+        let bar = progress_bar(total, &format!("{} / {}", r.scene, r.method));
+        let per_seed = evaluate_scripted(c, &|| bar.inc(1))?;
+        bar.finish_and_clear();
+        let dir = write_run(&args.out, r, &per_seed)?;
+        let criterion = TcrCriterion {
+            failure_threshold: c.eval.failure_threshold,
+        };
+        table.insert(&r.method, &r.scene, aggregate(&per_seed, criterion));
+        eprintln!(
+            "{}: {} episodes x {} seeds evaluated, results in {}",
+            r.method,
+            c.eval.episodes,
+            c.run.seeds,
+            dir.display()
+        );
     }
-    println!(
-        "resolved {} method(s) on `{}` with profile `{}`; training and evaluation are not built yet",
-        resolved.len(),
-        args.scene,
-        args.profile
-    );
+    println!("{}", table.to_markdown());
     Ok(ExitCode::SUCCESS)
+}
+
+/// A progress bar on a terminal; plain log lines (every 10%) otherwise.
+fn progress_bar(total: u64, label: &str) -> ProgressBar {
+    if std::io::stderr().is_terminal() {
+        let bar = ProgressBar::new(total);
+        bar.set_style(
+            ProgressStyle::with_template(
+                "{prefix} [{bar:30}] {pos}/{len} episodes, {per_sec}, eta {eta}",
+            )
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+        );
+        bar.set_prefix(label.to_owned());
+        bar
+    } else {
+        let bar = ProgressBar::hidden();
+        bar.set_length(total);
+        let label = label.to_owned();
+        let step = (total / 10).max(1);
+        let bar2 = bar.clone();
+        std::thread::spawn(move || {
+            let mut last = 0;
+            while !bar2.is_finished() {
+                let pos = bar2.position();
+                if pos / step > last / step || (pos == total && last != total) {
+                    eprintln!("{label}: {pos}/{total} episodes");
+                    last = pos;
+                }
+                std::thread::sleep(std::time::Duration::from_millis(200));
+            }
+        });
+        bar
+    }
 }

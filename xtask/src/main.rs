@@ -6,7 +6,9 @@
 )]
 
 mod experiment;
+mod render;
 mod verify;
+mod verify_env;
 mod verify_kinematics;
 
 use std::path::PathBuf;
@@ -33,6 +35,9 @@ enum Command {
     /// Run slow known-answer checks; each ends with `PASS <check>` or
     /// `FAIL <check>: <why>` and a failing check exits non-zero.
     Verify(verify::Args),
+    /// Render a top-down PNG of a scene and one episode of a scripted
+    /// controller (oracle or random) in it.
+    Render(render::Args),
 }
 
 /// The `configs/` folder of this checkout.
@@ -46,6 +51,7 @@ fn main() -> std::process::ExitCode {
     let result = match cli.command {
         Command::Experiment(args) => experiment::run(&args),
         Command::Verify(args) => verify::run(&args),
+        Command::Render(args) => render::run(&args),
     };
     match result {
         Ok(code) => code,

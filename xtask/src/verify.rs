@@ -42,6 +42,11 @@ const CHECKS: &[Check] = &[
         run: |_| crate::verify_kinematics::ik_roundtrip(),
     },
     Check {
+        name: "env-oracle",
+        about: "100 episodes per scene: oracle TCR >= 80%, uniform random TCR <= 5%",
+        run: |args| crate::verify_env::env_oracle(&args.configs),
+    },
+    Check {
         name: "ik-fallback",
         about: "targets 1-5 cm beyond reach: the QP fallback lands within the failure threshold",
         run: |_| crate::verify_kinematics::ik_fallback(),

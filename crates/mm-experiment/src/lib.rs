@@ -5,6 +5,8 @@
 
 mod config;
 mod error;
+mod eval;
+mod results;
 
 pub use config::{
     AesConfig, EncoderConfig, EnvConfig, EvalConfig, ExperimentConfig, ImaginationMode, Layout,
@@ -12,3 +14,5 @@ pub use config::{
     SacConfig, SceneConfig, Selection, TrainConfig, available, resolve,
 };
 pub use error::{ConfigError, Result};
+pub use eval::{eval_episode_seed, evaluate_scripted, is_scripted};
+pub use results::write_run;

@@ -1,9 +1,13 @@
 //! The configuration structs, with their documented defaults.
 //!
-//! Sections that belong to components not yet in the workspace are defined here
-//! and move to their crates as those arrive (the key names stay).
+//! Sections owned by a component crate are that crate's types (`[scene]` and
+//! `[env]` are `mm-env`'s); sections of components not yet in the workspace
+//! are defined here and move to their crates as those arrive (the key names
+//! stay).
 
 use serde::{Deserialize, Serialize};
+
+pub use mm_env::{EnvConfig, Layout, RewardConfig, SceneConfig};
 
 /// The whole configuration of one (scene, method, seeds) run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
@@ -46,129 +50,6 @@ impl Default for RunConfig {
         Self {
             seeds: 3,
             first_seed: 0,
-        }
-    }
-}
-
-/// The scene generators of the paper's Fig. 3.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "kebab-case")]
-pub enum Layout {
-    /// Two rooms joined by a door: pick, open the door, place.
-    #[default]
-    CrossRoom,
-    /// Shelf rows and aisles: pick from one shelf, place on another.
-    Warehouse,
-    /// Furnished rooms with narrow passages: pick from a table, place on a counter.
-    HomeScene,
-    /// Pick and place among moving obstacles.
-    DynamicScene,
-}
-
-/// Scene generation.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct SceneConfig {
-    /// Generator.
-    pub layout: Layout,
-    /// Number of random static obstacles (boxes) per episode.
-    pub obstacles: usize,
-    /// Number of moving obstacles per episode.
-    pub dynamic_obstacles: usize,
-    /// Largest speed of a moving obstacle, m/s.
-    pub dynamic_speed: f32,
-}
-
-impl Default for SceneConfig {
-    fn default() -> Self {
-        Self {
-            layout: Layout::CrossRoom,
-            obstacles: 4,
-            dynamic_obstacles: 0,
-            dynamic_speed: 0.3,
-        }
-    }
-}
-
-/// Reward weights (N^2M^2 defaults).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct RewardConfig {
-    /// Penalty per base collision.
-    pub collision: f32,
-    /// Weight of the EE tracking term `((d / pos_scale)^2 + (theta / rot_scale)^2)`.
-    pub ee_gap: f32,
-    /// Position scale of the tracking term, m.
-    pub pos_scale: f32,
-    /// Rotation scale of the tracking term, rad.
-    pub rot_scale: f32,
-    /// Weight of the action-smoothness term `|a - a_prev|^2`.
-    pub action_change: f32,
-}
-
-impl Default for RewardConfig {
-    fn default() -> Self {
-        Self {
-            collision: 10.0,
-            ee_gap: 0.5,
-            pos_scale: 0.1,
-            rot_scale: 0.05,
-            action_change: 0.05,
-        }
-    }
-}
-
-/// Robot, EE motion generator, thresholds and reward.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct EnvConfig {
-    /// Cells per side of the local occupancy map.
-    pub map_side: usize,
-    /// Cell size of the local map, m.
-    pub map_resolution: f32,
-    /// Control period, s.
-    pub dt: f32,
-    /// Forward velocity at action 1, m/s.
-    pub max_linear_speed: f32,
-    /// Yaw rate at action 1, rad/s.
-    pub max_angular_speed: f32,
-    /// Linear speed of the EE motion generator, m/s.
-    pub ee_speed: f32,
-    /// Angular rate cap of the EE motion generator, rad/s.
-    pub ee_max_angular_speed: f32,
-    /// A goal is reached within this position error, m.
-    pub goal_tolerance_m: f32,
-    /// A goal is reached within this rotation error, rad.
-    pub goal_tolerance_rad: f32,
-    /// IK fails when the best solution's position residual exceeds this, m.
-    pub ik_tolerance_m: f32,
-    /// IK fails when the best solution's rotation residual exceeds this, rad.
-    pub ik_tolerance_rad: f32,
-    /// A training episode is truncated when IK failures or collisions reach this.
-    pub train_failure_threshold: u32,
-    /// Step limit as a multiple of the EE path's nominal duration.
-    pub step_limit_factor: f32,
-    /// Reward weights.
-    pub reward: RewardConfig,
-}
-
-impl Default for EnvConfig {
-    fn default() -> Self {
-        Self {
-            map_side: 30,
-            map_resolution: 0.1,
-            dt: 0.1,
-            max_linear_speed: 0.5,
-            max_angular_speed: 1.0,
-            ee_speed: 0.2,
-            ee_max_angular_speed: 0.3,
-            goal_tolerance_m: 0.025,
-            goal_tolerance_rad: 0.05,
-            ik_tolerance_m: 0.1,
-            ik_tolerance_rad: 0.05,
-            train_failure_threshold: 20,
-            step_limit_factor: 3.0,
-            reward: RewardConfig::default(),
         }
     }
 }

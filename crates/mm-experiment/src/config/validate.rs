@@ -65,34 +65,11 @@ impl ExperimentConfig {
         let (run, s, e, t, v) = (&self.run, &self.scene, &self.env, &self.train, &self.eval);
         c.range("run.seeds", run.seeds, 1, 1000);
 
-        c.range("scene.obstacles", s.obstacles, 0, 200);
-        c.range("scene.dynamic_obstacles", s.dynamic_obstacles, 0, 100);
-        c.range("scene.dynamic_speed", s.dynamic_speed, 0.0, 5.0);
-
-        c.range("env.map_side", e.map_side, 4, 256);
-        c.range("env.map_resolution", e.map_resolution, 0.01, 1.0);
-        c.range("env.dt", e.dt, 0.001, 1.0);
-        c.positive("env.max_linear_speed", e.max_linear_speed.into());
-        c.positive("env.max_angular_speed", e.max_angular_speed.into());
-        c.positive("env.ee_speed", e.ee_speed.into());
-        c.positive("env.ee_max_angular_speed", e.ee_max_angular_speed.into());
-        c.positive("env.goal_tolerance_m", e.goal_tolerance_m.into());
-        c.positive("env.goal_tolerance_rad", e.goal_tolerance_rad.into());
-        c.positive("env.ik_tolerance_m", e.ik_tolerance_m.into());
-        c.positive("env.ik_tolerance_rad", e.ik_tolerance_rad.into());
-        c.range(
-            "env.train_failure_threshold",
-            e.train_failure_threshold,
-            1,
-            100_000,
-        );
-        c.range("env.step_limit_factor", e.step_limit_factor, 1.0, 100.0);
-        let r = &e.reward;
-        c.range("env.reward.collision", r.collision, 0.0, 1e6);
-        c.range("env.reward.ee_gap", r.ee_gap, 0.0, 1e6);
-        c.positive("env.reward.pos_scale", r.pos_scale.into());
-        c.positive("env.reward.rot_scale", r.rot_scale.into());
-        c.range("env.reward.action_change", r.action_change, 0.0, 1e6);
+        for check in [s.validate(), e.validate()] {
+            if let Err(mm_env::Error::Config { key, message }) = check {
+                c.fail(&key, message);
+            }
+        }
 
         c.at_least_one("train.num_envs", t.num_envs as u64);
         c.range("train.num_envs", t.num_envs, 1, 1024);

@@ -1,0 +1,535 @@
+//! [`MmEnv`]: one episode of end-effector-centric mobile manipulation.
+//!
+//! Each step: the movers move; the base moves by the commanded unicycle arc
+//! unless that collides (then it stays and a collision is counted); the EE
+//! motion generator advances; the arm solves IK for the desired EE pose from
+//! its current joints (`ik_nearest`), failing when no exact solution exists and
+//! the fallback's residual exceeds the tolerance (the arm then keeps its
+//! joints); a goal is reached when the achieved EE pose is within tolerance of
+//! it while the plan holds there.
+//!
+//! # Observation
+//! The local map (`map_side^2` cells, see [`World::local_map`]) and a state
+//! vector of [`STATE_DIM`] values, all relative to the base frame (x forward,
+//! y left, z up, metres), rotations as their first two columns (6 values):
+//!
+//! | index | content |
+//! |---|---|
+//! | 0-1 | previous action |
+//! | 2-7 | joint angles scaled to [-1, 1] by their limits |
+//! | 8-16 | achieved EE pose (position, rotation) |
+//! | 17-25 | next desired EE pose |
+//! | 26-28 | planned EE linear velocity, m/s |
+//! | 29-37 | current goal pose |
+//! | 38-40 | vector from the achieved EE position to the goal |
+//!
+//! # Reward
+//! `-collision * [collided] - ee_gap * ((d / pos_scale)^2 + (theta / rot_scale)^2) - action_change * |a - a_prev|^2`
+//! (N^2M^2's terms), with `(d, theta)` the gap between the desired and the
+//! achieved EE pose after the step.
+
+use mm_core::{ActionSpec, EnvSpec, EpisodeMetrics, ObsSpec, Observation, Step, StepInfo};
+use mm_kinematics::{BasePose, FallbackSettings, JOINTS, MobileManipulator};
+use nalgebra::{Isometry3, UnitQuaternion, Vector3};
+
+use crate::config::{EnvConfig, SceneConfig};
+use crate::motion::{GoalKind, MotionGenerator, MotionParams};
+use crate::scene::{Scene, footprint_rect, generate};
+use crate::{Error, Result};
+
+/// Length of the state vector.
+pub const STATE_DIM: usize = 41;
+
+/// The arm's configuration at the start of every episode: the flange 0.5 m
+/// ahead of the arm base, 0.35 m above it, pointing down.
+fn home_configuration(robot: &MobileManipulator) -> [f64; JOINTS] {
+    let target = crate::scene::gripper_down(0.5, 0.0, 0.35, 0.0);
+    let seed = [0.0, -1.2, 1.6, -1.9, -1.57, 0.0];
+    robot
+        .model
+        .arm
+        .ik_nearest(&target, &seed)
+        .map(|s| s.q)
+        .unwrap_or(seed)
+}
+
+/// What happened to the object and the door so far.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct TaskState {
+    /// The object is in the gripper.
+    pub holding: bool,
+    /// The object has been placed.
+    pub placed: bool,
+    /// The door handle is grasped.
+    pub on_handle: bool,
+}
+
+/// One record per step, for rendering and analysis.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TraceStep {
+    /// Base pose after the step.
+    pub base: BasePose,
+    /// Desired EE position.
+    pub desired: Vector3<f64>,
+    /// Achieved EE position.
+    pub achieved: Vector3<f64>,
+    /// Per-step flags.
+    pub info: StepInfo,
+}
+
+/// The simulator for one environment.
+#[derive(Debug, Clone)]
+pub struct MmEnv {
+    pub(crate) config: EnvConfig,
+    pub(crate) scene_config: SceneConfig,
+    pub(crate) robot: MobileManipulator,
+    fallback: FallbackSettings,
+    home: [f64; JOINTS],
+    failure_threshold: u32,
+    pub(crate) scene: Scene,
+    pub(crate) base: BasePose,
+    pub(crate) q: [f64; JOINTS],
+    pub(crate) plan: MotionGenerator,
+    achieved: Isometry3<f64>,
+    prev_action: [f32; 2],
+    task: TaskState,
+    metrics: EpisodeMetrics,
+    steps: u32,
+    step_limit: u32,
+    done: bool,
+    trace: Option<Vec<TraceStep>>,
+    pub(crate) oracle: crate::oracle::OracleState,
+}
+
+impl MmEnv {
+    /// An environment for `scene_config`'s layout; episodes are truncated when
+    /// IK failures or base collisions exceed `failure_threshold`.
+    pub fn new(
+        config: EnvConfig,
+        scene_config: SceneConfig,
+        failure_threshold: u32,
+    ) -> Result<Self> {
+        config.validate()?;
+        scene_config.validate()?;
+        if failure_threshold == 0 {
+            return Err(Error::Config {
+                key: "failure_threshold".into(),
+                message: "must be >= 1".into(),
+            });
+        }
+        let robot = MobileManipulator::default();
+        let fallback = FallbackSettings {
+            dt: f64::from(config.dt),
+            ..FallbackSettings::default()
+        };
+        let home = home_configuration(&robot);
+        let scene = generate(&scene_config, 0, &robot)?;
+        let start = robot.ee_in_world(&scene.start, &home);
+        let plan = MotionGenerator::new(motion_params(&config), &start, &scene.goals, &scene.world);
+        let mut env = Self {
+            config,
+            scene_config,
+            fallback,
+            home,
+            failure_threshold,
+            base: scene.start,
+            q: home,
+            achieved: start,
+            plan,
+            scene,
+            robot,
+            prev_action: [0.0; 2],
+            task: TaskState::default(),
+            metrics: EpisodeMetrics::default(),
+            steps: 0,
+            step_limit: 1,
+            done: true,
+            trace: None,
+            oracle: crate::oracle::OracleState::default(),
+        };
+        env.reset_with(0)?;
+        env.done = true;
+        Ok(env)
+    }
+
+    /// Records a [`TraceStep`] per step from the next reset on.
+    pub fn record_trace(&mut self, on: bool) {
+        self.trace = on.then(Vec::new);
+    }
+
+    /// The steps recorded since the last reset (if recording).
+    pub fn trace(&self) -> &[TraceStep] {
+        self.trace.as_deref().unwrap_or(&[])
+    }
+
+    /// The current scene (world, start, goals).
+    pub fn scene(&self) -> &Scene {
+        &self.scene
+    }
+
+    /// The base pose.
+    pub fn base(&self) -> BasePose {
+        self.base
+    }
+
+    /// The arm's joints.
+    pub fn joints(&self) -> [f64; JOINTS] {
+        self.q
+    }
+
+    /// The desired EE pose now.
+    pub fn desired(&self) -> Isometry3<f64> {
+        self.plan.desired()
+    }
+
+    /// The achieved EE pose now.
+    pub fn achieved(&self) -> Isometry3<f64> {
+        self.achieved
+    }
+
+    /// Object and door state.
+    pub fn task(&self) -> TaskState {
+        self.task
+    }
+
+    /// Index of the goal being pursued.
+    pub fn goal_index(&self) -> usize {
+        self.plan.goal_index()
+    }
+
+    /// The step limit of the current episode.
+    pub fn step_limit(&self) -> u32 {
+        self.step_limit
+    }
+
+    /// The robot model.
+    pub fn robot(&self) -> &MobileManipulator {
+        &self.robot
+    }
+
+    /// The environment configuration.
+    pub fn config(&self) -> &EnvConfig {
+        &self.config
+    }
+
+    fn footprint(&self) -> (f64, f64) {
+        let fp = self.robot.model.footprint;
+        (fp.length, fp.width)
+    }
+
+    fn reset_with(&mut self, seed: u64) -> Result<()> {
+        let scene = generate(&self.scene_config, seed, &self.robot)?;
+        self.start_scene(scene);
+        Ok(())
+    }
+
+    /// Starts an episode on a given scene (for tests and hand-made tasks).
+    pub fn reset_to_scene(&mut self, scene: Scene) -> Observation {
+        self.start_scene(scene);
+        self.observation()
+    }
+
+    fn start_scene(&mut self, scene: Scene) {
+        self.scene = scene;
+        self.base = self.scene.start;
+        self.q = self.home;
+        self.achieved = self.robot.ee_in_world(&self.base, &self.q);
+        self.plan = MotionGenerator::new(
+            motion_params(&self.config),
+            &self.achieved,
+            &self.scene.goals,
+            &self.scene.world,
+        );
+        self.prev_action = [0.0; 2];
+        self.task = TaskState::default();
+        self.metrics = EpisodeMetrics::default();
+        self.steps = 0;
+        self.step_limit = self.nominal_limit();
+        self.done = false;
+        if let Some(t) = &mut self.trace {
+            t.clear();
+        }
+        self.oracle = crate::oracle::OracleState::default();
+    }
+
+    /// `step_limit_factor` times the EE path's nominal duration (straight
+    /// segments at `ee_speed`, or the rotation at its cap if slower, plus the
+    /// door's arc), plus 100 steps for the base to get going.
+    fn nominal_limit(&self) -> u32 {
+        let c = &self.config;
+        let (v, w) = (f64::from(c.ee_speed), f64::from(c.ee_max_angular_speed));
+        let mut pose = self.achieved;
+        let mut seconds = 0.0;
+        for g in &self.scene.goals {
+            let d = (g.pose.translation.vector - pose.translation.vector).norm();
+            let a = pose.rotation.angle_to(&g.pose.rotation);
+            seconds += if g.kind == GoalKind::DoorOpen {
+                self.scene
+                    .world
+                    .door
+                    .map_or(d, |door| door.handle_radius * door.open_angle)
+                    / v
+            } else {
+                (d / v).max(a / w)
+            };
+            pose = g.pose;
+        }
+        (f64::from(c.step_limit_factor) * seconds / f64::from(c.dt)).ceil() as u32 + 100
+    }
+
+    fn observation(&self) -> Observation {
+        let c = &self.config;
+        let side = c.map_side;
+        let mut map = vec![0.0; side * side];
+        self.scene
+            .world
+            .local_map(&self.base, side, f64::from(c.map_resolution), &mut map);
+        let mut state = Vec::with_capacity(STATE_DIM);
+        state.extend_from_slice(&self.prev_action);
+        let lim = self.robot.model.arm.limits();
+        for i in 0..JOINTS {
+            let span = lim.upper[i] - lim.lower[i];
+            state.push((2.0 * (self.q[i] - lim.lower[i]) / span - 1.0) as f32);
+        }
+        let inv = self.base.isometry().inverse();
+        let push_pose = |state: &mut Vec<f32>, pose: &Isometry3<f64>| {
+            let rel = inv * pose;
+            let t = rel.translation.vector;
+            let m = rel.rotation.to_rotation_matrix();
+            let m = m.matrix();
+            state.extend(
+                [
+                    t.x,
+                    t.y,
+                    t.z,
+                    m[(0, 0)],
+                    m[(1, 0)],
+                    m[(2, 0)],
+                    m[(0, 1)],
+                    m[(1, 1)],
+                    m[(2, 1)],
+                ]
+                .map(|v| v as f32),
+            );
+        };
+        push_pose(&mut state, &self.achieved);
+        let desired = self.plan.desired();
+        let next = self.plan.peek(&self.scene.goals, &self.scene.world);
+        push_pose(&mut state, &next);
+        let vel =
+            inv.rotation * (next.translation.vector - desired.translation.vector) / f64::from(c.dt);
+        state.extend([vel.x, vel.y, vel.z].map(|v| v as f32));
+        let goal = self
+            .scene
+            .goals
+            .get(self.plan.goal_index())
+            .or(self.scene.goals.last())
+            .map_or(desired, |g| g.pose);
+        push_pose(&mut state, &goal);
+        let to_goal = inv.rotation * (goal.translation.vector - self.achieved.translation.vector);
+        state.extend([to_goal.x, to_goal.y, to_goal.z].map(|v| v as f32));
+        debug_assert_eq!(state.len(), STATE_DIM);
+        Observation { map, state }
+    }
+}
+
+fn motion_params(c: &EnvConfig) -> MotionParams {
+    MotionParams {
+        speed: f64::from(c.ee_speed),
+        max_angular: f64::from(c.ee_max_angular_speed),
+        dt: f64::from(c.dt),
+        clearance: f64::from(c.ee_clearance),
+        resolution: f64::from(c.global_resolution),
+    }
+}
+
+/// Position and rotation gap between two poses (rotation angle exact near 0).
+pub(crate) fn pose_gap(a: &Isometry3<f64>, b: &Isometry3<f64>) -> (f64, f64) {
+    let d = (a.translation.vector - b.translation.vector).norm();
+    let q: UnitQuaternion<f64> = a.rotation.inverse() * b.rotation;
+    let q = q.quaternion();
+    (d, 2.0 * q.imag().norm().atan2(q.w.abs()))
+}
+
+impl mm_core::Env for MmEnv {
+    fn spec(&self) -> EnvSpec {
+        EnvSpec {
+            obs: ObsSpec {
+                map_side: self.config.map_side,
+                map_resolution: self.config.map_resolution,
+                state_dim: STATE_DIM,
+            },
+            action: ActionSpec { dim: 2 },
+        }
+    }
+
+    fn reset(&mut self, seed: u64) -> mm_core::Result<Observation> {
+        self.reset_with(seed)?;
+        Ok(self.observation())
+    }
+
+    fn step(&mut self, action: &[f32]) -> mm_core::Result<Step> {
+        if self.done {
+            return Err(mm_core::Error::EpisodeOver);
+        }
+        self.spec().action.check(action)?;
+        let c = self.config.clone();
+        let dt = f64::from(c.dt);
+        let fp = self.footprint();
+        let world = &mut self.scene.world;
+        world.step_movers(dt);
+
+        // Base: a unicycle arc; a colliding command leaves the base in place.
+        let v = f64::from(action[0]) * f64::from(c.max_linear_speed);
+        let w = f64::from(action[1]) * f64::from(c.max_angular_speed);
+        let b = self.base;
+        let yaw = b.yaw + w * dt;
+        let (x, y) = if w.abs() > 1e-9 {
+            (
+                b.x + v / w * (yaw.sin() - b.yaw.sin()),
+                b.y - v / w * (yaw.cos() - b.yaw.cos()),
+            )
+        } else {
+            (b.x + v * dt * b.yaw.cos(), b.y + v * dt * b.yaw.sin())
+        };
+        let moved = BasePose::new(x, y, mm_kinematics::wrap_angle(yaw));
+        let mut collision = false;
+        if world.collides(&footprint_rect(&moved, fp)) {
+            collision = true;
+        } else {
+            self.base = moved;
+        }
+        if !collision && world.collides(&footprint_rect(&self.base, fp)) {
+            collision = true; // a mover ran into the base
+        }
+
+        // EE plan and IK.
+        self.plan.advance(&self.scene.goals, &mut self.scene.world);
+        let desired = self.plan.desired();
+        // A target farther from the shoulder than the arm's length plus the
+        // tolerance cannot be approximated within it: skip the QP fallback.
+        let arm_target = self.robot.world_to_arm(&self.base, &desired);
+        let dh = self.robot.model.arm.dh();
+        let reach = dh.a[1].abs() + dh.a[2].abs() + dh.d[3] + dh.d[4] + dh.d[5];
+        let from_shoulder =
+            (arm_target.translation.vector - Vector3::new(0.0, 0.0, dh.d[0])).norm();
+        let sol = if from_shoulder > reach + f64::from(c.ik_tolerance_m) {
+            None
+        } else {
+            Some(
+                self.robot
+                    .model
+                    .arm
+                    .ik_nearest_with(&arm_target, &self.q, &self.fallback)
+                    .map_err(Error::from)?,
+            )
+        };
+        let ik_ok = sol.is_some_and(|sol| {
+            sol.exact
+                || (sol.position_residual <= f64::from(c.ik_tolerance_m)
+                    && sol.rotation_residual <= f64::from(c.ik_tolerance_rad))
+        });
+        let mut speed_violation = false;
+        if let (true, Some(sol)) = (ik_ok, sol) {
+            let lim = self.robot.model.arm.limits();
+            speed_violation =
+                (0..JOINTS).any(|i| (sol.q[i] - self.q[i]).abs() > lim.velocity[i] * dt + 1e-9);
+            self.q = sol.q;
+        }
+        self.achieved = self.robot.ee_in_world(&self.base, &self.q);
+
+        // Goals.
+        let mut success = false;
+        let goal_index = self.plan.goal_index();
+        if let Some(goal) = self.scene.goals.get(goal_index).copied() {
+            let (d, a) = pose_gap(&self.achieved, &goal.pose);
+            if self.plan.at_goal(&self.scene.goals, &self.scene.world)
+                && d <= f64::from(c.goal_tolerance_m)
+                && a <= f64::from(c.goal_tolerance_rad)
+            {
+                match goal.kind {
+                    GoalKind::Pick => self.task.holding = true,
+                    GoalKind::DoorGrasp => self.task.on_handle = true,
+                    GoalKind::DoorOpen => self.task.on_handle = false,
+                    GoalKind::Place => {
+                        self.task.holding = false;
+                        self.task.placed = true;
+                    }
+                }
+                success = !self.plan.next_goal(&self.scene.goals, &self.scene.world);
+            }
+        }
+
+        // Reward.
+        let r = &c.reward;
+        let (d, theta) = pose_gap(&desired, &self.achieved);
+        let da = [
+            action[0] - self.prev_action[0],
+            action[1] - self.prev_action[1],
+        ];
+        let reward = -r.collision * f32::from(u8::from(collision))
+            - r.ee_gap * ((d as f32 / r.pos_scale).powi(2) + (theta as f32 / r.rot_scale).powi(2))
+            - r.action_change * (da[0] * da[0] + da[1] * da[1]);
+        self.prev_action = [action[0], action[1]];
+
+        // Metrics and termination.
+        self.steps += 1;
+        let m = &mut self.metrics;
+        m.steps = self.steps;
+        m.ik_failures += u32::from(!ik_ok);
+        m.base_collisions += u32::from(collision);
+        m.joint_speed_violations += u32::from(speed_violation);
+        m.episode_return += f64::from(reward);
+        m.completed |= success;
+        let terminated = success;
+        let truncated = !terminated
+            && (m.ik_failures > self.failure_threshold
+                || m.base_collisions > self.failure_threshold
+                || self.steps >= self.step_limit);
+        self.done = terminated || truncated;
+        let info = StepInfo {
+            ik_failure: !ik_ok,
+            collision,
+            subgoal: self.plan.goal_index(),
+            success,
+            joint_speed_violation: speed_violation,
+        };
+        if let Some(t) = &mut self.trace {
+            t.push(TraceStep {
+                base: self.base,
+                desired: desired.translation.vector,
+                achieved: self.achieved.translation.vector,
+                info,
+            });
+        }
+        Ok(Step {
+            obs: self.observation(),
+            reward,
+            terminated,
+            truncated,
+            info,
+        })
+    }
+
+    fn episode_metrics(&self) -> EpisodeMetrics {
+        self.metrics
+    }
+}
+
+/// Steps `env` with actions from `act` until the episode ends.
+pub fn run_episode(
+    env: &mut MmEnv,
+    seed: u64,
+    mut act: impl FnMut(&MmEnv, &Observation) -> [f32; 2],
+) -> mm_core::Result<EpisodeMetrics> {
+    use mm_core::Env as _;
+    let mut obs = env.reset(seed)?;
+    loop {
+        let a = act(env, &obs);
+        let step = env.step(&a)?;
+        if step.done() {
+            return Ok(env.episode_metrics());
+        }
+        obs = step.obs;
+    }
+}

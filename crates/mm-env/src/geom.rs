@@ -1,0 +1,201 @@
+//! Planar geometry: oriented rectangles, their exact rasterisation onto grids,
+//! and footprint collision through parry2d.
+
+use parry2d::math::{Pose, Vector};
+use parry2d::query::details::intersection_test_cuboid_cuboid;
+use parry2d::shape::Cuboid;
+
+/// An oriented rectangle: centre, half extents along its own axes, heading.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Rect {
+    /// Centre x, m.
+    pub cx: f64,
+    /// Centre y, m.
+    pub cy: f64,
+    /// Half extent along the rectangle's x axis, m.
+    pub hx: f64,
+    /// Half extent along the rectangle's y axis, m.
+    pub hy: f64,
+    /// Heading of the rectangle's x axis, rad.
+    pub yaw: f64,
+}
+
+impl Rect {
+    /// An axis-aligned rectangle from its corners.
+    pub fn from_bounds(x0: f64, y0: f64, x1: f64, y1: f64) -> Self {
+        Self {
+            cx: 0.5 * (x0 + x1),
+            cy: 0.5 * (y0 + y1),
+            hx: 0.5 * (x1 - x0).abs(),
+            hy: 0.5 * (y1 - y0).abs(),
+            yaw: 0.0,
+        }
+    }
+
+    /// A rectangle of size `(sx, sy)` centred at `(cx, cy)` turned by `yaw`.
+    pub fn new(cx: f64, cy: f64, sx: f64, sy: f64, yaw: f64) -> Self {
+        Self {
+            cx,
+            cy,
+            hx: 0.5 * sx,
+            hy: 0.5 * sy,
+            yaw,
+        }
+    }
+
+    /// The four corners, counter-clockwise.
+    pub fn corners(&self) -> [[f64; 2]; 4] {
+        let (s, c) = self.yaw.sin_cos();
+        let (ux, uy) = (c * self.hx, s * self.hx);
+        let (vx, vy) = (-s * self.hy, c * self.hy);
+        [
+            [self.cx - ux - vx, self.cy - uy - vy],
+            [self.cx + ux - vx, self.cy + uy - vy],
+            [self.cx + ux + vx, self.cy + uy + vy],
+            [self.cx - ux + vx, self.cy - uy + vy],
+        ]
+    }
+
+    /// Whether the point lies in the closed rectangle.
+    pub fn contains(&self, x: f64, y: f64) -> bool {
+        let (s, c) = self.yaw.sin_cos();
+        let (dx, dy) = (x - self.cx, y - self.cy);
+        let lx = c * dx + s * dy;
+        let ly = -s * dx + c * dy;
+        lx.abs() <= self.hx && ly.abs() <= self.hy
+    }
+
+    /// Radius of the circumscribed circle.
+    pub fn radius(&self) -> f64 {
+        self.hx.hypot(self.hy)
+    }
+
+    /// Axis-aligned bounds `(x0, y0, x1, y1)`.
+    pub fn aabb(&self) -> (f64, f64, f64, f64) {
+        let (s, c) = self.yaw.sin_cos();
+        let ex = (c * self.hx).abs() + (s * self.hy).abs();
+        let ey = (s * self.hx).abs() + (c * self.hy).abs();
+        (self.cx - ex, self.cy - ey, self.cx + ex, self.cy + ey)
+    }
+
+    /// The same rectangle grown by `margin` on every side.
+    pub fn inflated(&self, margin: f64) -> Self {
+        Self {
+            hx: self.hx + margin,
+            hy: self.hy + margin,
+            ..*self
+        }
+    }
+
+    fn pose(&self) -> Pose {
+        Pose::new(Vector::new(self.cx as f32, self.cy as f32), self.yaw as f32)
+    }
+
+    fn cuboid(&self) -> Cuboid {
+        Cuboid::new(Vector::new(self.hx as f32, self.hy as f32))
+    }
+
+    /// Whether two rectangles overlap (parry2d's separating-axis test,
+    /// after a circle test).
+    pub fn intersects(&self, other: &Rect) -> bool {
+        let (dx, dy) = (self.cx - other.cx, self.cy - other.cy);
+        let r = self.radius() + other.radius();
+        if dx * dx + dy * dy > r * r {
+            return false;
+        }
+        let pos12 = self.pose().inv_mul(&other.pose());
+        intersection_test_cuboid_cuboid(&pos12, &self.cuboid(), &other.cuboid())
+    }
+}
+
+/// Rasterises a convex polygon given in continuous grid coordinates
+/// (`u` = column, `v` = row, cell `(r, c)` has its centre at `(c + 0.5, r + 0.5)`)
+/// onto a `rows x cols` grid: calls `fill(r, c0, c1)` for every row with the
+/// inclusive column span of cells whose centres lie in the closed polygon.
+pub(crate) fn scan_convex(
+    poly: &[[f64; 2]],
+    rows: usize,
+    cols: usize,
+    mut fill: impl FnMut(usize, usize, usize),
+) {
+    let (mut vmin, mut vmax) = (f64::INFINITY, f64::NEG_INFINITY);
+    for p in poly {
+        vmin = vmin.min(p[1]);
+        vmax = vmax.max(p[1]);
+    }
+    let r0 = (vmin - 0.5).ceil().max(0.0);
+    let r1 = (vmax - 0.5).floor().min(rows as f64 - 1.0);
+    if r0 > r1 {
+        return;
+    }
+    let n = poly.len();
+    for r in r0 as usize..=r1 as usize {
+        let v = r as f64 + 0.5;
+        let (mut umin, mut umax) = (f64::INFINITY, f64::NEG_INFINITY);
+        for i in 0..n {
+            let (a, b) = (poly[i], poly[(i + 1) % n]);
+            let (lo, hi) = if a[1] <= b[1] { (a, b) } else { (b, a) };
+            if v < lo[1] || v > hi[1] {
+                continue;
+            }
+            let u = if hi[1] - lo[1] > 1e-12 {
+                lo[0] + (v - lo[1]) * (hi[0] - lo[0]) / (hi[1] - lo[1])
+            } else {
+                umin = umin.min(lo[0].min(hi[0]));
+                umax = umax.max(lo[0].max(hi[0]));
+                continue;
+            };
+            umin = umin.min(u);
+            umax = umax.max(u);
+        }
+        if umin > umax {
+            continue;
+        }
+        let c0 = (umin - 0.5).ceil().max(0.0);
+        let c1 = (umax - 0.5).floor().min(cols as f64 - 1.0);
+        if c0 <= c1 {
+            fill(r, c0 as usize, c1 as usize);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rect_queries() {
+        let r = Rect::new(1.0, 2.0, 2.0, 1.0, std::f64::consts::FRAC_PI_2);
+        assert!(r.contains(1.0, 2.9));
+        assert!(!r.contains(1.9, 2.0));
+        let (x0, y0, x1, y1) = r.aabb();
+        assert!(
+            (x0 - 0.5).abs() < 1e-12
+                && (y1 - 3.0).abs() < 1e-12
+                && (x1 - 1.5).abs() < 1e-12
+                && (y0 - 1.0).abs() < 1e-12
+        );
+        let other = Rect::new(1.0, 3.2, 0.5, 0.5, 0.3);
+        assert!(r.intersects(&other));
+        assert!(!r.intersects(&Rect::new(3.0, 2.0, 0.5, 0.5, 0.0)));
+    }
+
+    #[test]
+    fn scan_matches_point_tests() {
+        let rect = Rect::new(5.3, 4.1, 4.0, 2.5, 0.7);
+        let poly = rect.corners();
+        let mut grid = [[false; 12]; 10];
+        scan_convex(&poly, 10, 12, |r, c0, c1| {
+            grid[r][c0..=c1].fill(true);
+        });
+        for (r, row) in grid.iter().enumerate() {
+            for (c, &cell) in row.iter().enumerate() {
+                assert_eq!(
+                    cell,
+                    rect.contains(c as f64 + 0.5, r as f64 + 0.5),
+                    "cell {r},{c}"
+                );
+            }
+        }
+    }
+}

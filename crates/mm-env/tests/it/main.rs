@@ -1,0 +1,5 @@
+//! Integration tests of the simulator.
+
+mod cases;
+mod determinism;
+mod local_map;
