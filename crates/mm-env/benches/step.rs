@@ -3,8 +3,9 @@
 //! `step/<layout>` is one `MmEnv::step` (base motion and collision, movers,
 //! EE plan, IK, local map, state vector, reward) under a smooth pseudo-random
 //! policy, resetting when an episode ends (a reset is counted in the step that
-//! ends the episode, so its cost is amortised). `vec_step/<threads>` steps 8
-//! environments together.
+//! ends the episode, so its cost is amortised); `step_only/<layout>` times the
+//! steps alone and `reset/<layout>` the resets (scene generation with its
+//! solvability check). `vec_step_8_envs/<threads>` steps 8 environments together.
 
 use std::hint::black_box;
 
@@ -41,6 +42,30 @@ fn benches(c: &mut Criterion) {
                 black_box(s.reward)
             })
         });
+        // The step alone: resets happen outside the timed region.
+        c.bench_function(&format!("step_only/{}", layout.name()), |b| {
+            b.iter_custom(|iters| {
+                let mut total = std::time::Duration::ZERO;
+                for _ in 0..iters {
+                    i += 1;
+                    let start = std::time::Instant::now();
+                    let s = env.step(&action(i)).expect("step");
+                    total += start.elapsed();
+                    if black_box(s.done()) {
+                        episode += 1;
+                        env.reset(episode).expect("reset");
+                    }
+                }
+                total
+            })
+        });
+        c.bench_function(&format!("reset/{}", layout.name()), |b| {
+            b.iter(|| {
+                episode += 1;
+                black_box(env.reset(episode).expect("reset").state[0])
+            })
+        });
+        env.reset(episode + 1).expect("reset");
     }
     for threads in [1, 2] {
         let envs = (0..8)

@@ -95,6 +95,97 @@ impl Grid {
         })
     }
 
+    /// The free cells 8-connected to `start`'s cell (flood fill, no heap).
+    pub fn flood(&self, start: [f64; 2]) -> Vec<bool> {
+        let (w, h) = (self.width, self.height);
+        let s = self.cell(start);
+        let mut seen = vec![false; w * h];
+        if self.blocked[s.0 * w + s.1] {
+            return seen;
+        }
+        let mut stack = vec![s.0 * w + s.1];
+        seen[s.0 * w + s.1] = true;
+        while let Some(i) = stack.pop() {
+            let (r, c) = ((i / w) as isize, (i % w) as isize);
+            for (dr, dc) in [
+                (-1, 0),
+                (1, 0),
+                (0, -1),
+                (0, 1),
+                (-1, -1),
+                (-1, 1),
+                (1, -1),
+                (1, 1),
+            ] {
+                let (nr, nc) = (r + dr, c + dc);
+                if nr < 0 || nc < 0 || nr >= h as isize || nc >= w as isize {
+                    continue;
+                }
+                let ni = nr as usize * w + nc as usize;
+                // The same no-corner-cutting rule as `path`.
+                let corner = dr != 0
+                    && dc != 0
+                    && (self.blocked[(r + dr) as usize * w + c as usize]
+                        || self.blocked[r as usize * w + (c + dc) as usize]);
+                if !seen[ni] && !self.blocked[ni] && !corner {
+                    seen[ni] = true;
+                    stack.push(ni);
+                }
+            }
+        }
+        seen
+    }
+
+    /// Path lengths (m) of the shortest 8-connected paths from `start` to
+    /// every cell (infinite where unreachable), by Dijkstra.
+    pub fn distance_field(&self, start: [f64; 2]) -> Vec<f64> {
+        let (w, h) = (self.width, self.height);
+        let s = self.cell(start);
+        let si = s.0 * w + s.1;
+        let mut dist = vec![f64::INFINITY; w * h];
+        let mut open = BinaryHeap::new();
+        dist[si] = 0.0;
+        open.push(Node { f: 0.0, index: si });
+        while let Some(Node { f, index }) = open.pop() {
+            if f > dist[index] {
+                continue;
+            }
+            let (r, c) = ((index / w) as isize, (index % w) as isize);
+            for (dr, dc) in [
+                (-1, 0),
+                (1, 0),
+                (0, -1),
+                (0, 1),
+                (-1, -1),
+                (-1, 1),
+                (1, -1),
+                (1, 1),
+            ] {
+                let (nr, nc) = (r + dr, c + dc);
+                if nr < 0 || nc < 0 || nr >= h as isize || nc >= w as isize {
+                    continue;
+                }
+                let ni = nr as usize * w + nc as usize;
+                if self.blocked[ni] {
+                    continue;
+                }
+                let step = if dr != 0 && dc != 0 {
+                    std::f64::consts::SQRT_2
+                } else {
+                    1.0
+                } * self.resolution;
+                if f + step < dist[ni] {
+                    dist[ni] = f + step;
+                    open.push(Node {
+                        f: f + step,
+                        index: ni,
+                    });
+                }
+            }
+        }
+        dist
+    }
+
     /// The shortest 8-connected path of cells from `start` to `goal` (both
     /// world points), as world points from `start` to `goal` smoothed by line
     /// of sight. `None` if the goal cannot be reached.

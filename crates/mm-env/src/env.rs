@@ -1,6 +1,7 @@
 //! [`MmEnv`]: one episode of end-effector-centric mobile manipulation.
 //!
-//! Each step: the movers move; the base moves by the commanded unicycle arc
+//! Each step: the movers move (bouncing off the base too: a contact counts as
+//! a collision); the base moves by the commanded unicycle arc
 //! unless that collides (then it stays and a collision is counted); the EE
 //! motion generator advances; the arm solves IK for the desired EE pose from
 //! its current joints (`ik_nearest`), failing when no exact solution exists and
@@ -94,7 +95,7 @@ pub struct MmEnv {
     prev_action: [f32; 2],
     task: TaskState,
     metrics: EpisodeMetrics,
-    steps: u32,
+    pub(crate) steps: u32,
     step_limit: u32,
     done: bool,
     trace: Option<Vec<TraceStep>>,
@@ -118,8 +119,11 @@ impl MmEnv {
             });
         }
         let robot = MobileManipulator::default();
+        // The fallback may move the joints by at most one control period's
+        // worth of their velocity limits, over 3 QP steps.
         let fallback = FallbackSettings {
-            dt: f64::from(config.dt),
+            max_iterations: 3,
+            dt: f64::from(config.dt) / 3.0,
             ..FallbackSettings::default()
         };
         let home = home_configuration(&robot);
@@ -377,7 +381,7 @@ impl mm_core::Env for MmEnv {
         let dt = f64::from(c.dt);
         let fp = self.footprint();
         let world = &mut self.scene.world;
-        world.step_movers(dt);
+        let mover_contact = world.step_movers(dt, Some(&footprint_rect(&self.base, fp)));
 
         // Base: a unicycle arc; a colliding command leaves the base in place.
         let v = f64::from(action[0]) * f64::from(c.max_linear_speed);
@@ -393,14 +397,11 @@ impl mm_core::Env for MmEnv {
             (b.x + v * dt * b.yaw.cos(), b.y + v * dt * b.yaw.sin())
         };
         let moved = BasePose::new(x, y, mm_kinematics::wrap_angle(yaw));
-        let mut collision = false;
+        let mut collision = mover_contact;
         if world.collides(&footprint_rect(&moved, fp)) {
             collision = true;
         } else {
             self.base = moved;
-        }
-        if !collision && world.collides(&footprint_rect(&self.base, fp)) {
-            collision = true; // a mover ran into the base
         }
 
         // EE plan and IK.

@@ -285,7 +285,7 @@ fn plan_segment(p: &MotionParams, world: &World, a: Vector3<f64>, b: Vector3<f64
 }
 
 /// Cells blocked for an EE at height `z`: obstacles at least as tall as
-/// `z - 0.05`, grown by the clearance; free disks of 0.3 m around the
+/// `z - 0.05`, grown by the clearance; free disks of 0.15 m around the
 /// segment's ends (goals may sit next to a shelf).
 fn ee_grid(p: &MotionParams, world: &World, z: f64, a: [f64; 2], b: [f64; 2]) -> Grid {
     let raster = world.height_raster(p.resolution);
@@ -307,8 +307,8 @@ fn ee_grid(p: &MotionParams, world: &World, z: f64, a: [f64; 2], b: [f64; 2]) ->
             (p.clearance / p.resolution).ceil() as usize,
         ),
     };
-    grid.clear_disk(a, 0.3);
-    grid.clear_disk(b, 0.3);
+    grid.clear_disk(a, 0.15);
+    grid.clear_disk(b, 0.15);
     grid
 }
 

@@ -633,6 +633,10 @@ pub fn base_grid(world: &World, resolution: f64, inflate: f64) -> Grid {
     }
 }
 
+/// A flood fill of the base grid: the door angle and start it was made for,
+/// the grid and the reached cells.
+type Flood = (Option<f64>, [f64; 2], (Grid, Vec<bool>));
+
 /// Every goal (and the door's arc) reachable from a collision-free base pose,
 /// and those poses connected to the start.
 fn solvable(scene: &Scene, robot: &MobileManipulator) -> bool {
@@ -644,6 +648,9 @@ fn solvable(scene: &Scene, robot: &MobileManipulator) -> bool {
     }
     let half_width = 0.5 * fp.width + 0.02;
     let mut from = [scene.start.x, scene.start.y];
+    // The flood fill from `from` with the door at a given angle, reused
+    // while neither changes.
+    let mut flood: Option<Flood> = None;
     for goal in &scene.goals {
         let mut check_world = world.clone();
         let targets: Vec<(Option<f64>, Isometry3<f64>)> = match (goal.kind, &world.door) {
@@ -676,9 +683,23 @@ fn solvable(scene: &Scene, robot: &MobileManipulator) -> bool {
                 0.0
             };
         }
-        let grid = base_grid(&path_world, 0.1, half_width);
-        if goal.kind != GoalKind::DoorOpen && grid.path(from, [base.x, base.y]).is_none() {
-            return false;
+        if goal.kind != GoalKind::DoorOpen {
+            let door_angle = path_world.door.map(|d| d.angle);
+            if flood
+                .as_ref()
+                .is_none_or(|(a, f, _)| *a != door_angle || *f != from)
+            {
+                let grid = base_grid(&path_world, 0.1, half_width);
+                let reach = grid.flood(from);
+                flood = Some((door_angle, from, (grid, reach)));
+            }
+            let Some((_, _, (grid, reach))) = &flood else {
+                return false;
+            };
+            let (r, c) = grid.cell([base.x, base.y]);
+            if !reach[r * grid.width + c] {
+                return false;
+            }
         }
         from = [base.x, base.y];
         if goal.kind == GoalKind::DoorOpen

@@ -209,37 +209,49 @@ impl World {
     }
 
     /// Moves the movers by one step of `dt`, reflecting a velocity component
-    /// when the move would leave the bounds or hit a static obstacle.
-    pub fn step_movers(&mut self, dt: f64) {
+    /// when the move would leave the bounds, hit a static obstacle or enter
+    /// `robot` (the base footprint). Returns whether a mover bounced off the
+    /// robot (a contact, counted as a collision by the environment).
+    pub fn step_movers(&mut self, dt: f64, robot: Option<&Rect>) -> bool {
+        let mut contact = false;
         for i in 0..self.movers.len() {
-            let m = self.movers[i];
-            let mut moved = m.rect;
-            moved.cx += m.velocity[0] * dt;
-            moved.cy += m.velocity[1] * dt;
-            if !self.collides_static(&moved) {
-                self.movers[i].rect = moved;
-                continue;
-            }
-            // Try reflecting each axis; stay put if neither frees the move.
-            let mut v = m.velocity;
-            let mut x_only = m.rect;
-            x_only.cx += v[0] * dt;
-            if self.collides_static(&x_only) {
-                v[0] = -v[0];
-            }
-            let mut y_only = m.rect;
-            y_only.cy += v[1] * dt;
-            if self.collides_static(&y_only) {
-                v[1] = -v[1];
-            }
-            let mut next = m.rect;
-            next.cx += v[0] * dt;
-            next.cy += v[1] * dt;
-            self.movers[i].velocity = v;
-            if !self.collides_static(&next) {
-                self.movers[i].rect = next;
-            }
+            let (rect, velocity, hit) = self.mover_step(&self.movers[i], dt, robot);
+            self.movers[i].rect = rect;
+            self.movers[i].velocity = velocity;
+            contact |= hit;
         }
+        contact
+    }
+
+    /// One mover's next footprint and velocity, and whether it touched `robot`.
+    fn mover_step(&self, m: &Mover, dt: f64, robot: Option<&Rect>) -> (Rect, [f64; 2], bool) {
+        let blocked = |r: &Rect| self.collides_static(r) || robot.is_some_and(|b| b.intersects(r));
+        let shifted = |v: [f64; 2], ax: bool, ay: bool| {
+            let mut r = m.rect;
+            if ax {
+                r.cx += v[0] * dt;
+            }
+            if ay {
+                r.cy += v[1] * dt;
+            }
+            r
+        };
+        let moved = shifted(m.velocity, true, true);
+        if !blocked(&moved) {
+            return (moved, m.velocity, false);
+        }
+        let contact = robot.is_some_and(|b| b.intersects(&moved));
+        // Reflect each axis whose move alone is blocked; stay put if the
+        // reflected move is still blocked.
+        let mut v = m.velocity;
+        if blocked(&shifted(v, true, false)) {
+            v[0] = -v[0];
+        }
+        if blocked(&shifted(v, false, true)) {
+            v[1] = -v[1];
+        }
+        let next = shifted(v, true, true);
+        (if blocked(&next) { m.rect } else { next }, v, contact)
     }
 
     /// Writes the robot-centric local occupancy map for a base at `base`:
@@ -357,7 +369,7 @@ mod tests {
     fn movers_bounce_off_walls() {
         let mut w = world();
         w.movers[0].rect.cx = 9.75;
-        w.step_movers(0.1);
+        w.step_movers(0.1, None);
         assert_eq!(w.movers[0].velocity, [-1.0, 0.0]);
         assert!(w.movers[0].rect.cx < 9.75 + 1e-12);
     }
