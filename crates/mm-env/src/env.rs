@@ -407,13 +407,17 @@ impl mm_core::Env for MmEnv {
         // EE plan and IK.
         self.plan.advance(&self.scene.goals, &mut self.scene.world);
         let desired = self.plan.desired();
-        // A target farther from the shoulder than the arm's length plus the
-        // tolerance cannot be approximated within it: skip the QP fallback.
+        // The wrist centre (p - d6 z) of any configuration lies within
+        // sqrt((|a2| + |a3| + d5)^2 + d4^2) of the shoulder; a target whose
+        // wrist centre is farther than that plus the position tolerance (and
+        // the few millimetres the rotation tolerance allows) cannot be
+        // approximated within the tolerance: skip the QP fallback.
         let arm_target = self.robot.world_to_arm(&self.base, &desired);
         let dh = self.robot.model.arm.dh();
-        let reach = dh.a[1].abs() + dh.a[2].abs() + dh.d[3] + dh.d[4] + dh.d[5];
-        let from_shoulder =
-            (arm_target.translation.vector - Vector3::new(0.0, 0.0, dh.d[0])).norm();
+        let reach = ((dh.a[1].abs() + dh.a[2].abs() + dh.d[4]).powi(2) + dh.d[3].powi(2)).sqrt()
+            + dh.d[5] * f64::from(c.ik_tolerance_rad);
+        let wrist = arm_target.translation.vector - dh.d[5] * (arm_target.rotation * Vector3::z());
+        let from_shoulder = (wrist - Vector3::new(0.0, 0.0, dh.d[0])).norm();
         let sol = if from_shoulder > reach + f64::from(c.ik_tolerance_m) {
             None
         } else {

@@ -262,7 +262,9 @@ impl MotionGenerator {
 /// The straight segment from `a` to `b`, or an A* detour around obstacles
 /// taller than the EE when the straight one would pass through them.
 fn plan_segment(p: &MotionParams, world: &World, a: Vector3<f64>, b: Vector3<f64>) -> Segment {
-    let grid = ee_grid(p, world, a.z.min(b.z), [a.x, a.y], [b.x, b.y]);
+    // An obstacle blocks when it is taller than the segment's higher end (the
+    // EE rises or descends along it, as over a desk towards a pick).
+    let grid = ee_grid(p, world, a.z.max(b.z), [a.x, a.y], [b.x, b.y]);
     let (a2, b2) = ([a.x, a.y], [b.x, b.y]);
     if grid.line_of_sight(a2, b2) {
         return Segment::new(vec![a, b]);
@@ -284,8 +286,7 @@ fn plan_segment(p: &MotionParams, world: &World, a: Vector3<f64>, b: Vector3<f64
     Segment::new(points)
 }
 
-/// Cells blocked for an EE at height `z`: obstacles at least as tall as
-/// `z - 0.05`, grown by the clearance; free disks of 0.15 m around the
+/// Cells blocked for an EE at height `z`: obstacles taller than `z - 0.05`, grown by the clearance; free disks of 0.15 m around the
 /// segment's ends (goals may sit next to a shelf).
 fn ee_grid(p: &MotionParams, world: &World, z: f64, a: [f64; 2], b: [f64; 2]) -> Grid {
     let raster = world.height_raster(p.resolution);
