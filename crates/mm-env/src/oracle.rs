@@ -126,10 +126,14 @@ impl MmEnv {
             let (desired, door) = &future[k];
             let mut world = statics.clone();
             world.door = *door;
+            // Each pose must also serve the previous layer's desired pose, so
+            // that the arm keeps reaching while the base moves between them.
+            let previous = &future[k.saturating_sub(LAYER)].0;
             let poses: Vec<BasePose> = base_candidates(desired)
                 .filter(|c| {
                     !world.collides(&footprint_rect(c, footprint).inflated(0.05))
                         && self.reachable_with_margin(c, desired)
+                        && reachable_from(&self.robot, c, previous)
                 })
                 .take(PER_LAYER)
                 .collect();
@@ -245,11 +249,26 @@ impl MmEnv {
         let (v, w) = if dist < 0.35 && in_sight {
             let along = dx * base.yaw.cos() + dy * base.yaw.sin();
             let lateral = -dx * base.yaw.sin() + dy * base.yaw.cos();
-            let heading_err = wrap_angle(target.yaw - base.yaw);
-            (
-                (2.0 * along).clamp(-vmax, vmax),
-                (2.0 * heading_err + 3.0 * lateral * along.signum()).clamp(-wmax, wmax),
-            )
+            if lateral.abs() > 0.04 && lateral.abs() > along.abs() {
+                // Mostly sideways: turn towards the target's position (or away
+                // from it, to back in), whichever is the smaller turn, and go.
+                let bearing = dy.atan2(dx);
+                let fwd = wrap_angle(bearing - base.yaw);
+                let back = wrap_angle(bearing + PI - base.yaw);
+                let (err, sign) = if fwd.abs() <= back.abs() {
+                    (fwd, 1.0)
+                } else {
+                    (back, -1.0)
+                };
+                let v = sign * (2.0 * dist).min(vmax) * err.cos().max(0.0).powi(4);
+                (v, (3.0 * err).clamp(-wmax, wmax))
+            } else {
+                let heading_err = wrap_angle(target.yaw - base.yaw);
+                (
+                    (2.0 * along).clamp(-vmax, vmax),
+                    (2.0 * heading_err + 3.0 * lateral * along.signum()).clamp(-wmax, wmax),
+                )
+            }
         } else {
             let replan = self
                 .oracle
