@@ -45,7 +45,45 @@ impl PartialOrd for Node {
     }
 }
 
+/// The 8 neighbour offsets, straight ones first.
+const NEIGHBOURS: [(isize, isize); 8] = [
+    (-1, 0),
+    (1, 0),
+    (0, -1),
+    (0, 1),
+    (-1, -1),
+    (-1, 1),
+    (1, -1),
+    (1, 1),
+];
+
 impl Grid {
+    /// The free neighbours of cell `index` with their step lengths in cells,
+    /// without cutting corners past blocked cells.
+    fn free_neighbours(&self, index: usize) -> impl Iterator<Item = (usize, f64)> + '_ {
+        let (w, h) = (self.width as isize, self.height as isize);
+        let (r, c) = ((index / self.width) as isize, (index % self.width) as isize);
+        NEIGHBOURS.iter().filter_map(move |&(dr, dc)| {
+            let (nr, nc) = (r + dr, c + dc);
+            if nr < 0 || nc < 0 || nr >= h || nc >= w {
+                return None;
+            }
+            let ni = (nr * w + nc) as usize;
+            let diagonal = dr != 0 && dc != 0;
+            let corner = diagonal
+                && (self.blocked[((r + dr) * w + c) as usize]
+                    || self.blocked[(r * w + c + dc) as usize]);
+            (!self.blocked[ni] && !corner).then_some((
+                ni,
+                if diagonal {
+                    std::f64::consts::SQRT_2
+                } else {
+                    1.0
+                },
+            ))
+        })
+    }
+
     /// The cell of a world point, clamped into the grid.
     pub fn cell(&self, p: [f64; 2]) -> (usize, usize) {
         let c = ((p[0] - self.x0) / self.resolution)
@@ -106,28 +144,8 @@ impl Grid {
         let mut stack = vec![s.0 * w + s.1];
         seen[s.0 * w + s.1] = true;
         while let Some(i) = stack.pop() {
-            let (r, c) = ((i / w) as isize, (i % w) as isize);
-            for (dr, dc) in [
-                (-1, 0),
-                (1, 0),
-                (0, -1),
-                (0, 1),
-                (-1, -1),
-                (-1, 1),
-                (1, -1),
-                (1, 1),
-            ] {
-                let (nr, nc) = (r + dr, c + dc);
-                if nr < 0 || nc < 0 || nr >= h as isize || nc >= w as isize {
-                    continue;
-                }
-                let ni = nr as usize * w + nc as usize;
-                // The same no-corner-cutting rule as `path`.
-                let corner = dr != 0
-                    && dc != 0
-                    && (self.blocked[(r + dr) as usize * w + c as usize]
-                        || self.blocked[r as usize * w + (c + dc) as usize]);
-                if !seen[ni] && !self.blocked[ni] && !corner {
+            for (ni, _) in self.free_neighbours(i) {
+                if !seen[ni] {
                     seen[ni] = true;
                     stack.push(ni);
                 }
@@ -136,8 +154,9 @@ impl Grid {
         seen
     }
 
-    /// Path lengths (m) of the shortest 8-connected paths from `start` to
-    /// every cell (infinite where unreachable), by Dijkstra.
+    /// Path lengths (m) of the shortest 8-connected paths (no corner
+    /// cutting, as in `path`) from `start` to every cell (infinite where
+    /// unreachable), by Dijkstra.
     pub fn distance_field(&self, start: [f64; 2]) -> Vec<f64> {
         let (w, h) = (self.width, self.height);
         let s = self.cell(start);
@@ -150,36 +169,11 @@ impl Grid {
             if f > dist[index] {
                 continue;
             }
-            let (r, c) = ((index / w) as isize, (index % w) as isize);
-            for (dr, dc) in [
-                (-1, 0),
-                (1, 0),
-                (0, -1),
-                (0, 1),
-                (-1, -1),
-                (-1, 1),
-                (1, -1),
-                (1, 1),
-            ] {
-                let (nr, nc) = (r + dr, c + dc);
-                if nr < 0 || nc < 0 || nr >= h as isize || nc >= w as isize {
-                    continue;
-                }
-                let ni = nr as usize * w + nc as usize;
-                if self.blocked[ni] {
-                    continue;
-                }
-                let step = if dr != 0 && dc != 0 {
-                    std::f64::consts::SQRT_2
-                } else {
-                    1.0
-                } * self.resolution;
-                if f + step < dist[ni] {
-                    dist[ni] = f + step;
-                    open.push(Node {
-                        f: f + step,
-                        index: ni,
-                    });
+            for (ni, step) in self.free_neighbours(index) {
+                let d = f + step * self.resolution;
+                if d < dist[ni] {
+                    dist[ni] = d;
+                    open.push(Node { f: d, index: ni });
                 }
             }
         }
@@ -220,40 +214,9 @@ impl Grid {
                 continue;
             }
             closed[index] = true;
-            let (r, c) = ((index / w) as isize, (index % w) as isize);
-            for (dr, dc) in [
-                (-1, 0),
-                (1, 0),
-                (0, -1),
-                (0, 1),
-                (-1, -1),
-                (-1, 1),
-                (1, -1),
-                (1, 1),
-            ] {
-                let (nr, nc) = (r + dr, c + dc);
-                if nr < 0 || nc < 0 || nr >= h as isize || nc >= w as isize {
-                    continue;
-                }
-                let ni = nr as usize * w + nc as usize;
-                if self.blocked[ni] || closed[ni] {
-                    continue;
-                }
-                // No corner cutting past blocked cells.
-                if dr != 0
-                    && dc != 0
-                    && (self.blocked[(r + dr) as usize * w + c as usize]
-                        || self.blocked[r as usize * w + (c + dc) as usize])
-                {
-                    continue;
-                }
-                let step = if dr != 0 && dc != 0 {
-                    std::f64::consts::SQRT_2
-                } else {
-                    1.0
-                };
+            for (ni, step) in self.free_neighbours(index) {
                 let nc_cost = cost[index] + step;
-                if nc_cost < cost[ni] {
+                if !closed[ni] && nc_cost < cost[ni] {
                     cost[ni] = nc_cost;
                     parent[ni] = index;
                     open.push(Node {

@@ -337,6 +337,21 @@ impl MmEnv {
     }
 }
 
+/// The base pose after driving at forward speed `v` and yaw rate `w` for `dt`
+/// (an exact unicycle arc).
+pub(crate) fn unicycle(b: &BasePose, v: f64, w: f64, dt: f64) -> BasePose {
+    let yaw = b.yaw + w * dt;
+    let (x, y) = if w.abs() > 1e-9 {
+        (
+            b.x + v / w * (yaw.sin() - b.yaw.sin()),
+            b.y - v / w * (yaw.cos() - b.yaw.cos()),
+        )
+    } else {
+        (b.x + v * dt * b.yaw.cos(), b.y + v * dt * b.yaw.sin())
+    };
+    BasePose::new(x, y, mm_kinematics::wrap_angle(yaw))
+}
+
 fn motion_params(c: &EnvConfig) -> MotionParams {
     MotionParams {
         speed: f64::from(c.ee_speed),
@@ -386,17 +401,7 @@ impl mm_core::Env for MmEnv {
         // Base: a unicycle arc; a colliding command leaves the base in place.
         let v = f64::from(action[0]) * f64::from(c.max_linear_speed);
         let w = f64::from(action[1]) * f64::from(c.max_angular_speed);
-        let b = self.base;
-        let yaw = b.yaw + w * dt;
-        let (x, y) = if w.abs() > 1e-9 {
-            (
-                b.x + v / w * (yaw.sin() - b.yaw.sin()),
-                b.y - v / w * (yaw.cos() - b.yaw.cos()),
-            )
-        } else {
-            (b.x + v * dt * b.yaw.cos(), b.y + v * dt * b.yaw.sin())
-        };
-        let moved = BasePose::new(x, y, mm_kinematics::wrap_angle(yaw));
+        let moved = unicycle(&self.base, v, w, dt);
         let mut collision = mover_contact;
         if world.collides(&footprint_rect(&moved, fp)) {
             collision = true;

@@ -20,7 +20,7 @@ use std::f64::consts::PI;
 use mm_kinematics::{BasePose, wrap_angle};
 use nalgebra::Isometry3;
 
-use crate::env::MmEnv;
+use crate::env::{MmEnv, unicycle};
 use crate::geom::Rect;
 use crate::scene::{base_candidates, base_grid, footprint_rect, reachable_from};
 use crate::world::{Door, World};
@@ -49,19 +49,6 @@ pub struct OracleState {
     since_path: u32,
     /// The base's planning grid and the door angle it was built with.
     grid: Option<(crate::astar::Grid, f64)>,
-}
-
-fn unicycle(b: &BasePose, v: f64, w: f64, dt: f64) -> BasePose {
-    let yaw = b.yaw + w * dt;
-    let (x, y) = if w.abs() > 1e-9 {
-        (
-            b.x + v / w * (yaw.sin() - b.yaw.sin()),
-            b.y - v / w * (yaw.cos() - b.yaw.cos()),
-        )
-    } else {
-        (b.x + v * dt * b.yaw.cos(), b.y + v * dt * b.yaw.sin())
-    };
-    BasePose::new(x, y, wrap_angle(yaw))
 }
 
 /// Cost of driving from `a` to `b` in `layers` layers of `LAYER` steps.

@@ -60,7 +60,21 @@ struct Builder<'a> {
     keepout: Vec<Rect>,
 }
 
-impl Builder<'_> {
+impl<'a> Builder<'a> {
+    fn new(rng: &'a mut ChaCha8Rng) -> Self {
+        let world = World {
+            bounds: (0.0, 0.0, 0.0, 0.0),
+            statics: vec![],
+            door: None,
+            movers: vec![],
+        };
+        Self {
+            rng,
+            world,
+            keepout: vec![],
+        }
+    }
+
     fn uniform(&mut self, lo: f64, hi: f64) -> f64 {
         if hi <= lo {
             lo
@@ -199,16 +213,7 @@ pub fn generate(config: &SceneConfig, seed: u64, robot: &MobileManipulator) -> R
 }
 
 fn cross_room(rng: &mut ChaCha8Rng, config: &SceneConfig, footprint: (f64, f64)) -> Option<Scene> {
-    let mut b = Builder {
-        rng,
-        world: World {
-            bounds: (0.0, 0.0, 0.0, 0.0),
-            statics: vec![],
-            door: None,
-            movers: vec![],
-        },
-        keepout: vec![],
-    };
+    let mut b = Builder::new(rng);
     let (la, lb, w) = (
         b.uniform(4.5, 5.5),
         b.uniform(4.5, 5.5),
@@ -286,16 +291,7 @@ fn cross_room(rng: &mut ChaCha8Rng, config: &SceneConfig, footprint: (f64, f64))
 }
 
 fn warehouse(rng: &mut ChaCha8Rng, config: &SceneConfig, footprint: (f64, f64)) -> Option<Scene> {
-    let mut b = Builder {
-        rng,
-        world: World {
-            bounds: (0.0, 0.0, 0.0, 0.0),
-            statics: vec![],
-            door: None,
-            movers: vec![],
-        },
-        keepout: vec![],
-    };
+    let mut b = Builder::new(rng);
     let (lx, ly) = (b.uniform(9.0, 11.0), b.uniform(8.0, 9.5));
     b.world.bounds = (0.0, 0.0, lx, ly);
     b.enclose();
@@ -374,16 +370,7 @@ fn warehouse(rng: &mut ChaCha8Rng, config: &SceneConfig, footprint: (f64, f64)) 
 }
 
 fn home_scene(rng: &mut ChaCha8Rng, config: &SceneConfig, footprint: (f64, f64)) -> Option<Scene> {
-    let mut b = Builder {
-        rng,
-        world: World {
-            bounds: (0.0, 0.0, 0.0, 0.0),
-            statics: vec![],
-            door: None,
-            movers: vec![],
-        },
-        keepout: vec![],
-    };
+    let mut b = Builder::new(rng);
     let (lx, ly) = (b.uniform(8.5, 10.0), b.uniform(6.5, 7.5));
     b.world.bounds = (0.0, 0.0, lx, ly);
     b.enclose();
@@ -495,16 +482,7 @@ fn dynamic_scene(
     config: &SceneConfig,
     footprint: (f64, f64),
 ) -> Option<Scene> {
-    let mut b = Builder {
-        rng,
-        world: World {
-            bounds: (0.0, 0.0, 0.0, 0.0),
-            statics: vec![],
-            door: None,
-            movers: vec![],
-        },
-        keepout: vec![],
-    };
+    let mut b = Builder::new(rng);
     let (lx, ly) = (b.uniform(8.5, 10.0), b.uniform(6.5, 7.5));
     b.world.bounds = (0.0, 0.0, lx, ly);
     b.enclose();
