@@ -63,11 +63,10 @@ pub(crate) fn run(args: &Args) -> Result<ExitCode> {
     if let Some(dir) = out.parent() {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
-    let fp = env.robot().model.footprint;
     render_episode(
         env.scene(),
         &env.scene().world,
-        (fp.length, fp.width),
+        env.footprint(),
         env.trace(),
         &out,
     )?;

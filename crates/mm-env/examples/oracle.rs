@@ -45,12 +45,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         );
         if let Some(dir) = &out {
             std::fs::create_dir_all(dir)?;
-            let fp = env.robot().model.footprint;
             let path = dir.join(format!("{}-{seed}.png", layout.name()));
             render_episode(
                 env.scene(),
                 &env.scene().world,
-                (fp.length, fp.width),
+                env.footprint(),
                 env.trace(),
                 &path,
             )?;

@@ -216,7 +216,8 @@ impl MmEnv {
         &self.config
     }
 
-    fn footprint(&self) -> (f64, f64) {
+    /// The base footprint's length and width, m (from the URDF).
+    pub fn footprint(&self) -> (f64, f64) {
         let fp = self.robot.model.footprint;
         (fp.length, fp.width)
     }

@@ -63,6 +63,12 @@ fn transition_cost(a: &BasePose, b: &BasePose, layers: f64, vmax: f64, wmax: f64
 }
 
 impl MmEnv {
+    /// The base's planning grid for `world`: 0.1 m cells, obstacles grown by
+    /// half the footprint's width plus 5 cm.
+    fn planning_grid(&self, world: &World) -> crate::astar::Grid {
+        base_grid(world, 0.1, 0.5 * self.footprint().1 + 0.05)
+    }
+
     /// Whether the arm reaches `target` from `base` and from 5 cm ahead of and
     /// behind it (a margin against tracking error).
     fn reachable_with_margin(&self, base: &BasePose, target: &Isometry3<f64>) -> bool {
@@ -97,8 +103,7 @@ impl MmEnv {
     }
 
     fn make_schedule(&mut self) {
-        let fp = self.robot.model.footprint;
-        let footprint = (fp.length, fp.width);
+        let footprint = self.footprint();
         let dt = f64::from(self.config.dt);
         let (vmax, wmax) = (
             f64::from(self.config.max_linear_speed),
@@ -130,7 +135,7 @@ impl MmEnv {
         }
         // Poses that are close as the crow flies but far around a wall cost
         // their detour.
-        let mut grid = base_grid(&statics, 0.1, 0.5 * fp.width + 0.05);
+        let mut grid = self.planning_grid(&statics);
         grid.clear_disk([self.base.x, self.base.y], 0.3);
         let field = grid.distance_field([self.base.x, self.base.y]);
         let detour = |c: &BasePose| {
@@ -186,8 +191,7 @@ impl MmEnv {
 
     /// The oracle's action for the current state (normalised, in `[-1, 1]^2`).
     pub fn oracle_action(&mut self) -> [f32; 2] {
-        let fp = self.robot.model.footprint;
-        let footprint = (fp.length, fp.width);
+        let footprint = self.footprint();
         let dt = f64::from(self.config.dt);
         let (vmax, wmax) = (
             f64::from(self.config.max_linear_speed),
@@ -221,10 +225,7 @@ impl MmEnv {
             .as_ref()
             .is_none_or(|(_, a)| (a - door_angle).abs() > 0.05)
         {
-            self.oracle.grid = Some((
-                base_grid(&self.scene.world, 0.1, 0.5 * fp.width + 0.05),
-                door_angle,
-            ));
+            self.oracle.grid = Some((self.planning_grid(&self.scene.world), door_angle));
         }
         let (dx, dy) = (target.x - base.x, target.y - base.y);
         let dist = dx.hypot(dy);
@@ -268,7 +269,7 @@ impl MmEnv {
                     .grid
                     .as_ref()
                     .map(|(g, _)| g.clone())
-                    .unwrap_or_else(|| base_grid(&self.scene.world, 0.1, 0.5 * fp.width + 0.05));
+                    .unwrap_or_else(|| self.planning_grid(&self.scene.world));
                 grid.clear_disk([base.x, base.y], 0.3);
                 grid.clear_disk([target.x, target.y], 0.3);
                 self.oracle.path = grid
@@ -300,9 +301,13 @@ impl MmEnv {
         // ahead; rank by how many of them stay reachable and collision-free
         // (the door included), then by closeness to the tracking command.
         let mut plan = self.plan.clone();
+        // The plan only needs the door: no copy of the obstacles per step.
+        let now_world = &self.scene.world;
         let mut future = World {
+            bounds: now_world.bounds,
             statics: Vec::new(),
-            ..self.scene.world.clone()
+            door: now_world.door,
+            movers: Vec::new(),
         };
         let mut ahead = Vec::with_capacity(COMMAND_HORIZON);
         for _ in 0..COMMAND_HORIZON {

@@ -126,6 +126,21 @@ impl<'a> Builder<'a> {
         None
     }
 
+    /// [`Builder::place`] and, if it found a spot, add the obstacle there.
+    fn place_and_add(
+        &mut self,
+        region: (f64, f64, f64, f64),
+        (sx, sy): (f64, f64),
+        yaws: &[f64],
+        clearance: f64,
+        height: f64,
+        kind: ObstacleKind,
+    ) {
+        if let Some(rect) = self.place(region, sx, sy, yaws, clearance) {
+            self.add(rect, height, kind);
+        }
+    }
+
     fn add(&mut self, rect: Rect, height: f64, kind: ObstacleKind) {
         self.world.statics.push(Obstacle { rect, height, kind });
     }
@@ -136,9 +151,7 @@ impl<'a> Builder<'a> {
             let (sx, sy) = (self.uniform(0.3, 0.6), self.uniform(0.3, 0.6));
             let yaw = self.uniform(0.0, PI);
             let h = self.uniform(0.3, 1.2);
-            if let Some(r) = self.place(region, sx, sy, &[yaw], 0.9) {
-                self.add(r, h, ObstacleKind::Box);
-            }
+            self.place_and_add(region, (sx, sy), &[yaw], 0.9, h, ObstacleKind::Box);
         }
     }
 
@@ -415,39 +428,18 @@ fn home_scene(rng: &mut ChaCha8Rng, config: &SceneConfig, footprint: (f64, f64))
     let start = b.start_pose((0.7, 0.7, xa - 0.7, ly - 0.7), footprint)?;
     b.keepout
         .push(footprint_rect(&start, footprint).inflated(0.6));
-    if let Some(sofa) = b.place((0.4, 0.4, xa - 0.4, ly - 0.4), 2.0, 0.9, &yaws, 0.75) {
-        b.add(sofa, 0.8, ObstacleKind::Furniture);
-    }
+    let (living, bedroom) = (
+        (0.4, 0.4, xa - 0.4, ly - 0.4),
+        (xa + 0.4, yb + 0.4, lx - 0.4, ly - 0.4),
+    );
+    let furniture = ObstacleKind::Furniture;
+    b.place_and_add(living, (2.0, 0.9), &yaws, 0.75, 0.8, furniture); // sofa
     for _ in 0..2 {
-        if let Some(chair) = b.place(
-            (0.4, 0.4, xa - 0.4, ly - 0.4),
-            0.5,
-            0.5,
-            &[0.0, 0.5, 1.0],
-            0.75,
-        ) {
-            b.add(chair, 0.9, ObstacleKind::Furniture);
-        }
+        b.place_and_add(living, (0.5, 0.5), &[0.0, 0.5, 1.0], 0.75, 0.9, furniture); // chairs
     }
     // Bedroom (right, upper part): a bed and a wardrobe.
-    if let Some(bed) = b.place(
-        (xa + 0.4, yb + 0.4, lx - 0.4, ly - 0.4),
-        2.0,
-        1.6,
-        &yaws,
-        0.75,
-    ) {
-        b.add(bed, 0.6, ObstacleKind::Furniture);
-    }
-    if let Some(wardrobe) = b.place(
-        (xa + 0.4, yb + 0.4, lx - 0.4, ly - 0.4),
-        1.2,
-        0.6,
-        &yaws,
-        0.75,
-    ) {
-        b.add(wardrobe, 2.0, ObstacleKind::Furniture);
-    }
+    b.place_and_add(bedroom, (2.0, 1.6), &yaws, 0.75, 0.6, furniture);
+    b.place_and_add(bedroom, (1.2, 0.6), &yaws, 0.75, 2.0, furniture);
     b.boxes(config.obstacles, (0.5, 0.5, lx - 0.5, ly - 0.5));
     let pick = b.desk_goal(&table, 0.75, 0.15);
     let along = b.uniform(-0.7, 0.7);
