@@ -92,7 +92,7 @@ pub struct MmEnv {
     pub(crate) q: [f64; JOINTS],
     pub(crate) plan: MotionGenerator,
     achieved: Isometry3<f64>,
-    prev_action: [f32; 2],
+    pub(crate) prev_action: [f32; 2],
     task: TaskState,
     metrics: EpisodeMetrics,
     pub(crate) steps: u32,

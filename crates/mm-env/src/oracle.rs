@@ -8,12 +8,17 @@
 //! simulates the EE plan `HORIZON` steps ahead (goals taken as reached on
 //! arrival, the door moving with the handle), collects for every `LAYER`-th
 //! future step the collision-free base poses from which the arm reaches that
-//! step's desired pose, and picks one pose per layer by dynamic programming:
-//! consecutive poses must be drivable in `LAYER` steps (soft limits on
-//! distance, turn and sideways motion). It then drives towards the scheduled
-//! pose a few steps ahead (A* on the inflated grid plus pure pursuit when far),
-//! choosing each command by a short search that keeps the next desired poses
-//! reachable and never collides when some command avoids it.
+//! step's desired pose (facing it or with the arm to the side), and picks one
+//! pose per layer by dynamic programming: consecutive poses must be drivable
+//! in the time between them (a turn-drive-turn bound; steep penalty beyond),
+//! poses far around a wall pay their detour. The schedule gives the long-range
+//! intent; the command comes from a beam search over piecewise-constant
+//! commands (`BEAM_LEVELS` x `PRIMITIVE` steps) against the simulated EE plan:
+//! static obstacles and the door are hard constraints, every step whose
+//! desired pose the arm cannot reach and every predicted contact with a mover
+//! costs, and sequences are ranked by that cost plus the distance to the
+//! schedule's pose at their end. A pure-pursuit command along an A* path to
+//! the scheduled pose is one of the first moves it considers.
 
 use std::f64::consts::PI;
 
@@ -32,9 +37,21 @@ const LAYER: usize = 10;
 /// Steps between schedules.
 const REPLAN: u32 = 20;
 /// Feasible base poses kept per layer.
-const PER_LAYER: usize = 400;
-/// Steps over which each candidate command is held in the command search.
-const COMMAND_HORIZON: usize = 6;
+const PER_LAYER: usize = 600;
+/// Steps each command is held for in the command search.
+const PRIMITIVE: usize = 4;
+/// Steps a searched command is kept before the next search.
+const COMMAND_HOLD: u32 = 2;
+/// Depth of the command search in primitives.
+const BEAM_LEVELS: usize = 8;
+/// Sequences kept per level of the command search.
+const BEAM_WIDTH: usize = 24;
+/// Cost of a step whose desired pose the arm cannot reach.
+const UNREACHABLE: f64 = 10.0;
+/// Cost of a contact with a mover (it counts as a base collision).
+const CONTACT: f64 = 15.0;
+/// Layers scheduled at least, holding the last desired pose.
+const HOLD_LAYERS: usize = 6;
 /// How far ahead (steps) the tracked scheduled pose is.
 const TARGET_AHEAD: u32 = 12;
 
@@ -49,17 +66,38 @@ pub struct OracleState {
     since_path: u32,
     /// The base's planning grid and the door angle it was built with.
     grid: Option<(crate::astar::Grid, f64)>,
+    /// The command chosen by the last search, the step it was chosen at and
+    /// the goal index then.
+    command: Option<(u32, usize, (f64, f64))>,
 }
 
-/// Cost of driving from `a` to `b` in `layers` layers of `LAYER` steps.
+/// Time a unicycle needs to go from `a` to `b` by turning on the spot,
+/// driving straight (forwards or backwards) and turning again: an upper bound
+/// on the fastest manoeuvre, which is what makes a schedule drivable.
+fn turn_drive_turn(a: &BasePose, b: &BasePose, vmax: f64, wmax: f64) -> f64 {
+    let (dx, dy) = (b.x - a.x, b.y - a.y);
+    let dist = dx.hypot(dy);
+    if dist < 0.02 {
+        return wrap_angle(b.yaw - a.yaw).abs() / wmax;
+    }
+    let bearing = dy.atan2(dx);
+    [bearing, bearing + PI]
+        .iter()
+        .map(|&h| (wrap_angle(h - a.yaw).abs() + wrap_angle(b.yaw - h).abs()) / wmax + dist / vmax)
+        .fold(f64::INFINITY, f64::min)
+}
+
+/// Cost of driving from `a` to `b` in `layers` layers of `LAYER` steps:
+/// distance, turning and sideways motion, and a steep penalty for every
+/// second the turn-drive-turn manoeuvre needs beyond the time available.
 fn transition_cost(a: &BasePose, b: &BasePose, layers: f64, vmax: f64, wmax: f64, dt: f64) -> f64 {
     let (dx, dy) = (b.x - a.x, b.y - a.y);
     let dist = dx.hypot(dy);
     let turn = wrap_angle(b.yaw - a.yaw).abs();
     let lateral = (-dx * a.yaw.sin() + dy * a.yaw.cos()).abs();
     let budget = layers * LAYER as f64 * dt;
-    let over = (dist - 0.8 * vmax * budget).max(0.0) + (turn - 0.8 * wmax * budget).max(0.0);
-    dist + 0.3 * turn + 0.5 * lateral + 20.0 * over
+    let over = (turn_drive_turn(a, b, vmax, wmax) - budget).max(0.0);
+    dist + 0.3 * turn + 0.5 * lateral + 50.0 * over
 }
 
 impl MmEnv {
@@ -98,6 +136,11 @@ impl MmEnv {
             if plan.at_goal(goals, &world) && !plan.next_goal(goals, &world) {
                 break;
             }
+        }
+        // The plan holds at the last goal until the arm reaches it: keep a
+        // few layers of it, so that the schedule still leads somewhere.
+        if let Some(&last) = out.last() {
+            out.resize(out.len().max(HOLD_LAYERS * LAYER), last);
         }
         out
     }
@@ -191,8 +234,6 @@ impl MmEnv {
 
     /// The oracle's action for the current state (normalised, in `[-1, 1]^2`).
     pub fn oracle_action(&mut self) -> [f32; 2] {
-        let footprint = self.footprint();
-        let dt = f64::from(self.config.dt);
         let (vmax, wmax) = (
             f64::from(self.config.max_linear_speed),
             f64::from(self.config.max_angular_speed),
@@ -297,9 +338,40 @@ impl MmEnv {
             (if backwards { -speed } else { speed }, w)
         };
 
-        // Command search: hold each command for a few steps against the plan
-        // ahead; rank by how many of them stay reachable and collision-free
-        // (the door included), then by closeness to the tracking command.
+        let (v, w) = match self.oracle.command {
+            Some((at, goal, cmd))
+                if self.steps < at + COMMAND_HOLD && goal == self.plan.goal_index() =>
+            {
+                cmd
+            }
+            _ => {
+                let cmd = self.search_command(target, (v, w));
+                self.oracle.command = Some((self.steps, self.plan.goal_index(), cmd));
+                cmd
+            }
+        };
+        [
+            (v / vmax).clamp(-1.0, 1.0) as f32,
+            (w / wmax).clamp(-1.0, 1.0) as f32,
+        ]
+    }
+
+    /// Beam search over piecewise-constant commands (each held for `PRIMITIVE`
+    /// steps, `BEAM_LEVELS` deep) against the simulated EE plan ahead: a
+    /// sequence that collides (statics, the door as it will be, movers
+    /// predicted at constant velocity) is dropped, each step whose desired
+    /// pose the arm cannot reach costs `UNREACHABLE`, and nodes are ranked by
+    /// that cost plus the distance to the schedule's pose at the node's time.
+    /// Returns the first command of the best sequence (the tracking command
+    /// `track` if nothing survives the first step).
+    fn search_command(&self, target: BasePose, track: (f64, f64)) -> (f64, f64) {
+        let footprint = self.footprint();
+        let dt = f64::from(self.config.dt);
+        let (vmax, wmax) = (
+            f64::from(self.config.max_linear_speed),
+            f64::from(self.config.max_angular_speed),
+        );
+        let steps = PRIMITIVE * BEAM_LEVELS;
         let mut plan = self.plan.clone();
         // The plan only needs the door: no copy of the obstacles per step.
         let now_world = &self.scene.world;
@@ -309,61 +381,156 @@ impl MmEnv {
             door: now_world.door,
             movers: Vec::new(),
         };
-        let mut ahead = Vec::with_capacity(COMMAND_HORIZON);
-        for _ in 0..COMMAND_HORIZON {
+        let mut ahead = Vec::with_capacity(steps);
+        for _ in 0..steps {
             plan.advance(&self.scene.goals, &mut future);
             ahead.push((plan.desired(), future.door));
         }
         let world = &self.scene.world;
-        let grid = [-1.0, -0.5, 0.0, 0.5, 1.0];
-        let options = std::iter::once((v, w)).chain(
-            grid.iter()
-                .flat_map(|&a| grid.iter().map(move |&b| (a * vmax, b * wmax))),
-        );
-        let mut best: Option<(usize, f64, f64, f64)> = None;
-        for (cv, cw) in options {
-            // Movers move before the base: predict them at constant velocity.
-            let mover_hit = |rect: &Rect, k: f64, margin: f64| {
-                world.movers.iter().any(|m| {
-                    let mut r = m.rect.inflated(margin);
-                    r.cx += m.velocity[0] * dt * k;
-                    r.cy += m.velocity[1] * dt * k;
-                    rect.intersects(&r)
-                })
-            };
-            let next = unicycle(&base, cv, cw, dt);
-            let rect = footprint_rect(&next, footprint);
-            if world.collides_static(&rect)
-                || mover_hit(&rect, 1.0, 0.0)
-                || ahead[0].1.is_some_and(|d| rect.intersects(&d.panel()))
-            {
-                continue;
-            }
-            let mut b = base;
-            let mut ok = 0;
-            for (k, (desired, door)) in ahead.iter().enumerate() {
-                b = unicycle(&b, cv, cw, dt);
-                let rect = footprint_rect(&b, footprint);
-                let door_hit = door.is_some_and(|d| rect.inflated(0.03).intersects(&d.panel()));
-                if door_hit
-                    || world.collides_static(&rect)
-                    || mover_hit(&rect, k as f64 + 1.0, 0.05)
-                    || !reachable_from(&self.robot, &b, desired)
-                {
-                    break;
+        // Statics and the door (as it will be) are hard constraints.
+        let blocked = |rect: &Rect, k: usize| {
+            let door = ahead[k].1;
+            world.collides_static(rect)
+                || door.is_some_and(|d| rect.inflated(0.03).intersects(&d.panel()))
+        };
+        // Movers, predicted at constant velocity: the movers `rect` meets at
+        // step `k`, as a bit mask. A mover bounces off the base, so each costs
+        // one contact per sequence (`CONTACT`), like the environment counts it.
+        let movers_hit = |rect: &Rect, k: usize| {
+            world.movers.iter().enumerate().fold(0u64, |mask, (i, m)| {
+                let mut r = m.rect.inflated(if k == 0 { 0.0 } else { 0.05 });
+                r.cx += m.velocity[0] * dt * (k as f64 + 1.0);
+                r.cy += m.velocity[1] * dt * (k as f64 + 1.0);
+                if i < 64 && rect.intersects(&r) {
+                    mask | (1 << i)
+                } else {
+                    mask
                 }
-                ok += 1;
-            }
-            let cost = ((cv - v) / vmax).powi(2) + ((cw - w) / wmax).powi(2);
-            let rank = COMMAND_HORIZON - ok;
-            if best.is_none_or(|(r, c, _, _)| (rank, cost) < (r, c)) {
-                best = Some((rank, cost, cv, cw));
-            }
+            })
+        };
+        // The schedule's pose at a future step (the last one past its end).
+        let scheduled = |k: usize| {
+            let at = self.steps + k as u32 + 1;
+            self.oracle
+                .schedule
+                .iter()
+                .find(|(s, _)| *s >= at)
+                .or(self.oracle.schedule.last())
+                .map_or(target, |(_, p)| *p)
+        };
+        let guide: Vec<BasePose> = (1..=BEAM_LEVELS)
+            .map(|l| scheduled(l * PRIMITIVE - 1))
+            .collect();
+        let heuristic = |b: &BasePose, level: usize| {
+            let g = &guide[level];
+            (g.x - b.x).hypot(g.y - b.y) + 0.3 * wrap_angle(g.yaw - b.yaw).abs()
+        };
+
+        #[derive(Clone, Copy)]
+        struct Node {
+            pose: BasePose,
+            cost: f64,
+            first: (f64, f64),
+            last: (f64, f64),
+            /// Movers already met (they bounced off).
+            met: u64,
         }
-        let (v, w) = best.map_or((0.0, 0.0), |(_, _, v, w)| (v, w));
-        [
-            (v / vmax).clamp(-1.0, 1.0) as f32,
-            (w / wmax).clamp(-1.0, 1.0) as f32,
-        ]
+        let levels = [-1.0, -0.5, 0.0, 0.5, 1.0];
+        let commands: Vec<(f64, f64)> = std::iter::once(track)
+            .chain(
+                levels
+                    .iter()
+                    .flat_map(|&a| levels.iter().map(move |&b| (a * vmax, b * wmax))),
+            )
+            .collect();
+        let mut beam = vec![Node {
+            pose: self.base,
+            cost: 0.0,
+            first: track,
+            last: (
+                f64::from(self.prev_action[0]) * vmax,
+                f64::from(self.prev_action[1]) * wmax,
+            ),
+            met: 0,
+        }];
+        let mut next: Vec<(f64, Node)> = Vec::with_capacity(BEAM_WIDTH * commands.len());
+        let mut seen = std::collections::HashMap::with_capacity(BEAM_WIDTH * commands.len());
+        for level in 0..BEAM_LEVELS {
+            next.clear();
+            seen.clear();
+            for node in &beam {
+                'command: for (ci, &(cv, cw)) in commands.iter().enumerate() {
+                    // The tracking command only as a first move.
+                    if ci == 0 && level > 0 {
+                        continue;
+                    }
+                    let mut b = node.pose;
+                    let mut cost = node.cost
+                        + 0.05
+                            * (((cv - node.last.0) / vmax).powi(2)
+                                + ((cw - node.last.1) / wmax).powi(2));
+                    let mut met = node.met;
+                    for j in 0..PRIMITIVE {
+                        let k = level * PRIMITIVE + j;
+                        b = unicycle(&b, cv, cw, dt);
+                        let rect = footprint_rect(&b, footprint);
+                        if blocked(&rect, k) {
+                            continue 'command;
+                        }
+                        let hit = movers_hit(&rect, k);
+                        // A mover in the way of the next step stops the base
+                        // (and counts): never drive into one.
+                        if k == 0 && hit != 0 {
+                            continue 'command;
+                        }
+                        let new = hit & !met;
+                        cost += CONTACT * f64::from(new.count_ones());
+                        met |= new;
+                        if !reachable_from(&self.robot, &b, &ahead[k].0) {
+                            cost += UNREACHABLE;
+                        }
+                    }
+                    let first = if level == 0 { (cv, cw) } else { node.first };
+                    let child = Node {
+                        pose: b,
+                        cost,
+                        first,
+                        last: (cv, cw),
+                        met,
+                    };
+                    let rank = cost + heuristic(&b, level);
+                    // One node per (x, y, yaw) cell: the best.
+                    let key = (
+                        (b.x / 0.05).round() as i64,
+                        (b.y / 0.05).round() as i64,
+                        (b.yaw / 0.2).round() as i64,
+                    );
+                    match seen.entry(key) {
+                        std::collections::hash_map::Entry::Occupied(e) => {
+                            let i: usize = *e.get();
+                            if rank < next[i].0 {
+                                next[i] = (rank, child);
+                            }
+                        }
+                        std::collections::hash_map::Entry::Vacant(e) => {
+                            e.insert(next.len());
+                            next.push((rank, child));
+                        }
+                    }
+                }
+            }
+            if next.is_empty() {
+                break;
+            }
+            next.sort_by(|a, b| a.0.total_cmp(&b.0));
+            next.truncate(BEAM_WIDTH);
+            beam.clear();
+            beam.extend(next.iter().map(|(_, n)| *n));
+        }
+        if beam.len() == 1 && beam[0].cost == 0.0 && beam[0].pose == self.base {
+            // Nothing survived the first primitive: stop unless that collides.
+            return (0.0, 0.0);
+        }
+        beam[0].first
     }
 }

@@ -155,16 +155,17 @@ impl<'a> Builder<'a> {
         }
     }
 
-    /// A pose on a desk's top, reachable from one of its long sides.
-    fn desk_goal(&mut self, desk: &Rect, desk_height: f64, inset: f64) -> Isometry3<f64> {
+    /// A pose on a desk's top near its long side `side` (see [`desk_side`]).
+    fn desk_goal(
+        &mut self,
+        desk: &Rect,
+        desk_height: f64,
+        inset: f64,
+        side: f64,
+    ) -> Isometry3<f64> {
         let along = self.uniform(-desk.hx + 0.15, desk.hx - 0.15);
-        let side = if self.rng.random_range(0..2) == 0 {
-            1.0
-        } else {
-            -1.0
-        };
-        let across = side * (desk.hy - inset).max(0.0);
         let (s, c) = desk.yaw.sin_cos();
+        let across = side * (desk.hy - inset).max(0.0);
         let x = desk.cx + c * along - s * across;
         let y = desk.cy + s * along + c * across;
         let yaw = self.uniform(-PI, PI);
@@ -176,6 +177,16 @@ impl<'a> Builder<'a> {
         region: (f64, f64, f64, f64),
         footprint: (f64, f64),
     ) -> Option<BasePose> {
+        self.start_pose_where(region, footprint, |_| true)
+    }
+
+    /// A random collision-free start pose in `region` that satisfies `accept`.
+    fn start_pose_where(
+        &mut self,
+        region: (f64, f64, f64, f64),
+        footprint: (f64, f64),
+        accept: impl Fn(&BasePose) -> bool,
+    ) -> Option<BasePose> {
         for _ in 0..200 {
             let (x0, y0, x1, y1) = region;
             let pose = BasePose::new(
@@ -183,15 +194,27 @@ impl<'a> Builder<'a> {
                 self.uniform(y0, y1),
                 self.uniform(-PI, PI),
             );
-            if !self
-                .world
-                .collides(&footprint_rect(&pose, footprint).inflated(0.15))
+            if accept(&pose)
+                && !self
+                    .world
+                    .collides(&footprint_rect(&pose, footprint).inflated(0.15))
             {
                 return Some(pose);
             }
         }
         None
     }
+}
+
+/// The long side of `desk` (+1 or -1 along its local y axis) that faces the
+/// point `toward`. Goals on a desk lie near the side facing where the robot
+/// comes from and goes next: from the other side the linear EE path would
+/// cross the desk, and the base cannot follow it around the desk in reach.
+fn desk_side(desk: &Rect, toward: [f64; 2]) -> f64 {
+    let (s, c) = desk.yaw.sin_cos();
+    // The desk's local y axis is (-s, c).
+    let facing = -s * (toward[0] - desk.cx) + c * (toward[1] - desk.cy);
+    if facing >= 0.0 { 1.0 } else { -1.0 }
 }
 
 /// The base footprint at `pose` (`footprint` = length, width; centred).
@@ -267,14 +290,21 @@ fn cross_room(rng: &mut ChaCha8Rng, config: &SceneConfig, footprint: (f64, f64))
     let desk_b = b.place((1.0, 0.8, lb - 0.8, w - 0.8), 1.2, 0.6, &yaws, 0.9)?;
     b.add(desk_b, 0.75, ObstacleKind::Desk);
     b.keepout.push(desk_b.inflated(1.0));
-    let start = b.start_pose((-la + 0.7, 0.7, -1.2, w - 0.7), footprint)?;
+    // The object lies at desk A's side facing the door, and the robot starts
+    // on that side; desk B's goal faces the door the robot comes through.
+    let handle = door.handle_pose(0.0).translation.vector;
+    let side_a = desk_side(&desk_a, [handle.x, handle.y]);
+    let side_b = desk_side(&desk_b, [0.0, yd + 0.5 * opening]);
+    let start = b.start_pose_where((-la + 0.7, 0.7, -1.2, w - 0.7), footprint, |p| {
+        desk_side(&desk_a, [p.x, p.y]) == side_a
+    })?;
     b.keepout
         .push(footprint_rect(&start, footprint).inflated(0.6));
     let n = config.obstacles;
     b.boxes(n.div_ceil(2), (-la + 0.5, 0.5, -0.5, w - 0.5));
     b.boxes(n / 2, (0.5, 0.5, lb - 0.5, w - 0.5));
-    let pick = b.desk_goal(&desk_a, 0.75, 0.12);
-    let place = b.desk_goal(&desk_b, 0.75, 0.12);
+    let pick = b.desk_goal(&desk_a, 0.75, 0.12, side_a);
+    let place = b.desk_goal(&desk_b, 0.75, 0.12, side_b);
     let object = pick.translation.vector - Vector3::new(0.0, 0.0, 0.12);
     let goals = vec![
         Goal {
@@ -425,7 +455,11 @@ fn home_scene(rng: &mut ChaCha8Rng, config: &SceneConfig, footprint: (f64, f64))
     b.add(counter, 0.9, ObstacleKind::Counter);
     b.keepout
         .push(Rect::new(cx, WALL + 0.3 + 1.0, 2.6, 1.4, 0.0));
-    let start = b.start_pose((0.7, 0.7, xa - 0.7, ly - 0.7), footprint)?;
+    // The object faces the passage to the kitchen; the robot starts on that side.
+    let side = desk_side(&table, [xa, y1 + 0.5 * p1]);
+    let start = b.start_pose_where((0.7, 0.7, xa - 0.7, ly - 0.7), footprint, |p| {
+        desk_side(&table, [p.x, p.y]) == side
+    })?;
     b.keepout
         .push(footprint_rect(&start, footprint).inflated(0.6));
     let (living, bedroom) = (
@@ -441,7 +475,7 @@ fn home_scene(rng: &mut ChaCha8Rng, config: &SceneConfig, footprint: (f64, f64))
     b.place_and_add(bedroom, (2.0, 1.6), &yaws, 0.75, 0.6, furniture);
     b.place_and_add(bedroom, (1.2, 0.6), &yaws, 0.75, 2.0, furniture);
     b.boxes(config.obstacles, (0.5, 0.5, lx - 0.5, ly - 0.5));
-    let pick = b.desk_goal(&table, 0.75, 0.15);
+    let pick = b.desk_goal(&table, 0.75, 0.15, side);
     let along = b.uniform(-0.7, 0.7);
     let place = gripper_down(
         cx + along,
@@ -485,7 +519,13 @@ fn dynamic_scene(
     let t2 = b.place((0.55 * lx, 0.9, lx - 0.9, ly - 0.9), 1.2, 0.6, &yaws, 0.9)?;
     b.add(t2, 0.75, ObstacleKind::Desk);
     b.keepout.push(t2.inflated(1.0));
-    let start = b.start_pose((0.7, 0.7, lx - 0.7, ly - 0.7), footprint)?;
+    // The object faces the place desk, the place faces the pick desk, and
+    // the robot starts on the object's side.
+    let side_1 = desk_side(&t1, [t2.cx, t2.cy]);
+    let side_2 = desk_side(&t2, [t1.cx, t1.cy]);
+    let start = b.start_pose_where((0.7, 0.7, lx - 0.7, ly - 0.7), footprint, |p| {
+        desk_side(&t1, [p.x, p.y]) == side_1
+    })?;
     b.keepout
         .push(footprint_rect(&start, footprint).inflated(0.6));
     b.boxes(config.obstacles, (0.5, 0.5, lx - 0.5, ly - 0.5));
@@ -503,8 +543,8 @@ fn dynamic_scene(
             });
         }
     }
-    let pick = b.desk_goal(&t1, 0.75, 0.12);
-    let place = b.desk_goal(&t2, 0.75, 0.12);
+    let pick = b.desk_goal(&t1, 0.75, 0.12, side_1);
+    let place = b.desk_goal(&t2, 0.75, 0.12, side_2);
     let object = pick.translation.vector - Vector3::new(0.0, 0.0, 0.12);
     let goals = vec![
         Goal {
@@ -527,7 +567,8 @@ fn dynamic_scene(
 
 /// Candidate base poses from which the flange could reach `target`: rings
 /// around its horizontal position, facing it (or along a horizontal
-/// gripper's direction), most natural first.
+/// gripper's direction) or turned up to a right angle from it (the arm
+/// reaching sideways while the base drives past), most natural first.
 pub fn base_candidates(target: &Isometry3<f64>) -> impl Iterator<Item = BasePose> + '_ {
     let p = target.translation.vector;
     let z = target.rotation * Vector3::z();
@@ -544,10 +585,13 @@ pub fn base_candidates(target: &Isometry3<f64>) -> impl Iterator<Item = BasePose
                 -((k / 2 + 1) as f64) * step
             };
             let approach = prefer + offset;
-            [0.0, 0.35, -0.35].into_iter().map(move |turn| {
-                let (s, c) = approach.sin_cos();
-                BasePose::new(p.x - d * c, p.y - d * s, approach + turn)
-            })
+            // Facing the target, or driving past it with the arm to the side.
+            [0.0, 0.35, -0.35, 0.8, -0.8, FRAC_PI_2, -FRAC_PI_2]
+                .into_iter()
+                .map(move |turn| {
+                    let (s, c) = approach.sin_cos();
+                    BasePose::new(p.x - d * c, p.y - d * s, approach + turn)
+                })
         })
     })
 }
