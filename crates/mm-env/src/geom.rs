@@ -67,7 +67,7 @@ impl Rect {
 
     /// Radius of the circumscribed circle.
     pub fn radius(&self) -> f64 {
-        self.hx.hypot(self.hy)
+        (self.hx * self.hx + self.hy * self.hy).sqrt()
     }
 
     /// Axis-aligned bounds `(x0, y0, x1, y1)`.
@@ -95,12 +95,27 @@ impl Rect {
         Cuboid::new(Vector::new(self.hx as f32, self.hy as f32))
     }
 
-    /// Whether two rectangles overlap (parry2d's separating-axis test,
-    /// after a circle test).
+    /// Whether two rectangles overlap: parry2d's separating-axis test, after
+    /// two cheap rejections (the circumscribed circles, then the smaller
+    /// rectangle's circle against the larger rectangle, which settles long
+    /// walls without the full test).
     pub fn intersects(&self, other: &Rect) -> bool {
-        let (dx, dy) = (self.cx - other.cx, self.cy - other.cy);
-        let r = self.radius() + other.radius();
+        let (dx, dy) = (other.cx - self.cx, other.cy - self.cy);
+        let (ra, rb) = (self.radius(), other.radius());
+        let r = ra + rb;
         if dx * dx + dy * dy > r * r {
+            return false;
+        }
+        let (small, big, r_small) = if ra <= rb {
+            (self, other, ra)
+        } else {
+            (other, self, rb)
+        };
+        let (s, c) = big.yaw.sin_cos();
+        let (ex, ey) = (small.cx - big.cx, small.cy - big.cy);
+        let gx = ((c * ex + s * ey).abs() - big.hx).max(0.0);
+        let gy = ((-s * ex + c * ey).abs() - big.hy).max(0.0);
+        if gx * gx + gy * gy > r_small * r_small {
             return false;
         }
         let pos12 = self.pose().inv_mul(&other.pose());
@@ -161,6 +176,8 @@ pub(crate) fn scan_convex(
 
 #[cfg(test)]
 mod tests {
+    use std::f64::consts::FRAC_PI_2;
+
     use super::*;
 
     #[test]
@@ -196,6 +213,41 @@ mod tests {
                     "cell {r},{c}"
                 );
             }
+        }
+    }
+
+    /// Separation along the best separating axis of the two rectangles'
+    /// four edge normals (f64): positive when apart, negative when overlapping.
+    fn sat_margin(a: &Rect, b: &Rect) -> f64 {
+        let axes = [a.yaw, a.yaw + FRAC_PI_2, b.yaw, b.yaw + FRAC_PI_2];
+        axes.iter()
+            .map(|&t| {
+                let (s, c) = t.sin_cos();
+                let project = |r: &Rect| {
+                    let k = r.corners().map(|p| c * p[0] + s * p[1]);
+                    let lo = k.iter().copied().fold(f64::INFINITY, f64::min);
+                    let hi = k.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+                    (lo, hi)
+                };
+                let ((alo, ahi), (blo, bhi)) = (project(a), project(b));
+                (blo - ahi).max(alo - bhi)
+            })
+            .fold(f64::NEG_INFINITY, f64::max)
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn intersects_matches_an_exact_separating_axis_test(
+            ax in -3.0..3.0f64, ay in -3.0..3.0f64, asx in 0.05..6.0f64, asy in 0.05..2.0f64, ayaw in -4.0..4.0f64,
+            bx in -3.0..3.0f64, by in -3.0..3.0f64, bsx in 0.05..2.0f64, bsy in 0.05..2.0f64, byaw in -4.0..4.0f64,
+        ) {
+            let a = Rect::new(ax, ay, asx, asy, ayaw);
+            let b = Rect::new(bx, by, bsx, bsy, byaw);
+            let margin = sat_margin(&a, &b);
+            // parry works in f32: leave out contacts within its precision.
+            proptest::prop_assume!(margin.abs() > 1e-4);
+            proptest::prop_assert_eq!(a.intersects(&b), margin < 0.0);
+            proptest::prop_assert_eq!(b.intersects(&a), margin < 0.0);
         }
     }
 }

@@ -76,7 +76,7 @@ pub struct OracleState {
 /// on the fastest manoeuvre, which is what makes a schedule drivable.
 fn turn_drive_turn(a: &BasePose, b: &BasePose, vmax: f64, wmax: f64) -> f64 {
     let (dx, dy) = (b.x - a.x, b.y - a.y);
-    let dist = dx.hypot(dy);
+    let dist = (dx * dx + dy * dy).sqrt();
     if dist < 0.02 {
         return wrap_angle(b.yaw - a.yaw).abs() / wmax;
     }
@@ -92,7 +92,7 @@ fn turn_drive_turn(a: &BasePose, b: &BasePose, vmax: f64, wmax: f64) -> f64 {
 /// second the turn-drive-turn manoeuvre needs beyond the time available.
 fn transition_cost(a: &BasePose, b: &BasePose, layers: f64, vmax: f64, wmax: f64, dt: f64) -> f64 {
     let (dx, dy) = (b.x - a.x, b.y - a.y);
-    let dist = dx.hypot(dy);
+    let dist = (dx * dx + dy * dy).sqrt();
     let turn = wrap_angle(b.yaw - a.yaw).abs();
     let lateral = (-dx * a.yaw.sin() + dy * a.yaw.cos()).abs();
     let budget = layers * LAYER as f64 * dt;
@@ -197,17 +197,32 @@ impl MmEnv {
         let mut back: Vec<Vec<(BasePose, usize)>> = Vec::new();
         for (step, poses) in &layers {
             let span = f64::from(step - prev_step) / LAYER as f64;
+            // Branch and bound: predecessors by accumulated cost; a transition
+            // costs at least its distance, so stop once the accumulated cost
+            // alone reaches the best found.
+            let mut order: Vec<usize> = (0..prev.len()).collect();
+            order.sort_by(|&a, &b| prev[a].1.total_cmp(&prev[b].1));
             let layer: Vec<(BasePose, f64, usize)> = poses
                 .iter()
                 .map(|c| {
-                    let (best, cost) = prev
-                        .iter()
-                        .enumerate()
-                        .map(|(i, (p, acc, _))| {
-                            (i, acc + transition_cost(p, c, span, vmax, wmax, dt))
-                        })
-                        .min_by(|a, b| a.1.total_cmp(&b.1))
-                        .unwrap_or((usize::MAX, 0.0));
+                    let (mut best, mut cost) = (usize::MAX, f64::INFINITY);
+                    for &i in &order {
+                        let (p, acc, _) = &prev[i];
+                        if *acc >= cost {
+                            break;
+                        }
+                        let lower = acc + ((c.x - p.x).powi(2) + (c.y - p.y).powi(2)).sqrt();
+                        if lower >= cost {
+                            continue;
+                        }
+                        let total = acc + transition_cost(p, c, span, vmax, wmax, dt);
+                        if total < cost {
+                            (best, cost) = (i, total);
+                        }
+                    }
+                    if best == usize::MAX {
+                        cost = 0.0;
+                    }
                     (*c, cost + 2.0 * detour(c), best)
                 })
                 .collect();

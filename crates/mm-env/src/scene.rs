@@ -599,8 +599,7 @@ pub fn base_candidates(target: &Isometry3<f64>) -> impl Iterator<Item = BasePose
 /// Whether the arm reaches `target` exactly (or within the env's fallback
 /// tolerance) from `base`.
 pub fn reachable_from(robot: &MobileManipulator, base: &BasePose, target: &Isometry3<f64>) -> bool {
-    let arm_target = robot.world_to_arm(base, target);
-    !robot.model.arm.ik(&arm_target).is_empty()
+    robot.model.arm.reachable(&robot.world_to_arm(base, target))
 }
 
 /// A collision-free base pose from which `target` is reachable.

@@ -62,6 +62,13 @@ fn benches(c: &mut Criterion) {
         })
     });
     let mut i = 0;
+    c.bench_function("reachable", |b| {
+        b.iter(|| {
+            i = (i + 1) & 1023;
+            black_box(ur5.reachable(black_box(&targets[i])))
+        })
+    });
+    let mut i = 0;
     c.bench_function("ik_nearest_exact", |b| {
         b.iter(|| {
             i = (i + 1) & 1023;

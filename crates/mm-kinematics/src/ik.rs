@@ -28,6 +28,24 @@ const WRIST_SINGULAR: f64 = 1e-10;
 /// unreachable rather than on the boundary.
 const REACH_TOL: f64 = 1e-9;
 
+/// One (shoulder, wrist) branch of the closed form: sines and cosines of
+/// q1, q5, q6 and q234, and the planar elbow problem `(x, y)` with `cos q3`.
+struct Branch {
+    s1: f64,
+    c1: f64,
+    s5: f64,
+    c5: f64,
+    s6: f64,
+    c6: f64,
+    /// q6 when it is free (wrist singularity).
+    q6: Option<f64>,
+    s234: f64,
+    c234: f64,
+    x: f64,
+    y: f64,
+    c3: f64,
+}
+
 /// The closed-form IK solutions of one target, each `[q1, .., q6]` with every
 /// angle in `[-pi, pi)`. Fixed capacity, no allocation.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -130,15 +148,67 @@ impl Ur5 {
     }
 
     /// The closed form on a 3x4 target. `free6` is the value given to q6 at a
-    /// wrist singularity (0 when `None`).
-    ///
-    /// Sines and cosines are taken from the geometry rather than recomputed
-    /// from angles: each output angle costs one `atan2`, and a `-` branch is a
-    /// negation (about 24 `atan2` for all eight solutions). Norms use plain
-    /// `sqrt` (libm's `hypot` is several times slower; every operand here is
-    /// of order one, so overflow is impossible).
+    /// wrist singularity (0 when `None`). About 24 `atan2` for all eight
+    /// solutions (see [`Ur5::branches`]).
     pub(crate) fn solve(&self, t: &Affine, free6: Option<f64>) -> IkSolutions {
         let mut out = IkSolutions::default();
+        let DhParams { a, .. } = self.dh;
+        let (a2, a3) = (a[1], a[2]);
+        self.branches(t, free6, |b| {
+            let q1 = b.s1.atan2(b.c1);
+            let q5 = b.s5.atan2(b.c5);
+            let q6 = b.q6.unwrap_or_else(|| b.s6.atan2(b.c6));
+            let q234 = b.s234.atan2(b.c234);
+            let s3_abs = (1.0 - b.c3 * b.c3).sqrt();
+            let q3_pos = s3_abs.atan2(b.c3);
+            let reach = b.y.atan2(b.x);
+            let bend = (a3 * s3_abs).atan2(a2 + a3 * b.c3);
+            let n_elbow = if s3_abs == 0.0 { 1 } else { 2 };
+            for sign3 in [1.0, -1.0].into_iter().take(n_elbow) {
+                let q3 = sign3 * q3_pos;
+                let q2 = reach - sign3 * bend;
+                let q4 = q234 - q2 - q3;
+                let q = [q1, q2, q3, q4, q5, q6].map(wrap_angle);
+                if self.admits(&q) {
+                    out.push(q);
+                }
+            }
+            false
+        });
+        out
+    }
+
+    /// Whether `target` (the flange pose in the DH base frame) has a
+    /// closed-form IK solution within the joint limits: the same answer as
+    /// `!ik(target).is_empty()`, several times cheaper when every joint's
+    /// limits cover the circle (the UR5's), since then no angle is needed.
+    pub fn reachable(&self, target: &Isometry3<f64>) -> bool {
+        if check_target(target).is_err() {
+            return false;
+        }
+        let t = from_isometry(target);
+        if self.covers_circle.iter().all(|&c| c) {
+            self.branches(&t, None, |_| true)
+        } else {
+            !self.solve(&t, None).is_empty()
+        }
+    }
+
+    /// Calls `visit` on every (shoulder, wrist) branch whose planar elbow
+    /// problem has a solution, stopping early when it returns `true`; returns
+    /// whether it stopped.
+    ///
+    /// Sines and cosines are taken from the geometry rather than recomputed
+    /// from angles, so that `visit` needs one `atan2` per output angle and a
+    /// `-` branch is a negation. Norms use plain `sqrt` (libm's `hypot` is
+    /// several times slower; every operand here is of order one, so overflow
+    /// is impossible).
+    fn branches(
+        &self,
+        t: &Affine,
+        free6: Option<f64>,
+        mut visit: impl FnMut(&Branch) -> bool,
+    ) -> bool {
         let DhParams { d, a, .. } = self.dh;
         let (d1, a2, a3, d4, d5, d6) = (d[0], a[1], a[2], d[3], d[4], d[5]);
 
@@ -148,11 +218,11 @@ impl Ur5 {
         let p05y = t[1][3] - d6 * t[1][2];
         let r = (p05x * p05x + p05y * p05y).sqrt();
         if r < 1e-12 {
-            return out; // on the shoulder axis: unreachable with an offset d4
+            return false; // on the shoulder axis: unreachable with an offset d4
         }
         let sin_phi = d4 / r;
         if sin_phi.abs() > 1.0 + REACH_TOL {
-            return out;
+            return false;
         }
         let sin_phi = sin_phi.clamp(-1.0, 1.0);
         let cos_phi = (1.0 - sin_phi * sin_phi).sqrt();
@@ -167,7 +237,6 @@ impl Ur5 {
         let n_shoulder = if cos_phi == 0.0 { 1 } else { 2 };
 
         for &(s1, c1) in &shoulders[..n_shoulder] {
-            let q1 = s1.atan2(c1);
             // M = A1^-1 T: rows of R1^T applied to T, translation relative to (0, 0, d1).
             let m0 = |j: usize| c1 * t[0][j] + s1 * t[1][j];
             let m2 = |j: usize| s1 * t[0][j] - c1 * t[1][j];
@@ -182,19 +251,16 @@ impl Ur5 {
             let s5_abs = if wrist_singular { 0.0 } else { s5_abs };
             let norm5 = (s5_abs * s5_abs + m22 * m22).sqrt();
             let c5 = m22 / norm5;
-            let q5_pos = s5_abs.atan2(m22);
             let n_wrist = if wrist_singular { 1 } else { 2 };
             for sign5 in [1.0, -1.0].into_iter().take(n_wrist) {
                 let s5 = sign5 * s5_abs / norm5;
-                let q5 = sign5 * q5_pos;
                 let (s6, c6, q6) = if wrist_singular {
                     let q6 = free6.unwrap_or(0.0);
                     let (s6, c6) = q6.sin_cos();
-                    (s6, c6, q6)
+                    (s6, c6, Some(q6))
                 } else {
                     // M[2][0] = s5 c6, M[2][1] = -s5 s6.
-                    let (s6, c6) = (-m21 * sign5 / s5_abs, m20 * sign5 / s5_abs);
-                    (s6, c6, s6.atan2(c6))
+                    (-m21 * sign5 / s5_abs, m20 * sign5 / s5_abs, None)
                 };
                 // q234 from the better-conditioned of two relations.
                 let (s234, c234) = if s5_abs > 0.7 {
@@ -209,7 +275,6 @@ impl Ur5 {
                     let n = (y * y + x * x).sqrt();
                     (y / n, x / n)
                 };
-                let q234 = s234.atan2(c234);
                 // Planar 2R problem for q2, q3.
                 let x = m03 - d5 * s234 + d6 * s5 * c234;
                 let y = m13 + d5 * c234 + d6 * s5 * s234;
@@ -217,24 +282,26 @@ impl Ur5 {
                 if c3.abs() > 1.0 + REACH_TOL || !c3.is_finite() {
                     continue;
                 }
-                let c3 = c3.clamp(-1.0, 1.0);
-                let s3_abs = (1.0 - c3 * c3).sqrt();
-                let q3_pos = s3_abs.atan2(c3);
-                let reach = y.atan2(x);
-                let bend = (a3 * s3_abs).atan2(a2 + a3 * c3);
-                let n_elbow = if s3_abs == 0.0 { 1 } else { 2 };
-                for sign3 in [1.0, -1.0].into_iter().take(n_elbow) {
-                    let q3 = sign3 * q3_pos;
-                    let q2 = reach - sign3 * bend;
-                    let q4 = q234 - q2 - q3;
-                    let q = [q1, q2, q3, q4, q5, q6].map(wrap_angle);
-                    if self.admits(&q) {
-                        out.push(q);
-                    }
+                let branch = Branch {
+                    s1,
+                    c1,
+                    s5,
+                    c5,
+                    s6,
+                    c6,
+                    q6,
+                    s234,
+                    c234,
+                    x,
+                    y,
+                    c3: c3.clamp(-1.0, 1.0),
+                };
+                if visit(&branch) {
+                    return true;
                 }
             }
         }
-        out
+        false
     }
 
     /// Whether every joint of `q` (angles in `[-pi, pi)`) has a 2 pi-equivalent
@@ -270,6 +337,31 @@ mod tests {
             sols.iter()
                 .any(|s| s.iter().zip(&q).all(|(a, b)| (a - b).abs() < 1e-9))
         );
+    }
+
+    #[test]
+    fn reachable_agrees_with_the_solution_set() {
+        let ur5 = Ur5::default();
+        let mut agree = 0;
+        for i in 0..2000 {
+            let f = f64::from(i);
+            let target = Isometry3::new(
+                nalgebra::Vector3::new(
+                    (f * 0.37).sin() * 0.9,
+                    (f * 0.71).cos() * 0.9,
+                    (f * 0.13).sin() * 0.8,
+                ),
+                nalgebra::Vector3::new((f * 0.5).sin() * 3.0, (f * 0.3).cos() * 3.0, f * 0.1),
+            );
+            assert_eq!(
+                ur5.reachable(&target),
+                !ur5.ik(&target).is_empty(),
+                "{target}"
+            );
+            agree += usize::from(ur5.reachable(&target));
+        }
+        // Both outcomes occur.
+        assert!(agree > 100 && agree < 1900, "{agree}");
     }
 
     #[test]
