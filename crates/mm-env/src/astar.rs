@@ -133,22 +133,40 @@ impl Grid {
         })
     }
 
-    /// The free cells 8-connected to `start`'s cell (flood fill, no heap).
+    /// The free cells 8-connected to `start`'s cell without cutting corners
+    /// (as `path` moves). A diagonal step is allowed only when both cells
+    /// beside it are free, so it can be replaced by two side steps: the set is
+    /// the 4-connected component, filled here with a plain stack.
     pub fn flood(&self, start: [f64; 2]) -> Vec<bool> {
         let (w, h) = (self.width, self.height);
         let s = self.cell(start);
         let mut seen = vec![false; w * h];
-        if self.blocked[s.0 * w + s.1] {
+        let first = s.0 * w + s.1;
+        if self.blocked[first] {
             return seen;
         }
-        let mut stack = vec![s.0 * w + s.1];
-        seen[s.0 * w + s.1] = true;
+        let mut stack = Vec::with_capacity(w + h);
+        stack.push(first);
+        seen[first] = true;
         while let Some(i) = stack.pop() {
-            for (ni, _) in self.free_neighbours(i) {
-                if !seen[ni] {
-                    seen[ni] = true;
-                    stack.push(ni);
+            let (r, c) = (i / w, i % w);
+            let mut visit = |j: usize| {
+                if !seen[j] && !self.blocked[j] {
+                    seen[j] = true;
+                    stack.push(j);
                 }
+            };
+            if c > 0 {
+                visit(i - 1);
+            }
+            if c + 1 < w {
+                visit(i + 1);
+            }
+            if r > 0 {
+                visit(i - w);
+            }
+            if r + 1 < h {
+                visit(i + w);
             }
         }
         seen
@@ -303,5 +321,41 @@ mod tests {
             blocked,
         };
         assert!(grid.path([0.5, 0.5], [0.5, 9.5]).is_none());
+    }
+
+    #[test]
+    fn flood_is_the_corner_free_8_connected_component() {
+        let (w, h) = (41, 29);
+        let grid = Grid {
+            resolution: 0.1,
+            x0: 0.0,
+            y0: 0.0,
+            width: w,
+            height: h,
+            blocked: (0..w * h).map(|i| (i * 7919 + i / 3) % 5 == 0).collect(),
+        };
+        let mut reached = 0;
+        for start in [[0.05, 0.05], [2.0, 1.4], [3.9, 2.7]] {
+            let fast = grid.flood(start);
+            // Reference: a search over `free_neighbours` (8 moves, no corner cutting).
+            let s = grid.cell(start);
+            let mut seen = vec![false; w * h];
+            let first = s.0 * w + s.1;
+            if !grid.blocked[first] {
+                let mut stack = vec![first];
+                seen[first] = true;
+                while let Some(i) = stack.pop() {
+                    for (j, _) in grid.free_neighbours(i) {
+                        if !seen[j] {
+                            seen[j] = true;
+                            stack.push(j);
+                        }
+                    }
+                }
+            }
+            assert_eq!(fast, seen, "from {start:?}");
+            reached += fast.iter().filter(|&&v| v).count();
+        }
+        assert!(reached > 100, "{reached}");
     }
 }

@@ -65,6 +65,37 @@ impl Rect {
         lx.abs() <= self.hx && ly.abs() <= self.hy
     }
 
+    /// Whether the closed segment `a`-`b` meets the closed rectangle (slab
+    /// test in the rectangle's frame).
+    pub fn intersects_segment(&self, a: [f64; 2], b: [f64; 2]) -> bool {
+        let (s, c) = self.yaw.sin_cos();
+        let local = |p: [f64; 2]| {
+            let (dx, dy) = (p[0] - self.cx, p[1] - self.cy);
+            (c * dx + s * dy, -s * dx + c * dy)
+        };
+        let (p0, p1) = (local(a), local(b));
+        let (mut t0, mut t1) = (0.0f64, 1.0f64);
+        for (start, end, half) in [(p0.0, p1.0, self.hx), (p0.1, p1.1, self.hy)] {
+            let d = end - start;
+            if d.abs() < 1e-15 {
+                if start.abs() > half {
+                    return false;
+                }
+                continue;
+            }
+            let (mut lo, mut hi) = ((-half - start) / d, (half - start) / d);
+            if lo > hi {
+                std::mem::swap(&mut lo, &mut hi);
+            }
+            t0 = t0.max(lo);
+            t1 = t1.min(hi);
+            if t0 > t1 {
+                return false;
+            }
+        }
+        true
+    }
+
     /// Radius of the circumscribed circle.
     pub fn radius(&self) -> f64 {
         (self.hx * self.hx + self.hy * self.hy).sqrt()
@@ -233,6 +264,33 @@ mod tests {
                 (blo - ahi).max(alo - bhi)
             })
             .fold(f64::NEG_INFINITY, f64::max)
+    }
+
+    #[test]
+    fn segment_queries() {
+        let r = Rect::new(0.0, 0.0, 2.0, 1.0, 0.5);
+        // Through the centre, wholly inside, wholly outside, touching a corner.
+        assert!(r.intersects_segment([-3.0, 0.0], [3.0, 0.0]));
+        assert!(r.intersects_segment([0.1, 0.1], [0.2, 0.0]));
+        assert!(!r.intersects_segment([3.0, 3.0], [4.0, 2.0]));
+        let corner = r.corners()[2];
+        assert!(r.intersects_segment(corner, [corner[0] + 1.0, corner[1] + 2.0]));
+        // Against dense point sampling along random segments.
+        for i in 0..500 {
+            let f = f64::from(i);
+            let a = [(f * 0.37).sin() * 2.5, (f * 0.91).cos() * 2.5];
+            let b = [(f * 0.53).cos() * 2.5, (f * 0.29).sin() * 2.5];
+            let sampled = (0..=4000).any(|k| {
+                let t = f64::from(k) / 4000.0;
+                r.contains(a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1]))
+            });
+            if sampled {
+                assert!(r.intersects_segment(a, b), "{a:?} {b:?}");
+            } else if r.intersects_segment(a, b) {
+                // Only grazing contacts may slip between the samples.
+                assert!(!r.inflated(-1e-3).intersects_segment(a, b), "{a:?} {b:?}");
+            }
+        }
     }
 
     proptest::proptest! {

@@ -259,13 +259,39 @@ impl MotionGenerator {
     }
 }
 
+/// Radius of the disks around a segment's ends where obstacles do not count
+/// (goals may sit next to a shelf), m.
+const END_CLEARANCE: f64 = 0.15;
+
 /// The straight segment from `a` to `b`, or an A* detour around obstacles
 /// taller than the EE when the straight one would pass through them.
 fn plan_segment(p: &MotionParams, world: &World, a: Vector3<f64>, b: Vector3<f64>) -> Segment {
     // An obstacle blocks when it is taller than the segment's higher end (the
     // EE rises or descends along it, as over a desk towards a pick).
-    let grid = ee_grid(p, world, a.z.max(b.z), [a.x, a.y], [b.x, b.y]);
+    let z = a.z.max(b.z);
     let (a2, b2) = ([a.x, a.y], [b.x, b.y]);
+    // Exact test first: the straight segment, less the free disks at its
+    // ends, against the tall obstacles grown by the clearance. Only a blocked
+    // segment pays for the raster and A*.
+    let (dx, dy) = (b.x - a.x, b.y - a.y);
+    let len = (dx * dx + dy * dy).sqrt();
+    if len <= 2.0 * END_CLEARANCE {
+        return Segment::new(vec![a, b]);
+    }
+    let (ux, uy) = (dx / len * END_CLEARANCE, dy / len * END_CLEARANCE);
+    let (s0, s1) = ([a.x + ux, a.y + uy], [b.x - ux, b.y - uy]);
+    let tall = |h: f64| h > z - 0.05;
+    let blocked = world
+        .statics
+        .iter()
+        .filter(|o| tall(o.height))
+        .map(|o| o.rect)
+        .chain(world.door.filter(|d| tall(d.height)).map(|d| d.panel()))
+        .any(|r| r.inflated(p.clearance).intersects_segment(s0, s1));
+    if !blocked {
+        return Segment::new(vec![a, b]);
+    }
+    let grid = ee_grid(p, world, z, a2, b2);
     if grid.line_of_sight(a2, b2) {
         return Segment::new(vec![a, b]);
     }
@@ -308,36 +334,86 @@ fn ee_grid(p: &MotionParams, world: &World, z: f64, a: [f64; 2], b: [f64; 2]) ->
             (p.clearance / p.resolution).ceil() as usize,
         ),
     };
-    grid.clear_disk(a, 0.15);
-    grid.clear_disk(b, 0.15);
+    grid.clear_disk(a, END_CLEARANCE);
+    grid.clear_disk(b, END_CLEARANCE);
     grid
 }
 
-/// Dilates a boolean grid by a disk of `radius` cells.
+/// Dilates a boolean grid by a disk of `radius` cells (cell offsets
+/// `dr^2 + dc^2 <= radius^2`).
+///
+/// The disk is a stack of horizontal segments. Rows are held as 64-bit
+/// words: a source row with an obstacle is widened one cell at a time (a
+/// shift-or per step) from the narrowest segment to the widest, and each
+/// width is OR-ed into the rows `dr` above and below that need it. Empty rows
+/// cost nothing.
 pub(crate) fn dilate(cells: &[bool], width: usize, height: usize, radius: usize) -> Vec<bool> {
     if radius == 0 {
         return cells.to_vec();
     }
-    let r = radius as isize;
-    let offsets: Vec<(isize, isize)> = (-r..=r)
-        .flat_map(|dr| (-r..=r).map(move |dc| (dr, dc)))
-        .filter(|(dr, dc)| dr * dr + dc * dc <= r * r)
-        .collect();
-    let mut out = vec![false; cells.len()];
-    for row in 0..height {
-        for col in 0..width {
-            if !cells[row * width + col] {
-                continue;
+    // Half widths of the disk's rows: the largest h with dr^2 + h^2 <= r^2
+    // (non-increasing in dr).
+    let half: Vec<usize> = (0..=radius)
+        .map(|dr| {
+            let mut h = 0;
+            while dr * dr + (h + 1) * (h + 1) <= radius * radius {
+                h += 1;
             }
-            for &(dr, dc) in &offsets {
-                let (nr, nc) = (row as isize + dr, col as isize + dc);
-                if nr >= 0 && nc >= 0 && (nr as usize) < height && (nc as usize) < width {
-                    out[nr as usize * width + nc as usize] = true;
+            h
+        })
+        .collect();
+    let words = width.div_ceil(64);
+    let mut out = vec![0u64; words * height];
+    let mut row = vec![0u64; words];
+    let mut carry_row = vec![0u64; words];
+    for r in 0..height {
+        let src = &cells[r * width..(r + 1) * width];
+        if !src.contains(&true) {
+            continue;
+        }
+        row.fill(0);
+        for (c, _) in src.iter().enumerate().filter(|(_, v)| **v) {
+            row[c / 64] |= 1 << (c % 64);
+        }
+        let mut h = 0;
+        for dr in (0..=radius).rev() {
+            // Widen to half[dr], one cell per side per step.
+            while h < half[dr] {
+                carry_row.copy_from_slice(&row);
+                for k in 0..words {
+                    let left = (carry_row[k] << 1) | if k > 0 { carry_row[k - 1] >> 63 } else { 0 };
+                    let right = (carry_row[k] >> 1)
+                        | if k + 1 < words {
+                            carry_row[k + 1] << 63
+                        } else {
+                            0
+                        };
+                    row[k] = carry_row[k] | left | right;
+                }
+                h += 1;
+            }
+            let targets = [
+                r.checked_sub(dr),
+                (dr > 0 && r + dr < height).then_some(r + dr),
+            ];
+            for t in targets.into_iter().flatten() {
+                for (o, &v) in out[t * words..(t + 1) * words].iter_mut().zip(&row) {
+                    *o |= v;
                 }
             }
         }
     }
-    out
+    // Bits past the last column may be set by the shifts; they are never read.
+    let mut cells_out = vec![false; height * width];
+    for (dst, bits) in cells_out
+        .chunks_exact_mut(width)
+        .zip(out.chunks_exact(words))
+    {
+        for (c, d) in dst.iter_mut().enumerate() {
+            *d = bits[c / 64] >> (c % 64) & 1 == 1;
+        }
+    }
+    cells_out
 }
 
 #[cfg(test)]
@@ -440,5 +516,33 @@ mod tests {
         world.statics[0].height = 0.5;
         let m = MotionGenerator::new(params(), &start, &goals, &world);
         assert_eq!(m.segment.points.len(), 2);
+    }
+
+    #[test]
+    fn dilate_matches_the_disk_definition() {
+        let (w, h) = (37, 23);
+        let cells: Vec<bool> = (0..w * h).map(|i| (i * 7919 + i / 5) % 31 == 0).collect();
+        for radius in 0..6 {
+            let fast = dilate(&cells, w, h, radius);
+            let r = radius as isize;
+            for row in 0..h as isize {
+                for col in 0..w as isize {
+                    let naive = (-r..=r).any(|dr| {
+                        (-r..=r).any(|dc| {
+                            let (nr, nc) = (row + dr, col + dc);
+                            dr * dr + dc * dc <= r * r
+                                && (0..h as isize).contains(&nr)
+                                && (0..w as isize).contains(&nc)
+                                && cells[(nr * w as isize + nc) as usize]
+                        })
+                    });
+                    assert_eq!(
+                        fast[(row * w as isize + col) as usize],
+                        naive,
+                        "r {radius} at {row},{col}"
+                    );
+                }
+            }
+        }
     }
 }

@@ -646,9 +646,9 @@ pub fn base_grid(world: &World, resolution: f64, inflate: f64) -> Grid {
     }
 }
 
-/// A flood fill of the base grid: the door angle and start it was made for,
-/// the grid and the reached cells.
-type Flood = (Option<f64>, [f64; 2], (Grid, Vec<bool>));
+/// A flood fill of the base grid: the door angle it was made for, the grid
+/// and the reached cells.
+type Flood = (Option<f64>, (Grid, Vec<bool>));
 
 /// Every goal (and the door's arc) reachable from a collision-free base pose,
 /// and those poses connected to the start.
@@ -698,15 +698,17 @@ fn solvable(scene: &Scene, robot: &MobileManipulator) -> bool {
         }
         if goal.kind != GoalKind::DoorOpen {
             let door_angle = path_world.door.map(|d| d.angle);
-            if flood
-                .as_ref()
-                .is_none_or(|(a, f, _)| *a != door_angle || *f != from)
-            {
+            // A flood from any cell of the same component is the same set.
+            let stale = flood.as_ref().is_none_or(|(a, (grid, reach))| {
+                let (r, c) = grid.cell(from);
+                *a != door_angle || !reach[r * grid.width + c]
+            });
+            if stale {
                 let grid = base_grid(&path_world, 0.1, half_width);
                 let reach = grid.flood(from);
-                flood = Some((door_angle, from, (grid, reach)));
+                flood = Some((door_angle, (grid, reach)));
             }
-            let Some((_, _, (grid, reach))) = &flood else {
+            let Some((_, (grid, reach))) = &flood else {
                 return false;
             };
             let (r, c) = grid.cell([base.x, base.y]);
