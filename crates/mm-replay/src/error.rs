@@ -1,0 +1,61 @@
+//! Errors of the replay crate.
+
+/// What went wrong in the replay store, the SumTree or the LOF.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum Error {
+    /// A priority that is NaN, infinite or negative.
+    #[error("priority {value} at index {index} is not a finite non-negative number")]
+    BadPriority {
+        /// The leaf it was meant for.
+        index: usize,
+        /// The rejected value.
+        value: f64,
+    },
+    /// An index past the tree's capacity.
+    #[error("index {index} is out of range for a SumTree of capacity {capacity}")]
+    IndexOutOfRange {
+        /// The index asked for.
+        index: usize,
+        /// The tree's capacity.
+        capacity: usize,
+    },
+    /// A mass outside `[0, total)` or a query on an empty tree.
+    #[error("mass {mass} is outside [0, {total})")]
+    MassOutOfRange {
+        /// The mass asked for.
+        mass: f64,
+        /// The tree's total priority.
+        total: f64,
+    },
+    /// LOF needs `1 <= k < n`.
+    #[error("LOF needs 1 <= k < n, got k = {k} for n = {n} points")]
+    BadNeighbours {
+        /// Neighbours asked for.
+        k: usize,
+        /// Points given.
+        n: usize,
+    },
+    /// Inputs whose sizes disagree.
+    #[error("{what}: expected {expected} values, got {got}")]
+    Shape {
+        /// Which input.
+        what: &'static str,
+        /// The size implied by the other inputs.
+        expected: usize,
+        /// The size given.
+        got: usize,
+    },
+    /// A distance that is NaN, infinite or negative.
+    #[error("distance ({row}, {col}) = {value} is not a finite non-negative number")]
+    BadDistance {
+        /// Row of the matrix.
+        row: usize,
+        /// Column of the matrix.
+        col: usize,
+        /// The rejected value.
+        value: f32,
+    },
+}
+
+/// Result with the replay crate's [`Error`].
+pub type Result<T> = std::result::Result<T, Error>;

@@ -1,0 +1,14 @@
+//! The experience store shared by the model-free learner (SAC) and the world
+//! model (RSSM), with the paper's Adaptive Experience Selection (AES,
+//! section 4.1, equations 3-6).
+//!
+//! Built so far: [`lof`], scikit-learn's local outlier factor (on a distance
+//! matrix, and on occupancy maps plus state vectors with the paper's
+//! distance, equation 3), and [`SumTree`], proportional sampling by priority.
+
+mod error;
+pub mod lof;
+mod sumtree;
+
+pub use error::{Error, Result};
+pub use sumtree::SumTree;

@@ -1,0 +1,474 @@
+//! Local outlier factor (Breunig et al. 2000) exactly as scikit-learn's
+//! `LocalOutlierFactor` computes it, so that `local_outlier_factor` equals
+//! `-negative_outlier_factor_` of `LocalOutlierFactor(n_neighbors=k,
+//! metric="precomputed").fit(D)`:
+//!
+//! - `N_k(p)`: the `k` nearest points of `p`, `p` itself excluded;
+//! - `k-distance(o)`: the distance from `o` to its `k`-th nearest neighbour;
+//! - `reach-dist(p, o) = max(k-distance(o), d(p, o))`;
+//! - `lrd(p) = 1 / (mean over o in N_k(p) of reach-dist(p, o) + 1e-10)`;
+//! - `LOF(p) = mean over o in N_k(p) of lrd(o) / lrd(p)`.
+//!
+//! Values near 1 are inliers; larger values are outliers. Ties among equal
+//! distances are broken by index (scikit-learn's brute-force search breaks
+//! them by its sort, which can pick differently for exactly equal distances).
+
+use crate::{Error, Result};
+
+/// LOF of each of `n` points from their `n x n` row-major distance matrix
+/// (`distances[i * n + j]` = d(i, j); the diagonal is ignored, the matrix
+/// need not be symmetric: row `i` gives `i`'s neighbours, as in
+/// scikit-learn). Errors: a matrix of the wrong size, a distance that is
+/// NaN, infinite or negative, or `k` outside `1..n`.
+pub fn local_outlier_factor(distances: &[f32], n: usize, k: usize) -> Result<Vec<f32>> {
+    if distances.len() != n * n {
+        return Err(Error::Shape {
+            what: "distance matrix",
+            expected: n * n,
+            got: distances.len(),
+        });
+    }
+    if k == 0 || k >= n {
+        return Err(Error::BadNeighbours { k, n });
+    }
+    if let Some((i, &value)) = distances
+        .iter()
+        .enumerate()
+        .find(|(i, d)| i / n != i % n && !(d.is_finite() && **d >= 0.0))
+    {
+        return Err(Error::BadDistance {
+            row: i / n,
+            col: i % n,
+            value,
+        });
+    }
+    Ok(lof_from_rows(n, k, |i, row| {
+        row.copy_from_slice(&distances[i * n..(i + 1) * n]);
+    }))
+}
+
+/// The neighbourhoods of `n` points whose distance rows come from `fill`
+/// (`fill(i, row)` writes d(i, j) for every j; row[i] is ignored), and their
+/// LOF. Keeps one row and the `n x k` neighbourhoods in memory, never the
+/// whole matrix.
+pub(crate) fn lof_from_rows(
+    n: usize,
+    k: usize,
+    mut fill: impl FnMut(usize, &mut [f32]),
+) -> Vec<f32> {
+    debug_assert!(k >= 1 && k < n);
+    let mut row = vec![0.0f32; n];
+    let mut scratch: Vec<(f32, u32)> = Vec::with_capacity(k + 1);
+    let by_distance = |a: &(f32, u32), b: &(f32, u32)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
+    // Neighbour indices and distances, k per point, nearest first.
+    let mut nbr = vec![0u32; n * k];
+    let mut nbr_d = vec![0.0f32; n * k];
+    for i in 0..n {
+        fill(i, &mut row);
+        // The k nearest by insertion into a sorted list: once it is full,
+        // most candidates are rejected by one comparison with its last.
+        scratch.clear();
+        for (j, &d) in row.iter().enumerate() {
+            if j == i {
+                continue;
+            }
+            if scratch.len() == k && d > scratch[k - 1].0 {
+                continue;
+            }
+            let item = (d, j as u32);
+            if scratch.len() == k {
+                if by_distance(&item, &scratch[k - 1]) != std::cmp::Ordering::Less {
+                    continue;
+                }
+                scratch.pop();
+            }
+            let at = scratch.partition_point(|x| by_distance(x, &item) == std::cmp::Ordering::Less);
+            scratch.insert(at, item);
+        }
+        for (slot, &(d, j)) in scratch.iter().enumerate() {
+            nbr[i * k + slot] = j;
+            nbr_d[i * k + slot] = d;
+        }
+    }
+    // k-distance of each point: its k-th neighbour's distance.
+    let k_distance: Vec<f32> = (0..n).map(|i| nbr_d[i * k + k - 1]).collect();
+    let lrd: Vec<f64> = (0..n)
+        .map(|i| {
+            let sum: f64 = (0..k)
+                .map(|s| {
+                    let o = nbr[i * k + s] as usize;
+                    f64::from(nbr_d[i * k + s].max(k_distance[o]))
+                })
+                .sum();
+            1.0 / (sum / k as f64 + 1e-10)
+        })
+        .collect();
+    (0..n)
+        .map(|i| {
+            let sum: f64 = (0..k).map(|s| lrd[nbr[i * k + s] as usize]).sum();
+            (sum / k as f64 / lrd[i]) as f32
+        })
+        .collect()
+}
+
+/// Episodes longer than this are scored blockwise (see
+/// [`local_outlier_factor_obs`]).
+pub const MAX_EXACT: usize = 4096;
+
+/// Bit-packs a binary occupancy map (`> 0.5` is occupied) into 64-bit words,
+/// cell `c` at bit `c % 64` of word `c / 64`; `words` is `cells.div_ceil(64)`.
+pub fn pack_map(map: &[f32], out: &mut [u64]) {
+    out.fill(0);
+    for (c, &v) in map.iter().enumerate() {
+        if v > 0.5 {
+            out[c / 64] |= 1 << (c % 64);
+        }
+    }
+}
+
+/// Observations of one episode for [`local_outlier_factor_obs`]: `n`
+/// bit-packed maps of `words` words each, and `n` state vectors of `dim`
+/// values each, both row-major.
+#[derive(Debug, Clone, Copy)]
+pub struct Observations<'a> {
+    /// The maps, `n * words` words (see [`pack_map`]).
+    pub maps: &'a [u64],
+    /// Words per map.
+    pub words: usize,
+    /// The state vectors, `n * dim` values.
+    pub states: &'a [f32],
+    /// Values per state vector.
+    pub dim: usize,
+}
+
+/// LOF of each observation of an episode under the paper's distance
+/// (equation 3): `d(o_i, o_j) = |m_j - m_i|_1 + lambda (1 - cos(v_i, v_j))`,
+/// the L1 distance of binary maps being the popcount of their XOR. A state
+/// vector of zero norm has cosine 0 with everything.
+///
+/// Up to [`MAX_EXACT`] observations the LOF is exact: the symmetric distance
+/// matrix is computed once (each pair once) and the neighbourhoods as in
+/// [`local_outlier_factor`]. A longer episode is cut into consecutive blocks
+/// of at most `MAX_EXACT` observations (equal sizes, at least `k + 1` each)
+/// and each observation gets the LOF within its block: neighbourhoods then
+/// come from the observation's own stretch of the episode, which is where an
+/// episode's neighbours mostly are (consecutive observations are close).
+pub fn local_outlier_factor_obs(obs: &Observations<'_>, lambda: f32, k: usize) -> Result<Vec<f32>> {
+    let n = obs.maps.len().checked_div(obs.words).unwrap_or(0);
+    if obs.maps.len() != n * obs.words || n == 0 {
+        return Err(Error::Shape {
+            what: "maps",
+            expected: n.max(1) * obs.words,
+            got: obs.maps.len(),
+        });
+    }
+    if obs.states.len() != n * obs.dim {
+        return Err(Error::Shape {
+            what: "state vectors",
+            expected: n * obs.dim,
+            got: obs.states.len(),
+        });
+    }
+    if k == 0 || k >= n {
+        return Err(Error::BadNeighbours { k, n });
+    }
+    if !lambda.is_finite() || lambda < 0.0 {
+        return Err(Error::BadDistance {
+            row: 0,
+            col: 0,
+            value: lambda,
+        });
+    }
+    if let Some(bad) = obs.states.iter().position(|v| !v.is_finite()) {
+        return Err(Error::BadDistance {
+            row: bad / obs.dim.max(1),
+            col: bad % obs.dim.max(1),
+            value: obs.states[bad],
+        });
+    }
+    let blocks = n.div_ceil(MAX_EXACT);
+    let mut out = Vec::with_capacity(n);
+    for b in 0..blocks {
+        let (start, end) = (b * n / blocks, (b + 1) * n / blocks);
+        out.extend(exact_block(obs, start, end, lambda, k.min(end - start - 1)));
+    }
+    Ok(out)
+}
+
+/// Exact LOF of observations `start..end` among themselves.
+fn exact_block(
+    obs: &Observations<'_>,
+    start: usize,
+    end: usize,
+    lambda: f32,
+    k: usize,
+) -> Vec<f32> {
+    let n = end - start;
+    let (words, dim) = (obs.words, obs.dim);
+    // Unit state vectors, padded to a multiple of 8 lanes for the dot products.
+    let lanes = dim.div_ceil(8) * 8;
+    let mut unit = vec![0.0f32; n * lanes];
+    for i in 0..n {
+        let v = &obs.states[(start + i) * dim..(start + i + 1) * dim];
+        let norm = v.iter().map(|x| x * x).sum::<f32>().sqrt();
+        if norm > 0.0 {
+            for (u, x) in unit[i * lanes..i * lanes + dim].iter_mut().zip(v) {
+                *u = x / norm;
+            }
+        }
+    }
+    let maps = &obs.maps[start * words..end * words];
+    let mut d = vec![0.0f32; n * n];
+    pair_distances(maps, words, &unit, lanes, lambda, &mut d);
+    lof_from_rows(n, k, |i, row| row.copy_from_slice(&d[i * n..(i + 1) * n]))
+}
+
+/// Fills the symmetric matrix `d` (`n x n`) with equation 3 for every pair.
+/// The popcounts dominate; on x86-64 the loop is compiled a second time
+/// with the `popcnt` instruction and that copy runs when the CPU has it
+/// (every x86-64 CPU since 2008; the baseline target lacks it).
+fn pair_distances(
+    maps: &[u64],
+    words: usize,
+    unit: &[f32],
+    lanes: usize,
+    lambda: f32,
+    d: &mut [f32],
+) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("popcnt") {
+        #[target_feature(enable = "popcnt")]
+        fn with_popcnt(
+            maps: &[u64],
+            words: usize,
+            unit: &[f32],
+            lanes: usize,
+            lambda: f32,
+            d: &mut [f32],
+        ) {
+            pair_loop(maps, words, unit, lanes, lambda, d);
+        }
+        #[expect(
+            unsafe_code,
+            reason = "the CPU feature the function needs was detected just above"
+        )]
+        // SAFETY: `popcnt` is available on this CPU (checked above).
+        unsafe {
+            with_popcnt(maps, words, unit, lanes, lambda, d);
+        }
+        return;
+    }
+    pair_loop(maps, words, unit, lanes, lambda, d);
+}
+
+/// Tile side of the pair loop: a tile's rows and columns of `d` stay in
+/// cache while the mirrored half is written.
+const TILE: usize = 64;
+
+#[inline(always)]
+fn pair_loop(maps: &[u64], words: usize, unit: &[f32], lanes: usize, lambda: f32, d: &mut [f32]) {
+    let n = maps.len() / words.max(1);
+    for bi in (0..n).step_by(TILE) {
+        for bj in (bi..n).step_by(TILE) {
+            for i in bi..(bi + TILE).min(n) {
+                let (mi, ui) = (
+                    &maps[i * words..(i + 1) * words],
+                    &unit[i * lanes..(i + 1) * lanes],
+                );
+                for j in bj.max(i + 1)..(bj + TILE).min(n) {
+                    let mj = &maps[j * words..(j + 1) * words];
+                    let hamming: u32 = mi.iter().zip(mj).map(|(a, b)| (a ^ b).count_ones()).sum();
+                    let cos = dot8(ui, &unit[j * lanes..(j + 1) * lanes]);
+                    // Rounding can make 1 - cos slightly negative for equal vectors.
+                    let dist = (hamming as f32 + lambda * (1.0 - cos)).max(0.0);
+                    d[i * n + j] = dist;
+                    d[j * n + i] = dist;
+                }
+            }
+        }
+    }
+}
+
+/// Dot product of two equal-length slices whose length is a multiple of 8,
+/// with 8 independent accumulators (which the compiler vectorises).
+#[inline(always)]
+fn dot8(a: &[f32], b: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 8];
+    for (x, y) in a.chunks_exact(8).zip(b.chunks_exact(8)) {
+        for l in 0..8 {
+            acc[l] += x[l] * y[l];
+        }
+    }
+    acc.iter().sum()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Equation 3 by its definition, for checking the fast path.
+    fn paper_distance(mi: &[f32], mj: &[f32], vi: &[f32], vj: &[f32], lambda: f32) -> f32 {
+        let l1: f32 = mi.iter().zip(mj).map(|(a, b)| (a - b).abs()).sum();
+        let dot: f32 = vi.iter().zip(vj).map(|(a, b)| a * b).sum();
+        let (ni, nj) = (
+            vi.iter().map(|x| x * x).sum::<f32>().sqrt(),
+            vj.iter().map(|x| x * x).sum::<f32>().sqrt(),
+        );
+        let cos = if ni > 0.0 && nj > 0.0 {
+            dot / (ni * nj)
+        } else {
+            0.0
+        };
+        l1 + lambda * (1.0 - cos)
+    }
+
+    #[test]
+    fn observation_lof_equals_lof_of_the_paper_distance() {
+        let (n, cells, dim, lambda, k) = (60usize, 100usize, 5usize, 3.0f32, 6usize);
+        let words = cells.div_ceil(64);
+        let mut maps_f = vec![0.0f32; n * cells];
+        let mut states = vec![0.0f32; n * dim];
+        let mut seed = 12345u64;
+        let mut next = || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 33) as f32 / (1u64 << 31) as f32
+        };
+        for i in 0..n {
+            // Maps drift slowly along the episode; a few are very different.
+            for c in 0..cells {
+                let base = ((c + i / 6) % 10) < 3;
+                maps_f[i * cells + c] =
+                    f32::from(u8::from(if i % 17 == 0 { next() < 0.5 } else { base }));
+            }
+            for s in 0..dim {
+                states[i * dim + s] = next() - 0.5;
+            }
+        }
+        let mut maps = vec![0u64; n * words];
+        for i in 0..n {
+            pack_map(
+                &maps_f[i * cells..(i + 1) * cells],
+                &mut maps[i * words..(i + 1) * words],
+            );
+        }
+        let obs = Observations {
+            maps: &maps,
+            words,
+            states: &states,
+            dim,
+        };
+        let fast = local_outlier_factor_obs(&obs, lambda, k).unwrap_or_else(|e| panic!("{e}"));
+        let d: Vec<f32> = (0..n * n)
+            .map(|ij| {
+                let (i, j) = (ij / n, ij % n);
+                paper_distance(
+                    &maps_f[i * cells..(i + 1) * cells],
+                    &maps_f[j * cells..(j + 1) * cells],
+                    &states[i * dim..(i + 1) * dim],
+                    &states[j * dim..(j + 1) * dim],
+                    lambda,
+                )
+            })
+            .collect();
+        let reference = local_outlier_factor(&d, n, k).unwrap_or_else(|e| panic!("{e}"));
+        for (a, b) in fast.iter().zip(&reference) {
+            assert!((a - b).abs() <= 1e-4 * b.abs(), "{a} vs {b}");
+        }
+        assert!(reference.iter().any(|&v| v > 1.5));
+    }
+
+    #[test]
+    fn long_episodes_are_scored_in_blocks() {
+        let n = MAX_EXACT + 10;
+        let maps: Vec<u64> = (0..n as u64).map(|i| i % 97).collect();
+        let states: Vec<f32> = (0..n).map(|i| (i % 13) as f32 + 1.0).collect();
+        let obs = Observations {
+            maps: &maps,
+            words: 1,
+            states: &states,
+            dim: 1,
+        };
+        let lof = local_outlier_factor_obs(&obs, 1.0, 5).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(lof.len(), n);
+        assert!(lof.iter().all(|v| v.is_finite() && *v > 0.0));
+    }
+
+    #[test]
+    fn observation_inputs_are_checked() {
+        let maps = [0u64; 4];
+        let states = [0.0f32; 8];
+        let ok = Observations {
+            maps: &maps,
+            words: 1,
+            states: &states,
+            dim: 2,
+        };
+        assert!(local_outlier_factor_obs(&ok, 1.0, 2).is_ok());
+        assert!(matches!(
+            local_outlier_factor_obs(&ok, 1.0, 4),
+            Err(Error::BadNeighbours { k: 4, n: 4 })
+        ));
+        let short = Observations {
+            states: &states[..7],
+            ..ok
+        };
+        assert!(matches!(
+            local_outlier_factor_obs(&short, 1.0, 2),
+            Err(Error::Shape { .. })
+        ));
+        let nan = [0.0, f32::NAN, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+        let bad = Observations { states: &nan, ..ok };
+        assert!(matches!(
+            local_outlier_factor_obs(&bad, 1.0, 2),
+            Err(Error::BadDistance { .. })
+        ));
+    }
+
+    #[test]
+    fn an_isolated_point_is_an_outlier() {
+        // Four points on a unit square and one far away, on a line metric.
+        let xs = [0.0f32, 1.0, 0.0, 1.0, 10.0];
+        let ys = [0.0f32, 0.0, 1.0, 1.0, 10.0];
+        let n = xs.len();
+        let d: Vec<f32> = (0..n * n)
+            .map(|ij| {
+                let (i, j) = (ij / n, ij % n);
+                ((xs[i] - xs[j]).powi(2) + (ys[i] - ys[j]).powi(2)).sqrt()
+            })
+            .collect();
+        let lof = local_outlier_factor(&d, n, 2).unwrap_or_else(|e| panic!("{e}"));
+        for v in &lof[..4] {
+            assert!((v - 1.0).abs() < 1e-6, "{lof:?}");
+        }
+        assert!(lof[4] > 5.0, "{lof:?}");
+    }
+
+    #[test]
+    fn bad_inputs_are_errors() {
+        let d = vec![0.0f32; 9];
+        assert_eq!(
+            local_outlier_factor(&d, 3, 3),
+            Err(Error::BadNeighbours { k: 3, n: 3 })
+        );
+        assert_eq!(
+            local_outlier_factor(&d, 3, 0),
+            Err(Error::BadNeighbours { k: 0, n: 3 })
+        );
+        assert!(matches!(
+            local_outlier_factor(&d[..8], 3, 1),
+            Err(Error::Shape { .. })
+        ));
+        let mut bad = d.clone();
+        bad[5] = f32::NAN;
+        assert!(matches!(
+            local_outlier_factor(&bad, 3, 1),
+            Err(Error::BadDistance { row: 1, col: 2, .. })
+        ));
+        // The diagonal is ignored.
+        let mut diag = d;
+        diag[4] = f32::NAN;
+        assert!(local_outlier_factor(&diag, 3, 1).is_ok());
+    }
+}
