@@ -5,8 +5,10 @@
 use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use mm_replay::SumTree;
+use mm_core::{Episode, Observation, StepInfo};
 use mm_replay::lof::{Observations, local_outlier_factor_obs, pack_map};
+use mm_replay::{Store, StoreConfig, SumTree, TransitionBatch};
+use rand::SeedableRng as _;
 
 /// A 1,000-step episode: 30 x 30 maps that drift with the robot, 41-value
 /// states (the simulator's sizes).
@@ -59,5 +61,38 @@ fn benches(c: &mut Criterion) {
     });
 }
 
-criterion_group!(replay, benches);
+/// Uniform transition batches of 256 from 100,000 transitions of
+/// simulator-sized observations (30 x 30 maps, 41-value states).
+fn sampling(c: &mut Criterion) {
+    let config = StoreConfig {
+        capacity: 100_000,
+        map_cells: 900,
+        state_dim: 41,
+        action_dim: 2,
+    };
+    let mut store = Store::new(config).unwrap();
+    for e in 0..200 {
+        let obs = |t: usize| Observation {
+            map: (0..900)
+                .map(|c| f32::from(u8::from((c + t + e).is_multiple_of(7))))
+                .collect(),
+            state: (0..41).map(|s| (s * t) as f32 * 1e-3).collect(),
+        };
+        let mut ep = Episode::start(obs(0));
+        for t in 0..500 {
+            ep.push(vec![0.1, -0.2], -1.0, obs(t + 1), StepInfo::default());
+        }
+        store.add(&ep).unwrap();
+    }
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+    let mut batch = TransitionBatch::default();
+    c.bench_function("sample_transitions_256", |b| {
+        b.iter(|| {
+            store.sample_transitions(256, &mut rng, &mut batch).unwrap();
+            black_box(&batch);
+        })
+    });
+}
+
+criterion_group!(replay, benches, sampling);
 criterion_main!(replay);

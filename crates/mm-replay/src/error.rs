@@ -45,6 +45,12 @@ pub enum Error {
         /// The size given.
         got: usize,
     },
+    /// An episode the store cannot take, with the reason.
+    #[error("episode refused: {0}")]
+    BadEpisode(String),
+    /// Sampling from a store with no transitions.
+    #[error("the replay store is empty")]
+    Empty,
     /// A distance that is NaN, infinite or negative.
     #[error("distance ({row}, {col}) = {value} is not a finite non-negative number")]
     BadDistance {

@@ -2,13 +2,16 @@
 //! model (RSSM), with the paper's Adaptive Experience Selection (AES,
 //! section 4.1, equations 3-6).
 //!
-//! Built so far: [`lof`], scikit-learn's local outlier factor (on a distance
+//! Built so far: [`Store`], whole episodes with bit-packed maps and uniform
+//! transition batches; [`lof`], scikit-learn's local outlier factor (on a distance
 //! matrix, and on occupancy maps plus state vectors with the paper's
 //! distance, equation 3), and [`SumTree`], proportional sampling by priority.
 
 mod error;
 pub mod lof;
+mod store;
 mod sumtree;
 
 pub use error::{Error, Result};
+pub use store::{Store, StoreConfig, TransitionBatch};
 pub use sumtree::SumTree;
