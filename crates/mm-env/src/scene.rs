@@ -32,6 +32,27 @@ pub struct Scene {
     pub object: Option<Vector3<f64>>,
 }
 
+impl Scene {
+    /// A two-goal scene: pick the object at `pick`, place it at `place`.
+    fn pick_and_place(
+        layout: Layout,
+        world: World,
+        start: BasePose,
+        pick: Isometry3<f64>,
+        place: Isometry3<f64>,
+        object: Vector3<f64>,
+    ) -> Self {
+        let goal = |pose, kind| Goal { pose, kind };
+        Self {
+            layout,
+            world,
+            start,
+            goals: vec![goal(pick, GoalKind::Pick), goal(place, GoalKind::Place)],
+            object: Some(object),
+        }
+    }
+}
+
 const WALL: f64 = 0.1;
 const WALL_HEIGHT: f64 = 2.5;
 
@@ -393,23 +414,14 @@ fn warehouse(rng: &mut ChaCha8Rng, config: &SceneConfig, footprint: (f64, f64)) 
         .push(footprint_rect(&start, footprint).inflated(0.6));
     b.boxes(config.obstacles, (0.5, 0.5, lx - 0.5, ly - 0.5));
     let object = pick.translation.vector;
-    let goals = vec![
-        Goal {
-            pose: pick,
-            kind: GoalKind::Pick,
-        },
-        Goal {
-            pose: place,
-            kind: GoalKind::Place,
-        },
-    ];
-    Some(Scene {
-        layout: Layout::Warehouse,
-        world: b.world,
+    Some(Scene::pick_and_place(
+        Layout::Warehouse,
+        b.world,
         start,
-        goals,
-        object: Some(object),
-    })
+        pick,
+        place,
+        object,
+    ))
 }
 
 fn home_scene(rng: &mut ChaCha8Rng, config: &SceneConfig, footprint: (f64, f64)) -> Option<Scene> {
@@ -484,23 +496,14 @@ fn home_scene(rng: &mut ChaCha8Rng, config: &SceneConfig, footprint: (f64, f64))
         b.uniform(-PI, PI),
     );
     let object = pick.translation.vector - Vector3::new(0.0, 0.0, 0.12);
-    let goals = vec![
-        Goal {
-            pose: pick,
-            kind: GoalKind::Pick,
-        },
-        Goal {
-            pose: place,
-            kind: GoalKind::Place,
-        },
-    ];
-    Some(Scene {
-        layout: Layout::HomeScene,
-        world: b.world,
+    Some(Scene::pick_and_place(
+        Layout::HomeScene,
+        b.world,
         start,
-        goals,
-        object: Some(object),
-    })
+        pick,
+        place,
+        object,
+    ))
 }
 
 fn dynamic_scene(
@@ -546,23 +549,14 @@ fn dynamic_scene(
     let pick = b.desk_goal(&t1, 0.75, 0.12, side_1);
     let place = b.desk_goal(&t2, 0.75, 0.12, side_2);
     let object = pick.translation.vector - Vector3::new(0.0, 0.0, 0.12);
-    let goals = vec![
-        Goal {
-            pose: pick,
-            kind: GoalKind::Pick,
-        },
-        Goal {
-            pose: place,
-            kind: GoalKind::Place,
-        },
-    ];
-    Some(Scene {
-        layout: Layout::DynamicScene,
-        world: b.world,
+    Some(Scene::pick_and_place(
+        Layout::DynamicScene,
+        b.world,
         start,
-        goals,
-        object: Some(object),
-    })
+        pick,
+        place,
+        object,
+    ))
 }
 
 /// Candidate base poses from which the flange could reach `target`: rings
