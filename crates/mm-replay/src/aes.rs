@@ -1,0 +1,200 @@
+//! Adaptive Experience Selection (paper section 4.1, equation 6): per
+//! transition priorities from three signals, and the windows of an episode
+//! that a world model should train on.
+//!
+//! `P_total^i = w1 max(0, LOF_i - 1) + w2 P_tc [IK failure at i] + w3 P_per^i`.
+//! Each signal can be switched off for the paper's ablations (Table 4), and
+//! AES as a whole can be off (uniform windows).
+
+use crate::{Error, Result};
+
+/// Weights and switches of AES.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AesWeights {
+    /// `w1`, weight of the informative-experience term.
+    pub w1: f64,
+    /// `w2`, weight of the task-criticality term.
+    pub w2: f64,
+    /// `w3`, weight of the prediction-error term.
+    pub w3: f64,
+    /// `P_tc`, the priority of a transition with an IK failure.
+    pub p_tc: f64,
+    /// Use the informative-experience term (off: "w/o P_ies").
+    pub informative: bool,
+    /// Use the task-criticality term (off: "w/o P_tc").
+    pub criticality: bool,
+    /// Use the prediction-error term (off: "w/o P_per").
+    pub prediction_error: bool,
+}
+
+/// `P_total` of every transition of an episode from its LOF values, IK
+/// failures and latest prediction errors (all of the episode's length).
+/// Errors: lengths that differ, a non-finite input or weight.
+pub fn total_priorities(
+    weights: &AesWeights,
+    lof: &[f32],
+    ik_failures: &[bool],
+    prediction_errors: &[f64],
+) -> Result<Vec<f64>> {
+    let n = lof.len();
+    for (what, got) in [
+        ("IK failure flags", ik_failures.len()),
+        ("prediction errors", prediction_errors.len()),
+    ] {
+        if got != n {
+            return Err(Error::Shape {
+                what,
+                expected: n,
+                got,
+            });
+        }
+    }
+    let w = weights;
+    for (index, value) in [w.w1, w.w2, w.w3, w.p_tc].into_iter().enumerate() {
+        if !value.is_finite() || value < 0.0 {
+            return Err(Error::BadPriority { index, value });
+        }
+    }
+    (0..n)
+        .map(|i| {
+            let ies = if w.informative {
+                w.w1 * (f64::from(lof[i]) - 1.0).max(0.0)
+            } else {
+                0.0
+            };
+            let tc = if w.criticality && ik_failures[i] {
+                w.w2 * w.p_tc
+            } else {
+                0.0
+            };
+            let per = if w.prediction_error {
+                w.w3 * prediction_errors[i]
+            } else {
+                0.0
+            };
+            let p = ies + tc + per;
+            if p.is_finite() && p >= 0.0 {
+                Ok(p)
+            } else {
+                Err(Error::BadPriority { index: i, value: p })
+            }
+        })
+        .collect()
+}
+
+/// The start of up to `count` windows of `length` consecutive transitions
+/// with the highest summed priority, chosen greedily without overlap, best
+/// first, with their summed priorities. An episode shorter than `length`
+/// gives no window; ties go to the earlier window.
+pub fn best_windows(priorities: &[f64], length: usize, count: usize) -> Vec<(usize, f64)> {
+    let n = priorities.len();
+    if length == 0 || n < length || count == 0 {
+        return Vec::new();
+    }
+    let mut prefix = Vec::with_capacity(n + 1);
+    prefix.push(0.0);
+    for p in priorities {
+        prefix.push(prefix[prefix.len() - 1] + p);
+    }
+    let mut candidates: Vec<(usize, f64)> = (0..=n - length)
+        .map(|s| (s, prefix[s + length] - prefix[s]))
+        .collect();
+    candidates.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
+    let mut taken = vec![false; n];
+    let mut out = Vec::with_capacity(count);
+    for (s, score) in candidates {
+        if taken[s..s + length].iter().any(|&t| t) {
+            continue;
+        }
+        taken[s..s + length].fill(true);
+        out.push((s, score));
+        if out.len() == count {
+            break;
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn weights() -> AesWeights {
+        AesWeights {
+            w1: 1.0,
+            w2: 2.0,
+            w3: 0.5,
+            p_tc: 3.0,
+            informative: true,
+            criticality: true,
+            prediction_error: true,
+        }
+    }
+
+    #[test]
+    fn equation_6_term_by_term_and_its_switches() {
+        let lof = [0.8, 1.5, 1.0, 3.0];
+        let ik = [false, false, true, false];
+        let per = [0.0, 0.2, 0.0, 1.0];
+        let p = total_priorities(&weights(), &lof, &ik, &per).unwrap_or_else(|e| panic!("{e}"));
+        let expected = [0.0, 0.5 + 0.1, 6.0, 2.0 + 0.5];
+        for (a, b) in p.iter().zip(expected) {
+            assert!((a - b).abs() < 1e-6, "{p:?}");
+        }
+        let no_tc = AesWeights {
+            criticality: false,
+            ..weights()
+        };
+        assert_eq!(
+            total_priorities(&no_tc, &lof, &ik, &per).unwrap_or_default()[2],
+            0.0
+        );
+        let no_ies = AesWeights {
+            informative: false,
+            ..weights()
+        };
+        assert!(
+            (total_priorities(&no_ies, &lof, &ik, &per).unwrap_or_default()[3] - 0.5).abs() < 1e-9
+        );
+        let no_per = AesWeights {
+            prediction_error: false,
+            ..weights()
+        };
+        assert!(
+            (total_priorities(&no_per, &lof, &ik, &per).unwrap_or_default()[1] - 0.5).abs() < 1e-6
+        );
+    }
+
+    #[test]
+    fn bad_inputs_are_errors() {
+        let w = weights();
+        assert!(matches!(
+            total_priorities(&w, &[1.0], &[], &[0.0]),
+            Err(Error::Shape { .. })
+        ));
+        assert!(matches!(
+            total_priorities(&w, &[1.0], &[false], &[f64::NAN]),
+            Err(Error::BadPriority { .. })
+        ));
+        let negative = AesWeights { w2: -1.0, ..w };
+        assert!(matches!(
+            total_priorities(&negative, &[1.0], &[false], &[0.0]),
+            Err(Error::BadPriority { .. })
+        ));
+    }
+
+    #[test]
+    fn windows_are_the_best_without_overlap() {
+        //            0    1    2    3    4    5    6    7    8    9
+        let p = [0.0, 5.0, 5.0, 0.0, 0.0, 1.0, 0.0, 0.0, 4.0, 4.0];
+        let w = best_windows(&p, 3, 3);
+        // Best: [0..3) or [1..4) score 10 -> earlier start wins at a tie.
+        assert_eq!(w[0], (0, 10.0));
+        // Next best not overlapping [0, 3): [7..10) = 8, then [3..6) or [4..7) = 1.
+        assert_eq!(w[1], (7, 8.0));
+        assert_eq!(w[2], (3, 1.0));
+        assert!(best_windows(&p, 11, 1).is_empty());
+        // Greedy: the best 5-window [1, 6) leaves no room for another.
+        assert_eq!(best_windows(&p, 5, 10), vec![(1, 11.0)]);
+    }
+}
