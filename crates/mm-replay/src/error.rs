@@ -51,6 +51,19 @@ pub enum Error {
     /// Sampling from a store with no transitions.
     #[error("the replay store is empty")]
     Empty,
+    /// A state vector value that is NaN or infinite.
+    #[error("state vector {observation}, value {index}: {value} is not finite")]
+    BadState {
+        /// Which observation of the episode.
+        observation: usize,
+        /// Which value of its state vector.
+        index: usize,
+        /// The rejected value.
+        value: f32,
+    },
+    /// A weight `lambda` of equation 3 that is NaN, infinite or negative.
+    #[error("lambda = {0} (equation 3's weight of the state term) must be finite and non-negative")]
+    BadLambda(f32),
     /// A distance that is NaN, infinite or negative.
     #[error("distance ({row}, {col}) = {value} is not a finite non-negative number")]
     BadDistance {

@@ -173,16 +173,12 @@ pub fn local_outlier_factor_obs(obs: &Observations<'_>, lambda: f32, k: usize) -
         return Err(Error::BadNeighbours { k, n });
     }
     if !lambda.is_finite() || lambda < 0.0 {
-        return Err(Error::BadDistance {
-            row: 0,
-            col: 0,
-            value: lambda,
-        });
+        return Err(Error::BadLambda(lambda));
     }
     if let Some(bad) = obs.states.iter().position(|v| !v.is_finite()) {
-        return Err(Error::BadDistance {
-            row: bad / obs.dim.max(1),
-            col: bad % obs.dim.max(1),
+        return Err(Error::BadState {
+            observation: bad / obs.dim.max(1),
+            index: bad % obs.dim.max(1),
             value: obs.states[bad],
         });
     }
@@ -422,7 +418,15 @@ mod tests {
         let bad = Observations { states: &nan, ..ok };
         assert!(matches!(
             local_outlier_factor_obs(&bad, 1.0, 2),
-            Err(Error::BadDistance { .. })
+            Err(Error::BadState {
+                observation: 0,
+                index: 1,
+                ..
+            })
+        ));
+        assert!(matches!(
+            local_outlier_factor_obs(&ok, -1.0, 2),
+            Err(Error::BadLambda(_))
         ));
     }
 
