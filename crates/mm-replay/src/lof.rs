@@ -59,31 +59,33 @@ pub(crate) fn lof_from_rows(
     debug_assert!(k >= 1 && k < n);
     let mut row = vec![0.0f32; n];
     let mut scratch: Vec<(f32, u32)> = Vec::with_capacity(k + 1);
-    let by_distance = |a: &(f32, u32), b: &(f32, u32)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
     // Neighbour indices and distances, k per point, nearest first.
     let mut nbr = vec![0u32; n * k];
     let mut nbr_d = vec![0.0f32; n * k];
     for i in 0..n {
         fill(i, &mut row);
-        // The k nearest by insertion into a sorted list: once it is full,
-        // most candidates are rejected by one comparison with its last.
+        // The k nearest by insertion into a sorted list. The points around
+        // `i` go first: in an episode they are the likely neighbours, so the
+        // list fills with small distances at once; then the rest of the row
+        // in chunks, most of which one vector comparison with the list's
+        // last distance rejects. Visited points are marked NaN (which every
+        // comparison rejects). The result does not depend on the order: ties
+        // go to the lower index.
+        row[i] = f32::NAN;
         scratch.clear();
-        for (j, &d) in row.iter().enumerate() {
-            if j == i {
+        let (lo, hi) = (i.saturating_sub(k), (i + k + 1).min(n));
+        for j in lo..hi {
+            insert_nearest(&mut scratch, k, row[j], j);
+            row[j] = f32::NAN;
+        }
+        for (c, chunk) in row.chunks(CHUNK).enumerate() {
+            let bound = worst(&scratch, k);
+            if !chunk.iter().fold(false, |any, &d| any | (d <= bound)) {
                 continue;
             }
-            if scratch.len() == k && d > scratch[k - 1].0 {
-                continue;
+            for (o, &d) in chunk.iter().enumerate() {
+                insert_nearest(&mut scratch, k, d, c * CHUNK + o);
             }
-            let item = (d, j as u32);
-            if scratch.len() == k {
-                if by_distance(&item, &scratch[k - 1]) != std::cmp::Ordering::Less {
-                    continue;
-                }
-                scratch.pop();
-            }
-            let at = scratch.partition_point(|x| by_distance(x, &item) == std::cmp::Ordering::Less);
-            scratch.insert(at, item);
         }
         for (slot, &(d, j)) in scratch.iter().enumerate() {
             nbr[i * k + slot] = j;
@@ -109,6 +111,37 @@ pub(crate) fn lof_from_rows(
             (sum / k as f64 / lrd[i]) as f32
         })
         .collect()
+}
+
+/// Distances of a row tested together by the neighbour search.
+const CHUNK: usize = 16;
+
+/// The distance a candidate must not exceed to enter the `k` nearest.
+fn worst(nearest: &[(f32, u32)], k: usize) -> f32 {
+    if nearest.len() == k {
+        nearest[k - 1].0
+    } else {
+        f32::INFINITY
+    }
+}
+
+/// Inserts point `j` at distance `d` into the sorted `k` nearest if it
+/// belongs there (a NaN never does); ties go to the lower index.
+#[inline(always)]
+fn insert_nearest(nearest: &mut Vec<(f32, u32)>, k: usize, d: f32, j: usize) {
+    if !(d <= worst(nearest, k)) {
+        return;
+    }
+    let by_distance = |a: &(f32, u32), b: &(f32, u32)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
+    let item = (d, j as u32);
+    if nearest.len() == k {
+        if by_distance(&item, &nearest[k - 1]) != std::cmp::Ordering::Less {
+            return;
+        }
+        nearest.pop();
+    }
+    let at = nearest.partition_point(|x| by_distance(x, &item) == std::cmp::Ordering::Less);
+    nearest.insert(at, item);
 }
 
 /// Episodes longer than this are scored blockwise (see
@@ -191,7 +224,9 @@ pub fn local_outlier_factor_obs(obs: &Observations<'_>, lambda: f32, k: usize) -
     Ok(out)
 }
 
-/// Exact LOF of observations `start..end` among themselves.
+/// Exact LOF of observations `start..end` among themselves. The distances
+/// are computed a row at a time, each row straight into the neighbour
+/// search, so memory stays at a few rows whatever the block size.
 fn exact_block(
     obs: &Observations<'_>,
     start: usize,
@@ -201,101 +236,122 @@ fn exact_block(
 ) -> Vec<f32> {
     let n = end - start;
     let (words, dim) = (obs.words, obs.dim);
-    // Unit state vectors, padded to a multiple of 8 lanes for the dot products.
-    let lanes = dim.div_ceil(8) * 8;
-    let mut unit = vec![0.0f32; n * lanes];
+    // Transposed copies (`[word or value][observation]`, the observations
+    // padded to a multiple of `LANES`), so that one row of distances is
+    // computed `LANES` columns at a time with no horizontal sums. The state
+    // vectors are made unit length first (a zero vector stays zero).
+    let cols = n.div_ceil(LANES) * LANES;
+    let mut maps_t = vec![0u64; words * cols];
+    let mut unit_t = vec![0.0f32; dim * cols];
+    let mut unit = vec![0.0f32; n * dim];
     for i in 0..n {
+        let m = &obs.maps[(start + i) * words..(start + i + 1) * words];
+        for (w, &x) in m.iter().enumerate() {
+            maps_t[w * cols + i] = x;
+        }
         let v = &obs.states[(start + i) * dim..(start + i + 1) * dim];
         let norm = v.iter().map(|x| x * x).sum::<f32>().sqrt();
         if norm > 0.0 {
-            for (u, x) in unit[i * lanes..i * lanes + dim].iter_mut().zip(v) {
-                *u = x / norm;
+            for (l, x) in v.iter().enumerate() {
+                unit[i * dim + l] = x / norm;
+                unit_t[l * cols + i] = x / norm;
             }
         }
     }
-    let maps = &obs.maps[start * words..end * words];
-    let mut d = vec![0.0f32; n * n];
-    pair_distances(maps, words, &unit, lanes, lambda, &mut d);
-    lof_from_rows(n, k, |i, row| row.copy_from_slice(&d[i * n..(i + 1) * n]))
+    let t = Transposed {
+        maps_t: &maps_t,
+        unit_t: &unit_t,
+        cols,
+        words,
+        dim,
+        lambda,
+    };
+    lof_from_rows(n, k, |i, row| {
+        let mi = &obs.maps[(start + i) * words..(start + i + 1) * words];
+        distance_row(&t, mi, &unit[i * dim..(i + 1) * dim], row);
+    })
 }
 
-/// Fills the symmetric matrix `d` (`n x n`) with equation 3 for every pair.
-/// The popcounts dominate; on x86-64 the loop is compiled a second time
-/// with the `popcnt` instruction and that copy runs when the CPU has it
-/// (every x86-64 CPU since 2008; the baseline target lacks it).
-fn pair_distances(
-    maps: &[u64],
+/// Columns of a distance row computed together (one 512-bit register of
+/// 64-bit popcounts, two of 32-bit products).
+const LANES: usize = 64;
+
+/// The observations of a block, transposed (see [`exact_block`]).
+struct Transposed<'a> {
+    maps_t: &'a [u64],
+    unit_t: &'a [f32],
+    cols: usize,
     words: usize,
-    unit: &[f32],
-    lanes: usize,
+    dim: usize,
     lambda: f32,
-    d: &mut [f32],
-) {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("popcnt") {
-        #[target_feature(enable = "popcnt")]
-        fn with_popcnt(
-            maps: &[u64],
-            words: usize,
-            unit: &[f32],
-            lanes: usize,
-            lambda: f32,
-            d: &mut [f32],
-        ) {
-            pair_loop(maps, words, unit, lanes, lambda, d);
-        }
-        #[expect(
-            unsafe_code,
-            reason = "the CPU feature the function needs was detected just above"
-        )]
-        // SAFETY: `popcnt` is available on this CPU (checked above).
-        unsafe {
-            with_popcnt(maps, words, unit, lanes, lambda, d);
-        }
-        return;
-    }
-    pair_loop(maps, words, unit, lanes, lambda, d);
 }
 
-/// Tile side of the pair loop: a tile's rows and columns of `d` stay in
-/// cache while the mirrored half is written.
-const TILE: usize = 64;
+/// Writes equation 3 between one observation (`mi`, unit state `ui`) and
+/// every observation of the block into `row`. The popcounts dominate; on
+/// x86-64 the loop is compiled twice more, for AVX-512 with vector
+/// popcounts and for AVX2, and the best copy the CPU supports runs. All
+/// copies give the same values (the same operations in the same order).
+fn distance_row(t: &Transposed<'_>, mi: &[u64], ui: &[f32], row: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::is_x86_feature_detected as has;
+        #[target_feature(enable = "popcnt,avx2,avx512f,avx512vpopcntdq")]
+        fn avx512(t: &Transposed<'_>, mi: &[u64], ui: &[f32], row: &mut [f32]) {
+            row_loop(t, mi, ui, row);
+        }
+        #[target_feature(enable = "popcnt,avx2")]
+        fn avx2(t: &Transposed<'_>, mi: &[u64], ui: &[f32], row: &mut [f32]) {
+            row_loop(t, mi, ui, row);
+        }
+        if has!("avx512f") && has!("avx512vpopcntdq") && has!("avx2") && has!("popcnt") {
+            #[expect(
+                unsafe_code,
+                reason = "the CPU features the function needs were detected just above"
+            )]
+            // SAFETY: the features are available on this CPU (checked above).
+            unsafe {
+                avx512(t, mi, ui, row);
+            }
+            return;
+        }
+        if has!("avx2") && has!("popcnt") {
+            #[expect(
+                unsafe_code,
+                reason = "the CPU features the function needs were detected just above"
+            )]
+            // SAFETY: the features are available on this CPU (checked above).
+            unsafe {
+                avx2(t, mi, ui, row);
+            }
+            return;
+        }
+    }
+    row_loop(t, mi, ui, row);
+}
 
 #[inline(always)]
-fn pair_loop(maps: &[u64], words: usize, unit: &[f32], lanes: usize, lambda: f32, d: &mut [f32]) {
-    let n = maps.len() / words.max(1);
-    for bi in (0..n).step_by(TILE) {
-        for bj in (bi..n).step_by(TILE) {
-            for i in bi..(bi + TILE).min(n) {
-                let (mi, ui) = (
-                    &maps[i * words..(i + 1) * words],
-                    &unit[i * lanes..(i + 1) * lanes],
-                );
-                for j in bj.max(i + 1)..(bj + TILE).min(n) {
-                    let mj = &maps[j * words..(j + 1) * words];
-                    let hamming: u32 = mi.iter().zip(mj).map(|(a, b)| (a ^ b).count_ones()).sum();
-                    let cos = dot8(ui, &unit[j * lanes..(j + 1) * lanes]);
-                    // Rounding can make 1 - cos slightly negative for equal vectors.
-                    let dist = (hamming as f32 + lambda * (1.0 - cos)).max(0.0);
-                    d[i * n + j] = dist;
-                    d[j * n + i] = dist;
-                }
+fn row_loop(t: &Transposed<'_>, mi: &[u64], ui: &[f32], row: &mut [f32]) {
+    let n = row.len();
+    for j0 in (0..n).step_by(LANES) {
+        let mut hamming = [0u64; LANES];
+        for (w, &a) in mi.iter().enumerate().take(t.words) {
+            let col = &t.maps_t[w * t.cols + j0..w * t.cols + j0 + LANES];
+            for l in 0..LANES {
+                hamming[l] += u64::from((a ^ col[l]).count_ones());
             }
         }
-    }
-}
-
-/// Dot product of two equal-length slices whose length is a multiple of 8,
-/// with 8 independent accumulators (which the compiler vectorises).
-#[inline(always)]
-fn dot8(a: &[f32], b: &[f32]) -> f32 {
-    let mut acc = [0.0f32; 8];
-    for (x, y) in a.chunks_exact(8).zip(b.chunks_exact(8)) {
-        for l in 0..8 {
-            acc[l] += x[l] * y[l];
+        let mut cos = [0.0f32; LANES];
+        for (v, &a) in ui.iter().enumerate().take(t.dim) {
+            let col = &t.unit_t[v * t.cols + j0..v * t.cols + j0 + LANES];
+            for l in 0..LANES {
+                cos[l] += a * col[l];
+            }
+        }
+        for l in 0..LANES.min(n - j0) {
+            // Rounding can make 1 - cos slightly negative for equal vectors.
+            row[j0 + l] = (hamming[l] as f32 + t.lambda * (1.0 - cos[l])).max(0.0);
         }
     }
-    acc.iter().sum()
 }
 
 #[cfg(test)]
