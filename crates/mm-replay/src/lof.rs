@@ -74,9 +74,9 @@ pub(crate) fn lof_from_rows(
         row[i] = f32::NAN;
         scratch.clear();
         let (lo, hi) = (i.saturating_sub(k), (i + k + 1).min(n));
-        for j in lo..hi {
-            insert_nearest(&mut scratch, k, row[j], j);
-            row[j] = f32::NAN;
+        for (j, d) in row.iter_mut().enumerate().take(hi).skip(lo) {
+            insert_nearest(&mut scratch, k, *d, j);
+            *d = f32::NAN;
         }
         for (c, chunk) in row.chunks(CHUNK).enumerate() {
             let bound = worst(&scratch, k);
@@ -129,7 +129,8 @@ fn worst(nearest: &[(f32, u32)], k: usize) -> f32 {
 /// belongs there (a NaN never does); ties go to the lower index.
 #[inline(always)]
 fn insert_nearest(nearest: &mut Vec<(f32, u32)>, k: usize, d: f32, j: usize) {
-    if !(d <= worst(nearest, k)) {
+    // `d > worst` written so that a NaN is rejected too.
+    if d.is_nan() || d > worst(nearest, k) {
         return;
     }
     let by_distance = |a: &(f32, u32), b: &(f32, u32)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
