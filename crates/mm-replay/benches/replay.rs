@@ -6,8 +6,9 @@ use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use mm_core::{Episode, Observation, StepInfo};
+use mm_replay::aes::{AesConfig, AesWeights};
 use mm_replay::lof::{Observations, local_outlier_factor_obs, pack_map};
-use mm_replay::{Store, StoreConfig, SumTree, TransitionBatch};
+use mm_replay::{Store, StoreConfig, SumTree, TransitionBatch, WindowBatch, WindowConfig};
 use rand::SeedableRng as _;
 
 /// A 1,000-step episode: 30 x 30 maps that drift with the robot, 41-value
@@ -42,7 +43,7 @@ fn benches(c: &mut Criterion) {
         dim: 41,
     };
     c.bench_function("lof_obs_1000_steps_k20", |b| {
-        b.iter(|| black_box(local_outlier_factor_obs(black_box(&obs), 1.0, 20).unwrap()))
+        b.iter(|| black_box(local_outlier_factor_obs(black_box(&obs), 20.0, 20, 1.0).unwrap()))
     });
 
     let mut tree = SumTree::new(100_000);
@@ -61,36 +62,137 @@ fn benches(c: &mut Criterion) {
     });
 }
 
-/// Uniform transition batches of 256 from 100,000 transitions of
-/// simulator-sized observations (30 x 30 maps, 41-value states).
-fn sampling(c: &mut Criterion) {
+/// A 500-step episode of simulator-sized observations (30 x 30 maps
+/// drifting with the robot, 41-value states, IK failures now and then).
+fn sim_episode(e: usize, len: usize) -> Episode {
+    let obs = |t: usize| Observation {
+        map: (0..900)
+            .map(|c| {
+                let (r, col) = (c / 30, c % 30);
+                f32::from(u8::from(
+                    (r + t / 10 + e) % 12 < 2 || (col * 7 + t / 25).is_multiple_of(19),
+                ))
+            })
+            .collect(),
+        state: (0..41)
+            .map(|s| ((t * (s + 3) + e) as f32 * 0.01).sin())
+            .collect(),
+    };
+    let mut ep = Episode::start(obs(0));
+    for t in 0..len {
+        let info = StepInfo {
+            ik_failure: t % 97 < 3,
+            ..StepInfo::default()
+        };
+        ep.push(vec![0.1, -0.2], -1.0, obs(t + 1), info);
+    }
+    ep
+}
+
+/// The paper's AES on, with the defaults of the configs.
+fn aes() -> AesConfig {
+    AesConfig {
+        weights: AesWeights {
+            w1: 1.0,
+            w2: 1.0,
+            w3: 1.0,
+            p_tc: 5.0,
+            informative: true,
+            criticality: true,
+            prediction_error: true,
+        },
+        lambda: 10.0,
+        neighbours: 20,
+        min_reach: 1.0,
+        keep_fraction: 0.25,
+        alpha: 0.6,
+        beta: 0.4,
+        eps: 0.01,
+        initial_error: 1.0,
+    }
+}
+
+fn store(aes: Option<AesConfig>) -> Store {
     let config = StoreConfig {
         capacity: 100_000,
         map_cells: 900,
         state_dim: 41,
         action_dim: 2,
+        windows: Some(WindowConfig { length: 32, aes }),
     };
     let mut store = Store::new(config).unwrap();
     for e in 0..200 {
-        let obs = |t: usize| Observation {
-            map: (0..900)
-                .map(|c| f32::from(u8::from((c + t + e).is_multiple_of(7))))
-                .collect(),
-            state: (0..41).map(|s| (s * t) as f32 * 1e-3).collect(),
-        };
-        let mut ep = Episode::start(obs(0));
-        for t in 0..500 {
-            ep.push(vec![0.1, -0.2], -1.0, obs(t + 1), StepInfo::default());
-        }
-        store.add(&ep).unwrap();
+        store.add(&sim_episode(e, 500)).unwrap();
     }
+    store
+}
+
+/// Batches from 100,000 transitions of simulator-sized observations:
+/// uniform transitions (256) for SAC, AES and uniform windows (16 x 32) for
+/// the world model, and the unpacking of their maps for a network.
+fn sampling(c: &mut Criterion) {
+    let with_aes = store(Some(aes()));
+    let uniform = store(None);
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
     let mut batch = TransitionBatch::default();
     c.bench_function("sample_transitions_256", |b| {
         b.iter(|| {
-            store.sample_transitions(256, &mut rng, &mut batch).unwrap();
+            with_aes
+                .sample_transitions(256, &mut rng, &mut batch)
+                .unwrap();
             black_box(&batch);
         })
+    });
+    with_aes
+        .sample_transitions(256, &mut rng, &mut batch)
+        .unwrap();
+    let mut maps = Vec::new();
+    c.bench_function("unpack_transition_maps_256x2", |b| {
+        b.iter(|| {
+            batch.unpack_maps(&batch.maps, &mut maps);
+            batch.unpack_maps(&batch.next_maps, &mut maps);
+            black_box(&maps);
+        })
+    });
+    let mut windows = WindowBatch::default();
+    c.bench_function("sample_windows_aes_16x32", |b| {
+        b.iter(|| {
+            with_aes.sample_windows(16, &mut rng, &mut windows).unwrap();
+            black_box(&windows);
+        })
+    });
+    c.bench_function("sample_windows_uniform_16x32", |b| {
+        b.iter(|| {
+            uniform.sample_windows(16, &mut rng, &mut windows).unwrap();
+            black_box(&windows);
+        })
+    });
+    with_aes.sample_windows(16, &mut rng, &mut windows).unwrap();
+    c.bench_function("unpack_window_maps_16x33", |b| {
+        b.iter(|| {
+            windows.unpack_maps(&mut maps);
+            black_box(&maps);
+        })
+    });
+    let errors = vec![0.5f32; 16 * 32];
+    let mut with_aes = with_aes;
+    with_aes.sample_windows(16, &mut rng, &mut windows).unwrap();
+    c.bench_function("update_prediction_errors_16x32", |b| {
+        b.iter(|| {
+            with_aes
+                .update_prediction_errors(&windows, &errors)
+                .unwrap()
+        })
+    });
+    // AES of a finished 1,000-step episode as `add` runs it: packing, the
+    // LOF (k = 20), equation 6, the best windows, the SumTree, eviction.
+    let long = sim_episode(7, 1000);
+    c.bench_function("add_with_aes_1000_steps", |b| {
+        b.iter(|| with_aes.add(black_box(&long)).unwrap())
+    });
+    let mut plain = store(None);
+    c.bench_function("add_without_aes_1000_steps", |b| {
+        b.iter(|| plain.add(black_box(&long)).unwrap())
     });
 }
 

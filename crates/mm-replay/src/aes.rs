@@ -27,6 +27,119 @@ pub struct AesWeights {
     pub prediction_error: bool,
 }
 
+/// Adaptive Experience Selection as the store runs it: how transitions are
+/// scored (equation 6 and its LOF), how many windows of an episode are kept,
+/// and how the kept windows are sampled (prioritized replay of windows).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AesConfig {
+    /// Weights and ablation switches of equation 6.
+    pub weights: AesWeights,
+    /// `lambda` of equation 3 (weight of the state term against the map's
+    /// differing cells).
+    pub lambda: f32,
+    /// Neighbours `k` of the LOF (clamped to the episode's observations - 1).
+    pub neighbours: usize,
+    /// Floor of the LOF's reachability distances (see
+    /// [`crate::lof::local_outlier_factor_obs`]; 0 is scikit-learn's LOF).
+    pub min_reach: f32,
+    /// Kept windows per episode: `max(1, round(keep_fraction * len /
+    /// length))`, picked greedily by summed `P_total` without overlap.
+    pub keep_fraction: f64,
+    /// Exponent of a kept window's sampling priority
+    /// `(mean P_total over the window + eps)^alpha` (0: uniform over kept
+    /// windows).
+    pub alpha: f64,
+    /// Exponent of the importance weights `(N P(i))^-beta`, normalised by
+    /// the batch's largest (0: no correction, 1: full correction).
+    pub beta: f64,
+    /// Added to a window's mean priority so that every kept window can be
+    /// drawn; must be positive.
+    pub eps: f64,
+    /// The prediction error that new transitions start at before any
+    /// world-model loss has been reported (after that, the largest reported).
+    pub initial_error: f64,
+}
+
+impl Default for AesConfig {
+    /// The settings of the experiment configs (paper values where it gives
+    /// them; see `docs/PAPER-READINGS.md` for the rest): all three terms
+    /// with unit weights, `P_tc = 5`, `lambda = 20` (a map differs from
+    /// its neighbours in tens of cells), `k = 20` (scikit-learn's default),
+    /// a quarter of each episode kept, and prioritized replay's
+    /// `alpha = 0.6`, `beta = 0.4`, new errors at 1.
+    fn default() -> Self {
+        Self {
+            weights: AesWeights {
+                w1: 1.0,
+                w2: 1.0,
+                w3: 1.0,
+                p_tc: 5.0,
+                informative: true,
+                criticality: true,
+                prediction_error: true,
+            },
+            lambda: 20.0,
+            neighbours: 20,
+            min_reach: 1.0,
+            keep_fraction: 0.25,
+            alpha: 0.6,
+            beta: 0.4,
+            eps: 0.01,
+            initial_error: 1.0,
+        }
+    }
+}
+
+impl AesConfig {
+    /// The checks [`crate::Store::new`] makes, as an error naming the field.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |what: &str, v: f64| Err(Error::BadConfig(format!("aes.{what} = {v}")));
+        let w = &self.weights;
+        for (what, v) in [("w1", w.w1), ("w2", w.w2), ("w3", w.w3), ("p_tc", w.p_tc)] {
+            if !(v.is_finite() && v >= 0.0) {
+                return bad(what, v);
+            }
+        }
+        if !(self.lambda.is_finite() && self.lambda >= 0.0) {
+            return bad("lambda", f64::from(self.lambda));
+        }
+        if !(self.min_reach.is_finite() && self.min_reach >= 0.0) {
+            return bad("min_reach", f64::from(self.min_reach));
+        }
+        if self.neighbours == 0 {
+            return bad("neighbours", 0.0);
+        }
+        if !(self.keep_fraction > 0.0 && self.keep_fraction <= 1.0) {
+            return bad("keep_fraction (must be in (0, 1])", self.keep_fraction);
+        }
+        if !(self.alpha.is_finite() && self.alpha >= 0.0) {
+            return bad("alpha", self.alpha);
+        }
+        if !(0.0..=1.0).contains(&self.beta) {
+            return bad("beta (must be in [0, 1])", self.beta);
+        }
+        if !(self.eps.is_finite() && self.eps > 0.0) {
+            return bad("eps (must be positive)", self.eps);
+        }
+        if !(self.initial_error.is_finite() && self.initial_error >= 0.0) {
+            return bad("initial_error", self.initial_error);
+        }
+        Ok(())
+    }
+
+    /// Windows kept of an episode of `len` transitions with windows of
+    /// `length`.
+    pub fn kept_windows(&self, len: usize, length: usize) -> usize {
+        ((self.keep_fraction * len as f64 / length.max(1) as f64).round() as usize).max(1)
+    }
+
+    /// The sampling priority of a kept window from its summed `P_total`
+    /// over `len` transitions.
+    pub fn window_priority(&self, score: f64, len: usize) -> f64 {
+        (score / len.max(1) as f64 + self.eps).powf(self.alpha)
+    }
+}
+
 /// `P_total` of every transition of an episode from its LOF values, IK
 /// failures and latest prediction errors (all of the episode's length).
 /// Errors: lengths that differ, a non-finite input or weight.

@@ -48,6 +48,12 @@ pub enum Error {
     /// An episode the store cannot take, with the reason.
     #[error("episode refused: {0}")]
     BadEpisode(String),
+    /// A store or AES setting out of range, naming the field and value.
+    #[error("bad replay setting: {0}")]
+    BadConfig(String),
+    /// A world-model loss report that does not fit the batch it names.
+    #[error("prediction errors refused: {0}")]
+    BadErrors(String),
     /// Sampling from a store with no transitions.
     #[error("the replay store is empty")]
     Empty,

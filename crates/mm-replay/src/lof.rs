@@ -42,18 +42,19 @@ pub fn local_outlier_factor(distances: &[f32], n: usize, k: usize) -> Result<Vec
             value,
         });
     }
-    Ok(lof_from_rows(n, k, |i, row| {
+    Ok(lof_from_rows(n, k, 0.0, |i, row| {
         row.copy_from_slice(&distances[i * n..(i + 1) * n]);
     }))
 }
 
 /// The neighbourhoods of `n` points whose distance rows come from `fill`
 /// (`fill(i, row)` writes d(i, j) for every j; row[i] is ignored), and their
-/// LOF. Keeps one row and the `n x k` neighbourhoods in memory, never the
-/// whole matrix.
+/// LOF with every reachability distance at least `min_reach`. Keeps one row
+/// and the `n x k` neighbourhoods in memory, never the whole matrix.
 pub(crate) fn lof_from_rows(
     n: usize,
     k: usize,
+    min_reach: f32,
     mut fill: impl FnMut(usize, &mut [f32]),
 ) -> Vec<f32> {
     debug_assert!(k >= 1 && k < n);
@@ -99,7 +100,7 @@ pub(crate) fn lof_from_rows(
             let sum: f64 = (0..k)
                 .map(|s| {
                     let o = nbr[i * k + s] as usize;
-                    f64::from(nbr_d[i * k + s].max(k_distance[o]))
+                    f64::from(nbr_d[i * k + s].max(k_distance[o]).max(min_reach))
                 })
                 .sum();
             1.0 / (sum / k as f64 + 1e-10)
@@ -152,12 +153,26 @@ pub const MAX_EXACT: usize = 4096;
 /// Bit-packs a binary occupancy map (`> 0.5` is occupied) into 64-bit words,
 /// cell `c` at bit `c % 64` of word `c / 64`; `words` is `cells.div_ceil(64)`.
 pub fn pack_map(map: &[f32], out: &mut [u64]) {
-    out.fill(0);
-    for (c, &v) in map.iter().enumerate() {
-        if v > 0.5 {
-            out[c / 64] |= 1 << (c % 64);
+    for (word, cells) in out.iter_mut().zip(map.chunks(64)) {
+        // Branch-free, 64 cells at a time (the compiler vectorises it).
+        let mut w = 0u64;
+        for (i, &v) in cells.iter().enumerate() {
+            w |= u64::from(v > 0.5) << i;
         }
+        *word = w;
     }
+    let used = map.len().div_ceil(64).min(out.len());
+    out[used..].fill(0);
+}
+
+/// Whether every value of a map is exactly 0.0 or 1.0 (branch-free, so a
+/// whole map costs about as much as a copy).
+pub(crate) fn is_binary(map: &[f32]) -> bool {
+    map.chunks(64).all(|cells| {
+        cells
+            .iter()
+            .fold(true, |ok, &v| ok & ((v == 0.0) | (v == 1.0)))
+    })
 }
 
 /// Observations of one episode for [`local_outlier_factor_obs`]: `n`
@@ -180,14 +195,26 @@ pub struct Observations<'a> {
 /// the L1 distance of binary maps being the popcount of their XOR. A state
 /// vector of zero norm has cosine 0 with everything.
 ///
-/// Up to [`MAX_EXACT`] observations the LOF is exact: the symmetric distance
-/// matrix is computed once (each pair once) and the neighbourhoods as in
-/// [`local_outlier_factor`]. A longer episode is cut into consecutive blocks
+/// `min_reach` floors every reachability distance. With 0 the result is
+/// scikit-learn's; but an episode repeats observations exactly (the robot
+/// waits, the map does not change), duplicates have an lrd of `1e10`
+/// (`1 / 1e-10`; equation 5 of the paper divides by zero), and every point
+/// next to a duplicate cluster then gets a LOF near `1e10`, which swamps
+/// equation 6. A floor of one map cell (`1.0`, the resolution of the map
+/// term) bounds the lrd by 1 and keeps the LOF a ratio of densities.
+///
+/// Up to [`MAX_EXACT`] observations the LOF is exact: distances a row at a
+/// time, the neighbourhoods as in [`local_outlier_factor`]. A longer episode is cut into consecutive blocks
 /// of at most `MAX_EXACT` observations (equal sizes, at least `k + 1` each)
 /// and each observation gets the LOF within its block: neighbourhoods then
 /// come from the observation's own stretch of the episode, which is where an
 /// episode's neighbours mostly are (consecutive observations are close).
-pub fn local_outlier_factor_obs(obs: &Observations<'_>, lambda: f32, k: usize) -> Result<Vec<f32>> {
+pub fn local_outlier_factor_obs(
+    obs: &Observations<'_>,
+    lambda: f32,
+    k: usize,
+    min_reach: f32,
+) -> Result<Vec<f32>> {
     let n = obs.maps.len().checked_div(obs.words).unwrap_or(0);
     if obs.maps.len() != n * obs.words || n == 0 {
         return Err(Error::Shape {
@@ -209,6 +236,13 @@ pub fn local_outlier_factor_obs(obs: &Observations<'_>, lambda: f32, k: usize) -
     if !lambda.is_finite() || lambda < 0.0 {
         return Err(Error::BadLambda(lambda));
     }
+    if !min_reach.is_finite() || min_reach < 0.0 {
+        return Err(Error::BadDistance {
+            row: 0,
+            col: 0,
+            value: min_reach,
+        });
+    }
     if let Some(bad) = obs.states.iter().position(|v| !v.is_finite()) {
         return Err(Error::BadState {
             observation: bad / obs.dim.max(1),
@@ -220,7 +254,14 @@ pub fn local_outlier_factor_obs(obs: &Observations<'_>, lambda: f32, k: usize) -
     let mut out = Vec::with_capacity(n);
     for b in 0..blocks {
         let (start, end) = (b * n / blocks, (b + 1) * n / blocks);
-        out.extend(exact_block(obs, start, end, lambda, k.min(end - start - 1)));
+        out.extend(exact_block(
+            obs,
+            start,
+            end,
+            lambda,
+            k.min(end - start - 1),
+            min_reach,
+        ));
     }
     Ok(out)
 }
@@ -234,6 +275,7 @@ fn exact_block(
     end: usize,
     lambda: f32,
     k: usize,
+    min_reach: f32,
 ) -> Vec<f32> {
     let n = end - start;
     let (words, dim) = (obs.words, obs.dim);
@@ -267,7 +309,7 @@ fn exact_block(
         dim,
         lambda,
     };
-    lof_from_rows(n, k, |i, row| {
+    lof_from_rows(n, k, min_reach, |i, row| {
         let mi = &obs.maps[(start + i) * words..(start + i + 1) * words];
         distance_row(&t, mi, &unit[i * dim..(i + 1) * dim], row);
     })
@@ -412,7 +454,7 @@ mod tests {
             states: &states,
             dim,
         };
-        let fast = local_outlier_factor_obs(&obs, lambda, k).unwrap_or_else(|e| panic!("{e}"));
+        let fast = local_outlier_factor_obs(&obs, lambda, k, 0.0).unwrap_or_else(|e| panic!("{e}"));
         let d: Vec<f32> = (0..n * n)
             .map(|ij| {
                 let (i, j) = (ij / n, ij % n);
@@ -443,7 +485,7 @@ mod tests {
             states: &states,
             dim: 1,
         };
-        let lof = local_outlier_factor_obs(&obs, 1.0, 5).unwrap_or_else(|e| panic!("{e}"));
+        let lof = local_outlier_factor_obs(&obs, 1.0, 5, 0.0).unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(lof.len(), n);
         assert!(lof.iter().all(|v| v.is_finite() && *v > 0.0));
     }
@@ -458,9 +500,9 @@ mod tests {
             states: &states,
             dim: 2,
         };
-        assert!(local_outlier_factor_obs(&ok, 1.0, 2).is_ok());
+        assert!(local_outlier_factor_obs(&ok, 1.0, 2, 0.0).is_ok());
         assert!(matches!(
-            local_outlier_factor_obs(&ok, 1.0, 4),
+            local_outlier_factor_obs(&ok, 1.0, 4, 0.0),
             Err(Error::BadNeighbours { k: 4, n: 4 })
         ));
         let short = Observations {
@@ -468,13 +510,13 @@ mod tests {
             ..ok
         };
         assert!(matches!(
-            local_outlier_factor_obs(&short, 1.0, 2),
+            local_outlier_factor_obs(&short, 1.0, 2, 0.0),
             Err(Error::Shape { .. })
         ));
         let nan = [0.0, f32::NAN, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
         let bad = Observations { states: &nan, ..ok };
         assert!(matches!(
-            local_outlier_factor_obs(&bad, 1.0, 2),
+            local_outlier_factor_obs(&bad, 1.0, 2, 0.0),
             Err(Error::BadState {
                 observation: 0,
                 index: 1,
@@ -482,7 +524,7 @@ mod tests {
             })
         ));
         assert!(matches!(
-            local_outlier_factor_obs(&ok, -1.0, 2),
+            local_outlier_factor_obs(&ok, -1.0, 2, 0.0),
             Err(Error::BadLambda(_))
         ));
     }

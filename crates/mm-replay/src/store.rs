@@ -7,8 +7,9 @@ use std::collections::VecDeque;
 use mm_core::Episode;
 use rand::{Rng, RngExt as _};
 
-use crate::lof::pack_map;
-use crate::{Error, Result};
+use crate::aes::{AesConfig, best_windows, total_priorities};
+use crate::lof::{Observations, is_binary, local_outlier_factor_obs, pack_map};
+use crate::{Error, Result, SumTree};
 
 /// Sizes of what the store holds.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -21,6 +22,20 @@ pub struct StoreConfig {
     pub state_dim: usize,
     /// Values of an action.
     pub action_dim: usize,
+    /// World-model windows: their length and how they are chosen (`None`:
+    /// the store serves transitions only).
+    pub windows: Option<WindowConfig>,
+}
+
+/// The fixed-length windows a world model trains on.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WindowConfig {
+    /// Transitions per window (an episode shorter than this gives one
+    /// shorter window, padded and masked in the batch).
+    pub length: usize,
+    /// Adaptive Experience Selection; `None` draws windows uniformly from
+    /// every position of every held episode (the paper's "w/o AES").
+    pub aes: Option<AesConfig>,
 }
 
 /// One stored episode: `len + 1` observations, `len` steps.
@@ -39,53 +54,175 @@ pub(crate) struct Stored {
     pub(crate) terminated: bool,
     /// Id of the episode (0 for the first ever added).
     pub(crate) id: u64,
+    /// AES state of the episode (when AES is on).
+    pub(crate) aes: Option<EpisodeAes>,
+}
+
+/// What AES keeps per episode.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct EpisodeAes {
+    /// LOF of the observation each transition leads to (`len` values).
+    pub(crate) lof: Vec<f32>,
+    /// Latest world-model loss per transition (`len` values).
+    pub(crate) errors: Vec<f64>,
+    /// The kept windows: `(start, len, slot in the window tree)`.
+    pub(crate) windows: Vec<(usize, usize, usize)>,
 }
 
 /// A batch of transitions, each array row-major with the batch first:
-/// `maps` / `next_maps` `[batch, map_cells]` (0.0 or 1.0), `states` /
-/// `next_states` `[batch, state_dim]`, `actions` `[batch, action_dim]`,
-/// `rewards` and `terminals` (1.0 where the transition ended the episode
-/// with a terminal state: do not bootstrap) `[batch]`.
+/// `maps` / `next_maps` `[batch, words]` bit-packed (see
+/// [`crate::lof::pack_map`]; [`TransitionBatch::unpack_maps`] writes them as
+/// `[batch, map_cells]` 0.0 / 1.0 for a network), `states` / `next_states`
+/// `[batch, state_dim]`, `actions` `[batch, action_dim]`, `rewards` and
+/// `terminals` (1.0 where the transition ended the episode with a terminal
+/// state: do not bootstrap) `[batch]`.
+///
+/// The maps stay packed until a network takes them: 32 times less memory
+/// traffic in sampling, and a GPU backend can upload the bits and unpack on
+/// the device.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct TransitionBatch {
-    /// Observation maps.
-    pub maps: Vec<f32>,
+    /// Observation maps, packed.
+    pub maps: Vec<u64>,
     /// Observation states.
     pub states: Vec<f32>,
     /// Actions.
     pub actions: Vec<f32>,
     /// Rewards.
     pub rewards: Vec<f32>,
-    /// Next observation maps.
-    pub next_maps: Vec<f32>,
+    /// Next observation maps, packed.
+    pub next_maps: Vec<u64>,
     /// Next observation states.
     pub next_states: Vec<f32>,
     /// 1.0 for a terminal transition, else 0.0.
     pub terminals: Vec<f32>,
-    /// The batch's packed maps while sampling (reused between calls).
-    packed: Vec<u64>,
+    /// Words per packed map.
+    pub words: usize,
+    /// Cells per map.
+    pub map_cells: usize,
 }
+
+impl TransitionBatch {
+    /// Transitions in the batch.
+    pub fn len(&self) -> usize {
+        self.rewards.len()
+    }
+
+    /// Whether the batch is empty.
+    pub fn is_empty(&self) -> bool {
+        self.rewards.is_empty()
+    }
+
+    /// Writes `packed` maps of this batch (`maps` or `next_maps`) as
+    /// `[batch, map_cells]` 0.0 / 1.0 values into `out` (resized).
+    pub fn unpack_maps(&self, packed: &[u64], out: &mut Vec<f32>) {
+        unpack_maps(packed, self.words, self.map_cells, out);
+    }
+}
+
+/// Writes consecutive packed maps (`words` words each) as `cells` 0.0 / 1.0
+/// values each into `out` (resized to `maps * cells`). On x86-64 the loop is
+/// also compiled for AVX-512 and AVX2 and the best copy the CPU supports
+/// runs (same results).
+pub fn unpack_maps(packed: &[u64], words: usize, cells: usize, out: &mut Vec<f32>) {
+    let n = packed.len().checked_div(words).unwrap_or(0);
+    out.resize(n * cells, 0.0);
+    if n == 0 {
+        return;
+    }
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::is_x86_feature_detected as has;
+        #[target_feature(enable = "avx2,avx512f")]
+        fn avx512(packed: &[u64], words: usize, cells: usize, out: &mut [f32]) {
+            unpack_loop(packed, words, cells, out);
+        }
+        #[target_feature(enable = "avx2")]
+        fn avx2(packed: &[u64], words: usize, cells: usize, out: &mut [f32]) {
+            unpack_loop(packed, words, cells, out);
+        }
+        if has!("avx512f") && has!("avx2") {
+            #[expect(
+                unsafe_code,
+                reason = "the CPU features the function needs were detected just above"
+            )]
+            // SAFETY: the features are available on this CPU (checked above).
+            unsafe {
+                avx512(packed, words, cells, out);
+            }
+            return;
+        }
+        if has!("avx2") {
+            #[expect(
+                unsafe_code,
+                reason = "the CPU features the function needs were detected just above"
+            )]
+            // SAFETY: the feature is available on this CPU (checked above).
+            unsafe {
+                avx2(packed, words, cells, out);
+            }
+            return;
+        }
+    }
+    unpack_loop(packed, words, cells, out);
+}
+
+#[inline(always)]
+fn unpack_loop(packed: &[u64], words: usize, cells: usize, out: &mut [f32]) {
+    for (m, o) in packed.chunks_exact(words).zip(out.chunks_exact_mut(cells)) {
+        unpack_map(m, o);
+    }
+}
+
+/// A kept window before it enters the tree: `(start, len, summed P_total)`.
+type ScoredWindow = (usize, usize, f64);
 
 /// The shared experience store.
 #[derive(Debug, Clone)]
 pub struct Store {
-    config: StoreConfig,
-    words: usize,
-    episodes: VecDeque<Stored>,
+    pub(crate) config: StoreConfig,
+    pub(crate) words: usize,
+    pub(crate) episodes: VecDeque<Stored>,
     /// Transitions held.
     transitions: usize,
     /// `starts[i]`: transitions before episode `i` (for uniform sampling).
     starts: Vec<usize>,
+    /// `window_starts[i]`: window positions before episode `i` (for uniform
+    /// windows; an episode has `max(1, len - length + 1)`).
+    pub(crate) window_starts: Vec<usize>,
+    /// Window positions held.
+    pub(crate) window_positions: usize,
     next_id: u64,
+    /// The kept windows' priorities (AES).
+    pub(crate) tree: SumTree,
+    /// `slots[s]`: the kept window in tree slot `s`: `(episode id, start,
+    /// len)`, or `None` for a free slot.
+    pub(crate) slots: Vec<Option<(u64, usize, usize)>>,
+    free: Vec<usize>,
+    /// Kept windows held.
+    pub(crate) kept: usize,
+    /// The largest prediction error reported so far (or the initial one).
+    pub(crate) max_error: f64,
 }
 
 impl Store {
-    /// An empty store; a zero capacity or size is an error.
+    /// An empty store. Errors: a zero capacity or size, a zero window
+    /// length, an AES setting out of range ([`AesConfig::validate`]).
     pub fn new(config: StoreConfig) -> Result<Self> {
         if config.capacity == 0 || config.map_cells == 0 || config.action_dim == 0 {
-            return Err(Error::BadEpisode(format!(
+            return Err(Error::BadConfig(format!(
                 "store sizes must be positive, got {config:?}"
             )));
+        }
+        let mut max_error = 0.0;
+        if let Some(w) = &config.windows {
+            if w.length == 0 {
+                return Err(Error::BadConfig("windows.length = 0".into()));
+            }
+            if let Some(aes) = &w.aes {
+                aes.validate()?;
+                max_error = aes.initial_error;
+            }
         }
         Ok(Self {
             config,
@@ -93,7 +230,14 @@ impl Store {
             episodes: VecDeque::new(),
             transitions: 0,
             starts: Vec::new(),
+            window_starts: Vec::new(),
+            window_positions: 0,
             next_id: 0,
+            tree: SumTree::new(64),
+            slots: vec![None; 64],
+            free: (0..64).rev().collect(),
+            kept: 0,
+            max_error,
         })
     }
 
@@ -117,30 +261,139 @@ impl Store {
         self.episodes.len()
     }
 
-    /// Adds a finished episode (at least one step), evicting the oldest
-    /// episodes while more than `capacity` transitions are held (the new one
-    /// is always kept, even if longer than the capacity). Returns its id.
+    /// Kept (AES) windows held; 0 when AES is off.
+    pub fn kept_windows(&self) -> usize {
+        self.kept
+    }
+
+    /// Adds a finished episode (at least one step), scores it with AES when
+    /// AES is on, and evicts the oldest episodes while more than `capacity`
+    /// transitions are held (the new one is always kept, even if longer
+    /// than the capacity). Returns its id.
     /// Refused, with the store unchanged: inconsistent lengths, a map of the
     /// wrong size or with a value other than 0 and 1, a state or action of
     /// the wrong size, any non-finite value.
     pub fn add(&mut self, episode: &Episode) -> Result<u64> {
-        let stored = self.pack(episode)?;
+        let mut stored = self.pack(episode)?;
+        let windows = self.config.windows;
+        if let Some(WindowConfig {
+            length,
+            aes: Some(aes),
+        }) = windows
+        {
+            let (lof, scored) = self.score(&stored, &aes, length)?;
+            let mut kept = Vec::with_capacity(scored.len());
+            for (start, len, score) in scored {
+                let slot = self.take_slot();
+                self.tree.set(slot, aes.window_priority(score, len))?;
+                self.slots[slot] = Some((stored.id, start, len));
+                self.kept += 1;
+                kept.push((start, len, slot));
+            }
+            stored.aes = Some(EpisodeAes {
+                lof,
+                errors: vec![self.max_error; stored.len],
+                windows: kept,
+            });
+        }
         self.transitions += stored.len;
         self.episodes.push_back(stored);
         while self.transitions > self.config.capacity && self.episodes.len() > 1 {
             if let Some(old) = self.episodes.pop_front() {
                 self.transitions -= old.len;
+                for &(_, _, slot) in old.aes.iter().flat_map(|a| &a.windows) {
+                    self.tree.set(slot, 0.0)?;
+                    self.slots[slot] = None;
+                    self.free.push(slot);
+                    self.kept -= 1;
+                }
             }
         }
+        let length = windows.map_or(1, |w| w.length);
         self.starts.clear();
-        let mut at = 0;
+        self.window_starts.clear();
+        let (mut at, mut positions) = (0, 0);
         for e in &self.episodes {
             self.starts.push(at);
+            self.window_starts.push(positions);
             at += e.len;
+            positions += e.len.saturating_sub(length) + 1;
         }
+        self.window_positions = positions;
         let id = self.next_id;
         self.next_id += 1;
         Ok(id)
+    }
+
+    /// AES of a packed episode: the LOF of the observation each transition
+    /// leads to, and the kept windows `(start, len, summed P_total)`, the
+    /// prediction errors all at the current maximum.
+    fn score(
+        &self,
+        stored: &Stored,
+        aes: &AesConfig,
+        length: usize,
+    ) -> Result<(Vec<f32>, Vec<ScoredWindow>)> {
+        let n = stored.len + 1;
+        let lof = if aes.weights.informative {
+            let obs = Observations {
+                maps: &stored.maps,
+                words: self.words,
+                states: &stored.states,
+                dim: self.config.state_dim,
+            };
+            let mut all = local_outlier_factor_obs(
+                &obs,
+                aes.lambda,
+                aes.neighbours.min(n - 1),
+                aes.min_reach,
+            )?;
+            all.remove(0);
+            all
+        } else {
+            vec![1.0; stored.len]
+        };
+        let errors = vec![self.max_error; stored.len];
+        let p = total_priorities(&aes.weights, &lof, &stored.ik_failures, &errors)?;
+        let windows = if stored.len < length {
+            vec![(0, stored.len, p.iter().sum())]
+        } else {
+            best_windows(&p, length, aes.kept_windows(stored.len, length))
+                .into_iter()
+                .map(|(s, score)| (s, length, score))
+                .collect()
+        };
+        Ok((lof, windows))
+    }
+
+    /// A free slot of the window tree, growing the tree when none is left.
+    fn take_slot(&mut self) -> usize {
+        if let Some(s) = self.free.pop() {
+            return s;
+        }
+        let old = self.tree.capacity();
+        let mut tree = SumTree::new(2 * old);
+        for i in 0..old {
+            // Copies priorities that were accepted once: cannot fail.
+            let _ = tree.set(i, self.tree.get(i));
+        }
+        self.tree = tree;
+        self.slots.resize(2 * old, None);
+        self.free.extend((old + 1..2 * old).rev());
+        old
+    }
+
+    /// The held episode with this id, if not evicted.
+    pub(crate) fn episode(&self, id: u64) -> Option<&Stored> {
+        let first = self.episodes.front()?.id;
+        let i = usize::try_from(id.checked_sub(first)?).ok()?;
+        self.episodes.get(i)
+    }
+
+    pub(crate) fn episode_mut(&mut self, id: u64) -> Option<&mut Stored> {
+        let first = self.episodes.front()?.id;
+        let i = usize::try_from(id.checked_sub(first)?).ok()?;
+        self.episodes.get_mut(i)
     }
 
     fn pack(&self, episode: &Episode) -> Result<Stored> {
@@ -163,7 +416,9 @@ impl Store {
                     c.map_cells
                 ));
             }
-            if let Some(v) = o.map.iter().find(|&&v| v != 0.0 && v != 1.0) {
+            if !is_binary(&o.map)
+                && let Some(v) = o.map.iter().find(|&&v| v != 0.0 && v != 1.0)
+            {
                 return bad(format!(
                     "observation {t}: map value {v} is not 0 or 1 (maps are stored as bits)"
                 ));
@@ -208,6 +463,7 @@ impl Store {
             ik_failures: episode.infos.iter().map(|i| i.ik_failure).collect(),
             terminated: episode.terminated,
             id: self.next_id,
+            aes: None,
         })
     }
 
@@ -224,26 +480,24 @@ impl Store {
             return Err(Error::Empty);
         }
         let c = &self.config;
-        let (w, sd, ad, cells) = (self.words, c.state_dim, c.action_dim, c.map_cells);
+        let (w, sd, ad) = (self.words, c.state_dim, c.action_dim);
+        out.words = w;
+        out.map_cells = c.map_cells;
         // Every array is overwritten below; resizing only allocates.
-        out.maps.resize(batch * cells, 0.0);
-        out.next_maps.resize(batch * cells, 0.0);
+        out.maps.resize(batch * w, 0);
+        out.next_maps.resize(batch * w, 0);
         out.states.resize(batch * sd, 0.0);
         out.next_states.resize(batch * sd, 0.0);
         out.actions.resize(batch * ad, 0.0);
         out.rewards.resize(batch, 0.0);
         out.terminals.resize(batch, 0.0);
-        // Two passes: first the small gathers (and the packed maps into one
-        // contiguous scratch), whose independent cache misses the CPU
-        // overlaps; then the bit unpacking, from cache.
-        let packed = &mut out.packed;
-        packed.resize(batch * 2 * w, 0);
         for b in 0..batch {
             let g = rng.random_range(0..self.transitions);
             let e = self.starts.partition_point(|&s| s <= g) - 1;
             let ep = &self.episodes[e];
             let t = g - self.starts[e];
-            packed[b * 2 * w..(b + 1) * 2 * w].copy_from_slice(&ep.maps[t * w..(t + 2) * w]);
+            out.maps[b * w..(b + 1) * w].copy_from_slice(&ep.maps[t * w..(t + 1) * w]);
+            out.next_maps[b * w..(b + 1) * w].copy_from_slice(&ep.maps[(t + 1) * w..(t + 2) * w]);
             out.states[b * sd..(b + 1) * sd].copy_from_slice(&ep.states[t * sd..(t + 1) * sd]);
             out.next_states[b * sd..(b + 1) * sd]
                 .copy_from_slice(&ep.states[(t + 1) * sd..(t + 2) * sd]);
@@ -251,42 +505,26 @@ impl Store {
             out.rewards[b] = ep.rewards[t];
             out.terminals[b] = f32::from(u8::from(ep.terminated && t + 1 == ep.len));
         }
-        for b in 0..batch {
-            let p = &out.packed[b * 2 * w..(b + 1) * 2 * w];
-            unpack_map(&p[..w], &mut out.maps[b * cells..(b + 1) * cells]);
-            unpack_map(&p[w..], &mut out.next_maps[b * cells..(b + 1) * cells]);
-        }
         Ok(())
     }
 }
 
-/// The eight cells of every byte value, as 0.0 / 1.0 (bit `i` -> cell `i`).
-const BYTE_CELLS: [[f32; 8]; 256] = {
-    let mut t = [[0.0f32; 8]; 256];
-    let mut v = 0;
-    while v < 256 {
-        let mut i = 0;
-        while i < 8 {
-            t[v][i] = ((v >> i) & 1) as f32;
-            i += 1;
-        }
-        v += 1;
-    }
-    t
-};
-
-/// Writes the bits of a packed map as 0.0 / 1.0 values, eight cells per
-/// table lookup.
+/// Writes the bits of a packed map as 0.0 / 1.0 values (bit `i` of word
+/// `w` -> cell `64 w + i`), 64 cells per word with no branch, which the
+/// compiler vectorises.
+#[inline(always)]
 pub(crate) fn unpack_map(words: &[u64], out: &mut [f32]) {
-    let mut chunks = out.chunks_exact_mut(8);
-    let mut bytes = words.iter().flat_map(|w| w.to_le_bytes());
-    for (chunk, byte) in chunks.by_ref().zip(bytes.by_ref()) {
-        chunk.copy_from_slice(&BYTE_CELLS[usize::from(byte)]);
-    }
-    let rest = chunks.into_remainder();
-    if let Some(byte) = bytes.next() {
-        let n = rest.len();
-        rest.copy_from_slice(&BYTE_CELLS[usize::from(byte)][..n]);
+    for (cells, &w) in out.chunks_mut(64).zip(words) {
+        if let Ok(cells) = <&mut [f32; 64]>::try_from(&mut *cells) {
+            // A fixed length the compiler unrolls and vectorises.
+            for (i, c) in cells.iter_mut().enumerate() {
+                *c = ((w >> i) & 1) as u32 as f32;
+            }
+        } else {
+            for (i, c) in cells.iter_mut().enumerate() {
+                *c = ((w >> i) & 1) as u32 as f32;
+            }
+        }
     }
 }
 
@@ -303,6 +541,7 @@ mod tests {
             map_cells: 70,
             state_dim: 3,
             action_dim: 2,
+            windows: None,
         }
     }
 
@@ -370,6 +609,9 @@ mod tests {
         s.sample_transitions(500, &mut rng, &mut b)
             .unwrap_or_else(|e| panic!("{e}"));
         let mut terminal_seen = false;
+        let (mut maps, mut next_maps) = (Vec::new(), Vec::new());
+        b.unpack_maps(&b.maps, &mut maps);
+        b.unpack_maps(&b.next_maps, &mut next_maps);
         for i in 0..500 {
             let (tag, t) = (b.states[i * 3], b.states[i * 3 + 1]);
             assert_eq!(b.next_states[i * 3], tag);
@@ -377,9 +619,9 @@ mod tests {
             assert_eq!(b.actions[i * 2], t);
             assert_eq!(b.rewards[i], t);
             let tu = t as usize;
-            assert_eq!(b.maps[i * 70..(i + 1) * 70].iter().sum::<f32>(), 1.0);
-            assert_eq!(b.maps[i * 70 + tu % 70], 1.0);
-            assert_eq!(b.next_maps[i * 70 + (tu + 1) % 70], 1.0);
+            assert_eq!(maps[i * 70..(i + 1) * 70].iter().sum::<f32>(), 1.0);
+            assert_eq!(maps[i * 70 + tu % 70], 1.0);
+            assert_eq!(next_maps[i * 70 + (tu + 1) % 70], 1.0);
             let terminal = tag == 1.0 && tu == 6;
             assert_eq!(b.terminals[i], f32::from(u8::from(terminal)));
             terminal_seen |= terminal;

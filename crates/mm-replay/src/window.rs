@@ -1,0 +1,585 @@
+//! World-model windows: batches of fixed-length stretches of episodes, drawn
+//! from the kept AES windows in proportion to their priority (or uniformly
+//! from every position when AES is off), and the prediction-error feedback
+//! that updates those priorities.
+
+use rand::{Rng, RngExt as _};
+
+use crate::aes::total_priorities;
+use crate::store::{Store, WindowConfig};
+use crate::{Error, Result};
+
+/// Which stretch of which episode a batch row holds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct WindowRef {
+    /// The episode's id (as returned by [`Store::add`]).
+    pub episode: u64,
+    /// Its first transition.
+    pub start: usize,
+    /// Its transitions (the window length, or fewer for a short episode).
+    pub len: usize,
+    /// Its slot in the AES tree (`None` for a uniform window).
+    pub(crate) slot: Option<usize>,
+}
+
+/// A batch of `batch` windows of `length` transitions, row-major with the
+/// batch first and time second. A window of `len < length` transitions (a
+/// short episode) is padded with zeros and masked by `valid`.
+///
+/// - `maps` `[batch, length + 1, words]` bit-packed and `states` `[batch,
+///   length + 1, state_dim]`: observations `o_start ..= o_start+length`;
+/// - `actions` `[batch, length, action_dim]`, `rewards`, `terminals` (1.0
+///   where the transition ended its episode in a terminal state) and
+///   `valid` (1.0 for a real transition) `[batch, length]`;
+/// - `first` `[batch]`: 1.0 where the window starts at its episode's start;
+/// - `weights` `[batch]`: importance weights of prioritized sampling
+///   (`(N P(i))^-beta / max`, all 1.0 for uniform windows).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct WindowBatch {
+    /// Windows in the batch.
+    pub batch: usize,
+    /// Transitions per window.
+    pub length: usize,
+    /// Words per packed map.
+    pub words: usize,
+    /// Cells per map.
+    pub map_cells: usize,
+    /// Observation maps, packed.
+    pub maps: Vec<u64>,
+    /// Observation states.
+    pub states: Vec<f32>,
+    /// Actions.
+    pub actions: Vec<f32>,
+    /// Rewards.
+    pub rewards: Vec<f32>,
+    /// 1.0 for a terminal transition.
+    pub terminals: Vec<f32>,
+    /// 1.0 for a real (not padded) transition.
+    pub valid: Vec<f32>,
+    /// 1.0 where the window starts its episode.
+    pub first: Vec<f32>,
+    /// Importance weights.
+    pub weights: Vec<f32>,
+    /// Where each row comes from.
+    pub windows: Vec<WindowRef>,
+}
+
+impl WindowBatch {
+    /// Writes the packed maps as `[batch, length + 1, map_cells]` 0.0 / 1.0
+    /// values into `out` (resized).
+    pub fn unpack_maps(&self, out: &mut Vec<f32>) {
+        crate::store::unpack_maps(&self.maps, self.words, self.map_cells, out);
+    }
+}
+
+impl Store {
+    /// Fills `out` with `batch` windows: with AES, kept windows drawn in
+    /// proportion to their priority (stratified: one draw in each of `batch`
+    /// equal slices of the total mass, as in prioritized replay), with
+    /// importance weights; without, uniformly (with replacement) over every
+    /// window position of every held episode. Errors: windows not
+    /// configured, an empty store.
+    pub fn sample_windows(
+        &self,
+        batch: usize,
+        rng: &mut impl Rng,
+        out: &mut WindowBatch,
+    ) -> Result<()> {
+        let Some(WindowConfig { length, aes }) = self.config.windows else {
+            return Err(Error::BadConfig(
+                "windows are not configured for this store".into(),
+            ));
+        };
+        if self.is_empty() {
+            return Err(Error::Empty);
+        }
+        out.windows.clear();
+        out.weights.clear();
+        match aes {
+            Some(aes) => {
+                let total = self.tree.total();
+                let last = total.next_down();
+                let mut largest = 0.0f64;
+                for b in 0..batch {
+                    let u: f64 = rng.random();
+                    let mass = ((b as f64 + u) * total / batch as f64).min(last);
+                    let slot = self.tree.find(mass)?;
+                    let Some((episode, start, len)) = self.slots[slot] else {
+                        // A free slot has priority 0 and cannot be found.
+                        return Err(Error::Empty);
+                    };
+                    let p = self.tree.get(slot) / total;
+                    let w = (self.kept as f64 * p).powf(-aes.beta);
+                    largest = largest.max(w);
+                    out.weights.push(w as f32);
+                    out.windows.push(WindowRef {
+                        episode,
+                        start,
+                        len,
+                        slot: Some(slot),
+                    });
+                }
+                for w in &mut out.weights {
+                    *w = (f64::from(*w) / largest) as f32;
+                }
+            }
+            None => {
+                for _ in 0..batch {
+                    let g = rng.random_range(0..self.window_positions);
+                    let e = self.window_starts.partition_point(|&s| s <= g) - 1;
+                    let ep = &self.episodes[e];
+                    out.windows.push(WindowRef {
+                        episode: ep.id,
+                        start: g - self.window_starts[e],
+                        len: ep.len.min(length),
+                        slot: None,
+                    });
+                    out.weights.push(1.0);
+                }
+            }
+        }
+        self.gather(length, out)
+    }
+
+    /// Copies the windows named in `out.windows` into the batch arrays.
+    fn gather(&self, length: usize, out: &mut WindowBatch) -> Result<()> {
+        let c = &self.config;
+        let (w, sd, ad) = (self.words, c.state_dim, c.action_dim);
+        let batch = out.windows.len();
+        let steps = length + 1;
+        out.batch = batch;
+        out.length = length;
+        out.words = w;
+        out.map_cells = c.map_cells;
+        // Every array is overwritten below (padding included).
+        out.maps.resize(batch * steps * w, 0);
+        out.states.resize(batch * steps * sd, 0.0);
+        out.actions.resize(batch * length * ad, 0.0);
+        out.rewards.resize(batch * length, 0.0);
+        out.terminals.resize(batch * length, 0.0);
+        out.valid.resize(batch * length, 0.0);
+        out.first.resize(batch, 0.0);
+        for (b, win) in out.windows.iter().enumerate() {
+            let ep = self.episode(win.episode).ok_or(Error::Empty)?;
+            let (s, l) = (win.start, win.len);
+            let (o, t) = (b * steps, b * length);
+            out.maps[o * w..(o + l + 1) * w].copy_from_slice(&ep.maps[s * w..(s + l + 1) * w]);
+            out.maps[(o + l + 1) * w..(o + steps) * w].fill(0);
+            out.states[o * sd..(o + l + 1) * sd]
+                .copy_from_slice(&ep.states[s * sd..(s + l + 1) * sd]);
+            out.states[(o + l + 1) * sd..(o + steps) * sd].fill(0.0);
+            out.actions[t * ad..(t + l) * ad].copy_from_slice(&ep.actions[s * ad..(s + l) * ad]);
+            out.actions[(t + l) * ad..(t + length) * ad].fill(0.0);
+            out.rewards[t..t + l].copy_from_slice(&ep.rewards[s..s + l]);
+            out.rewards[t + l..t + length].fill(0.0);
+            out.valid[t..t + l].fill(1.0);
+            out.valid[t + l..t + length].fill(0.0);
+            out.terminals[t..t + length].fill(0.0);
+            if ep.terminated && s + l == ep.len {
+                out.terminals[t + l - 1] = 1.0;
+            }
+            out.first[b] = f32::from(u8::from(s == 0));
+        }
+        Ok(())
+    }
+
+    /// Reports the world model's latest loss on every transition of a
+    /// sampled window batch (`errors` `[batch, length]`, padded steps
+    /// ignored): each transition's `P_per` becomes its loss, new transitions
+    /// later start at the largest loss reported, and each window's sampling
+    /// priority is recomputed from equation 6. Windows evicted since the
+    /// batch was drawn are skipped; without AES nothing changes. Refused,
+    /// with nothing changed: a wrong number of values, a NaN, infinite or
+    /// negative loss on a real transition.
+    pub fn update_prediction_errors(&mut self, batch: &WindowBatch, errors: &[f32]) -> Result<()> {
+        let expected = batch.windows.len() * batch.length;
+        if errors.len() != expected {
+            return Err(Error::BadErrors(format!(
+                "{} values for a batch of {} windows of {} transitions",
+                errors.len(),
+                batch.windows.len(),
+                batch.length
+            )));
+        }
+        for (b, win) in batch.windows.iter().enumerate() {
+            let row = &errors[b * batch.length..b * batch.length + win.len];
+            if let Some((t, e)) = row
+                .iter()
+                .enumerate()
+                .find(|(_, e)| !(e.is_finite() && **e >= 0.0))
+            {
+                return Err(Error::BadErrors(format!(
+                    "window {b}, transition {t}: loss {e} is not a finite non-negative number"
+                )));
+            }
+        }
+        let Some(WindowConfig {
+            aes: Some(aes),
+            length,
+        }) = self.config.windows
+        else {
+            return Ok(());
+        };
+        if batch.length != length {
+            return Err(Error::BadErrors(format!(
+                "the batch has windows of {} transitions, the store {length}",
+                batch.length
+            )));
+        }
+        for (b, win) in batch.windows.iter().enumerate() {
+            let Some(slot) = win.slot else { continue };
+            if self.slots.get(slot).copied().flatten() != Some((win.episode, win.start, win.len)) {
+                continue; // evicted since the batch was drawn
+            }
+            let row = &errors[b * length..b * length + win.len];
+            let mut max_error = self.max_error;
+            let Some(ep) = self.episode_mut(win.episode) else {
+                continue;
+            };
+            let ik = &ep.ik_failures[win.start..win.start + win.len];
+            let Some(state) = ep.aes.as_mut() else {
+                continue;
+            };
+            let span = win.start..win.start + win.len;
+            for (slot_error, &e) in state.errors[span.clone()].iter_mut().zip(row) {
+                *slot_error = f64::from(e);
+                max_error = max_error.max(f64::from(e));
+            }
+            let p = total_priorities(
+                &aes.weights,
+                &state.lof[span.clone()],
+                ik,
+                &state.errors[span],
+            )?;
+            let priority = aes.window_priority(p.iter().sum(), win.len);
+            self.max_error = max_error;
+            self.tree.set(slot, priority)?;
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use mm_core::{Episode, Observation, StepInfo};
+    use rand::SeedableRng as _;
+    use rand_chacha::ChaCha8Rng;
+
+    use super::*;
+    use crate::StoreConfig;
+    use crate::aes::{AesConfig, AesWeights};
+
+    const CELLS: usize = 70;
+
+    fn aes(informative: bool, criticality: bool, prediction_error: bool) -> AesConfig {
+        AesConfig {
+            weights: AesWeights {
+                w1: 1.0,
+                w2: 1.0,
+                w3: 1.0,
+                p_tc: 5.0,
+                informative,
+                criticality,
+                prediction_error,
+            },
+            lambda: 1.0,
+            neighbours: 5,
+            min_reach: 1.0,
+            keep_fraction: 0.25,
+            alpha: 1.0,
+            beta: 0.5,
+            eps: 0.01,
+            initial_error: 1.0,
+        }
+    }
+
+    fn store(capacity: usize, length: usize, aes: Option<AesConfig>) -> Store {
+        Store::new(StoreConfig {
+            capacity,
+            map_cells: CELLS,
+            state_dim: 3,
+            action_dim: 2,
+            windows: Some(WindowConfig { length, aes }),
+        })
+        .unwrap_or_else(|e| panic!("{e}"))
+    }
+
+    /// Observation `t` of episode `tag`: map cell `t % 70` set, state
+    /// `[tag, t, 1]`; action `[t, tag]`, reward `t`; IK failures at `ik`.
+    fn episode(tag: f32, len: usize, terminated: bool, ik: &[usize]) -> Episode {
+        let obs = |t: usize| {
+            let mut map = vec![0.0; CELLS];
+            map[t % CELLS] = 1.0;
+            Observation {
+                map,
+                state: vec![tag, t as f32, 1.0],
+            }
+        };
+        let mut e = Episode::start(obs(0));
+        for t in 0..len {
+            let info = StepInfo {
+                ik_failure: ik.contains(&t),
+                ..StepInfo::default()
+            };
+            e.push(vec![t as f32, tag], t as f32, obs(t + 1), info);
+        }
+        e.terminated = terminated;
+        e
+    }
+
+    fn add(s: &mut Store, e: &Episode) -> u64 {
+        s.add(e).unwrap_or_else(|e| panic!("{e}"))
+    }
+
+    fn sample(s: &Store, batch: usize, rng: &mut ChaCha8Rng) -> WindowBatch {
+        let mut out = WindowBatch::default();
+        s.sample_windows(batch, rng, &mut out)
+            .unwrap_or_else(|e| panic!("{e}"));
+        out
+    }
+
+    #[test]
+    fn uniform_windows_are_consistent_and_cover_every_position() {
+        let mut s = store(1000, 8, None);
+        add(&mut s, &episode(1.0, 20, true, &[]));
+        add(&mut s, &episode(2.0, 5, false, &[]));
+        // Positions: 13 of the first episode, 1 (a short window) of the second.
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let b = sample(&s, 2800, &mut rng);
+        let mut counts = [0usize; 14];
+        let mut maps = Vec::new();
+        b.unpack_maps(&mut maps);
+        for (i, w) in b.windows.iter().enumerate() {
+            let tag = b.states[i * 9 * 3];
+            assert_eq!(w.episode, if tag == 1.0 { 0 } else { 1 });
+            assert_eq!(w.len, if tag == 1.0 { 8 } else { 5 });
+            assert_eq!(b.first[i], f32::from(u8::from(w.start == 0)));
+            for t in 0..8 {
+                let real = t < w.len;
+                assert_eq!(b.valid[i * 8 + t], f32::from(u8::from(real)));
+                if real {
+                    let step = (w.start + t) as f32;
+                    assert_eq!(b.states[(i * 9 + t) * 3 + 1], step);
+                    assert_eq!(b.actions[(i * 8 + t) * 2], step);
+                    assert_eq!(b.rewards[i * 8 + t], step);
+                    let cell = (w.start + t + 1) % CELLS;
+                    assert_eq!(maps[(i * 9 + t + 1) * CELLS + cell], 1.0);
+                    let terminal = tag == 1.0 && w.start + t + 1 == 20;
+                    assert_eq!(b.terminals[i * 8 + t], f32::from(u8::from(terminal)));
+                } else {
+                    assert_eq!(b.actions[(i * 8 + t) * 2], 0.0);
+                    assert_eq!(b.valid[i * 8 + t], 0.0);
+                }
+            }
+            counts[if tag == 1.0 { w.start } else { 13 }] += 1;
+            assert_eq!(b.weights[i], 1.0);
+        }
+        // 200 expected per position; 5 sigma is about 70.
+        assert!(counts.iter().all(|&c| c.abs_diff(200) < 70), "{counts:?}");
+    }
+
+    #[test]
+    fn ik_failures_decide_the_kept_window() {
+        let mut s = store(10_000, 16, Some(aes(false, true, false)));
+        add(&mut s, &episode(1.0, 64, false, &[40, 41, 42, 43, 44]));
+        // keep_fraction 0.25 of 64 transitions in windows of 16: one window,
+        // the first of those covering all five failures.
+        assert_eq!(s.kept_windows(), 1);
+        let mut rng = ChaCha8Rng::seed_from_u64(2);
+        let b = sample(&s, 10, &mut rng);
+        assert!(b.windows.iter().all(|w| w.start == 29 && w.len == 16));
+        // Without the criticality term every window scores the same and
+        // the earliest is kept.
+        let mut off = store(10_000, 16, Some(aes(false, false, false)));
+        add(&mut off, &episode(1.0, 64, false, &[40, 41, 42, 43, 44]));
+        let b = sample(&off, 10, &mut rng);
+        assert!(b.windows.iter().all(|w| w.start == 0));
+    }
+
+    #[test]
+    fn the_lof_term_keeps_the_unusual_stretch() {
+        // A robot standing still except for ten steps of motion: those
+        // observations are the outliers and their window is kept.
+        let mut s = store(10_000, 10, Some(aes(true, false, false)));
+        let obs = |x: usize| {
+            let mut map = vec![0.0; CELLS];
+            map[x] = 1.0;
+            map[x + 1] = 1.0;
+            Observation {
+                map,
+                state: vec![1.0, x as f32, 1.0],
+            }
+        };
+        let mut e = Episode::start(obs(0));
+        for t in 0..60 {
+            let x = if (30..40).contains(&t) {
+                (t - 29) * 5
+            } else {
+                0
+            };
+            e.push(vec![0.0, 0.0], 0.0, obs(x), StepInfo::default());
+        }
+        add(&mut s, &e);
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let b = sample(&s, 4, &mut rng);
+        // (The sharpest outliers are the first and last moving observations,
+        // whose neighbours include the standing ones.)
+        let w = b.windows[0];
+        let overlap = (w.start + w.len).min(40).saturating_sub(w.start.max(30));
+        assert!(overlap >= 5, "{w:?}");
+    }
+
+    #[test]
+    fn reported_errors_move_the_sampling_priorities() {
+        let mut s = store(10_000, 10, Some(aes(false, false, true)));
+        let a = add(&mut s, &episode(1.0, 10, false, &[]));
+        add(&mut s, &episode(2.0, 10, false, &[]));
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        // Both windows start at the initial error 1: equal priorities.
+        let b = sample(&s, 2, &mut rng);
+        assert!(b.weights.iter().all(|&w| (w - 1.0).abs() < 1e-6));
+        // Report loss 3 on every transition of episode `a`, 0 on the other.
+        let errors: Vec<f32> = b
+            .windows
+            .iter()
+            .flat_map(|w| [if w.episode == a { 3.0 } else { 0.0 }; 10])
+            .collect();
+        s.update_prediction_errors(&b, &errors)
+            .unwrap_or_else(|e| panic!("{e}"));
+        // Priorities (3 + 0.01) and (0 + 0.01): `a` drawn 301 times as often.
+        let b = sample(&s, 30_200, &mut rng);
+        let from_a = b.windows.iter().filter(|w| w.episode == a).count();
+        let expected = 30_200.0 * 3.01 / 3.02;
+        assert!((from_a as f64 - expected).abs() < 5.0 * expected.sqrt().max(5.0));
+        // Importance weights: the rare window gets weight 1, `a`
+        // (0.01/3.01)^0.5 of it.
+        let (wa, wb) = (
+            b.weights[b.windows.iter().position(|w| w.episode == a).unwrap_or(0)],
+            b.weights[b.windows.iter().position(|w| w.episode != a).unwrap_or(0)],
+        );
+        assert!((wb - 1.0).abs() < 1e-6 && (wa - (0.01f32 / 3.01).sqrt()).abs() < 1e-4);
+        // A new episode starts at the largest reported error (3).
+        let c = add(&mut s, &episode(3.0, 10, false, &[]));
+        let b = sample(&s, 30_200, &mut rng);
+        let from_c = b.windows.iter().filter(|w| w.episode == c).count();
+        let from_a = b.windows.iter().filter(|w| w.episode == a).count();
+        assert!(from_c.abs_diff(from_a) < 600, "{from_c} vs {from_a}");
+    }
+
+    #[test]
+    fn bad_error_reports_are_refused_and_change_nothing() {
+        let mut s = store(10_000, 10, Some(aes(false, false, true)));
+        add(&mut s, &episode(1.0, 10, false, &[]));
+        add(&mut s, &episode(2.0, 4, false, &[]));
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let b = sample(&s, 8, &mut rng);
+        let before = s.tree.clone();
+        let mut nan = vec![1.0f32; 80];
+        let real = b.windows[0].len - 1;
+        nan[real] = f32::NAN;
+        let mut negative = vec![1.0f32; 80];
+        negative[0] = -1.0;
+        for bad in [vec![1.0; 79], nan, negative] {
+            assert!(matches!(
+                s.update_prediction_errors(&b, &bad),
+                Err(Error::BadErrors(_))
+            ));
+        }
+        assert_eq!(s.tree, before);
+        // Padded steps of a short window are ignored, whatever they hold.
+        let mut padded = vec![0.5f32; 80];
+        for (i, w) in b.windows.iter().enumerate() {
+            padded[i * 10 + w.len..(i + 1) * 10].fill(f32::NAN);
+        }
+        assert_eq!(s.update_prediction_errors(&b, &padded), Ok(()));
+    }
+
+    #[test]
+    fn evicted_windows_are_never_drawn_and_their_reports_are_ignored() {
+        let mut s = store(25, 5, Some(aes(false, false, true)));
+        let mut rng = ChaCha8Rng::seed_from_u64(6);
+        add(&mut s, &episode(0.0, 10, false, &[]));
+        let stale = sample(&s, 4, &mut rng);
+        // 200 episodes through a store of 25 transitions: the tree grows
+        // past its first 64 slots on the way only if slots leak.
+        for tag in 1..200 {
+            add(&mut s, &episode(tag as f32, 10, false, &[]));
+        }
+        assert_eq!((s.episodes(), s.kept_windows()), (2, 2));
+        assert_eq!(s.tree.capacity(), 64);
+        let b = sample(&s, 1000, &mut rng);
+        assert!(b.windows.iter().all(|w| w.episode >= 198));
+        let before = s.tree.clone();
+        assert_eq!(s.update_prediction_errors(&stale, &[9.0; 20]), Ok(()));
+        assert_eq!(s.tree, before);
+    }
+
+    #[test]
+    fn the_window_tree_grows() {
+        let mut s = store(100_000, 4, Some(aes(false, false, true)));
+        for tag in 0..100 {
+            add(&mut s, &episode(tag as f32, 8, false, &[]));
+        }
+        // Two windows per episode (0.25 * 8 / 4 rounds to... at least 1).
+        let per = aes(false, false, true).kept_windows(8, 4);
+        assert_eq!(s.kept_windows(), 100 * per);
+        assert!(s.tree.capacity() >= 100 * per);
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let b = sample(&s, 5000, &mut rng);
+        let mut seen = std::collections::BTreeSet::new();
+        seen.extend(b.windows.iter().map(|w| w.episode));
+        assert_eq!(seen.len(), 100);
+    }
+
+    #[test]
+    fn bad_settings_are_errors_naming_the_field() {
+        let bad = |a: AesConfig| {
+            Store::new(StoreConfig {
+                capacity: 10,
+                map_cells: CELLS,
+                state_dim: 3,
+                action_dim: 2,
+                windows: Some(WindowConfig {
+                    length: 4,
+                    aes: Some(a),
+                }),
+            })
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default()
+        };
+        let ok = aes(true, true, true);
+        assert!(bad(AesConfig { eps: 0.0, ..ok }).contains("eps"));
+        assert!(bad(AesConfig { beta: 2.0, ..ok }).contains("beta"));
+        assert!(
+            bad(AesConfig {
+                keep_fraction: 0.0,
+                ..ok
+            })
+            .contains("keep_fraction")
+        );
+        assert!(
+            bad(AesConfig {
+                lambda: f32::NAN,
+                ..ok
+            })
+            .contains("lambda")
+        );
+        let mut w = ok;
+        w.weights.w3 = f64::INFINITY;
+        assert!(bad(w).contains("w3"));
+        let no_windows = Store::new(StoreConfig {
+            capacity: 10,
+            map_cells: CELLS,
+            state_dim: 3,
+            action_dim: 2,
+            windows: None,
+        })
+        .unwrap_or_else(|e| panic!("{e}"));
+        let mut rng = ChaCha8Rng::seed_from_u64(8);
+        assert!(matches!(
+            no_windows.sample_windows(1, &mut rng, &mut WindowBatch::default()),
+            Err(Error::BadConfig(_))
+        ));
+    }
+}
