@@ -7,7 +7,7 @@ use std::hint::black_box;
 use criterion::{Criterion, criterion_group, criterion_main};
 use mm_core::{Episode, Observation, StepInfo};
 use mm_replay::aes::{AesConfig, AesWeights};
-use mm_replay::lof::{Observations, local_outlier_factor_obs, pack_map};
+use mm_replay::lof::{LofSettings, Observations, local_outlier_factor_obs, pack_map};
 use mm_replay::{Store, StoreConfig, SumTree, TransitionBatch, WindowBatch, WindowConfig};
 use rand::SeedableRng as _;
 
@@ -43,7 +43,13 @@ fn benches(c: &mut Criterion) {
         dim: 41,
     };
     c.bench_function("lof_obs_1000_steps_k20", |b| {
-        b.iter(|| black_box(local_outlier_factor_obs(black_box(&obs), 20.0, 20, 1.0).unwrap()))
+        b.iter(|| {
+            black_box(local_outlier_factor_obs(black_box(&obs), &AesConfig::default().lof).unwrap())
+        })
+    });
+    let plain = LofSettings::scikit_learn(200.0, 20);
+    c.bench_function("lof_obs_1000_steps_k20_scikit_learn", |b| {
+        b.iter(|| black_box(local_outlier_factor_obs(black_box(&obs), &plain).unwrap()))
     });
 
     let mut tree = SumTree::new(100_000);
@@ -101,9 +107,12 @@ fn aes() -> AesConfig {
             criticality: true,
             prediction_error: true,
         },
-        lambda: 10.0,
-        neighbours: 20,
-        min_reach: 1.0,
+        lof: LofSettings {
+            lambda: 200.0,
+            neighbours: 20,
+            min_reach: 1.0,
+            exclusion: 16,
+        },
         keep_fraction: 0.25,
         alpha: 0.6,
         beta: 0.4,

@@ -6,6 +6,7 @@
 //! Each signal can be switched off for the paper's ablations (Table 4), and
 //! AES as a whole can be off (uniform windows).
 
+use crate::lof::LofSettings;
 use crate::{Error, Result};
 
 /// Weights and switches of AES.
@@ -34,14 +35,10 @@ pub struct AesWeights {
 pub struct AesConfig {
     /// Weights and ablation switches of equation 6.
     pub weights: AesWeights,
-    /// `lambda` of equation 3 (weight of the state term against the map's
-    /// differing cells).
-    pub lambda: f32,
-    /// Neighbours `k` of the LOF (clamped to the episode's observations - 1).
-    pub neighbours: usize,
-    /// Floor of the LOF's reachability distances (see
-    /// [`crate::lof::local_outlier_factor_obs`]; 0 is scikit-learn's LOF).
-    pub min_reach: f32,
+    /// The LOF of the informative-experience term (`lambda` of equation 3,
+    /// `k`, and the two settings beyond scikit-learn's LOF; `k` is clamped
+    /// to the episode's observations - 1).
+    pub lof: LofSettings,
     /// Kept windows per episode: `max(1, round(keep_fraction * len /
     /// length))`, picked greedily by summed `P_total` without overlap.
     pub keep_fraction: f64,
@@ -61,12 +58,14 @@ pub struct AesConfig {
 }
 
 impl Default for AesConfig {
-    /// The settings of the experiment configs (paper values where it gives
-    /// them; see `docs/PAPER-READINGS.md` for the rest): all three terms
-    /// with unit weights, `P_tc = 5`, `lambda = 20` (a map differs from
-    /// its neighbours in tens of cells), `k = 20` (scikit-learn's default),
-    /// a quarter of each episode kept, and prioritized replay's
-    /// `alpha = 0.6`, `beta = 0.4`, new errors at 1.
+    /// The settings of the experiment configs (the paper gives none of
+    /// these values; `docs/PAPER-READINGS.md` has the readings and
+    /// `tests/aes_phases.rs` the grid they were chosen on): all three terms
+    /// with unit weights, `P_tc = 5`; the LOF with `lambda = 200` (a map
+    /// differs from its neighbours in tens of cells, `1 - cos` is at most
+    /// 2), `k = 20` (scikit-learn's default), reachability floored at one
+    /// cell and a 16-step exclusion zone; a quarter of each episode kept;
+    /// prioritized replay's `alpha = 0.6`, `beta = 0.4`; new errors at 1.
     fn default() -> Self {
         Self {
             weights: AesWeights {
@@ -78,9 +77,12 @@ impl Default for AesConfig {
                 criticality: true,
                 prediction_error: true,
             },
-            lambda: 20.0,
-            neighbours: 20,
-            min_reach: 1.0,
+            lof: LofSettings {
+                lambda: 200.0,
+                neighbours: 20,
+                min_reach: 1.0,
+                exclusion: 16,
+            },
             keep_fraction: 0.25,
             alpha: 0.6,
             beta: 0.4,
@@ -100,14 +102,15 @@ impl AesConfig {
                 return bad(what, v);
             }
         }
-        if !(self.lambda.is_finite() && self.lambda >= 0.0) {
-            return bad("lambda", f64::from(self.lambda));
+        let lof = &self.lof;
+        if !(lof.lambda.is_finite() && lof.lambda >= 0.0) {
+            return bad("lof.lambda", f64::from(lof.lambda));
         }
-        if !(self.min_reach.is_finite() && self.min_reach >= 0.0) {
-            return bad("min_reach", f64::from(self.min_reach));
+        if !(lof.min_reach.is_finite() && lof.min_reach >= 0.0) {
+            return bad("lof.min_reach", f64::from(lof.min_reach));
         }
-        if self.neighbours == 0 {
-            return bad("neighbours", 0.0);
+        if lof.neighbours == 0 {
+            return bad("lof.neighbours", 0.0);
         }
         if !(self.keep_fraction > 0.0 && self.keep_fraction <= 1.0) {
             return bad("keep_fraction (must be in (0, 1])", self.keep_fraction);

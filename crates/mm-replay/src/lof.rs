@@ -42,22 +42,24 @@ pub fn local_outlier_factor(distances: &[f32], n: usize, k: usize) -> Result<Vec
             value,
         });
     }
-    Ok(lof_from_rows(n, k, 0.0, |i, row| {
+    Ok(lof_from_rows(n, k, 0.0, 0, |i, row| {
         row.copy_from_slice(&distances[i * n..(i + 1) * n]);
     }))
 }
 
 /// The neighbourhoods of `n` points whose distance rows come from `fill`
 /// (`fill(i, row)` writes d(i, j) for every j; row[i] is ignored), and their
-/// LOF with every reachability distance at least `min_reach`. Keeps one row
+/// LOF with every reachability distance at least `min_reach` and the points
+/// within `exclusion` indices of a point never its neighbours. Keeps one row
 /// and the `n x k` neighbourhoods in memory, never the whole matrix.
 pub(crate) fn lof_from_rows(
     n: usize,
     k: usize,
     min_reach: f32,
+    exclusion: usize,
     mut fill: impl FnMut(usize, &mut [f32]),
 ) -> Vec<f32> {
-    debug_assert!(k >= 1 && k < n);
+    debug_assert!(k >= 1 && k + 2 * exclusion < n);
     let mut row = vec![0.0f32; n];
     let mut scratch: Vec<(f32, u32)> = Vec::with_capacity(k + 1);
     // Neighbour indices and distances, k per point, nearest first.
@@ -65,19 +67,33 @@ pub(crate) fn lof_from_rows(
     let mut nbr_d = vec![0.0f32; n * k];
     for i in 0..n {
         fill(i, &mut row);
-        // The k nearest by insertion into a sorted list. The points around
-        // `i` go first: in an episode they are the likely neighbours, so the
-        // list fills with small distances at once; then the rest of the row
-        // in chunks, most of which one vector comparison with the list's
-        // last distance rejects. Visited points are marked NaN (which every
-        // comparison rejects). The result does not depend on the order: ties
-        // go to the lower index.
-        row[i] = f32::NAN;
+        // The k nearest by insertion into a sorted list. Likely neighbours
+        // go first, so that the list fills with small distances at once:
+        // the points just outside `i`'s exclusion zone, and the previous
+        // point's neighbours and their successors (consecutive observations
+        // of an episode have similar neighbourhoods). Then the rest of the
+        // row in chunks, most of which one vector comparison with the
+        // list's last distance rejects. Excluded and visited points are
+        // marked NaN (which every comparison rejects). The result does not
+        // depend on the order: ties go to the lower index.
+        let (zlo, zhi) = (i.saturating_sub(exclusion), (i + exclusion + 1).min(n));
+        row[zlo..zhi].fill(f32::NAN);
         scratch.clear();
-        let (lo, hi) = (i.saturating_sub(k), (i + k + 1).min(n));
+        let (lo, hi) = (zlo.saturating_sub(k), (zhi + k).min(n));
         for (j, d) in row.iter_mut().enumerate().take(hi).skip(lo) {
             insert_nearest(&mut scratch, k, *d, j);
             *d = f32::NAN;
+        }
+        if i > 0 {
+            for s in 0..k {
+                let j = nbr[(i - 1) * k + s] as usize;
+                for j in [j, j + 1] {
+                    if j < n {
+                        insert_nearest(&mut scratch, k, row[j], j);
+                        row[j] = f32::NAN;
+                    }
+                }
+            }
         }
         for (c, chunk) in row.chunks(CHUNK).enumerate() {
             let bound = worst(&scratch, k);
@@ -190,18 +206,56 @@ pub struct Observations<'a> {
     pub dim: usize,
 }
 
+/// How [`local_outlier_factor_obs`] scores an episode.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LofSettings {
+    /// `lambda` of equation 3: weight of the state term (`1 - cos`, in
+    /// `[0, 2]`) against the map term (differing cells).
+    pub lambda: f32,
+    /// Neighbours `k`.
+    pub neighbours: usize,
+    /// Floor of every reachability distance (0: scikit-learn's LOF).
+    pub min_reach: f32,
+    /// Observations within this many steps of `o_i` are never its
+    /// neighbours (0: every other observation may be).
+    pub exclusion: usize,
+}
+
+impl LofSettings {
+    /// scikit-learn's `LocalOutlierFactor(n_neighbors=k)` on equation 3:
+    /// no floor, no exclusion zone.
+    pub fn scikit_learn(lambda: f32, k: usize) -> Self {
+        Self {
+            lambda,
+            neighbours: k,
+            min_reach: 0.0,
+            exclusion: 0,
+        }
+    }
+}
+
 /// LOF of each observation of an episode under the paper's distance
 /// (equation 3): `d(o_i, o_j) = |m_j - m_i|_1 + lambda (1 - cos(v_i, v_j))`,
 /// the L1 distance of binary maps being the popcount of their XOR. A state
 /// vector of zero norm has cosine 0 with everything.
 ///
-/// `min_reach` floors every reachability distance. With 0 the result is
-/// scikit-learn's; but an episode repeats observations exactly (the robot
+/// With [`LofSettings::scikit_learn`] the result is scikit-learn's LOF. Two
+/// settings go beyond it, for episodes (see `docs/PAPER-READINGS.md`):
+///
+/// `min_reach` floors every reachability distance. an episode repeats observations exactly (the robot
 /// waits, the map does not change), duplicates have an lrd of `1e10`
 /// (`1 / 1e-10`; equation 5 of the paper divides by zero), and every point
 /// next to a duplicate cluster then gets a LOF near `1e10`, which swamps
 /// equation 6. A floor of one map cell (`1.0`, the resolution of the map
 /// term) bounds the lrd by 1 and keeps the LOF a ratio of densities.
+///
+/// `exclusion` keeps the observations within that many steps of `o_i` out
+/// of its neighbourhood ("trivial matches" in time-series anomaly
+/// detection): consecutive observations are close because they are
+/// consecutive, so without a zone the LOF mostly measures how slowly the
+/// robot moves (a slow phase is a dense cluster of itself), not how unusual
+/// the observation is within the episode. The zone shrinks on short
+/// episodes to leave `k` candidates: `min(exclusion, (n - 1 - k) / 2)`.
 ///
 /// Up to [`MAX_EXACT`] observations the LOF is exact: distances a row at a
 /// time, the neighbourhoods as in [`local_outlier_factor`]. A longer episode is cut into consecutive blocks
@@ -211,10 +265,14 @@ pub struct Observations<'a> {
 /// episode's neighbours mostly are (consecutive observations are close).
 pub fn local_outlier_factor_obs(
     obs: &Observations<'_>,
-    lambda: f32,
-    k: usize,
-    min_reach: f32,
+    settings: &LofSettings,
 ) -> Result<Vec<f32>> {
+    let LofSettings {
+        lambda,
+        neighbours: k,
+        min_reach,
+        exclusion,
+    } = *settings;
     let n = obs.maps.len().checked_div(obs.words).unwrap_or(0);
     if obs.maps.len() != n * obs.words || n == 0 {
         return Err(Error::Shape {
@@ -254,14 +312,14 @@ pub fn local_outlier_factor_obs(
     let mut out = Vec::with_capacity(n);
     for b in 0..blocks {
         let (start, end) = (b * n / blocks, (b + 1) * n / blocks);
-        out.extend(exact_block(
-            obs,
-            start,
-            end,
-            lambda,
-            k.min(end - start - 1),
-            min_reach,
-        ));
+        let size = end - start;
+        let k = k.min(size - 1);
+        let settings = LofSettings {
+            neighbours: k,
+            exclusion: exclusion.min((size - 1 - k) / 2),
+            ..*settings
+        };
+        out.extend(exact_block(obs, start, end, &settings));
     }
     Ok(out)
 }
@@ -273,10 +331,14 @@ fn exact_block(
     obs: &Observations<'_>,
     start: usize,
     end: usize,
-    lambda: f32,
-    k: usize,
-    min_reach: f32,
+    settings: &LofSettings,
 ) -> Vec<f32> {
+    let LofSettings {
+        lambda,
+        neighbours: k,
+        min_reach,
+        exclusion,
+    } = *settings;
     let n = end - start;
     let (words, dim) = (obs.words, obs.dim);
     // Transposed copies (`[word or value][observation]`, the observations
@@ -309,7 +371,7 @@ fn exact_block(
         dim,
         lambda,
     };
-    lof_from_rows(n, k, min_reach, |i, row| {
+    lof_from_rows(n, k, min_reach, exclusion, |i, row| {
         let mi = &obs.maps[(start + i) * words..(start + i + 1) * words];
         distance_row(&t, mi, &unit[i * dim..(i + 1) * dim], row);
     })
@@ -454,7 +516,8 @@ mod tests {
             states: &states,
             dim,
         };
-        let fast = local_outlier_factor_obs(&obs, lambda, k, 0.0).unwrap_or_else(|e| panic!("{e}"));
+        let fast = local_outlier_factor_obs(&obs, &LofSettings::scikit_learn(lambda, k))
+            .unwrap_or_else(|e| panic!("{e}"));
         let d: Vec<f32> = (0..n * n)
             .map(|ij| {
                 let (i, j) = (ij / n, ij % n);
@@ -472,6 +535,45 @@ mod tests {
             assert!((a - b).abs() <= 1e-4 * b.abs(), "{a} vs {b}");
         }
         assert!(reference.iter().any(|&v| v > 1.5));
+        // The floor and the exclusion zone, against the definition.
+        for (min_reach, exclusion) in [(0.0, 0), (0.0, 3), (20.0, 0), (20.0, 7)] {
+            let settings = LofSettings {
+                min_reach,
+                exclusion,
+                ..LofSettings::scikit_learn(lambda, k)
+            };
+            let fast = local_outlier_factor_obs(&obs, &settings).unwrap_or_else(|e| panic!("{e}"));
+            let naive = naive_lof(&d, n, &settings);
+            for (a, b) in fast.iter().zip(&naive) {
+                assert!((a - b).abs() <= 1e-4 * b.abs(), "{settings:?}: {a} vs {b}");
+            }
+        }
+    }
+
+    /// LOF straight from its definition, with the floor and the zone.
+    fn naive_lof(d: &[f32], n: usize, s: &LofSettings) -> Vec<f32> {
+        let k = s.neighbours;
+        let nbrs: Vec<Vec<usize>> = (0..n)
+            .map(|i| {
+                let mut js: Vec<usize> = (0..n).filter(|j| j.abs_diff(i) > s.exclusion).collect();
+                js.sort_by(|&a, &b| d[i * n + a].total_cmp(&d[i * n + b]).then(a.cmp(&b)));
+                js.truncate(k);
+                js
+            })
+            .collect();
+        let kdist: Vec<f32> = (0..n).map(|i| d[i * n + nbrs[i][k - 1]]).collect();
+        let lrd: Vec<f64> = (0..n)
+            .map(|i| {
+                let sum: f64 = nbrs[i]
+                    .iter()
+                    .map(|&o| f64::from(d[i * n + o].max(kdist[o]).max(s.min_reach)))
+                    .sum();
+                1.0 / (sum / k as f64 + 1e-10)
+            })
+            .collect();
+        (0..n)
+            .map(|i| (nbrs[i].iter().map(|&o| lrd[o]).sum::<f64>() / k as f64 / lrd[i]) as f32)
+            .collect()
     }
 
     #[test]
@@ -485,7 +587,8 @@ mod tests {
             states: &states,
             dim: 1,
         };
-        let lof = local_outlier_factor_obs(&obs, 1.0, 5, 0.0).unwrap_or_else(|e| panic!("{e}"));
+        let lof = local_outlier_factor_obs(&obs, &LofSettings::scikit_learn(1.0, 5))
+            .unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(lof.len(), n);
         assert!(lof.iter().all(|v| v.is_finite() && *v > 0.0));
     }
@@ -500,9 +603,9 @@ mod tests {
             states: &states,
             dim: 2,
         };
-        assert!(local_outlier_factor_obs(&ok, 1.0, 2, 0.0).is_ok());
+        assert!(local_outlier_factor_obs(&ok, &LofSettings::scikit_learn(1.0, 2)).is_ok());
         assert!(matches!(
-            local_outlier_factor_obs(&ok, 1.0, 4, 0.0),
+            local_outlier_factor_obs(&ok, &LofSettings::scikit_learn(1.0, 4)),
             Err(Error::BadNeighbours { k: 4, n: 4 })
         ));
         let short = Observations {
@@ -510,13 +613,13 @@ mod tests {
             ..ok
         };
         assert!(matches!(
-            local_outlier_factor_obs(&short, 1.0, 2, 0.0),
+            local_outlier_factor_obs(&short, &LofSettings::scikit_learn(1.0, 2)),
             Err(Error::Shape { .. })
         ));
         let nan = [0.0, f32::NAN, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
         let bad = Observations { states: &nan, ..ok };
         assert!(matches!(
-            local_outlier_factor_obs(&bad, 1.0, 2, 0.0),
+            local_outlier_factor_obs(&bad, &LofSettings::scikit_learn(1.0, 2)),
             Err(Error::BadState {
                 observation: 0,
                 index: 1,
@@ -524,7 +627,7 @@ mod tests {
             })
         ));
         assert!(matches!(
-            local_outlier_factor_obs(&ok, -1.0, 2, 0.0),
+            local_outlier_factor_obs(&ok, &LofSettings::scikit_learn(-1.0, 2)),
             Err(Error::BadLambda(_))
         ));
     }

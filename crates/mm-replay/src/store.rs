@@ -8,7 +8,7 @@ use mm_core::Episode;
 use rand::{Rng, RngExt as _};
 
 use crate::aes::{AesConfig, best_windows, total_priorities};
-use crate::lof::{Observations, is_binary, local_outlier_factor_obs, pack_map};
+use crate::lof::{LofSettings, Observations, is_binary, local_outlier_factor_obs, pack_map};
 use crate::{Error, Result, SumTree};
 
 /// Sizes of what the store holds.
@@ -342,12 +342,11 @@ impl Store {
                 states: &stored.states,
                 dim: self.config.state_dim,
             };
-            let mut all = local_outlier_factor_obs(
-                &obs,
-                aes.lambda,
-                aes.neighbours.min(n - 1),
-                aes.min_reach,
-            )?;
+            let settings = LofSettings {
+                neighbours: aes.lof.neighbours.min(n - 1),
+                ..aes.lof
+            };
+            let mut all = local_outlier_factor_obs(&obs, &settings)?;
             all.remove(0);
             all
         } else {

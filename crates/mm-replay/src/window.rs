@@ -282,9 +282,12 @@ mod tests {
                 criticality,
                 prediction_error,
             },
-            lambda: 1.0,
-            neighbours: 5,
-            min_reach: 1.0,
+            lof: crate::lof::LofSettings {
+                lambda: 1.0,
+                neighbours: 5,
+                min_reach: 1.0,
+                exclusion: 0,
+            },
             keep_fraction: 0.25,
             alpha: 1.0,
             beta: 0.5,
@@ -558,13 +561,9 @@ mod tests {
             })
             .contains("keep_fraction")
         );
-        assert!(
-            bad(AesConfig {
-                lambda: f32::NAN,
-                ..ok
-            })
-            .contains("lambda")
-        );
+        let mut nan = ok;
+        nan.lof.lambda = f32::NAN;
+        assert!(bad(nan).contains("lambda"));
         let mut w = ok;
         w.weights.w3 = f64::INFINITY;
         assert!(bad(w).contains("w3"));
