@@ -1,0 +1,262 @@
+//! Checkpoints as safetensors files: the float parameters of one or more
+//! modules under prefixed names (`actor.encoder.convs.0.weight`), and string
+//! metadata (the resolved config, the step, what the file holds).
+//!
+//! Writing is atomic (a temporary file in the same folder, then a rename),
+//! so a crash never leaves a half-written checkpoint under the real name.
+//! Loading refuses, with an error naming the tensor, any file whose
+//! parameter names or shapes differ from the module's.
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::Path;
+
+use burn::module::{Module, ModuleMapper, ModuleVisitor, Param};
+use burn::tensor::{Tensor, TensorData};
+use safetensors::tensor::{Dtype, SafeTensors, TensorView};
+
+use crate::{Error, Result};
+
+/// Named tensors and metadata, to be written or just read.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Checkpoint {
+    /// `name -> (shape, values)`.
+    pub tensors: BTreeMap<String, (Vec<usize>, Vec<f32>)>,
+    /// String metadata.
+    pub metadata: BTreeMap<String, String>,
+}
+
+/// Parameter names of a module: the path of field names and indices.
+struct Named<'p, F> {
+    path: Vec<String>,
+    prefix: &'p str,
+    f: F,
+}
+
+impl<F> Named<'_, F> {
+    fn name(&self) -> String {
+        let mut s = self.prefix.to_owned();
+        for p in &self.path {
+            s.push('.');
+            s.push_str(p);
+        }
+        s
+    }
+}
+
+impl<F: FnMut(String, Vec<usize>, Option<Tensor<1>>)> ModuleVisitor for Named<'_, F> {
+    fn enter_module(&mut self, name: &str, _container_type: &str) {
+        self.path.push(name.to_owned());
+    }
+
+    fn exit_module(&mut self, _name: &str, _container_type: &str) {
+        self.path.pop();
+    }
+
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        let t = param.val();
+        let shape = t.shape().dims::<D>().to_vec();
+        let n: usize = shape.iter().product();
+        let name = self.name();
+        (self.f)(name, shape, Some(t.reshape([n])));
+    }
+}
+
+/// The values of a tensor on the host.
+pub(crate) fn host_values(t: Tensor<1>) -> Vec<f32> {
+    t.into_data().try_to_vec::<f32>().unwrap_or_default()
+}
+
+impl Checkpoint {
+    /// An empty checkpoint.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Adds every float parameter of `module` under `prefix`.
+    pub fn add_module<M: Module>(&mut self, prefix: &str, module: &M) {
+        let tensors = &mut self.tensors;
+        let mut v = Named {
+            path: Vec::new(),
+            prefix,
+            f: |name: String, shape: Vec<usize>, t: Option<Tensor<1>>| {
+                let values = t.map(host_values).unwrap_or_default();
+                tensors.insert(name, (shape, values));
+            },
+        };
+        module.visit(&mut v);
+    }
+
+    /// Adds a metadata entry.
+    pub fn set_meta(&mut self, key: &str, value: impl Into<String>) {
+        self.metadata.insert(key.to_owned(), value.into());
+    }
+
+    /// A metadata entry, or an error naming the missing key.
+    pub fn meta(&self, key: &str, path: &Path) -> Result<&str> {
+        self.metadata
+            .get(key)
+            .map(String::as_str)
+            .ok_or_else(|| Error::Checkpoint {
+                path: path.display().to_string(),
+                why: format!("no metadata entry {key:?}"),
+            })
+    }
+
+    /// Writes the file atomically (temporary file, then rename).
+    pub fn write(&self, path: &Path) -> Result<()> {
+        let io = |source| Error::Io {
+            path: path.display().to_string(),
+            source,
+        };
+        let bytes: Vec<(String, Vec<u8>, Vec<usize>)> = self
+            .tensors
+            .iter()
+            .map(|(k, (shape, v))| {
+                let b: Vec<u8> = v.iter().flat_map(|x| x.to_le_bytes()).collect();
+                (k.clone(), b, shape.clone())
+            })
+            .collect();
+        let views = bytes
+            .iter()
+            .map(|(k, b, shape)| {
+                TensorView::new(Dtype::F32, shape.clone(), b).map(|v| (k.clone(), v))
+            })
+            .collect::<std::result::Result<Vec<_>, _>>()
+            .map_err(|e| self.error(path, format!("cannot build tensor views: {e}")))?;
+        let meta: HashMap<String, String> = self.metadata.clone().into_iter().collect();
+        let buffer = safetensors::serialize(views, Some(meta))
+            .map_err(|e| self.error(path, format!("cannot serialize: {e}")))?;
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).map_err(io)?;
+        }
+        let tmp = path.with_extension("safetensors.partial");
+        std::fs::write(&tmp, buffer).map_err(io)?;
+        std::fs::rename(&tmp, path).map_err(io)
+    }
+
+    /// Reads a file written by [`Checkpoint::write`] (any safetensors file of
+    /// f32 tensors).
+    pub fn read(path: &Path) -> Result<Self> {
+        let bytes = std::fs::read(path).map_err(|source| Error::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
+        let bad = |why: String| Error::Checkpoint {
+            path: path.display().to_string(),
+            why,
+        };
+        let (_, header) = SafeTensors::read_metadata(&bytes)
+            .map_err(|e| bad(format!("not a safetensors file: {e}")))?;
+        let st = SafeTensors::deserialize(&bytes)
+            .map_err(|e| bad(format!("not a safetensors file: {e}")))?;
+        let mut out = Self::new();
+        if let Some(m) = header.metadata() {
+            out.metadata.extend(m.clone());
+        }
+        for (name, view) in st.tensors() {
+            if view.dtype() != Dtype::F32 {
+                return Err(bad(format!(
+                    "tensor {name} is {:?}, expected F32",
+                    view.dtype()
+                )));
+            }
+            let values = view
+                .data()
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                .collect();
+            out.tensors.insert(name, (view.shape().to_vec(), values));
+        }
+        Ok(out)
+    }
+
+    /// `module` with every float parameter replaced by the tensor of the same
+    /// name under `prefix`. Refused, naming the tensor: a name missing from
+    /// the file, a shape that differs, a tensor under `prefix` the module
+    /// does not have, a non-finite value.
+    pub fn load_module<M: Module>(&self, prefix: &str, module: M, path: &Path) -> Result<M> {
+        // First the names and shapes the module expects.
+        let mut expected = Vec::new();
+        let mut v = Named {
+            path: Vec::new(),
+            prefix,
+            f: |name: String, shape: Vec<usize>, _t: Option<Tensor<1>>| {
+                expected.push((name, shape));
+            },
+        };
+        module.visit(&mut v);
+        let bad = |why: String| Error::Checkpoint {
+            path: path.display().to_string(),
+            why,
+        };
+        for (name, shape) in &expected {
+            match self.tensors.get(name) {
+                None => return Err(bad(format!("no tensor {name} (another architecture?)"))),
+                Some((s, _)) if s != shape => {
+                    return Err(bad(format!(
+                        "tensor {name} has shape {s:?}, the network {shape:?} (another architecture or config?)"
+                    )));
+                }
+                Some((_, v)) if v.iter().any(|x| !x.is_finite()) => {
+                    return Err(bad(format!("tensor {name} holds a NaN or infinite value")));
+                }
+                Some(_) => {}
+            }
+        }
+        let dotted = format!("{prefix}.");
+        let known: std::collections::BTreeSet<&str> =
+            expected.iter().map(|(n, _)| n.as_str()).collect();
+        if let Some(extra) = self
+            .tensors
+            .keys()
+            .find(|k| k.starts_with(&dotted) && !known.contains(k.as_str()))
+        {
+            return Err(bad(format!(
+                "tensor {extra} is not a parameter of the network (another architecture?)"
+            )));
+        }
+        struct Load<'a> {
+            path: Vec<String>,
+            prefix: &'a str,
+            tensors: &'a BTreeMap<String, (Vec<usize>, Vec<f32>)>,
+        }
+        impl ModuleMapper for Load<'_> {
+            fn enter_module(&mut self, name: &str, _container_type: &str) {
+                self.path.push(name.to_owned());
+            }
+            fn exit_module(&mut self, _name: &str, _container_type: &str) {
+                self.path.pop();
+            }
+            fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+                let mut name = self.prefix.to_owned();
+                for p in &self.path {
+                    name.push('.');
+                    name.push_str(p);
+                }
+                let Some((shape, values)) = self.tensors.get(&name) else {
+                    return param; // checked above: cannot happen
+                };
+                param.map(|t| {
+                    let require_grad = t.is_require_grad();
+                    Tensor::<D>::from_data(
+                        TensorData::new(values.clone(), shape.clone()),
+                        &t.device(),
+                    )
+                    .set_require_grad(require_grad)
+                })
+            }
+        }
+        Ok(module.map(&mut Load {
+            path: Vec::new(),
+            prefix,
+            tensors: &self.tensors,
+        }))
+    }
+
+    fn error(&self, path: &Path, why: String) -> Error {
+        Error::Checkpoint {
+            path: path.display().to_string(),
+            why,
+        }
+    }
+}
