@@ -8,7 +8,12 @@ use std::io::IsTerminal as _;
 use anyhow::{Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 use mm_core::{ResultsTable, TcrCriterion, aggregate};
-use mm_experiment::{Selection, evaluate_scripted, is_scripted, resolve, write_run};
+use mm_core::EpisodeMetrics;
+use mm_experiment::train::Progress;
+use mm_experiment::{
+    MethodKind, ResolvedConfig, Selection, curve_metrics, evaluate_scripted, is_scripted, resolve,
+    train_sac_seed, write_curves, write_run,
+};
 
 /// The methods `experiment` runs when `--method` is not given.
 pub(crate) const DEFAULT_METHODS: &[&str] = &["ours", "n2m2", "oracle"];
@@ -77,13 +82,23 @@ pub(crate) fn run(args: &Args) -> Result<ExitCode> {
         );
         print!("{}", r.to_toml());
         println!();
-        if !is_scripted(r.config.method.kind) {
+        let c = &r.config;
+        if c.method.kind == MethodKind::N2m2 {
+            let per_seed = train_sac(args, r)?;
+            let dir = write_run(&args.out, r, &per_seed)?;
+            let criterion = TcrCriterion {
+                failure_threshold: c.eval.failure_threshold,
+            };
+            table.insert(&r.method, &r.scene, aggregate(&per_seed, criterion));
+            eprintln!("{}: trained and evaluated, results in {}", r.method, dir.display());
+            continue;
+        }
+        if !is_scripted(c.method.kind) {
             println!("skipped `{}`: its training loop is not built yet", r.method);
             continue;
         }
-        let c = &r.config;
         let total = (c.run.seeds * c.eval.episodes) as u64;
-        let bar = progress_bar(total, &format!("{} / {}", r.scene, r.method));
+        let bar = progress_bar(total, &format!("{} / {}", r.scene, r.method), "episodes");
         let per_seed = evaluate_scripted(c, &|| bar.inc(1))?;
         bar.finish_and_clear();
         let dir = write_run(&args.out, r, &per_seed)?;
@@ -104,13 +119,15 @@ pub(crate) fn run(args: &Args) -> Result<ExitCode> {
 }
 
 /// A progress bar on a terminal; plain log lines (every 10%) otherwise.
-fn progress_bar(total: u64, label: &str) -> ProgressBar {
+/// A progress bar on a terminal (position, rate, ETA, message); elsewhere
+/// plain log lines at every tenth of the total.
+pub(crate) fn progress_bar(total: u64, label: &str, unit: &str) -> ProgressBar {
     if std::io::stderr().is_terminal() {
         let bar = ProgressBar::new(total);
         bar.set_style(
-            ProgressStyle::with_template(
-                "{prefix} [{bar:30}] {pos}/{len} episodes, {per_sec}, eta {eta}",
-            )
+            ProgressStyle::with_template(&format!(
+                "{{prefix}} [{{bar:30}}] {{pos}}/{{len}} {unit}, {{per_sec}}, eta {{eta}} {{msg}}"
+            ))
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
         );
         bar.set_prefix(label.to_owned());
@@ -119,6 +136,7 @@ fn progress_bar(total: u64, label: &str) -> ProgressBar {
         let bar = ProgressBar::hidden();
         bar.set_length(total);
         let label = label.to_owned();
+        let unit = unit.to_owned();
         let step = (total / 10).max(1);
         let bar2 = bar.clone();
         std::thread::spawn(move || {
@@ -126,7 +144,7 @@ fn progress_bar(total: u64, label: &str) -> ProgressBar {
             while !bar2.is_finished() {
                 let pos = bar2.position();
                 if pos / step > last / step || (pos == total && last != total) {
-                    eprintln!("{label}: {pos}/{total} episodes");
+                    eprintln!("{label}: {pos}/{total} {unit} {}", bar2.message());
                     last = pos;
                 }
                 std::thread::sleep(std::time::Duration::from_millis(200));
@@ -134,4 +152,44 @@ fn progress_bar(total: u64, label: &str) -> ProgressBar {
         });
         bar
     }
+}
+
+/// Trains and evaluates SAC (N^2M^2) for every seed of `r`, writing each
+/// seed's checkpoint under `<out>/<scene>/<method>/seed-<n>/` and the
+/// curves beside the results. Returns the final evaluation per seed.
+fn train_sac(args: &Args, r: &ResolvedConfig) -> Result<Vec<Vec<EpisodeMetrics>>> {
+    let c = &r.config;
+    let criterion = TcrCriterion {
+        failure_threshold: c.eval.failure_threshold,
+    };
+    let total = c.train.env_steps * c.run.seeds as u64;
+    let bar = progress_bar(total, &format!("{} / {}", r.scene, r.method), "steps");
+    let mut seeds = Vec::new();
+    for s in 0..c.run.seeds as u64 {
+        let seed = c.run.first_seed + s;
+        let dir = args
+            .out
+            .join(&r.scene)
+            .join(&r.method)
+            .join(format!("seed-{seed}"));
+        let mut last = 0u64;
+        let trained = train_sac_seed(c, seed, &dir, |p| match p {
+            Progress::Steps { env_steps, episodes, .. } => {
+                bar.inc(env_steps - last);
+                last = *env_steps;
+                bar.set_message(format!("seed {seed}, {episodes} episodes"));
+            }
+            Progress::Evaluated(point) => {
+                let m = curve_metrics(&point.metrics, criterion);
+                bar.println(format!(
+                    "{} seed {seed} at {} steps ({} episodes): TCR {:.0} PSR {:.0} AIKF {:.1} ABC {:.1} return {:.1}",
+                    r.method, point.env_steps, point.episodes, m[0].1, m[1].1, m[2].1, m[3].1, m[4].1
+                ));
+            }
+        })?;
+        seeds.push(trained);
+    }
+    bar.finish_and_clear();
+    write_curves(&args.out, r, &seeds)?;
+    Ok(seeds.into_iter().map(|s| s.final_metrics).collect())
 }

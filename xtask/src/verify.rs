@@ -47,6 +47,11 @@ const CHECKS: &[Check] = &[
         run: |args| crate::verify_env::env_oracle(&args.configs),
     },
     Check {
+        name: "sac-pendulum",
+        about: "SAC on Pendulum-v1, 20,000 steps x 3 seeds: mean final evaluation return >= -250",
+        run: |_| crate::verify_sac::sac_pendulum_check(),
+    },
+    Check {
         name: "ik-fallback",
         about: "targets 1-5 cm beyond reach: the QP fallback lands within the failure threshold",
         run: |_| crate::verify_kinematics::ik_fallback(),

@@ -20,6 +20,7 @@ mod error;
 mod metrics;
 mod model;
 mod obs;
+mod pendulum;
 mod record;
 mod seed;
 mod table;
@@ -37,6 +38,7 @@ pub use metrics::{
 };
 pub use model::{Imagination, Planner, QFunction, WorldModel};
 pub use obs::{ObsBatch, ObsSpec, Observation};
+pub use pendulum::{PENDULUM_STEPS, Pendulum};
 pub use record::{Episode, Transition};
 pub use seed::derive_seed;
 pub use table::{ResultsRow, ResultsTable};

@@ -6,7 +6,10 @@
 mod config;
 mod error;
 mod eval;
+mod learn;
+mod pendulum;
 mod results;
+pub mod train;
 
 pub use config::{
     AesConfig, EncoderConfig, EnvConfig, EvalConfig, ExperimentConfig, ImaginationMode, Layout,
@@ -15,4 +18,6 @@ pub use config::{
 };
 pub use error::{ConfigError, Result};
 pub use eval::{eval_episode_seed, evaluate_scripted, is_scripted};
-pub use results::write_run;
+pub use learn::{TrainedSeed, sac_agent_config, train_sac_seed};
+pub use pendulum::{mean_return, pendulum_sac, sac_pendulum};
+pub use results::{curve_metrics, write_curves, write_run};

@@ -51,3 +51,64 @@ pub fn write_run(
     write("metrics.jsonl", jsonl)?;
     Ok(dir)
 }
+
+/// Writes the learning curves of a trained method as `curves.csv` in its
+/// folder (long format: `step,episode,metric,value,seed,scene,method`, one
+/// row per evaluation point, metric and seed; the metrics are TCR, PSR
+/// (percent), AIKF, ABC (per episode) and the mean return).
+pub fn write_curves(
+    out: &Path,
+    resolved: &ResolvedConfig,
+    seeds: &[crate::TrainedSeed],
+) -> Result<PathBuf> {
+    let criterion = TcrCriterion {
+        failure_threshold: resolved.config.eval.failure_threshold,
+    };
+    let mut csv = String::from("step,episode,metric,value,seed,scene,method\n");
+    for s in seeds {
+        for p in &s.curve {
+            for (metric, value) in curve_metrics(&p.metrics, criterion) {
+                csv.push_str(&format!(
+                    "{},{},{metric},{value},{},{},{}\n",
+                    p.env_steps, p.episodes, s.seed, resolved.scene, resolved.method
+                ));
+            }
+        }
+    }
+    let dir = out.join(&resolved.scene).join(&resolved.method);
+    std::fs::create_dir_all(&dir).map_err(|source| ConfigError::Read {
+        path: dir.clone(),
+        source,
+    })?;
+    let path = dir.join("curves.csv");
+    std::fs::write(&path, csv).map_err(|source| ConfigError::Read {
+        path: path.clone(),
+        source,
+    })?;
+    Ok(path)
+}
+
+/// TCR, PSR (percent), AIKF, ABC and the mean return of some episodes.
+pub fn curve_metrics(
+    metrics: &[EpisodeMetrics],
+    criterion: TcrCriterion,
+) -> [(&'static str, f64); 5] {
+    let n = metrics.len().max(1) as f64;
+    let count = |f: &dyn Fn(&EpisodeMetrics) -> bool| metrics.iter().filter(|m| f(m)).count() as f64;
+    [
+        ("TCR", 100.0 * count(&|m| m.task_completed(criterion)) / n),
+        ("PSR", 100.0 * count(&|m| m.perfect()) / n),
+        (
+            "AIKF",
+            metrics.iter().map(|m| f64::from(m.ik_failures)).sum::<f64>() / n,
+        ),
+        (
+            "ABC",
+            metrics.iter().map(|m| f64::from(m.base_collisions)).sum::<f64>() / n,
+        ),
+        (
+            "return",
+            metrics.iter().map(|m| m.episode_return).sum::<f64>() / n,
+        ),
+    ]
+}

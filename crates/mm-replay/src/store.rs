@@ -206,10 +206,11 @@ pub struct Store {
 }
 
 impl Store {
-    /// An empty store. Errors: a zero capacity or size, a zero window
+    /// An empty store (maps may have 0 cells: state-only observations).
+    /// Errors: a zero capacity or action size, a zero window
     /// length, an AES setting out of range ([`AesConfig::validate`]).
     pub fn new(config: StoreConfig) -> Result<Self> {
-        if config.capacity == 0 || config.map_cells == 0 || config.action_dim == 0 {
+        if config.capacity == 0 || config.action_dim == 0 {
             return Err(Error::BadConfig(format!(
                 "store sizes must be positive, got {config:?}"
             )));

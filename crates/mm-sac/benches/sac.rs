@@ -1,0 +1,100 @@
+//! `cargo bench -p mm-sac`: one SAC update at batch 256 on the paper's
+//! observation (30 x 30 map, 41-value state) with the reference encoder
+//! (conv widths 16/32/32, MLP 256), and batched action selection for 16
+//! environments. The PyTorch counterpart is `tools/sac_torch_bench.py`.
+#![expect(clippy::unwrap_used, reason = "benchmark setup")]
+
+use std::hint::black_box;
+use std::time::Duration;
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use mm_core::{ActMode, Episode, ObsBatch, ObsSpec, Observation, StepInfo};
+use mm_nn::{LrSchedule, MapEncoderConfig};
+use mm_replay::{Store, StoreConfig, TransitionBatch};
+use mm_sac::{Sac, SacConfig};
+use rand::{RngExt as _, SeedableRng as _};
+use rand_chacha::ChaCha8Rng;
+
+fn config(channels: [usize; 3]) -> SacConfig {
+    SacConfig {
+        encoder: MapEncoderConfig {
+            map_side: 30,
+            channels,
+            state_dim: 41,
+            hidden: Vec::new(),
+            output: 256,
+            layer_norm: false,
+        },
+        hidden: vec![256, 256],
+        action_dim: 2,
+        gamma: 0.99,
+        tau: 0.005,
+        lr: LrSchedule::paper(1_000_000),
+        init_alpha: 1.0,
+        target_entropy: None,
+        grad_clip: None,
+    }
+}
+
+fn obs(rng: &mut ChaCha8Rng) -> Observation {
+    Observation {
+        map: (0..900)
+            .map(|_| f32::from(u8::from(rng.random::<f32>() < 0.2)))
+            .collect(),
+        state: (0..41).map(|_| rng.random::<f32>() - 0.5).collect(),
+    }
+}
+
+fn batch(n: usize) -> TransitionBatch {
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let mut store = Store::new(StoreConfig {
+        capacity: 10_000,
+        map_cells: 900,
+        state_dim: 41,
+        action_dim: 2,
+        windows: None,
+    })
+    .unwrap();
+    for _ in 0..10 {
+        let mut e = Episode::start(obs(&mut rng));
+        for _ in 0..100 {
+            e.push(vec![0.1, -0.3], -0.5, obs(&mut rng), StepInfo::default());
+        }
+        store.add(&e).unwrap();
+    }
+    let mut b = TransitionBatch::default();
+    store.sample_transitions(n, &mut rng, &mut b).unwrap();
+    b
+}
+
+fn benches(c: &mut Criterion) {
+    let b = batch(256);
+    let mut group = c.benchmark_group("sac");
+    group.sample_size(10);
+    group.measurement_time(Duration::from_secs(20));
+    for (name, channels) in [("16_32_32", [16, 32, 32]), ("8_16_16", [8, 16, 16])] {
+        let mut sac = Sac::new(config(channels), 0).unwrap();
+        sac.update(&b).unwrap();
+        group.bench_function(format!("update_batch256_conv{name}"), |bench| {
+            bench.iter(|| black_box(sac.update(&b).unwrap()))
+        });
+        let mut rng = ChaCha8Rng::seed_from_u64(2);
+        let spec = ObsSpec {
+            map_side: 30,
+            map_resolution: 0.1,
+            state_dim: 41,
+        };
+        let mut o = ObsBatch::with_capacity(spec, 16);
+        for _ in 0..16 {
+            o.push(&obs(&mut rng)).unwrap();
+        }
+        let mut out = vec![0.0; 32];
+        group.bench_function(format!("act_16_envs_conv{name}"), |bench| {
+            bench.iter(|| sac.act(&o, ActMode::Stochastic, &mut out).unwrap())
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(sac, benches);
+criterion_main!(sac);

@@ -1,0 +1,164 @@
+//! SAC with its experience store, as an `mm-core` agent.
+
+use mm_core::{ActMode, Agent, Episode, ObsBatch, Policy, Transition, UpdateStats};
+use mm_replay::{Store, StoreConfig, TransitionBatch};
+use rand::{RngExt as _, SeedableRng as _};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::{Error, Result, Sac, SacConfig};
+
+/// SAC and how it learns from experience.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SacAgentConfig {
+    /// The learner.
+    pub sac: SacConfig,
+    /// Transitions per update.
+    pub batch_size: usize,
+    /// Transitions the store keeps (whole episodes, oldest evicted).
+    pub replay_size: usize,
+    /// Updates per environment step after warm-up (N^2M^2 replays about
+    /// 25.6 samples per step: 0.1 at batch 256).
+    pub updates_per_step: f64,
+    /// Environment steps of uniformly random actions before learning.
+    pub warmup_steps: u64,
+}
+
+/// SAC with its store: episodes enter the store when they end; updates
+/// keep pace with `updates_per_step` once `warmup_steps` have been seen.
+#[derive(Debug)]
+pub struct SacAgent {
+    config: SacAgentConfig,
+    sac: Sac,
+    store: Store,
+    /// The episode in progress in each environment.
+    open: Vec<Option<Episode>>,
+    observed: u64,
+    rng: ChaCha8Rng,
+    batch: TransitionBatch,
+}
+
+impl SacAgent {
+    /// An agent whose networks, warm-up actions and batches all derive
+    /// from `seed`.
+    pub fn new(config: SacAgentConfig, seed: u64) -> Result<Self> {
+        if config.batch_size == 0 || config.replay_size < config.batch_size {
+            return Err(Error::Config(format!(
+                "batch_size {} and replay_size {} (need 0 < batch <= replay)",
+                config.batch_size, config.replay_size
+            )));
+        }
+        if !(config.updates_per_step.is_finite() && config.updates_per_step >= 0.0) {
+            return Err(Error::Config(format!(
+                "updates_per_step = {}",
+                config.updates_per_step
+            )));
+        }
+        let enc = &config.sac.encoder;
+        let store = Store::new(StoreConfig {
+            capacity: config.replay_size,
+            map_cells: enc.map_side * enc.map_side,
+            state_dim: enc.state_dim,
+            action_dim: config.sac.action_dim,
+            windows: None,
+        })?;
+        Ok(Self {
+            sac: Sac::new(config.sac.clone(), mm_core::derive_seed(seed, &[1]))?,
+            store,
+            open: Vec::new(),
+            observed: 0,
+            rng: ChaCha8Rng::seed_from_u64(mm_core::derive_seed(seed, &[2])),
+            batch: TransitionBatch::default(),
+            config,
+        })
+    }
+
+    /// The learner.
+    pub fn sac(&self) -> &Sac {
+        &self.sac
+    }
+
+    /// The learner, mutably (to load a checkpoint).
+    pub fn sac_mut(&mut self) -> &mut Sac {
+        &mut self.sac
+    }
+
+    /// The experience store.
+    pub fn store(&self) -> &Store {
+        &self.store
+    }
+
+    /// Transitions observed so far.
+    pub fn observed(&self) -> u64 {
+        self.observed
+    }
+
+    fn updates_due(&self, env_steps: u64) -> u64 {
+        let past = env_steps.saturating_sub(self.config.warmup_steps);
+        (past as f64 * self.config.updates_per_step).floor() as u64
+    }
+}
+
+impl Policy for SacAgent {
+    fn act(&mut self, obs: &ObsBatch, mode: ActMode, out: &mut [f32]) -> mm_core::Result<()> {
+        if mode == ActMode::Stochastic && self.observed < self.config.warmup_steps {
+            for a in out.iter_mut() {
+                *a = self.rng.random_range(-1.0..=1.0);
+            }
+            return Ok(());
+        }
+        Ok(self.sac.act(obs, mode, out)?)
+    }
+}
+
+impl Agent for SacAgent {
+    fn observe(&mut self, transitions: &[Transition]) -> mm_core::Result<()> {
+        for t in transitions {
+            if self.open.len() <= t.env_index {
+                self.open.resize_with(t.env_index + 1, || None);
+            }
+            let episode =
+                self.open[t.env_index].get_or_insert_with(|| Episode::start(t.obs.clone()));
+            episode.push(t.action.clone(), t.reward, t.next_obs.clone(), t.info);
+            self.observed += 1;
+            if (t.terminated || t.truncated)
+                && let Some(mut e) = self.open[t.env_index].take()
+            {
+                e.terminated = t.terminated;
+                self.store.add(&e).map_err(Error::from)?;
+            }
+        }
+        Ok(())
+    }
+
+    fn update(&mut self, env_steps: u64) -> mm_core::Result<UpdateStats> {
+        let due = self.updates_due(env_steps);
+        let mut sums = [0.0f64; 5];
+        let mut done = 0u32;
+        while self.sac.updates() < due && self.store.len() >= self.config.batch_size {
+            self.store
+                .sample_transitions(self.config.batch_size, &mut self.rng, &mut self.batch)
+                .map_err(Error::from)?;
+            let r = self.sac.update(&self.batch)?;
+            for (s, v) in
+                sums.iter_mut()
+                    .zip([r.critic_loss, r.actor_loss, r.alpha, r.entropy, r.q_mean])
+            {
+                *s += f64::from(v);
+            }
+            done += 1;
+        }
+        if done == 0 {
+            return Ok(Vec::new());
+        }
+        let mean = |i: usize| sums[i] / f64::from(done);
+        Ok(vec![
+            ("updates", f64::from(done)),
+            ("critic_loss", mean(0)),
+            ("actor_loss", mean(1)),
+            ("alpha", mean(2)),
+            ("entropy", mean(3)),
+            ("q_mean", mean(4)),
+        ])
+    }
+}

@@ -1,0 +1,244 @@
+//! SAC's update, acting, checkpoints and agent bookkeeping.
+
+use mm_core::{ActMode, Agent, ObsBatch, ObsSpec, Observation, Policy, StepInfo, Transition};
+use mm_nn::{LrSchedule, MapEncoderConfig};
+use mm_replay::{Store, StoreConfig, TransitionBatch};
+use mm_sac::{Sac, SacAgent, SacAgentConfig, SacConfig};
+use rand::{RngExt as _, SeedableRng as _};
+use rand_chacha::ChaCha8Rng;
+
+/// A small SAC on 8 x 8 maps and 3-value states.
+fn config() -> SacConfig {
+    SacConfig {
+        encoder: MapEncoderConfig {
+            map_side: 8,
+            channels: [2, 2, 2],
+            state_dim: 3,
+            hidden: vec![16],
+            output: 16,
+            layer_norm: false,
+        },
+        hidden: vec![16],
+        action_dim: 2,
+        gamma: 0.9,
+        tau: 0.05,
+        lr: LrSchedule::constant(3e-3),
+        init_alpha: 0.5,
+        target_entropy: None,
+        grad_clip: None,
+    }
+}
+
+fn obs(rng: &mut ChaCha8Rng) -> Observation {
+    Observation {
+        map: (0..64)
+            .map(|_| f32::from(u8::from(rng.random::<f32>() < 0.2)))
+            .collect(),
+        state: (0..3).map(|_| rng.random::<f32>() - 0.5).collect(),
+    }
+}
+
+/// A batch from a store of random transitions whose reward is the first
+/// state value (learnable).
+fn batch(n: usize, seed: u64) -> TransitionBatch {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut store = Store::new(StoreConfig {
+        capacity: 10_000,
+        map_cells: 64,
+        state_dim: 3,
+        action_dim: 2,
+        windows: None,
+    })
+    .expect("store");
+    for _ in 0..4 {
+        let mut e = mm_core::Episode::start(obs(&mut rng));
+        for _ in 0..50 {
+            let o = obs(&mut rng);
+            let r = o.state[0];
+            e.push(
+                vec![rng.random_range(-1.0..1.0), 0.3],
+                r,
+                o,
+                StepInfo::default(),
+            );
+        }
+        store.add(&e).expect("add");
+    }
+    let mut b = TransitionBatch::default();
+    store
+        .sample_transitions(n, &mut rng, &mut b)
+        .expect("sample");
+    b
+}
+
+fn obs_batch(n: usize, seed: u64) -> ObsBatch {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let spec = ObsSpec {
+        map_side: 8,
+        map_resolution: 0.1,
+        state_dim: 3,
+    };
+    let mut b = ObsBatch::with_capacity(spec, n);
+    for _ in 0..n {
+        b.push(&obs(&mut rng)).expect("push");
+    }
+    b
+}
+
+#[test]
+fn updates_are_deterministic_for_a_seed() {
+    let b = batch(32, 1);
+    let run = || {
+        let mut sac = Sac::new(config(), 7).expect("sac");
+        let reports: Vec<_> = (0..3).map(|_| sac.update(&b).expect("update")).collect();
+        let mut out = vec![0.0; 2 * 5];
+        sac.act(&obs_batch(5, 2), ActMode::Stochastic, &mut out)
+            .expect("act");
+        (format!("{reports:?}"), out)
+    };
+    assert_eq!(run(), run());
+}
+
+#[test]
+fn the_critic_fits_a_fixed_batch_and_alpha_moves() {
+    let b = batch(64, 2);
+    let mut sac = Sac::new(config(), 3).expect("sac");
+    let first = sac.update(&b).expect("update");
+    let mut last = first;
+    for _ in 0..150 {
+        last = sac.update(&b).expect("update");
+    }
+    assert!(
+        last.critic_loss < 0.5 * first.critic_loss,
+        "{first:?} -> {last:?}"
+    );
+    assert!(last.alpha != first.alpha);
+    assert_eq!(sac.updates(), 151);
+}
+
+#[test]
+fn deterministic_actions_are_in_range_and_shapes_are_checked() {
+    let mut sac = Sac::new(config(), 4).expect("sac");
+    let o = obs_batch(6, 3);
+    let mut out = vec![0.0; 12];
+    sac.act(&o, ActMode::Deterministic, &mut out).expect("act");
+    assert!(out.iter().all(|a| a.abs() < 1.0));
+    let mut again = vec![0.0; 12];
+    sac.act(&o, ActMode::Deterministic, &mut again)
+        .expect("act");
+    assert_eq!(out, again);
+    assert!(sac.act(&o, ActMode::Deterministic, &mut [0.0; 5]).is_err());
+    let q = sac.q_values(&o.maps, &o.states, &out).expect("q");
+    assert_eq!(q.len(), 6);
+    assert!(sac.q_values(&o.maps, &o.states, &out[..4]).is_err());
+}
+
+#[test]
+fn a_non_finite_loss_stops_the_update_and_keeps_the_networks() {
+    let mut b = batch(16, 5);
+    let mut sac = Sac::new(config(), 5).expect("sac");
+    sac.update(&b).expect("update");
+    let before = format!(
+        "{:?}",
+        sac.q_values(&[0.0; 64], &[0.1, 0.2, 0.3], &[0.0, 0.0])
+    );
+    b.rewards[3] = f32::NAN;
+    let err = sac
+        .update(&b)
+        .err()
+        .map(|e| e.to_string())
+        .unwrap_or_default();
+    assert!(
+        err.contains("critic loss") && err.contains("step 1"),
+        "{err}"
+    );
+    let after = format!(
+        "{:?}",
+        sac.q_values(&[0.0; 64], &[0.1, 0.2, 0.3], &[0.0, 0.0])
+    );
+    assert_eq!(before, after);
+    assert_eq!(sac.updates(), 1);
+}
+
+#[test]
+fn checkpoints_round_trip_and_refuse_another_config() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = dir.path().join("sac.safetensors");
+    let b = batch(16, 6);
+    let mut sac = Sac::new(config(), 6).expect("sac");
+    sac.update(&b).expect("update");
+    sac.save(&path).expect("save");
+    let mut other = Sac::new(config(), 99).expect("sac");
+    other.load(&path).expect("load");
+    let o = obs_batch(4, 1);
+    let (mut a, mut c) = (vec![0.0; 8], vec![0.0; 8]);
+    sac.act(&o, ActMode::Deterministic, &mut a).expect("act");
+    other.act(&o, ActMode::Deterministic, &mut c).expect("act");
+    assert_eq!(a, c);
+    assert_eq!(other.updates(), 1);
+    let wider = SacConfig {
+        hidden: vec![24],
+        ..config()
+    };
+    let mut w = Sac::new(wider, 1).expect("sac");
+    let err = w
+        .load(&path)
+        .err()
+        .map(|e| e.to_string())
+        .unwrap_or_default();
+    assert!(err.contains("another SAC config"), "{err}");
+}
+
+#[test]
+fn the_agent_warms_up_then_keeps_the_replay_ratio() {
+    let cfg = SacAgentConfig {
+        sac: config(),
+        batch_size: 8,
+        replay_size: 1000,
+        updates_per_step: 0.5,
+        warmup_steps: 20,
+    };
+    let mut agent = SacAgent::new(cfg, 1).expect("agent");
+    let mut rng = ChaCha8Rng::seed_from_u64(8);
+    let o = obs_batch(1, 4);
+    let mut steps = 0u64;
+    let mut a = [0.0f32; 2];
+    let mut last = obs(&mut rng);
+    for t in 0..60u64 {
+        agent.act(&o, ActMode::Stochastic, &mut a).expect("act");
+        let next = obs(&mut rng);
+        let done = t % 10 == 9;
+        agent
+            .observe(&[Transition {
+                env_index: 0,
+                obs: last.clone(),
+                action: a.to_vec(),
+                reward: 0.1,
+                next_obs: next.clone(),
+                terminated: false,
+                truncated: done,
+                info: StepInfo::default(),
+            }])
+            .expect("observe");
+        last = next;
+        steps += 1;
+        agent.update(steps).expect("update");
+    }
+    // Episodes enter the store when they end: 6 of 10 steps.
+    assert_eq!(agent.store().len(), 60);
+    // 0.5 updates per step after 20 steps of warm-up.
+    assert_eq!(agent.sac().updates(), 20);
+    assert!(
+        SacAgent::new(
+            SacAgentConfig {
+                sac: config(),
+                batch_size: 0,
+                replay_size: 10,
+                updates_per_step: 1.0,
+                warmup_steps: 0
+            },
+            1
+        )
+        .is_err()
+    );
+}
