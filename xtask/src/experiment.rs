@@ -181,7 +181,7 @@ fn train_sac(args: &Args, r: &ResolvedConfig) -> Result<Vec<Vec<EpisodeMetrics>>
             }
             Progress::Evaluated(point) => {
                 let m = curve_metrics(&point.metrics, criterion);
-                bar.println(format!(
+                crate::experiment::say(&bar, format!(
                     "{} seed {seed} at {} steps ({} episodes): TCR {:.0} PSR {:.0} AIKF {:.1} ABC {:.1} return {:.1}",
                     r.method, point.env_steps, point.episodes, m[0].1, m[1].1, m[2].1, m[3].1, m[4].1
                 ));
@@ -192,4 +192,14 @@ fn train_sac(args: &Args, r: &ResolvedConfig) -> Result<Vec<Vec<EpisodeMetrics>>
     bar.finish_and_clear();
     write_curves(&args.out, r, &seeds)?;
     Ok(seeds.into_iter().map(|s| s.final_metrics).collect())
+}
+
+/// A line above the progress bar, or on stderr when the bar is hidden (not
+/// a terminal).
+pub(crate) fn say(bar: &ProgressBar, line: String) {
+    if bar.is_hidden() {
+        eprintln!("{line}");
+    } else {
+        bar.println(line);
+    }
 }
