@@ -7,8 +7,8 @@ use std::io::IsTerminal as _;
 
 use anyhow::{Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
-use mm_core::{ResultsTable, TcrCriterion, aggregate};
 use mm_core::EpisodeMetrics;
+use mm_core::{ResultsTable, TcrCriterion, aggregate};
 use mm_experiment::train::Progress;
 use mm_experiment::{
     MethodKind, ResolvedConfig, Selection, curve_metrics, evaluate_scripted, is_scripted, resolve,
@@ -90,7 +90,11 @@ pub(crate) fn run(args: &Args) -> Result<ExitCode> {
                 failure_threshold: c.eval.failure_threshold,
             };
             table.insert(&r.method, &r.scene, aggregate(&per_seed, criterion));
-            eprintln!("{}: trained and evaluated, results in {}", r.method, dir.display());
+            eprintln!(
+                "{}: trained and evaluated, results in {}",
+                r.method,
+                dir.display()
+            );
             continue;
         }
         if !is_scripted(c.method.kind) {
@@ -174,17 +178,31 @@ fn train_sac(args: &Args, r: &ResolvedConfig) -> Result<Vec<Vec<EpisodeMetrics>>
             .join(format!("seed-{seed}"));
         let mut last = 0u64;
         let trained = train_sac_seed(c, seed, &dir, |p| match p {
-            Progress::Steps { env_steps, episodes, .. } => {
+            Progress::Steps {
+                env_steps,
+                episodes,
+                ..
+            } => {
                 bar.inc(env_steps - last);
                 last = *env_steps;
                 bar.set_message(format!("seed {seed}, {episodes} episodes"));
             }
             Progress::Evaluated(point) => {
                 let m = curve_metrics(&point.metrics, criterion);
-                crate::experiment::say(&bar, format!(
-                    "{} seed {seed} at {} steps ({} episodes): TCR {:.0} PSR {:.0} AIKF {:.1} ABC {:.1} return {:.1}",
-                    r.method, point.env_steps, point.episodes, m[0].1, m[1].1, m[2].1, m[3].1, m[4].1
-                ));
+                crate::experiment::say(
+                    &bar,
+                    format!(
+                        "{} seed {seed} at {} steps ({} episodes): TCR {:.0} PSR {:.0} AIKF {:.1} ABC {:.1} return {:.1}",
+                        r.method,
+                        point.env_steps,
+                        point.episodes,
+                        m[0].1,
+                        m[1].1,
+                        m[2].1,
+                        m[3].1,
+                        m[4].1
+                    ),
+                );
             }
         })?;
         seeds.push(trained);

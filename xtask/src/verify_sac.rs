@@ -30,7 +30,10 @@ pub(crate) fn sac_pendulum_check() -> Result<(), String> {
             .iter()
             .map(|p| format!("{}:{:.0}", p.env_steps, mean_return(&p.metrics)))
             .collect();
-        crate::experiment::say(&bar, format!("seed {seed} (steps:return) {}", line.join(" ")));
+        crate::experiment::say(
+            &bar,
+            format!("seed {seed} (steps:return) {}", line.join(" ")),
+        );
         finals.push(curve.last().map_or(f64::NAN, |p| mean_return(&p.metrics)));
     }
     bar.finish_and_clear();

@@ -43,10 +43,7 @@ pub fn sac_agent_config(config: &ExperimentConfig) -> Result<SacAgentConfig> {
     .map_err(|e| invalid("env", e))?;
     let spec = env.spec();
     let s = &config.sac;
-    let updates = ((config
-        .train
-        .env_steps
-        .saturating_sub(s.warmup_steps)) as f64
+    let updates = ((config.train.env_steps.saturating_sub(s.warmup_steps)) as f64
         * f64::from(s.updates_per_step))
     .ceil() as u64;
     Ok(SacAgentConfig {

@@ -94,17 +94,26 @@ pub fn curve_metrics(
     criterion: TcrCriterion,
 ) -> [(&'static str, f64); 5] {
     let n = metrics.len().max(1) as f64;
-    let count = |f: &dyn Fn(&EpisodeMetrics) -> bool| metrics.iter().filter(|m| f(m)).count() as f64;
+    let count =
+        |f: &dyn Fn(&EpisodeMetrics) -> bool| metrics.iter().filter(|m| f(m)).count() as f64;
     [
         ("TCR", 100.0 * count(&|m| m.task_completed(criterion)) / n),
         ("PSR", 100.0 * count(&|m| m.perfect()) / n),
         (
             "AIKF",
-            metrics.iter().map(|m| f64::from(m.ik_failures)).sum::<f64>() / n,
+            metrics
+                .iter()
+                .map(|m| f64::from(m.ik_failures))
+                .sum::<f64>()
+                / n,
         ),
         (
             "ABC",
-            metrics.iter().map(|m| f64::from(m.base_collisions)).sum::<f64>() / n,
+            metrics
+                .iter()
+                .map(|m| f64::from(m.base_collisions))
+                .sum::<f64>()
+                / n,
         ),
         (
             "return",
