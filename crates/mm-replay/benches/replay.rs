@@ -6,7 +6,7 @@ use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use mm_core::{Episode, Observation, StepInfo};
-use mm_replay::aes::{AesConfig, AesWeights};
+use mm_replay::aes::AesConfig;
 use mm_replay::lof::{LofSettings, Observations, local_outlier_factor_obs, pack_map};
 use mm_replay::{Store, StoreConfig, SumTree, TransitionBatch, WindowBatch, WindowConfig};
 use rand::SeedableRng as _;
@@ -95,30 +95,9 @@ fn sim_episode(e: usize, len: usize) -> Episode {
     ep
 }
 
-/// The paper's AES on, with the defaults of the configs.
+/// AES on, with the defaults of the configs.
 fn aes() -> AesConfig {
-    AesConfig {
-        weights: AesWeights {
-            w1: 1.0,
-            w2: 1.0,
-            w3: 1.0,
-            p_tc: 5.0,
-            informative: true,
-            criticality: true,
-            prediction_error: true,
-        },
-        lof: LofSettings {
-            lambda: 200.0,
-            neighbours: 20,
-            min_reach: 1.0,
-            exclusion: 16,
-        },
-        keep_fraction: 0.25,
-        alpha: 0.6,
-        beta: 0.4,
-        eps: 0.01,
-        initial_error: 1.0,
-    }
+    AesConfig::default()
 }
 
 fn store(aes: Option<AesConfig>) -> Store {
