@@ -21,6 +21,7 @@
 //! `mm-rssm`); they do not appear in `mm-core`.
 
 pub mod checkpoint;
+pub mod cpu;
 mod dist;
 mod encoder;
 mod error;

@@ -1,7 +1,8 @@
 //! `cargo bench -p mm-sac`: one SAC update at batch 256 on the paper's
 //! observation (30 x 30 map, 41-value state) with the reference encoder
 //! (conv widths 16/32/32, MLP 256), and batched action selection for 16
-//! environments. The PyTorch counterpart is `tools/sac_torch_bench.py`.
+//! environments, on both backends (`MM_BENCH_BACKEND=cpu` or `burn` for
+//! one). The PyTorch counterpart is `tools/sac_torch_bench.py`.
 #![expect(clippy::unwrap_used, reason = "benchmark setup")]
 
 use std::hint::black_box;
@@ -11,7 +12,7 @@ use criterion::{Criterion, criterion_group, criterion_main};
 use mm_core::{ActMode, Episode, ObsBatch, ObsSpec, Observation, StepInfo};
 use mm_nn::{LrSchedule, MapEncoderConfig};
 use mm_replay::{Store, StoreConfig, TransitionBatch};
-use mm_sac::{Sac, SacConfig};
+use mm_sac::{Backend, Sac, SacConfig};
 use rand::{RngExt as _, SeedableRng as _};
 use rand_chacha::ChaCha8Rng;
 
@@ -72,9 +73,17 @@ fn benches(c: &mut Criterion) {
     let mut group = c.benchmark_group("sac");
     group.sample_size(10);
     group.measurement_time(Duration::from_secs(20));
-    for (name, channels) in [("16_32_32", [16, 32, 32]), ("8_16_16", [8, 16, 16])] {
-        let mut sac = Sac::new(config(channels), 0).unwrap();
+    let backends = [(Backend::Cpu, "cpu"), (Backend::Burn, "burn")];
+    let only = std::env::var("MM_BENCH_BACKEND").ok();
+    for ((name, channels), (backend, bname)) in
+        [("16_32_32", [16, 32, 32]), ("8_16_16", [8, 16, 16])]
+            .into_iter()
+            .flat_map(|c| backends.map(move |b| (c, b)))
+            .filter(|(_, (_, b))| only.as_deref().is_none_or(|o| o == *b))
+    {
+        let mut sac = Sac::with_backend(config(channels), 0, backend).unwrap();
         sac.update(&b).unwrap();
+        let name = format!("{name}_{bname}");
         group.bench_function(format!("update_batch256_conv{name}"), |bench| {
             bench.iter(|| black_box(sac.update(&b).unwrap()))
         });

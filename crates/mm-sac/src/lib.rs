@@ -10,6 +10,7 @@
 //!   ratio, as an `mm-core` [`Agent`](mm_core::Agent).
 
 mod agent;
+mod cpu;
 mod error;
 mod nets;
 mod sac;
@@ -17,4 +18,4 @@ mod sac;
 pub use agent::{SacAgent, SacAgentConfig};
 pub use error::{Error, Result};
 pub use nets::{Actor, Critic, LogAlpha};
-pub use sac::{Sac, SacConfig, UpdateReport};
+pub use sac::{Backend, Sac, SacConfig, UpdateReport};

@@ -8,15 +8,29 @@ use mm_core::{ActMode, ObsBatch};
 use mm_nn::checkpoint::Checkpoint;
 use mm_nn::{
     LrSchedule, MapEncoderConfig, Optimizer, OptimizerConfig, init_params, polyak,
-    squashed_gaussian, squashed_mode,
+    squashed_gaussian,
 };
 use mm_replay::TransitionBatch;
 use rand::{RngExt as _, SeedableRng as _};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
+use crate::cpu::{CpuSac, Inputs, Squashed, squash};
 use crate::nets::{Actor, Critic, LogAlpha};
 use crate::{Error, Result};
+
+/// Which implementation runs the networks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Backend {
+    /// `mm_nn::cpu`: the dedicated CPU path (no LayerNorm), several times
+    /// faster than burn-flex on these small layers (docs/PERFORMANCE.md).
+    #[default]
+    Cpu,
+    /// burn's autodiff on [`mm_nn::device`] (flex, or a GPU with mm-nn's
+    /// `cuda` / `wgpu` feature): the reference, and the route to a GPU.
+    Burn,
+}
 
 /// Sizes and hyperparameters of [`Sac`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -70,9 +84,19 @@ impl SacConfig {
 
 /// SAC: actor, twin critic, target critic, temperature, and an optimiser
 /// for each of the three learned parts.
+///
+/// The burn modules define the networks and their checkpoints. With
+/// [`Backend::Cpu`] the parameters live in the CPU path while learning and
+/// are written back into the modules when saved; both backends read and
+/// write the same checkpoints, and take the same update from the same
+/// state (tested).
 #[derive(Debug)]
 pub struct Sac {
     config: SacConfig,
+    backend: Backend,
+    cpu: Option<Box<CpuSac>>,
+    maps: Vec<f32>,
+    next_maps: Vec<f32>,
     train_device: Device,
     device: Device,
     // `Option` because an optimiser step consumes and returns its module;
@@ -115,8 +139,14 @@ fn scalar(t: Tensor<1>) -> f32 {
 
 impl Sac {
     /// Networks initialised from `seed` (and the noise of every later
-    /// update drawn from it too).
+    /// update drawn from it too), on the default [`Backend`].
     pub fn new(config: SacConfig, seed: u64) -> Result<Self> {
+        Self::with_backend(config, seed, Backend::default())
+    }
+
+    /// [`Sac::new`] on `backend`; the networks are the same for a seed
+    /// whichever the backend. [`Backend::Cpu`] refuses LayerNorm.
+    pub fn with_backend(config: SacConfig, seed: u64, backend: Backend) -> Result<Self> {
         config.validate()?;
         let train_device = mm_nn::train_device();
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
@@ -139,6 +169,13 @@ impl Sac {
             &mut rng,
         );
         let target = critic.clone().no_grad();
+        let log_alpha = LogAlpha::new(config.init_alpha, &train_device);
+        let cpu = match backend {
+            Backend::Cpu => Some(Box::new(CpuSac::new(
+                &config, &actor, &critic, &target, &log_alpha,
+            )?)),
+            Backend::Burn => None,
+        };
         let optim = || {
             Optimizer::new(OptimizerConfig {
                 grad_clip: config.grad_clip,
@@ -147,7 +184,11 @@ impl Sac {
         };
         Ok(Self {
             target_entropy: config.target_entropy.unwrap_or(-(config.action_dim as f32)),
-            log_alpha: Some(LogAlpha::new(config.init_alpha, &train_device)),
+            log_alpha: Some(log_alpha),
+            backend,
+            cpu,
+            maps: Vec::new(),
+            next_maps: Vec::new(),
             actor: Some(actor),
             critic: Some(critic),
             target,
@@ -172,15 +213,27 @@ impl Sac {
         self.updates
     }
 
+    /// The backend running the networks.
+    pub fn backend(&self) -> Backend {
+        self.backend
+    }
+
     /// The current entropy temperature.
     pub fn alpha(&self) -> f32 {
+        if let Some(cpu) = &self.cpu {
+            return cpu.log_alpha.exp();
+        }
         self.log_alpha.as_ref().map_or(0.0, |a| scalar(a.alpha()))
     }
 
-    fn noise(&mut self, rows: usize, device: &Device) -> Tensor<2> {
+    fn noise_values(&mut self, rows: usize) -> Vec<f32> {
         let dim = self.config.action_dim;
-        let values: Vec<f32> = (0..rows * dim).map(|_| normal(&mut self.rng)).collect();
-        tensor2(&values, dim, device)
+        (0..rows * dim).map(|_| normal(&mut self.rng)).collect()
+    }
+
+    fn noise(&mut self, rows: usize, device: &Device) -> Tensor<2> {
+        let values = self.noise_values(rows);
+        tensor2(&values, self.config.action_dim, device)
     }
 
     /// One update of critic, actor and temperature on `batch`, then the
@@ -195,6 +248,15 @@ impl Sac {
             ("batch actions", batch.actions.len(), n * ad),
             ("batch states", batch.states.len(), n * sd),
             ("batch map cells", batch.map_cells, cells),
+            ("batch map words", batch.maps.len(), n * batch.words),
+            (
+                "batch next-map words",
+                batch.next_maps.len(),
+                n * batch.words,
+            ),
+            ("batch words per map", batch.words, cells.div_ceil(64)),
+            ("batch next states", batch.next_states.len(), n * sd),
+            ("batch terminals", batch.terminals.len(), n),
         ] {
             if got != expected {
                 return Err(Error::Shape {
@@ -204,13 +266,69 @@ impl Sac {
                 });
             }
         }
-        let dev = self.train_device.clone();
-        let (mut maps, mut next_maps) = (Vec::new(), Vec::new());
+        let mut maps = std::mem::take(&mut self.maps);
+        let mut next_maps = std::mem::take(&mut self.next_maps);
         batch.unpack_maps(&batch.maps, &mut maps);
         batch.unpack_maps(&batch.next_maps, &mut next_maps);
-        let o_m = tensor2(&maps, cells, &dev);
+        let report = if self.cpu.is_some() {
+            self.cpu_update(batch, &maps, &next_maps)
+        } else {
+            self.burn_update(batch, &maps, &next_maps)
+        };
+        self.maps = maps;
+        self.next_maps = next_maps;
+        if report.is_ok() {
+            self.updates += 1;
+        }
+        report
+    }
+
+    fn cpu_update(
+        &mut self,
+        batch: &TransitionBatch,
+        maps: &[f32],
+        next_maps: &[f32],
+    ) -> Result<UpdateReport> {
+        let n = batch.len();
+        let noise_next = self.noise_values(n);
+        let noise_pi = self.noise_values(n);
+        let step = self.updates;
+        let target_entropy = self.target_entropy;
+        let Some(cpu) = self.cpu.as_mut() else {
+            return Err(Error::Config("no CPU learner".into()));
+        };
+        cpu.update(
+            &self.config,
+            target_entropy,
+            &Inputs {
+                maps,
+                states: &batch.states,
+                next_maps,
+                next_states: &batch.next_states,
+                actions: &batch.actions,
+                rewards: &batch.rewards,
+                terminals: &batch.terminals,
+                noise_next: &noise_next,
+                noise_pi: &noise_pi,
+            },
+            step,
+        )
+    }
+
+    fn burn_update(
+        &mut self,
+        batch: &TransitionBatch,
+        maps: &[f32],
+        next_maps: &[f32],
+    ) -> Result<UpdateReport> {
+        let n = batch.len();
+        let cfg = &self.config;
+        let (ad, sd) = (cfg.action_dim, cfg.encoder.state_dim);
+        let cells = cfg.encoder.map_side * cfg.encoder.map_side;
+        let dev = self.train_device.clone();
+        let o_m = tensor2(maps, cells, &dev);
         let o_s = tensor2(&batch.states, sd, &dev);
-        let n_m = tensor2(&next_maps, cells, &dev);
+        let n_m = tensor2(next_maps, cells, &dev);
         let n_s = tensor2(&batch.next_states, sd, &dev);
         let act = tensor2(&batch.actions, ad, &dev);
         let rew = tensor2(&batch.rewards, 1, &dev);
@@ -291,7 +409,6 @@ impl Sac {
         );
         let alpha = scalar(log_alpha.alpha());
         self.restore(actor, critic, log_alpha);
-        self.updates += 1;
         Ok(UpdateReport {
             critic_loss: critic_loss_value,
             actor_loss: actor_loss_value,
@@ -321,43 +438,51 @@ impl Sac {
             });
         }
         let head = self.policy_head(&obs.maps, &obs.states)?;
-        let dev = self.device.clone();
-        let action = match mode {
-            ActMode::Deterministic => squashed_mode(head),
-            ActMode::Stochastic => {
-                let noise = self.noise(n, &dev);
-                squashed_gaussian(head, noise).action
+        match mode {
+            ActMode::Deterministic => {
+                for (r, o) in out.chunks_exact_mut(ad).enumerate() {
+                    for (j, v) in o.iter_mut().enumerate() {
+                        *v = head[r * 2 * ad + j].tanh();
+                    }
+                }
             }
-        };
-        let values = action.into_data().try_to_vec::<f32>().unwrap_or_default();
-        if values.len() != out.len() {
-            return Err(Error::Shape {
-                what: "actions",
-                expected: out.len(),
-                got: values.len(),
-            });
+            ActMode::Stochastic => {
+                let noise = self.noise_values(n);
+                let mut sample = Squashed::default();
+                squash(&head, &noise, ad, &mut sample);
+                out.copy_from_slice(&sample.action);
+            }
         }
-        out.copy_from_slice(&values);
         Ok(())
     }
 
     /// The actor's head output `[batch, 2 * action_dim]` for maps `[batch,
     /// cells]` and states `[batch, state_dim]` (for planners: the mean is
     /// the first half, `tanh` of it the deterministic action).
-    pub fn policy_head(&self, maps: &[f32], states: &[f32]) -> Result<Tensor<2>> {
-        let (m, s) = self.inputs(maps, states)?;
+    pub fn policy_head(&mut self, maps: &[f32], states: &[f32]) -> Result<Vec<f32>> {
+        let n = self.rows(maps, states)?;
+        if let Some(cpu) = self.cpu.as_mut() {
+            let mut out = Vec::new();
+            cpu.policy_head(maps, states, n, &mut out);
+            return Ok(out);
+        }
+        let (m, s) = self.inputs(maps, states, n);
         let actor = self
             .actor
             .as_ref()
             .ok_or(Error::Config("no actor".into()))?;
-        Ok(actor.valid().forward(m, s))
+        Ok(actor
+            .valid()
+            .forward(m, s)
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap_or_default())
     }
 
     /// `min(Q1, Q2)` of each `(o, a)` pair (maps `[batch, cells]`, states
     /// `[batch, state_dim]`, actions `[batch, action_dim]`), no gradient.
-    pub fn q_values(&self, maps: &[f32], states: &[f32], actions: &[f32]) -> Result<Vec<f32>> {
-        let (m, s) = self.inputs(maps, states)?;
-        let n = m.dims()[0];
+    pub fn q_values(&mut self, maps: &[f32], states: &[f32], actions: &[f32]) -> Result<Vec<f32>> {
+        let n = self.rows(maps, states)?;
         let ad = self.config.action_dim;
         if actions.len() != n * ad {
             return Err(Error::Shape {
@@ -366,6 +491,12 @@ impl Sac {
                 got: actions.len(),
             });
         }
+        if let Some(cpu) = self.cpu.as_mut() {
+            let mut out = Vec::new();
+            cpu.q_min(maps, states, actions, n, ad, &mut out);
+            return Ok(out);
+        }
+        let (m, s) = self.inputs(maps, states, n);
         let critic = self
             .critic
             .as_ref()
@@ -376,7 +507,8 @@ impl Sac {
         Ok(q.into_data().try_to_vec::<f32>().unwrap_or_default())
     }
 
-    fn inputs(&self, maps: &[f32], states: &[f32]) -> Result<(Tensor<2>, Tensor<2>)> {
+    /// Rows of an observation batch, checked against the config.
+    fn rows(&self, maps: &[f32], states: &[f32]) -> Result<usize> {
         let cfg = &self.config.encoder;
         let (cells, sd) = (cfg.map_side * cfg.map_side, cfg.state_dim);
         let n = states
@@ -395,33 +527,60 @@ impl Sac {
                 });
             }
         }
-        Ok((
+        Ok(n)
+    }
+
+    fn inputs(&self, maps: &[f32], states: &[f32], n: usize) -> (Tensor<2>, Tensor<2>) {
+        let cfg = &self.config.encoder;
+        let (cells, sd) = (cfg.map_side * cfg.map_side, cfg.state_dim);
+        (
             Tensor::from_data(TensorData::new(maps.to_vec(), [n, cells]), &self.device),
             Tensor::from_data(TensorData::new(states.to_vec(), [n, sd]), &self.device),
+        )
+    }
+
+    /// The burn modules with the CPU path's current parameters written
+    /// into them (the modules themselves with [`Backend::Burn`]).
+    fn burn_modules(&self) -> Result<(Actor, Critic, Critic, LogAlpha)> {
+        let (Some(actor), Some(critic), Some(log_alpha)) =
+            (&self.actor, &self.critic, &self.log_alpha)
+        else {
+            return Err(Error::Config("SAC is in a failed state".into()));
+        };
+        let Some(cpu) = &self.cpu else {
+            return Ok((
+                actor.clone(),
+                critic.clone(),
+                self.target.clone(),
+                log_alpha.clone(),
+            ));
+        };
+        Ok((
+            cpu.actor_net.to_burn(actor.clone(), &cpu.actor),
+            cpu.critic_net.to_burn(critic.clone(), &cpu.critic),
+            cpu.critic_net.to_burn(self.target.clone(), &cpu.target),
+            LogAlpha::new(cpu.log_alpha.exp(), &self.train_device),
         ))
     }
 
     /// Writes the networks and the temperature (not the optimiser moments)
     /// to `path`, with the config and the update count as metadata.
     pub fn save(&self, path: &Path) -> Result<()> {
-        let (Some(actor), Some(critic), Some(log_alpha)) =
-            (&self.actor, &self.critic, &self.log_alpha)
-        else {
-            return Err(Error::Config("SAC is in a failed state".into()));
-        };
+        let (actor, critic, target, log_alpha) = self.burn_modules()?;
         let mut ck = Checkpoint::new();
-        ck.add_module("actor", actor);
-        ck.add_module("critic", critic);
-        ck.add_module("target", &self.target);
-        ck.add_module("log_alpha", log_alpha);
+        ck.add_module("actor", &actor);
+        ck.add_module("critic", &critic);
+        ck.add_module("target", &target);
+        ck.add_module("log_alpha", &log_alpha);
         ck.set_meta("kind", "mm-sac");
         ck.set_meta("config", config_json(&self.config)?);
         ck.set_meta("updates", self.updates.to_string());
         Ok(ck.write(path)?)
     }
 
-    /// Loads networks saved by [`Sac::save`]. Refused, naming why: a file
-    /// of another kind, another config, or other tensor names or shapes.
+    /// Loads networks saved by [`Sac::save`] (by either backend). Refused,
+    /// naming why: a file of another kind, another config, or other tensor
+    /// names or shapes. The optimisers start afresh.
     pub fn load(&mut self, path: &Path) -> Result<()> {
         let ck = Checkpoint::read(path)?;
         let bad = |why: String| {
@@ -440,31 +599,21 @@ impl Sac {
                 "saved with another SAC config: {theirs} (this one: {ours})"
             )));
         }
-        let (Some(actor), Some(critic), Some(log_alpha)) =
-            (self.actor.take(), self.critic.take(), self.log_alpha.take())
-        else {
-            return Err(Error::Config("SAC is in a failed state".into()));
-        };
-        let loaded = (|| -> Result<(Actor, Critic, Critic, LogAlpha)> {
-            Ok((
-                ck.load_module("actor", actor.clone(), path)?,
-                ck.load_module("critic", critic.clone(), path)?,
-                ck.load_module("target", self.target.clone(), path)?,
-                ck.load_module("log_alpha", log_alpha.clone(), path)?,
-            ))
-        })();
-        match loaded {
-            Ok((a, c, t, l)) => {
-                self.target = t;
-                self.updates = ck.meta("updates", path)?.parse().unwrap_or(0);
-                self.restore(a, c, l);
-                Ok(())
-            }
-            Err(e) => {
-                self.restore(actor, critic, log_alpha);
-                Err(e)
-            }
+        let (actor, critic, target, log_alpha) = self.burn_modules()?;
+        let (a, c, t, l) = (
+            ck.load_module("actor", actor, path)?,
+            ck.load_module("critic", critic, path)?,
+            ck.load_module("target", target, path)?,
+            ck.load_module("log_alpha", log_alpha, path)?,
+        );
+        let updates = ck.meta("updates", path)?.parse().unwrap_or(0);
+        if self.cpu.is_some() {
+            self.cpu = Some(Box::new(CpuSac::new(&self.config, &a, &c, &t, &l)?));
         }
+        self.target = t;
+        self.updates = updates;
+        self.restore(a, c, l);
+        Ok(())
     }
 }
 

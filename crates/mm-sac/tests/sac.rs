@@ -3,7 +3,7 @@
 use mm_core::{ActMode, Agent, ObsBatch, ObsSpec, Observation, Policy, StepInfo, Transition};
 use mm_nn::{LrSchedule, MapEncoderConfig};
 use mm_replay::{Store, StoreConfig, TransitionBatch};
-use mm_sac::{Sac, SacAgent, SacAgentConfig, SacConfig};
+use mm_sac::{Backend, Sac, SacAgent, SacAgentConfig, SacConfig};
 use rand::{RngExt as _, SeedableRng as _};
 use rand_chacha::ChaCha8Rng;
 
@@ -240,5 +240,88 @@ fn the_agent_warms_up_then_keeps_the_replay_ratio() {
             1
         )
         .is_err()
+    );
+}
+
+/// The CPU path and burn's autodiff take the same updates from the same
+/// seed: losses, Q values and the policy agree after several steps, and a
+/// checkpoint written by one loads into the other.
+#[test]
+fn cpu_and_burn_backends_agree() {
+    let mut cfg = config();
+    cfg.encoder.map_side = 12;
+    cfg.encoder.channels = [3, 4, 2];
+    let rng_batch = |seed| {
+        let mut b = batch(20, seed);
+        // batch() draws 8x8 maps; rebuild 12x12 ones from the same bits.
+        let words = 144usize.div_ceil(64);
+        b.map_cells = 144;
+        b.words = words;
+        b.maps = (0..20 * words)
+            .map(|i| (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15))
+            .collect();
+        b.next_maps = b.maps.iter().map(|w| w.rotate_left(7)).collect();
+        b
+    };
+    let mut cpu = Sac::with_backend(cfg.clone(), 8, Backend::Cpu).expect("cpu");
+    let mut burn = Sac::with_backend(cfg.clone(), 8, Backend::Burn).expect("burn");
+    for step in 0..4 {
+        let b = rng_batch(step);
+        let (rc, rb) = (cpu.update(&b).expect("cpu"), burn.update(&b).expect("burn"));
+        for (what, c, w) in [
+            ("critic loss", rc.critic_loss, rb.critic_loss),
+            ("actor loss", rc.actor_loss, rb.actor_loss),
+            ("alpha", rc.alpha, rb.alpha),
+            ("entropy", rc.entropy, rb.entropy),
+            ("q mean", rc.q_mean, rb.q_mean),
+        ] {
+            assert!(
+                (c - w).abs() <= 1e-3 * w.abs().max(1.0),
+                "step {step} {what}: {c} vs {w}"
+            );
+        }
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    let maps: Vec<f32> = (0..5 * 144)
+        .map(|_| f32::from(u8::from(rng.random::<f32>() < 0.3)))
+        .collect();
+    let states: Vec<f32> = (0..5 * 3).map(|_| rng.random_range(-1.0..1.0)).collect();
+    let actions: Vec<f32> = (0..5 * 2).map(|_| rng.random_range(-1.0..1.0)).collect();
+    let close = |a: &[f32], b: &[f32], what: &str| {
+        assert_eq!(a.len(), b.len());
+        for (x, y) in a.iter().zip(b) {
+            assert!(
+                (x - y).abs() <= 1e-3 * y.abs().max(1.0),
+                "{what}: {x} vs {y}"
+            );
+        }
+    };
+    let head_cpu = cpu.policy_head(&maps, &states).expect("head");
+    close(
+        &head_cpu,
+        &burn.policy_head(&maps, &states).expect("head"),
+        "policy head",
+    );
+    let q_cpu = cpu.q_values(&maps, &states, &actions).expect("q");
+    close(
+        &q_cpu,
+        &burn.q_values(&maps, &states, &actions).expect("q"),
+        "Q",
+    );
+
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = dir.path().join("cpu.safetensors");
+    cpu.save(&path).expect("save");
+    let mut other = Sac::with_backend(cfg, 99, Backend::Burn).expect("burn");
+    other.load(&path).expect("a CPU checkpoint loads into burn");
+    close(
+        &other.policy_head(&maps, &states).expect("head"),
+        &head_cpu,
+        "loaded head",
+    );
+    close(
+        &other.q_values(&maps, &states, &actions).expect("q"),
+        &q_cpu,
+        "loaded Q",
     );
 }

@@ -1,0 +1,179 @@
+//! Parameters between burn modules and the flat layouts.
+
+use burn::module::Param;
+use burn::nn::Linear;
+use burn::nn::conv::Conv2d;
+use burn::tensor::{Tensor, TensorData};
+
+use super::encoder::{ConvSlots, EncoderLayout};
+use super::mlp::{LinearSlots, MlpLayout};
+use crate::{Error, MapEncoder, Mlp, Result};
+
+fn values<const D: usize>(p: &Param<Tensor<D>>) -> Vec<f32> {
+    p.val().into_data().try_to_vec::<f32>().unwrap_or_default()
+}
+
+fn replace<const D: usize>(p: Param<Tensor<D>>, v: Vec<f32>) -> Param<Tensor<D>> {
+    p.map(|t| {
+        let dims = t.shape().dims::<D>();
+        let device = t.device();
+        let grad = t.is_require_grad();
+        Tensor::<D>::from_data(TensorData::new(v, dims), &device).set_require_grad(grad)
+    })
+}
+
+fn check(what: &str, got: usize, expected: usize) -> Result<()> {
+    if got == expected {
+        Ok(())
+    } else {
+        Err(Error::Config(format!(
+            "{what}: the burn module has {got} values where the layout has {expected}"
+        )))
+    }
+}
+
+fn linear_from(l: &Linear, s: &LinearSlots, out: &mut [f32]) -> Result<()> {
+    let w = values(&l.weight);
+    check("linear weight", w.len(), s.weight.len())?;
+    out[s.weight.clone()].copy_from_slice(&w);
+    match &l.bias {
+        Some(b) => {
+            let b = values(b);
+            check("linear bias", b.len(), s.bias.len())?;
+            out[s.bias.clone()].copy_from_slice(&b);
+        }
+        None => out[s.bias.clone()].fill(0.0),
+    }
+    Ok(())
+}
+
+fn linear_to(mut l: Linear, s: &LinearSlots, params: &[f32]) -> Linear {
+    l.weight = replace(l.weight, params[s.weight.clone()].to_vec());
+    l.bias = l.bias.map(|b| replace(b, params[s.bias.clone()].to_vec()));
+    l
+}
+
+/// Copies `mlp`'s parameters into `out` at `layout`'s places.
+pub fn mlp_from_burn(mlp: &Mlp, layout: &MlpLayout, out: &mut [f32]) -> Result<()> {
+    check("MLP layers", mlp.layers.len(), layout.layers.len())?;
+    for (l, s) in mlp.layers.iter().zip(&layout.layers) {
+        linear_from(l, s, out)?;
+    }
+    Ok(())
+}
+
+/// `mlp` with its parameters replaced by those in `params`.
+pub fn mlp_to_burn(mut mlp: Mlp, layout: &MlpLayout, params: &[f32]) -> Mlp {
+    mlp.layers = mlp
+        .layers
+        .into_iter()
+        .zip(&layout.layers)
+        .map(|(l, s)| linear_to(l, s, params))
+        .collect();
+    mlp
+}
+
+/// burn `[c_out, c_in, 3, 3]` index of the flat `[(ky * 3 + kx) * c_in + ci, co]`.
+fn conv_index(s: &ConvSlots, row: usize, co: usize) -> usize {
+    let (kk, ci) = (row / s.c_in, row % s.c_in);
+    ((co * s.c_in + ci) * 3 + kk / 3) * 3 + kk % 3
+}
+
+fn conv_from(c: &Conv2d, s: &ConvSlots, out: &mut [f32]) -> Result<()> {
+    let w = values(&c.weight);
+    check("convolution weight", w.len(), s.weight.len())?;
+    let flat = &mut out[s.weight.clone()];
+    for row in 0..9 * s.c_in {
+        for co in 0..s.c_out {
+            flat[row * s.c_out + co] = w[conv_index(s, row, co)];
+        }
+    }
+    match &c.bias {
+        Some(b) => {
+            let b = values(b);
+            check("convolution bias", b.len(), s.bias.len())?;
+            out[s.bias.clone()].copy_from_slice(&b);
+        }
+        None => out[s.bias.clone()].fill(0.0),
+    }
+    Ok(())
+}
+
+fn conv_to(mut c: Conv2d, s: &ConvSlots, params: &[f32]) -> Conv2d {
+    let flat = &params[s.weight.clone()];
+    let mut w = vec![0.0; flat.len()];
+    for row in 0..9 * s.c_in {
+        for co in 0..s.c_out {
+            w[conv_index(s, row, co)] = flat[row * s.c_out + co];
+        }
+    }
+    c.weight = replace(c.weight, w);
+    c.bias = c.bias.map(|b| replace(b, params[s.bias.clone()].to_vec()));
+    c
+}
+
+/// Row of the first MLP layer in burn's order (`[c, y, x]` flattened map
+/// features, then the state) for the flat layout's row (`[y, x, c]`).
+fn burn_row(layout: &EncoderLayout, row: usize) -> usize {
+    let Some(last) = layout.convs.last() else {
+        return row;
+    };
+    let (side, c) = (last.pooled(), last.c_out);
+    let features = side * side * c;
+    if row >= features {
+        return row;
+    }
+    let (yx, ci) = (row / c, row % c);
+    ci * side * side + yx
+}
+
+/// Copies `encoder`'s parameters into `out` at `layout`'s places.
+pub fn encoder_from_burn(
+    encoder: &MapEncoder,
+    layout: &EncoderLayout,
+    out: &mut [f32],
+) -> Result<()> {
+    check("convolutions", encoder.convs.len(), layout.convs.len())?;
+    for (c, s) in encoder.convs.iter().zip(&layout.convs) {
+        conv_from(c, s, out)?;
+    }
+    mlp_from_burn(&encoder.mlp, &layout.mlp, out)?;
+    // The first layer's rows come in burn's flatten order: permute.
+    if let Some(first) = layout.mlp.layers.first() {
+        let w = values(&encoder.mlp.layers[0].weight);
+        let flat = &mut out[first.weight.clone()];
+        for row in 0..first.fan_in {
+            let src = burn_row(layout, row);
+            flat[row * first.fan_out..][..first.fan_out]
+                .copy_from_slice(&w[src * first.fan_out..][..first.fan_out]);
+        }
+    }
+    Ok(())
+}
+
+/// `encoder` with its parameters replaced by those in `params`.
+pub fn encoder_to_burn(
+    mut encoder: MapEncoder,
+    layout: &EncoderLayout,
+    params: &[f32],
+) -> MapEncoder {
+    encoder.convs = encoder
+        .convs
+        .into_iter()
+        .zip(&layout.convs)
+        .map(|(c, s)| conv_to(c, s, params))
+        .collect();
+    let mut mlp = mlp_to_burn(encoder.mlp, &layout.mlp, params);
+    if let Some(first) = layout.mlp.layers.first() {
+        let flat = &params[first.weight.clone()];
+        let mut w = vec![0.0; flat.len()];
+        for row in 0..first.fan_in {
+            let dst = burn_row(layout, row);
+            w[dst * first.fan_out..][..first.fan_out]
+                .copy_from_slice(&flat[row * first.fan_out..][..first.fan_out]);
+        }
+        mlp.layers[0].weight = replace(mlp.layers[0].weight.clone(), w);
+    }
+    encoder.mlp = mlp;
+    encoder
+}

@@ -1,0 +1,241 @@
+//! [`Mlp`](crate::Mlp) on flat buffers.
+
+use std::ops::Range;
+
+use super::Layout;
+use super::gemm::matmul;
+use crate::{Activation, Error, MlpConfig, Result};
+
+/// One linear layer's parameters: weight `[fan_in, fan_out]` (burn's
+/// layout, `y = x W + b`) and bias.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub(crate) struct LinearSlots {
+    pub(crate) weight: Range<usize>,
+    pub(crate) bias: Range<usize>,
+    pub(crate) fan_in: usize,
+    pub(crate) fan_out: usize,
+}
+
+/// Where an MLP's parameters are and how it computes: linear layers with
+/// the activation between them, and optionally after the last one too.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct MlpLayout {
+    pub(crate) layers: Vec<LinearSlots>,
+    activation: Activation,
+    final_activation: bool,
+}
+
+/// What a forward pass keeps for the backward pass: each layer's input
+/// and pre-activation output; the output is [`MlpTape::output`].
+#[derive(Debug, Clone, Default)]
+pub struct MlpTape {
+    /// Rows of the last pass.
+    pub rows: usize,
+    /// `inputs[i]`: layer `i`'s input; `inputs[layers]`: the output.
+    inputs: Vec<Vec<f32>>,
+    /// Layer `i`'s `x W + b`.
+    pre: Vec<Vec<f32>>,
+    grad: Vec<f32>,
+    grad_next: Vec<f32>,
+}
+
+impl MlpTape {
+    /// The output of the last forward pass, `[rows, output]`.
+    pub fn output(&self) -> &[f32] {
+        self.inputs.last().map_or(&[], Vec::as_slice)
+    }
+
+    /// The input buffer of the next pass, to be filled in place with
+    /// `rows * input` values (then call [`MlpLayout::forward_in_place`]).
+    pub fn input_mut(&mut self, len: usize) -> &mut Vec<f32> {
+        if self.inputs.is_empty() {
+            self.inputs.push(Vec::new());
+        }
+        let x = &mut self.inputs[0];
+        x.clear();
+        x.resize(len, 0.0);
+        x
+    }
+}
+
+fn act(a: Activation, x: f32) -> f32 {
+    match a {
+        Activation::Relu => x.max(0.0),
+        Activation::Silu => x / (1.0 + (-x).exp()),
+        Activation::Tanh => x.tanh(),
+    }
+}
+
+/// `d act(x) / dx` from the pre-activation `x` and the activation `y`.
+fn act_grad(a: Activation, x: f32, y: f32) -> f32 {
+    match a {
+        Activation::Relu => f32::from(u8::from(x > 0.0)),
+        Activation::Silu => {
+            let s = 1.0 / (1.0 + (-x).exp());
+            s * (1.0 + x * (1.0 - s))
+        }
+        Activation::Tanh => 1.0 - y * y,
+    }
+}
+
+impl MlpLayout {
+    /// Lays out `config`'s parameters in `layout` under `prefix`, in the
+    /// order burn's module visits them. `final_activation` applies the
+    /// activation after the last layer too (the encoder's embedding).
+    pub fn new(
+        config: &MlpConfig,
+        final_activation: bool,
+        prefix: &str,
+        layout: &mut Layout,
+    ) -> Result<Self> {
+        if config.layer_norm {
+            return Err(Error::Config(format!(
+                "{prefix}: the CPU path has no LayerNorm; use the burn path for this network"
+            )));
+        }
+        let mut sizes = vec![config.input];
+        sizes.extend(&config.hidden);
+        sizes.push(config.output);
+        let layers = sizes
+            .windows(2)
+            .enumerate()
+            .map(|(i, w)| LinearSlots {
+                weight: layout.add(format!("{prefix}.layers.{i}.weight"), w[0] * w[1]),
+                bias: layout.add(format!("{prefix}.layers.{i}.bias"), w[1]),
+                fan_in: w[0],
+                fan_out: w[1],
+            })
+            .collect();
+        Ok(Self {
+            layers,
+            activation: config.activation,
+            final_activation,
+        })
+    }
+
+    /// Inputs per row.
+    pub fn input(&self) -> usize {
+        self.layers.first().map_or(0, |l| l.fan_in)
+    }
+
+    /// Outputs per row.
+    pub fn output(&self) -> usize {
+        self.layers.last().map_or(0, |l| l.fan_out)
+    }
+
+    fn activated(&self, i: usize) -> bool {
+        i + 1 < self.layers.len() || self.final_activation
+    }
+
+    /// Forward pass of `rows` rows of `x` (`[rows, input]`), keeping what
+    /// the backward pass needs in `tape`.
+    pub fn forward(&self, params: &[f32], x: &[f32], rows: usize, tape: &mut MlpTape) {
+        tape.input_mut(x.len()).copy_from_slice(x);
+        self.forward_in_place(params, rows, tape);
+    }
+
+    /// [`MlpLayout::forward`] on the input already in the tape
+    /// ([`MlpTape::input_mut`]).
+    pub fn forward_in_place(&self, params: &[f32], rows: usize, tape: &mut MlpTape) {
+        let n_layers = self.layers.len();
+        tape.rows = rows;
+        tape.inputs.resize_with(n_layers + 1, Vec::new);
+        tape.pre.resize_with(n_layers, Vec::new);
+        debug_assert_eq!(tape.inputs[0].len(), rows * self.input());
+        for (i, l) in self.layers.iter().enumerate() {
+            let (before, after) = tape.inputs.split_at_mut(i + 1);
+            let x = &before[i];
+            let pre = &mut tape.pre[i];
+            pre.clear();
+            let bias = &params[l.bias.clone()];
+            for _ in 0..rows {
+                pre.extend_from_slice(bias);
+            }
+            matmul(
+                pre,
+                x,
+                &params[l.weight.clone()],
+                [rows, l.fan_in, l.fan_out],
+                false,
+                false,
+                true,
+                true,
+            );
+            let y = &mut after[0];
+            y.clear();
+            if self.activated(i) {
+                let a = self.activation;
+                y.extend(pre.iter().map(|&v| act(a, v)));
+            } else {
+                y.extend_from_slice(pre);
+            }
+        }
+    }
+
+    /// Backward pass of the last forward pass in `tape` for the output
+    /// gradient `dy` (`[rows, output]`): parameter gradients added into
+    /// `grads` (same layout as `params`; skipped when `None`), and the
+    /// input gradient written to `dx` when given.
+    pub fn backward(
+        &self,
+        params: &[f32],
+        mut grads: Option<&mut [f32]>,
+        tape: &mut MlpTape,
+        dy: &[f32],
+        dx: Option<&mut Vec<f32>>,
+    ) {
+        let rows = tape.rows;
+        let mut g = std::mem::take(&mut tape.grad);
+        let mut g_next = std::mem::take(&mut tape.grad_next);
+        g.clear();
+        g.extend_from_slice(dy);
+        let want_dx = dx.is_some();
+        for (i, l) in self.layers.iter().enumerate().rev() {
+            if self.activated(i) {
+                let a = self.activation;
+                for ((gv, &x), &y) in g.iter_mut().zip(&tape.pre[i]).zip(&tape.inputs[i + 1]) {
+                    *gv *= act_grad(a, x, y);
+                }
+            }
+            if let Some(grads) = grads.as_deref_mut() {
+                matmul(
+                    &mut grads[l.weight.clone()],
+                    &tape.inputs[i],
+                    &g,
+                    [l.fan_in, rows, l.fan_out],
+                    true,
+                    false,
+                    true,
+                    true,
+                );
+                let db = &mut grads[l.bias.clone()];
+                for row in g.chunks_exact(l.fan_out) {
+                    for (d, &v) in db.iter_mut().zip(row) {
+                        *d += v;
+                    }
+                }
+            }
+            if i > 0 || want_dx {
+                g_next.clear();
+                g_next.resize(rows * l.fan_in, 0.0);
+                matmul(
+                    &mut g_next,
+                    &g,
+                    &params[l.weight.clone()],
+                    [rows, l.fan_out, l.fan_in],
+                    false,
+                    true,
+                    false,
+                    true,
+                );
+                std::mem::swap(&mut g, &mut g_next);
+            }
+        }
+        if let Some(dx) = dx {
+            dx.clear();
+            dx.extend_from_slice(&g);
+        }
+        tape.grad = g;
+        tape.grad_next = g_next;
+    }
+}

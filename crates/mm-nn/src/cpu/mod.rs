@@ -1,0 +1,73 @@
+//! A dedicated CPU path for the networks of this crate: forward and
+//! backward passes of [`MapEncoder`](crate::MapEncoder) and [`Mlp`](crate::Mlp)
+//! on flat `f32` buffers, and Adam over them.
+//!
+//! burn defines the networks (and their checkpoints and GPU route); this
+//! module runs the same arithmetic without a tensor framework's per-call
+//! overhead, which on 2 cores costs as much as the arithmetic for these
+//! small layers (see `docs/PERFORMANCE.md`). Its outputs and gradients are
+//! tested equal to burn's autodiff on the same parameters
+//! (`tests/cpu_path.rs`).
+//!
+//! Layout: every network owns one flat parameter vector described by a
+//! [`Layout`] of named [`Slot`]s; the layer layouts ([`EncoderLayout`],
+//! [`MlpLayout`]) refer to ranges of it. Gradients use the same layout.
+//! Convolutions run as im2col + GEMM (the `gemm` crate, the kernels under
+//! faer) on NHWC activations, a few samples at a time so that each chunk's
+//! patches stay in cache, chunks in parallel with per-chunk gradients
+//! summed in a fixed order: results do not depend on the thread count.
+//! Supported: ReLU, SiLU and tanh MLPs without LayerNorm, and the map
+//! encoder; anything else is refused by the constructors with
+//! [`Error::Config`](crate::Error::Config).
+
+mod adam;
+mod convert;
+mod encoder;
+mod gemm;
+mod mlp;
+
+use std::ops::Range;
+
+pub use adam::Adam;
+pub use convert::{encoder_from_burn, encoder_to_burn, mlp_from_burn, mlp_to_burn};
+pub use encoder::{EncoderLayout, EncoderTape};
+pub use gemm::matmul;
+pub use mlp::{MlpLayout, MlpTape};
+
+/// One parameter tensor inside a flat parameter vector.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Slot {
+    /// Dotted path, for messages (`encoder.conv0.weight`).
+    pub name: String,
+    /// Where its values are.
+    pub range: Range<usize>,
+}
+
+/// The parameter tensors of one network, in order, and their total size.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Layout {
+    /// The tensors.
+    pub slots: Vec<Slot>,
+    /// Values in all.
+    pub len: usize,
+}
+
+impl Layout {
+    /// Appends a tensor of `len` values named `name`.
+    pub fn add(&mut self, name: impl Into<String>, len: usize) -> Range<usize> {
+        let range = self.len..self.len + len;
+        self.slots.push(Slot {
+            name: name.into(),
+            range: range.clone(),
+        });
+        self.len += len;
+        range
+    }
+}
+
+/// `target <- tau * online + (1 - tau) * target`, value by value.
+pub fn polyak_flat(target: &mut [f32], online: &[f32], tau: f32) {
+    for (t, &o) in target.iter_mut().zip(online) {
+        *t += tau * (o - *t);
+    }
+}

@@ -1,0 +1,236 @@
+//! The dedicated CPU path against burn's autodiff on the same parameters:
+//! outputs, parameter and input gradients, and Adam steps.
+
+use burn::module::{Module, ModuleMapper, Param};
+use burn::tensor::{Gradients, Tensor, TensorData};
+use mm_nn::cpu::{
+    Adam, EncoderLayout, EncoderTape, Layout, MlpLayout, MlpTape, encoder_from_burn,
+    encoder_to_burn, mlp_from_burn, mlp_to_burn,
+};
+use mm_nn::{
+    Activation, LrSchedule, MapEncoder, MapEncoderConfig, Mlp, MlpConfig, Optimizer,
+    OptimizerConfig, burn, flat_params, init_params,
+};
+use rand::{RngExt as _, SeedableRng as _};
+use rand_chacha::ChaCha8Rng;
+
+fn encoder_config(map_side: usize) -> MapEncoderConfig {
+    MapEncoderConfig {
+        map_side,
+        channels: [4, 6, 5],
+        state_dim: 7,
+        hidden: vec![9],
+        output: 8,
+        layer_norm: false,
+    }
+}
+
+/// Maps with rooms: blocks of occupied cells, so that pooling windows
+/// hold ties (all-free and all-occupied patches) as real maps do.
+fn maps(rows: usize, side: usize, rng: &mut ChaCha8Rng) -> Vec<f32> {
+    let mut m = vec![0.0f32; rows * side * side];
+    for r in 0..rows * usize::from(side > 0) {
+        for _ in 0..4 {
+            let (y0, x0) = (rng.random_range(0..side), rng.random_range(0..side));
+            let (h, w) = (rng.random_range(1..8), rng.random_range(1..8));
+            for y in y0..(y0 + h).min(side) {
+                for x in x0..(x0 + w).min(side) {
+                    m[(r * side + y) * side + x] = 1.0;
+                }
+            }
+        }
+    }
+    m
+}
+
+fn uniform(n: usize, rng: &mut ChaCha8Rng) -> Vec<f32> {
+    (0..n).map(|_| rng.random_range(-1.0f32..1.0)).collect()
+}
+
+fn tensor(v: &[f32], cols: usize, device: &burn::tensor::Device) -> Tensor<2> {
+    Tensor::from_data(TensorData::new(v.to_vec(), [v.len() / cols, cols]), device)
+}
+
+fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data().try_to_vec::<f32>().unwrap_or_default()
+}
+
+/// `module` with every parameter replaced by its gradient in `grads`.
+fn gradient_module<M: Module>(module: M, grads: &Gradients) -> M {
+    struct G<'a>(&'a Gradients);
+    impl ModuleMapper for G<'_> {
+        fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+            let grads = self.0;
+            param.map(|t| {
+                let dims = t.shape().dims::<D>();
+                let device = t.device();
+                let g = t
+                    .grad(grads)
+                    .map(to_vec)
+                    .unwrap_or_else(|| vec![0.0; dims.iter().product()]);
+                Tensor::from_data(TensorData::new(g, dims), &device)
+            })
+        }
+    }
+    module.map(&mut G(grads))
+}
+
+fn assert_close(what: &str, got: &[f32], want: &[f32], tol: f32) {
+    assert_eq!(got.len(), want.len(), "{what}: lengths");
+    let scale = want.iter().fold(0.0f32, |m, v| m.max(v.abs())).max(1e-3);
+    for (i, (g, w)) in got.iter().zip(want).enumerate() {
+        assert!(
+            (g - w).abs() <= tol * scale,
+            "{what}[{i}]: {g} vs {w} (scale {scale})"
+        );
+    }
+}
+
+#[test]
+fn encoder_forward_and_gradients_match_burn() {
+    for side in [30, 12, 0] {
+        let device = mm_nn::train_device();
+        let cfg = encoder_config(side);
+        let mut rng = ChaCha8Rng::seed_from_u64(3 + side as u64);
+        let enc: MapEncoder = init_params(cfg.init(&device).expect("config"), &mut rng);
+        // 19 rows: two full chunks of 8 and a partial one.
+        let rows = 19;
+        let m = maps(rows, side, &mut rng);
+        let s = uniform(rows * cfg.state_dim, &mut rng);
+        let dy = uniform(rows * cfg.output, &mut rng);
+
+        let out = enc.forward(
+            tensor(&m, (side * side).max(1), &device),
+            tensor(&s, cfg.state_dim, &device),
+        );
+        let want_out = to_vec(out.clone());
+        let loss = (out * tensor(&dy, cfg.output, &device)).sum();
+        let grads = loss.backward();
+
+        let mut layout = Layout::default();
+        let lay = EncoderLayout::new(&cfg, "encoder", &mut layout).expect("layout");
+        let mut params = vec![0.0; layout.len];
+        encoder_from_burn(&enc, &lay, &mut params).expect("from burn");
+        let mut tape = EncoderTape::default();
+        let maps_in = if side == 0 { Vec::new() } else { m.clone() };
+        lay.forward(&params, &maps_in, &s, rows, &mut tape);
+        assert_close("features", tape.output(), &want_out, 1e-5);
+
+        let mut cpu_grads = vec![0.0; layout.len];
+        lay.backward(&params, &mut cpu_grads, &mut tape, &dy);
+        let mut burn_grads = vec![0.0; layout.len];
+        encoder_from_burn(&gradient_module(enc.clone(), &grads), &lay, &mut burn_grads)
+            .expect("gradients");
+        for slot in &layout.slots {
+            assert_close(
+                &format!("side {side}: gradient of {}", slot.name),
+                &cpu_grads[slot.range.clone()],
+                &burn_grads[slot.range.clone()],
+                1e-4,
+            );
+        }
+
+        // The round trip leaves burn's parameters as they were.
+        let back = encoder_to_burn(enc.clone(), &lay, &params);
+        assert_eq!(flat_params(&back), flat_params(&enc), "round trip");
+    }
+}
+
+#[test]
+fn mlp_forward_and_gradients_match_burn_for_each_activation() {
+    for activation in [Activation::Relu, Activation::Silu, Activation::Tanh] {
+        let device = mm_nn::train_device();
+        let cfg = MlpConfig {
+            activation,
+            ..MlpConfig::new(6, &[10, 7], 3)
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let mlp: Mlp = init_params(cfg.init(&device), &mut rng);
+        let rows = 13;
+        let x = uniform(rows * 6, &mut rng);
+        let dy = uniform(rows * 3, &mut rng);
+        let xt = tensor(&x, 6, &device).require_grad();
+        let out = mlp.forward(xt.clone());
+        let want_out = to_vec(out.clone());
+        let grads = (out * tensor(&dy, 3, &device)).sum().backward();
+        let want_dx = xt.grad(&grads).map(to_vec).unwrap_or_default();
+
+        let mut layout = Layout::default();
+        let lay = MlpLayout::new(&cfg, false, "mlp", &mut layout).expect("layout");
+        let mut params = vec![0.0; layout.len];
+        mlp_from_burn(&mlp, &lay, &mut params).expect("from burn");
+        let mut tape = MlpTape::default();
+        lay.forward(&params, &x, rows, &mut tape);
+        assert_close("mlp output", tape.output(), &want_out, 1e-5);
+        let mut g = vec![0.0; layout.len];
+        let mut dx = Vec::new();
+        lay.backward(&params, Some(&mut g), &mut tape, &dy, Some(&mut dx));
+        assert_close("mlp input gradient", &dx, &want_dx, 1e-5);
+        let mut want_g = vec![0.0; layout.len];
+        mlp_from_burn(&gradient_module(mlp.clone(), &grads), &lay, &mut want_g).expect("grads");
+        assert_close(&format!("{activation:?} gradients"), &g, &want_g, 1e-5);
+        let back = mlp_to_burn(mlp.clone(), &lay, &params);
+        assert_eq!(flat_params(&back), flat_params(&mlp));
+    }
+}
+
+/// Three Adam steps with clipping and a decaying rate: the flat optimiser
+/// and burn's land on the same parameters.
+#[test]
+fn adam_steps_match_burn() {
+    let device = mm_nn::train_device();
+    let cfg = MlpConfig::new(4, &[5], 2);
+    let mut rng = ChaCha8Rng::seed_from_u64(2);
+    let mut mlp: Mlp = init_params(cfg.init(&device), &mut rng);
+    let opt_cfg = OptimizerConfig {
+        grad_clip: Some(0.5),
+        ..OptimizerConfig::adam(LrSchedule {
+            start: 1e-2,
+            end: 1e-3,
+            steps: 3,
+        })
+    };
+    let mut opt = Optimizer::new(opt_cfg).expect("optimiser");
+    let mut layout = Layout::default();
+    let lay = MlpLayout::new(&cfg, false, "mlp", &mut layout).expect("layout");
+    let mut params = vec![0.0; layout.len];
+    mlp_from_burn(&mlp, &lay, &mut params).expect("from burn");
+    let mut adam = Adam::new(opt_cfg, layout.len).expect("adam");
+    let mut tape = MlpTape::default();
+    for step in 0..3 {
+        let x = uniform(8 * 4, &mut rng);
+        let dy = uniform(8 * 2, &mut rng);
+        let loss = (mlp.forward(tensor(&x, 4, &device)) * tensor(&dy, 2, &device)).sum();
+        mlp = opt.minimise("loss", loss, mlp).expect("finite");
+        lay.forward(&params, &x, 8, &mut tape);
+        let mut g = vec![0.0; layout.len];
+        lay.backward(&params, Some(&mut g), &mut tape, &dy, None);
+        adam.step("mlp", &layout, &mut params, &mut g)
+            .expect("finite");
+        let mut want = vec![0.0; layout.len];
+        mlp_from_burn(&mlp, &lay, &mut want).expect("from burn");
+        assert_close(
+            &format!("parameters after step {step}"),
+            &params,
+            &want,
+            1e-5,
+        );
+    }
+    let mut g = vec![f32::NAN; layout.len];
+    let before = params.clone();
+    let err = adam
+        .step("mlp", &layout, &mut params, &mut g)
+        .expect_err("NaN refused");
+    assert!(err.to_string().contains("mlp.layers.0.weight"), "{err}");
+    assert_eq!(params, before, "nothing changed");
+}
+
+#[test]
+fn layer_norm_is_refused_with_a_clear_error() {
+    let cfg = MlpConfig {
+        layer_norm: true,
+        ..MlpConfig::new(4, &[5], 2)
+    };
+    let err = MlpLayout::new(&cfg, false, "head", &mut Layout::default()).expect_err("refused");
+    assert!(err.to_string().contains("LayerNorm"), "{err}");
+}
