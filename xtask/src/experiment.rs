@@ -148,7 +148,11 @@ pub(crate) fn progress_bar(total: u64, label: &str, unit: &str) -> ProgressBar {
             while !bar2.is_finished() {
                 let pos = bar2.position();
                 if pos / step > last / step || (pos == total && last != total) {
-                    eprintln!("{label}: {pos}/{total} {unit} {}", bar2.message());
+                    eprintln!(
+                        "{label}: {pos}/{total} {unit} ({:.0}/s) {}",
+                        bar2.per_sec(),
+                        bar2.message()
+                    );
                     last = pos;
                 }
                 std::thread::sleep(std::time::Duration::from_millis(200));
@@ -177,6 +181,7 @@ fn train_sac(args: &Args, r: &ResolvedConfig) -> Result<Vec<Vec<EpisodeMetrics>>
             .join(&r.method)
             .join(format!("seed-{seed}"));
         let mut last = 0u64;
+        let mut latest_tcr: Option<f64> = None;
         let trained = train_sac_seed(c, seed, &dir, |p| match p {
             Progress::Steps {
                 env_steps,
@@ -185,10 +190,14 @@ fn train_sac(args: &Args, r: &ResolvedConfig) -> Result<Vec<Vec<EpisodeMetrics>>
             } => {
                 bar.inc(env_steps - last);
                 last = *env_steps;
-                bar.set_message(format!("seed {seed}, {episodes} episodes"));
+                let tcr = latest_tcr.map_or_else(|| "-".to_owned(), |t| format!("{t:.0}%"));
+                bar.set_message(format!(
+                    "seed {seed}, {episodes} episodes, latest TCR {tcr}"
+                ));
             }
             Progress::Evaluated(point) => {
                 let m = curve_metrics(&point.metrics, criterion);
+                latest_tcr = Some(m[0].1);
                 crate::experiment::say(
                     &bar,
                     format!(

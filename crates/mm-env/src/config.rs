@@ -60,20 +60,30 @@ impl Default for SceneConfig {
     }
 }
 
-/// Reward weights (N^2M^2 defaults). Per step the reward is
-/// `-collision * [collided] - ee_gap * ((d / pos_scale)^2 + (theta / rot_scale)^2) - action_change * |a - a_prev|^2`,
+/// Reward weights (N^2M^2's terms). Per step the reward is
+/// `-collision * [collided] - ik_failure * [IK failed]
+///  - ee_gap * min((d / pos_scale)^2 + (theta / rot_scale)^2, gap_cap)
+///  - action_change * |a - a_prev|^2`,
 /// with `(d, theta)` the gap between the desired and the achieved EE pose.
+/// The tracking term is capped: after an IK failure the arm stays while
+/// the plan moves on, and an unbounded quadratic of a gap of decimetres
+/// (scaled by 5 cm and 0.05 rad) reaches hundreds per step, so that Q
+/// values are dominated by a few failures (docs/PAPER-READINGS.md).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RewardConfig {
     /// Penalty per base collision.
     pub collision: f32,
+    /// Penalty per IK failure.
+    pub ik_failure: f32,
     /// Weight of the EE tracking term.
     pub ee_gap: f32,
     /// Position scale of the tracking term, m.
     pub pos_scale: f32,
     /// Rotation scale of the tracking term, rad.
     pub rot_scale: f32,
+    /// Cap of the scaled squared gap in the tracking term.
+    pub gap_cap: f32,
     /// Weight of the action-smoothness term.
     pub action_change: f32,
 }
@@ -82,9 +92,11 @@ impl Default for RewardConfig {
     fn default() -> Self {
         Self {
             collision: 10.0,
+            ik_failure: 1.0,
             ee_gap: 0.5,
             pos_scale: 0.1,
             rot_scale: 0.05,
+            gap_cap: 4.0,
             action_change: 0.05,
         }
     }
@@ -227,7 +239,9 @@ impl EnvConfig {
         c.range("env.step_limit_factor", self.step_limit_factor, 1.0, 100.0);
         let r = &self.reward;
         c.range("env.reward.collision", r.collision, 0.0, 1e6);
+        c.range("env.reward.ik_failure", r.ik_failure, 0.0, 1e6);
         c.range("env.reward.ee_gap", r.ee_gap, 0.0, 1e6);
+        c.positive("env.reward.gap_cap", r.gap_cap);
         c.positive("env.reward.pos_scale", r.pos_scale);
         c.positive("env.reward.rot_scale", r.rot_scale);
         c.range("env.reward.action_change", r.action_change, 0.0, 1e6);

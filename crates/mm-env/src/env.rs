@@ -25,9 +25,11 @@
 //! | 38-40 | vector from the achieved EE position to the goal |
 //!
 //! # Reward
-//! `-collision * [collided] - ee_gap * ((d / pos_scale)^2 + (theta / rot_scale)^2) - action_change * |a - a_prev|^2`
-//! (N^2M^2's terms), with `(d, theta)` the gap between the desired and the
-//! achieved EE pose after the step.
+//! `-collision * [collided] - ik_failure * [IK failed] - ee_gap * min((d /
+//! pos_scale)^2 + (theta / rot_scale)^2, gap_cap) - action_change * |a -
+//! a_prev|^2` (N^2M^2's terms, the tracking term capped; see
+//! [`RewardConfig`](crate::RewardConfig)), with `(d, theta)` the gap between
+//! the desired and the achieved EE pose after the step.
 
 use mm_core::{ActionSpec, EnvSpec, EpisodeMetrics, ObsSpec, Observation, Step, StepInfo};
 use mm_kinematics::{BasePose, FallbackSettings, JOINTS, MobileManipulator};
@@ -478,8 +480,10 @@ impl mm_core::Env for MmEnv {
             action[0] - self.prev_action[0],
             action[1] - self.prev_action[1],
         ];
+        let gap = (d as f32 / r.pos_scale).powi(2) + (theta as f32 / r.rot_scale).powi(2);
         let reward = -r.collision * f32::from(u8::from(collision))
-            - r.ee_gap * ((d as f32 / r.pos_scale).powi(2) + (theta as f32 / r.rot_scale).powi(2))
+            - r.ik_failure * f32::from(u8::from(!ik_ok))
+            - r.ee_gap * gap.min(r.gap_cap)
             - r.action_change * (da[0] * da[0] + da[1] * da[1]);
         self.prev_action = [action[0], action[1]];
 

@@ -73,6 +73,7 @@ pub fn sac_agent_config(config: &ExperimentConfig) -> Result<SacAgentConfig> {
         replay_size: s.replay_size,
         updates_per_step: f64::from(s.updates_per_step),
         warmup_steps: s.warmup_steps,
+        backend: s.backend,
     })
 }
 
@@ -104,6 +105,11 @@ pub fn train_sac_seed(
     let curve_seeds: Vec<u64> = (0..config.train.eval_episodes as u64)
         .map(|e| eval_episode_seed(seed, e))
         .collect();
+    // A checkpoint after every evaluation: when training stops (a
+    // non-finite loss, a killed process), the last evaluated networks stay
+    // on disk (written atomically).
+    let checkpoint = dir.join("sac.safetensors");
+    let mut saved_at: Option<u64> = None;
     let curve = train(
         &mut agent,
         &mut vec_env,
@@ -111,10 +117,24 @@ pub fn train_sac_seed(
             env_steps: config.train.env_steps,
             eval_every: config.train.eval_every,
         },
-        |agent| evaluate_policy(agent, &mut eval_envs, &curve_seeds),
+        |agent| {
+            let metrics = evaluate_policy(agent, &mut eval_envs, &curve_seeds)?;
+            agent.sac().save(&checkpoint)?;
+            saved_at = Some(agent.sac().updates());
+            Ok(metrics)
+        },
         progress,
     )
-    .map_err(|e| invalid("training", e))?;
+    .map_err(|e| {
+        let kept = match saved_at {
+            Some(u) => format!(
+                "the last good checkpoint ({u} updates) is kept at {}",
+                checkpoint.display()
+            ),
+            None => "no checkpoint was written yet".to_owned(),
+        };
+        invalid("training", format!("{e}; {kept}"))
+    })?;
     let final_seeds: Vec<u64> = (0..config.eval.episodes as u64)
         .map(|e| eval_episode_seed(seed, e))
         .collect();
@@ -122,7 +142,7 @@ pub fn train_sac_seed(
         .map_err(|e| invalid("evaluation", e))?;
     agent
         .sac()
-        .save(&dir.join("sac.safetensors"))
+        .save(&checkpoint)
         .map_err(|e| invalid("checkpoint", e))?;
     Ok(TrainedSeed {
         seed,

@@ -34,6 +34,7 @@ pub fn pendulum_sac() -> SacAgentConfig {
         replay_size: 100_000,
         updates_per_step: 1.0,
         warmup_steps: 1_000,
+        backend: mm_sac::Backend::default(),
     }
 }
 

@@ -6,7 +6,7 @@ use rand::{RngExt as _, SeedableRng as _};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::{Error, Result, Sac, SacConfig};
+use crate::{Backend, Error, Result, Sac, SacConfig};
 
 /// SAC and how it learns from experience.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -22,6 +22,9 @@ pub struct SacAgentConfig {
     pub updates_per_step: f64,
     /// Environment steps of uniformly random actions before learning.
     pub warmup_steps: u64,
+    /// Which implementation runs the networks.
+    #[serde(default)]
+    pub backend: Backend,
 }
 
 /// SAC with its store: episodes enter the store when they end; updates
@@ -63,7 +66,11 @@ impl SacAgent {
             windows: None,
         })?;
         Ok(Self {
-            sac: Sac::new(config.sac.clone(), mm_core::derive_seed(seed, &[1]))?,
+            sac: Sac::with_backend(
+                config.sac.clone(),
+                mm_core::derive_seed(seed, &[1]),
+                config.backend,
+            )?,
             store,
             open: Vec::new(),
             observed: 0,

@@ -197,6 +197,7 @@ fn the_agent_warms_up_then_keeps_the_replay_ratio() {
         replay_size: 1000,
         updates_per_step: 0.5,
         warmup_steps: 20,
+        backend: Backend::Cpu,
     };
     let mut agent = SacAgent::new(cfg, 1).expect("agent");
     let mut rng = ChaCha8Rng::seed_from_u64(8);
@@ -235,7 +236,8 @@ fn the_agent_warms_up_then_keeps_the_replay_ratio() {
                 batch_size: 0,
                 replay_size: 10,
                 updates_per_step: 1.0,
-                warmup_steps: 0
+                warmup_steps: 0,
+                backend: Backend::Burn,
             },
             1
         )

@@ -165,6 +165,9 @@ pub struct SacConfig {
     pub warmup_steps: u64,
     /// Map and state encoder.
     pub encoder: EncoderConfig,
+    /// Network implementation: `cpu` (mm-nn's dedicated CPU path) or
+    /// `burn` (burn's autodiff; the route to a GPU).
+    pub backend: mm_sac::Backend,
 }
 
 impl Default for SacConfig {
@@ -179,6 +182,7 @@ impl Default for SacConfig {
             updates_per_step: 0.1,
             warmup_steps: 10_000,
             encoder: EncoderConfig::default(),
+            backend: mm_sac::Backend::default(),
         }
     }
 }
