@@ -27,8 +27,9 @@ pub(crate) struct Args {
     #[arg(long, default_value = "quick")]
     profile: String,
     /// Methods, comma-separated file stems of configs/methods/
-    /// [default: ours,n2m2,oracle]. Today `oracle` and `random` are evaluated;
-    /// learning methods are resolved and reported as not built yet.
+    /// [default: ours,n2m2,oracle]. `n2m2` trains SAC, `oracle` and `random`
+    /// are evaluated; the other learning methods are resolved and reported
+    /// as not built yet.
     #[arg(long, value_delimiter = ',')]
     method: Vec<String>,
     /// Number of seeds (overrides the profile's run.seeds).

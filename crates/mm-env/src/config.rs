@@ -61,14 +61,18 @@ impl Default for SceneConfig {
 }
 
 /// Reward weights (N^2M^2's terms). Per step the reward is
-/// `-collision * [collided] - ik_failure * [IK failed]
-///  - ee_gap * min((d / pos_scale)^2 + (theta / rot_scale)^2, gap_cap)
-///  - action_change * |a - a_prev|^2`,
+///
+/// ```text
+/// -collision * [collided] - ik_failure * [IK failed]
+///     - ee_gap * min((d / pos_scale)^2 + (theta / rot_scale)^2, gap_cap)
+///     - action_change * |a - a_prev|^2
+/// ```
+///
 /// with `(d, theta)` the gap between the desired and the achieved EE pose.
-/// The tracking term is capped: after an IK failure the arm stays while
-/// the plan moves on, and an unbounded quadratic of a gap of decimetres
-/// (scaled by 5 cm and 0.05 rad) reaches hundreds per step, so that Q
-/// values are dominated by a few failures (docs/PAPER-READINGS.md).
+/// The tracking term is capped: after an IK failure the arm stays while the
+/// plan moves on, and the uncapped quadratic of a gap of decimetres (scaled
+/// by 0.1 m and 0.05 rad) reaches hundreds per step, so that Q values are
+/// dominated by a few failures (docs/PAPER-READINGS.md).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RewardConfig {
