@@ -113,11 +113,13 @@ fn encoder_forward_and_gradients_match_burn() {
         encoder_from_burn(&enc, &lay, &mut params).expect("from burn");
         let mut tape = EncoderTape::default();
         let maps_in = if side == 0 { Vec::new() } else { m.clone() };
-        lay.forward(&params, &maps_in, &s, rows, &mut tape);
+        lay.forward(&params, &maps_in, &s, rows, &mut tape)
+            .expect("forward");
         assert_close("features", tape.output(), &want_out, 1e-5);
 
         let mut cpu_grads = vec![0.0; layout.len];
-        lay.backward(&params, &mut cpu_grads, &mut tape, &dy);
+        lay.backward(&params, &mut cpu_grads, &mut tape, &dy)
+            .expect("backward");
         let mut burn_grads = vec![0.0; layout.len];
         encoder_from_burn(&gradient_module(enc.clone(), &grads), &lay, &mut burn_grads)
             .expect("gradients");
@@ -160,11 +162,12 @@ fn mlp_forward_and_gradients_match_burn_for_each_activation() {
         let mut params = vec![0.0; layout.len];
         mlp_from_burn(&mlp, &lay, &mut params).expect("from burn");
         let mut tape = MlpTape::default();
-        lay.forward(&params, &x, rows, &mut tape);
+        lay.forward(&params, &x, rows, &mut tape).expect("forward");
         assert_close("mlp output", tape.output(), &want_out, 1e-5);
         let mut g = vec![0.0; layout.len];
         let mut dx = Vec::new();
-        lay.backward(&params, Some(&mut g), &mut tape, &dy, Some(&mut dx));
+        lay.backward(&params, Some(&mut g), &mut tape, &dy, Some(&mut dx))
+            .expect("backward");
         assert_close("mlp input gradient", &dx, &want_dx, 1e-5);
         let mut want_g = vec![0.0; layout.len];
         mlp_from_burn(&gradient_module(mlp.clone(), &grads), &lay, &mut want_g).expect("grads");
@@ -202,9 +205,10 @@ fn adam_steps_match_burn() {
         let dy = uniform(8 * 2, &mut rng);
         let loss = (mlp.forward(tensor(&x, 4, &device)) * tensor(&dy, 2, &device)).sum();
         mlp = opt.minimise("loss", loss, mlp).expect("finite");
-        lay.forward(&params, &x, 8, &mut tape);
+        lay.forward(&params, &x, 8, &mut tape).expect("forward");
         let mut g = vec![0.0; layout.len];
-        lay.backward(&params, Some(&mut g), &mut tape, &dy, None);
+        lay.backward(&params, Some(&mut g), &mut tape, &dy, None)
+            .expect("backward");
         adam.step("mlp", &layout, &mut params, &mut g)
             .expect("finite");
         let mut want = vec![0.0; layout.len];
@@ -233,4 +237,35 @@ fn layer_norm_is_refused_with_a_clear_error() {
     };
     let err = MlpLayout::new(&cfg, false, "head", &mut Layout::default()).expect_err("refused");
     assert!(err.to_string().contains("LayerNorm"), "{err}");
+}
+
+#[test]
+fn wrong_lengths_are_shape_errors_not_panics() {
+    let cfg = encoder_config(12);
+    let mut layout = Layout::default();
+    let lay = EncoderLayout::new(&cfg, "encoder", &mut layout).expect("layout");
+    let params = vec![0.0; layout.len];
+    let mut tape = EncoderTape::default();
+    let maps = vec![0.0; 2 * 144];
+    let states = vec![0.0; 2 * cfg.state_dim];
+    let err = lay
+        .forward(&params, &maps[..100], &states, 2, &mut tape)
+        .expect_err("short maps");
+    assert!(err.to_string().contains("encoder maps"), "{err}");
+    let err = lay
+        .forward(&params[..10], &maps, &states, 2, &mut tape)
+        .expect_err("short parameters");
+    assert!(err.to_string().contains("parameters"), "{err}");
+    lay.forward(&params, &maps, &states, 2, &mut tape)
+        .expect("forward");
+    let mut grads = vec![0.0; layout.len];
+    let err = lay
+        .backward(&params, &mut grads, &mut tape, &[0.0; 3])
+        .expect_err("short output gradient");
+    assert!(err.to_string().contains("output gradient"), "{err}");
+    // A fresh tape has no forward pass to go back through.
+    let err = lay
+        .backward(&params, &mut grads, &mut EncoderTape::default(), &[0.0; 16])
+        .expect_err("no forward pass");
+    assert!(err.to_string().contains("tape"), "{err}");
 }

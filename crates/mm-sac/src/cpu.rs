@@ -256,16 +256,17 @@ impl CpuSac {
         states: &[f32],
         rows: usize,
         out: &mut Vec<f32>,
-    ) {
+    ) -> Result<()> {
         let w = &mut self.work;
         self.actor_net
             .encoder
-            .forward(&self.actor, maps, states, rows, &mut w.actor_enc);
+            .forward(&self.actor, maps, states, rows, &mut w.actor_enc)?;
         self.actor_net
             .head
-            .forward(&self.actor, w.actor_enc.output(), rows, &mut w.actor_head);
+            .forward(&self.actor, w.actor_enc.output(), rows, &mut w.actor_head)?;
         out.clear();
         out.extend_from_slice(w.actor_head.output());
+        Ok(())
     }
 
     /// `min(Q1, Q2)` per row of the online critic into `out`.
@@ -277,7 +278,7 @@ impl CpuSac {
         rows: usize,
         d: usize,
         out: &mut Vec<f32>,
-    ) {
+    ) -> Result<()> {
         q_min(
             &self.critic_net,
             &self.critic,
@@ -285,7 +286,7 @@ impl CpuSac {
             [maps, states, actions],
             rows,
             d,
-        );
+        )?;
         out.clear();
         out.extend(
             self.work
@@ -295,6 +296,7 @@ impl CpuSac {
                 .zip(self.work.q2.output())
                 .map(|(a, b)| a.min(*b)),
         );
+        Ok(())
     }
 
     /// One update, in the burn learner's order: target, critic step,
@@ -316,9 +318,9 @@ impl CpuSac {
 
         // Target: y = r + gamma (1 - d) (min Q'(o', a') - alpha log pi(a'|o')).
         an.encoder
-            .forward(&self.actor, x.next_maps, x.next_states, n, &mut w.actor_enc);
+            .forward(&self.actor, x.next_maps, x.next_states, n, &mut w.actor_enc)?;
         an.head
-            .forward(&self.actor, w.actor_enc.output(), n, &mut w.actor_head);
+            .forward(&self.actor, w.actor_enc.output(), n, &mut w.actor_head)?;
         squash(w.actor_head.output(), x.noise_next, d, &mut w.sample);
         let next_action = std::mem::take(&mut w.sample.action);
         q_min(
@@ -328,7 +330,7 @@ impl CpuSac {
             [x.next_maps, x.next_states, &next_action],
             n,
             d,
-        );
+        )?;
         w.sample.action = next_action;
         let y: Vec<f32> = (0..n)
             .map(|i| {
@@ -339,7 +341,7 @@ impl CpuSac {
             .collect();
 
         // Critic.
-        q_min(cn, &self.critic, w, [x.maps, x.states, x.actions], n, d);
+        q_min(cn, &self.critic, w, [x.maps, x.states, x.actions], n, d)?;
         let (q1, q2) = (w.q1.output(), w.q2.output());
         let q_mean = q1.iter().sum::<f32>() / n as f32;
         let mut loss = 0.0f32;
@@ -367,35 +369,35 @@ impl CpuSac {
             &mut w.q1,
             &dq1,
             Some(&mut w.dx1),
-        );
+        )?;
         cn.q2.backward(
             &self.critic,
             Some(&mut w.grads),
             &mut w.q2,
             &dq2,
             Some(&mut w.dx2),
-        );
+        )?;
         w.dfeat.clear();
         for (r1, r2) in w.dx1.chunks_exact(f + d).zip(w.dx2.chunks_exact(f + d)) {
             w.dfeat
                 .extend(r1[..f].iter().zip(&r2[..f]).map(|(a, b)| a + b));
         }
         cn.encoder
-            .backward(&self.critic, &mut w.grads, &mut w.critic_enc, &w.dfeat);
+            .backward(&self.critic, &mut w.grads, &mut w.critic_enc, &w.dfeat)?;
         self.critic_opt
             .step("critic", &cn.layout, &mut self.critic, &mut w.grads)?;
 
         // Actor, on the updated critic's features (no gradient into them).
         cn.encoder
-            .forward(&self.critic, x.maps, x.states, n, &mut w.critic_enc);
+            .forward(&self.critic, x.maps, x.states, n, &mut w.critic_enc)?;
         an.encoder
-            .forward(&self.actor, x.maps, x.states, n, &mut w.actor_enc);
+            .forward(&self.actor, x.maps, x.states, n, &mut w.actor_enc)?;
         an.head
-            .forward(&self.actor, w.actor_enc.output(), n, &mut w.actor_head);
+            .forward(&self.actor, w.actor_enc.output(), n, &mut w.actor_head)?;
         squash(w.actor_head.output(), x.noise_pi, d, &mut w.sample);
         concat(w.critic_enc.output(), f, &w.sample.action, d, &mut w.q_in);
-        cn.q1.forward(&self.critic, &w.q_in, n, &mut w.q1);
-        cn.q2.forward(&self.critic, &w.q_in, n, &mut w.q2);
+        cn.q1.forward(&self.critic, &w.q_in, n, &mut w.q1)?;
+        cn.q2.forward(&self.critic, &w.q_in, n, &mut w.q2)?;
         let (q1, q2) = (w.q1.output(), w.q2.output());
         let mut actor_loss = 0.0f32;
         for i in 0..n {
@@ -417,9 +419,9 @@ impl CpuSac {
             dq2[i] = if first { 0.0 } else { -1.0 / n as f32 };
         }
         cn.q1
-            .backward(&self.critic, None, &mut w.q1, &dq1, Some(&mut w.dx1));
+            .backward(&self.critic, None, &mut w.q1, &dq1, Some(&mut w.dx1))?;
         cn.q2
-            .backward(&self.critic, None, &mut w.q2, &dq2, Some(&mut w.dx2));
+            .backward(&self.critic, None, &mut w.q2, &dq2, Some(&mut w.dx2))?;
         let mut da = Vec::with_capacity(n * d);
         for (r1, r2) in w.dx1.chunks_exact(f + d).zip(w.dx2.chunks_exact(f + d)) {
             da.extend(r1[f..].iter().zip(&r2[f..]).map(|(a, b)| a + b));
@@ -434,9 +436,9 @@ impl CpuSac {
             &mut w.actor_head,
             &w.dhead,
             Some(&mut w.dfeat),
-        );
+        )?;
         an.encoder
-            .backward(&self.actor, &mut w.grads, &mut w.actor_enc, &w.dfeat);
+            .backward(&self.actor, &mut w.grads, &mut w.actor_enc, &w.dfeat)?;
         self.actor_opt
             .step("actor", &an.layout, &mut self.actor, &mut w.grads)?;
 
@@ -468,9 +470,9 @@ fn q_min(
     [maps, states, actions]: [&[f32]; 3],
     n: usize,
     d: usize,
-) {
+) -> Result<()> {
     net.encoder
-        .forward(params, maps, states, n, &mut w.critic_enc);
+        .forward(params, maps, states, n, &mut w.critic_enc)?;
     concat(
         w.critic_enc.output(),
         net.encoder.output(),
@@ -478,6 +480,7 @@ fn q_min(
         d,
         &mut w.q_in,
     );
-    net.q1.forward(params, &w.q_in, n, &mut w.q1);
-    net.q2.forward(params, &w.q_in, n, &mut w.q2);
+    net.q1.forward(params, &w.q_in, n, &mut w.q1)?;
+    net.q2.forward(params, &w.q_in, n, &mut w.q2)?;
+    Ok(())
 }

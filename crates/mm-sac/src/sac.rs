@@ -463,7 +463,7 @@ impl Sac {
         let n = self.rows(maps, states)?;
         if let Some(cpu) = self.cpu.as_mut() {
             let mut out = Vec::new();
-            cpu.policy_head(maps, states, n, &mut out);
+            cpu.policy_head(maps, states, n, &mut out)?;
             return Ok(out);
         }
         let (m, s) = self.inputs(maps, states, n);
@@ -493,7 +493,7 @@ impl Sac {
         }
         if let Some(cpu) = self.cpu.as_mut() {
             let mut out = Vec::new();
-            cpu.q_min(maps, states, actions, n, ad, &mut out);
+            cpu.q_min(maps, states, actions, n, ad, &mut out)?;
             return Ok(out);
         }
         let (m, s) = self.inputs(maps, states, n);

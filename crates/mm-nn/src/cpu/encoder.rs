@@ -6,9 +6,9 @@ use std::ops::Range;
 
 use rayon::prelude::*;
 
-use super::Layout;
 use super::gemm::matmul;
 use super::mlp::{MlpLayout, MlpTape};
+use super::{Layout, expect_at_least, expect_len};
 use crate::{Activation, MapEncoderConfig, MlpConfig, Result};
 
 /// Samples per chunk of the convolution stages: small enough for one
@@ -329,7 +329,7 @@ impl EncoderLayout {
 
     /// Forward pass of `rows` observations: `maps` `[rows, side * side]`
     /// (0/1, row-major), `states` `[rows, state_dim]`. The features are
-    /// [`EncoderTape::output`].
+    /// [`EncoderTape::output`]. Wrong lengths are a shape error.
     pub fn forward(
         &self,
         params: &[f32],
@@ -337,9 +337,12 @@ impl EncoderLayout {
         states: &[f32],
         rows: usize,
         tape: &mut EncoderTape,
-    ) {
-        tape.rows = rows;
+    ) -> Result<()> {
         let cells = self.map_side * self.map_side;
+        expect_len("encoder maps", maps.len(), rows * cells)?;
+        expect_len("encoder states", states.len(), rows * self.state_dim)?;
+        expect_at_least("encoder parameters", params.len(), self.mlp.params_end())?;
+        tape.rows = rows;
         tape.maps.clear();
         tape.maps.extend_from_slice(&maps[..rows * cells]);
         let n_convs = self.convs.len();
@@ -392,27 +395,41 @@ impl EncoderLayout {
             }
             row[mf..].copy_from_slice(&states[r * sd..][..sd]);
         }
-        self.mlp.forward_in_place(params, rows, &mut tape.mlp);
+        self.mlp.forward_in_place(params, rows, &mut tape.mlp)
     }
 
     /// Backward pass of the last forward pass in `tape` for the feature
     /// gradient `dy` (`[rows, output]`); parameter gradients are added
     /// into `grads`. The map needs no gradient; the state's is not kept.
-    pub fn backward(&self, params: &[f32], grads: &mut [f32], tape: &mut EncoderTape, dy: &[f32]) {
+    /// Wrong lengths, or a tape without a forward pass, are a shape error.
+    pub fn backward(
+        &self,
+        params: &[f32],
+        grads: &mut [f32],
+        tape: &mut EncoderTape,
+        dy: &[f32],
+    ) -> Result<()> {
         let rows = tape.rows;
+        expect_at_least("encoder gradients", grads.len(), self.mlp.params_end())?;
+        expect_len(
+            "encoder passes in the tape",
+            tape.pooled.len(),
+            self.convs.len(),
+        )?;
         let mut dmlp = std::mem::take(&mut tape.dmlp_in);
         let want_dx = !self.convs.is_empty();
-        self.mlp.backward(
+        let done = self.mlp.backward(
             params,
             Some(grads),
             &mut tape.mlp,
             dy,
             want_dx.then_some(&mut dmlp),
         );
-        if want_dx {
+        if done.is_ok() && want_dx {
             self.conv_backward(params, grads, tape, &dmlp, rows);
         }
         tape.dmlp_in = dmlp;
+        done
     }
 
     fn conv_backward(

@@ -2,8 +2,8 @@
 
 use std::ops::Range;
 
-use super::Layout;
 use super::gemm::matmul;
+use super::{Layout, expect_at_least, expect_len};
 use crate::{Activation, Error, MlpConfig, Result};
 
 /// One linear layer's parameters: weight `[fan_in, fan_out]` (burn's
@@ -123,25 +123,38 @@ impl MlpLayout {
         self.layers.last().map_or(0, |l| l.fan_out)
     }
 
+    /// End of the last parameter slot.
+    pub(crate) fn params_end(&self) -> usize {
+        self.layers.iter().map(|l| l.bias.end).max().unwrap_or(0)
+    }
+
     fn activated(&self, i: usize) -> bool {
         i + 1 < self.layers.len() || self.final_activation
     }
 
     /// Forward pass of `rows` rows of `x` (`[rows, input]`), keeping what
-    /// the backward pass needs in `tape`.
-    pub fn forward(&self, params: &[f32], x: &[f32], rows: usize, tape: &mut MlpTape) {
+    /// the backward pass needs in `tape`. Wrong lengths are a shape error.
+    pub fn forward(
+        &self,
+        params: &[f32],
+        x: &[f32],
+        rows: usize,
+        tape: &mut MlpTape,
+    ) -> Result<()> {
+        expect_len("MLP input", x.len(), rows * self.input())?;
         tape.input_mut(x.len()).copy_from_slice(x);
-        self.forward_in_place(params, rows, tape);
+        self.forward_in_place(params, rows, tape)
     }
 
     /// [`MlpLayout::forward`] on the input already in the tape
     /// ([`MlpTape::input_mut`]).
-    pub fn forward_in_place(&self, params: &[f32], rows: usize, tape: &mut MlpTape) {
+    pub fn forward_in_place(&self, params: &[f32], rows: usize, tape: &mut MlpTape) -> Result<()> {
+        expect_at_least("MLP parameters", params.len(), self.params_end())?;
         let n_layers = self.layers.len();
-        tape.rows = rows;
         tape.inputs.resize_with(n_layers + 1, Vec::new);
+        expect_len("MLP input", tape.inputs[0].len(), rows * self.input())?;
+        tape.rows = rows;
         tape.pre.resize_with(n_layers, Vec::new);
-        debug_assert_eq!(tape.inputs[0].len(), rows * self.input());
         for (i, l) in self.layers.iter().enumerate() {
             let (before, after) = tape.inputs.split_at_mut(i + 1);
             let x = &before[i];
@@ -170,12 +183,14 @@ impl MlpLayout {
                 y.extend_from_slice(pre);
             }
         }
+        Ok(())
     }
 
     /// Backward pass of the last forward pass in `tape` for the output
     /// gradient `dy` (`[rows, output]`): parameter gradients added into
     /// `grads` (same layout as `params`; skipped when `None`), and the
-    /// input gradient written to `dx` when given.
+    /// input gradient written to `dx` when given. Wrong lengths, or a tape
+    /// without a forward pass of this MLP, are a shape error.
     pub fn backward(
         &self,
         params: &[f32],
@@ -183,8 +198,18 @@ impl MlpLayout {
         tape: &mut MlpTape,
         dy: &[f32],
         dx: Option<&mut Vec<f32>>,
-    ) {
+    ) -> Result<()> {
         let rows = tape.rows;
+        expect_at_least("MLP parameters", params.len(), self.params_end())?;
+        if let Some(g) = grads.as_deref() {
+            expect_at_least("MLP gradients", g.len(), self.params_end())?;
+        }
+        expect_len(
+            "MLP forward passes in the tape",
+            tape.pre.len(),
+            self.layers.len(),
+        )?;
+        expect_len("MLP output gradient", dy.len(), rows * self.output())?;
         let mut g = std::mem::take(&mut tape.grad);
         let mut g_next = std::mem::take(&mut tape.grad_next);
         g.clear();
@@ -237,5 +262,6 @@ impl MlpLayout {
         }
         tape.grad = g;
         tape.grad_next = g_next;
+        Ok(())
     }
 }

@@ -65,6 +65,33 @@ impl Layout {
     }
 }
 
+/// `Ok` when `got == expected`, else a shape error naming `what`.
+pub(crate) fn expect_len(what: &'static str, got: usize, expected: usize) -> crate::Result<()> {
+    if got == expected {
+        Ok(())
+    } else {
+        Err(crate::Error::Shape {
+            what,
+            expected,
+            got,
+        })
+    }
+}
+
+/// `Ok` when `got >= needed` (a parameter or gradient vector reaching the
+/// layout's last slot), else a shape error naming `what`.
+pub(crate) fn expect_at_least(what: &'static str, got: usize, needed: usize) -> crate::Result<()> {
+    if got >= needed {
+        Ok(())
+    } else {
+        Err(crate::Error::Shape {
+            what,
+            expected: needed,
+            got,
+        })
+    }
+}
+
 /// `target <- tau * online + (1 - tau) * target`, value by value.
 pub fn polyak_flat(target: &mut [f32], online: &[f32], tau: f32) {
     for (t, &o) in target.iter_mut().zip(online) {
