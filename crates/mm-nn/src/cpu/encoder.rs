@@ -113,10 +113,11 @@ fn im2col(input: &[f32], rows: usize, side: usize, c: usize, patches: &mut Vec<f
     }
 }
 
-/// The first convolution (one input channel, 0/1 cells mostly zero):
-/// direct, skipping empty cells, into `out` `[rows * side * side, c_out]`
-/// (which holds the bias).
-fn conv1_direct(input: &[f32], rows: usize, side: usize, w: &[f32], c_out: usize, out: &mut [f32]) {
+/// Calls `f(value, tap, output pixel)` for every non-zero cell of the
+/// one-channel `input` (`[rows, side, side]`) and every output of a 3x3
+/// padded convolution reading it: output `(y, x)` reads the cell through
+/// tap `(iy - y + 1, ix - x + 1)`; pixels count over all rows.
+fn occupied_taps(input: &[f32], rows: usize, side: usize, mut f: impl FnMut(f32, usize, usize)) {
     for b in 0..rows {
         let img = &input[b * side * side..][..side * side];
         for (cell, &v) in img.iter().enumerate() {
@@ -124,7 +125,6 @@ fn conv1_direct(input: &[f32], rows: usize, side: usize, w: &[f32], c_out: usize
                 continue;
             }
             let (iy, ix) = (cell / side, cell % side);
-            // Output (y, x) reads this cell through tap (iy - y + 1, ix - x + 1).
             for ky in 0..3 {
                 let Some(y) = (iy + 1).checked_sub(ky).filter(|&v| v < side) else {
                     continue;
@@ -133,14 +133,23 @@ fn conv1_direct(input: &[f32], rows: usize, side: usize, w: &[f32], c_out: usize
                     let Some(x) = (ix + 1).checked_sub(kx).filter(|&v| v < side) else {
                         continue;
                     };
-                    let o = &mut out[((b * side + y) * side + x) * c_out..][..c_out];
-                    for (o, &wv) in o.iter_mut().zip(&w[(ky * 3 + kx) * c_out..][..c_out]) {
-                        *o += v * wv;
-                    }
+                    f(v, ky * 3 + kx, (b * side + y) * side + x);
                 }
             }
         }
     }
+}
+
+/// The first convolution (one input channel, 0/1 cells mostly zero):
+/// direct, skipping empty cells, into `out` `[rows * side * side, c_out]`
+/// (which holds the bias).
+fn conv1_direct(input: &[f32], rows: usize, side: usize, w: &[f32], c_out: usize, out: &mut [f32]) {
+    occupied_taps(input, rows, side, |v, tap, pixel| {
+        let o = &mut out[pixel * c_out..][..c_out];
+        for (o, &wv) in o.iter_mut().zip(&w[tap * c_out..][..c_out]) {
+            *o += v * wv;
+        }
+    });
 }
 
 /// The first convolution's weight gradient, direct: `dw[tap, co] += sum of
@@ -153,29 +162,12 @@ fn conv1_weight_grad(
     c_out: usize,
     dw: &mut [f32],
 ) {
-    for b in 0..rows {
-        let img = &input[b * side * side..][..side * side];
-        for (cell, &v) in img.iter().enumerate() {
-            if v == 0.0 {
-                continue;
-            }
-            let (iy, ix) = (cell / side, cell % side);
-            for ky in 0..3 {
-                let Some(y) = (iy + 1).checked_sub(ky).filter(|&v| v < side) else {
-                    continue;
-                };
-                for kx in 0..3 {
-                    let Some(x) = (ix + 1).checked_sub(kx).filter(|&v| v < side) else {
-                        continue;
-                    };
-                    let g = &dconv[((b * side + y) * side + x) * c_out..][..c_out];
-                    for (d, &gv) in dw[(ky * 3 + kx) * c_out..][..c_out].iter_mut().zip(g) {
-                        *d += v * gv;
-                    }
-                }
-            }
+    occupied_taps(input, rows, side, |v, tap, pixel| {
+        let g = &dconv[pixel * c_out..][..c_out];
+        for (d, &gv) in dw[tap * c_out..][..c_out].iter_mut().zip(g) {
+            *d += v * gv;
         }
-    }
+    });
 }
 
 /// Adds each patch row back onto the input positions it was copied from.
