@@ -1,12 +1,14 @@
-//! `cargo xtask render <scene> --seed N`: a top-down PNG of one episode.
+//! `cargo xtask render <scene> --seed N`: a top-down PNG of one episode,
+//! driven by a scripted controller or by a trained SAC checkpoint.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::{Context as _, Result, bail};
-use mm_core::Env as _;
+use mm_core::{ActMode, Env as _, ObsBatch, Policy as _};
 use mm_env::{MmEnv, render_episode};
-use mm_experiment::{MethodKind, Selection, eval_episode_seed, resolve};
+use mm_experiment::{MethodKind, Selection, eval_episode_seed, resolve, sac_agent_config};
+use mm_sac::SacAgent;
 
 #[derive(Debug, clap::Args)]
 pub(crate) struct Args {
@@ -15,9 +17,20 @@ pub(crate) struct Args {
     /// Evaluation episode to render (its scene and start come from this index).
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Controller: oracle or random.
+    /// Controller: oracle, random, or a learning method's name with
+    /// --checkpoint.
     #[arg(long, default_value = "oracle")]
     method: String,
+    /// A SAC checkpoint (`runs/<scene>/<method>/seed-<n>/sac.safetensors`)
+    /// to drive the base deterministically, as in evaluation.
+    #[arg(long)]
+    checkpoint: Option<PathBuf>,
+    /// Profile the checkpoint was trained with (its network sizes).
+    #[arg(long, default_value = "quick")]
+    profile: String,
+    /// Seed of the run (its evaluation episodes are derived from it).
+    #[arg(long, default_value_t = 0)]
+    run_seed: u64,
     /// Output PNG [default: runs/render/<scene>-<seed>.png].
     #[arg(long)]
     out: Option<PathBuf>,
@@ -30,29 +43,56 @@ pub(crate) fn run(args: &Args) -> Result<ExitCode> {
     let selection = Selection {
         scene: args.scene.clone(),
         method: args.method.clone(),
-        profile: "quick".into(),
+        profile: args.profile.clone(),
         overrides: vec![],
     };
     let r = resolve(&args.configs, &selection)?;
     let c = &r.config;
-    if !matches!(c.method.kind, MethodKind::Oracle | MethodKind::Random) {
-        bail!("render drives a scripted controller: use --method oracle or --method random");
-    }
+    let scripted = matches!(c.method.kind, MethodKind::Oracle | MethodKind::Random);
+    let mut agent = match (&args.checkpoint, scripted) {
+        (None, true) => None,
+        (Some(path), false) => {
+            let mut agent = SacAgent::new(sac_agent_config(c)?, args.run_seed)?;
+            agent
+                .sac_mut()
+                .load(path)
+                .with_context(|| format!("loading {}", path.display()))?;
+            Some(agent)
+        }
+        (None, false) => bail!(
+            "--method {} is learned: give its --checkpoint (runs/<scene>/<method>/seed-<n>/sac.safetensors)",
+            args.method
+        ),
+        (Some(_), true) => bail!("--checkpoint needs a learning method, not {}", args.method),
+    };
     let mut env = MmEnv::new(c.env.clone(), c.scene.clone(), c.eval.failure_threshold)?;
     env.record_trace(true);
-    let episode_seed = eval_episode_seed(c.run.first_seed, args.seed);
-    env.reset(episode_seed)?;
+    let first_seed = if scripted {
+        c.run.first_seed
+    } else {
+        args.run_seed
+    };
+    let episode_seed = eval_episode_seed(first_seed, args.seed);
+    let mut obs = env.reset(episode_seed)?;
+    let spec = env.spec();
     let mut i = 0u64;
     let metrics = loop {
         i += 1;
         let t = i as f32 * 0.37;
-        let a = if c.method.kind == MethodKind::Oracle {
+        let a = if let Some(agent) = &mut agent {
+            let batch = ObsBatch::from_observations(spec.obs, [&obs])?;
+            let mut a = [0.0; 2];
+            agent.act(&batch, ActMode::Deterministic, &mut a)?;
+            a
+        } else if c.method.kind == MethodKind::Oracle {
             env.oracle_action()
         } else {
             [t.sin(), (1.7 * t).cos()]
         };
         let s = env.step(&a)?;
-        if s.done() {
+        let done = s.done();
+        obs = s.obs;
+        if done {
             break env.episode_metrics();
         }
     };
