@@ -202,7 +202,7 @@ fn train_sac(args: &Args, r: &ResolvedConfig) -> Result<Vec<Vec<EpisodeMetrics>>
                 crate::experiment::say(
                     &bar,
                     format!(
-                        "{} seed {seed} at {} steps ({} episodes): TCR {:.0} PSR {:.0} AIKF {:.1} ABC {:.1} return {:.1}",
+                        "{} seed {seed} at {} steps ({} episodes): TCR {:.0} PSR {:.0} AIKF {:.1} ABC {:.1} return {:.1} goals {:.0}%",
                         r.method,
                         point.env_steps,
                         point.episodes,
@@ -210,7 +210,8 @@ fn train_sac(args: &Args, r: &ResolvedConfig) -> Result<Vec<Vec<EpisodeMetrics>>
                         m[1].1,
                         m[2].1,
                         m[3].1,
-                        m[4].1
+                        m[4].1,
+                        m[5].1
                     ),
                 );
             }

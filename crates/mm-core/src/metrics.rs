@@ -6,6 +6,10 @@
 //!   `failure_threshold` (20) IK failures and at most as many base collisions.
 //! - PSR: share of episodes completed with no IK failure and no collision.
 //!
+//! Beside them (not in the paper's tables): the share of the task's goals
+//! reached (pick, door handle, door open, place), a finer measure of
+//! progress while TCR is still 0 early in training.
+//!
 //! Each seed's metrics are means over its episodes; a results row reports the
 //! mean and the population standard deviation (`ddof = 0`, as `numpy.std`)
 //! of those per-seed values across seeds.
@@ -27,9 +31,24 @@ pub struct EpisodeMetrics {
     pub episode_return: f64,
     /// Steps whose joint motion exceeded the arm's velocity limit.
     pub joint_speed_violations: u32,
+    /// Goals of the task reached (the last one completes it).
+    #[serde(default)]
+    pub goals_reached: u32,
+    /// Goals the task has (0 for environments without goals).
+    #[serde(default)]
+    pub goals: u32,
 }
 
 impl EpisodeMetrics {
+    /// The share of the task's goals reached, in [0, 1] (0 without goals).
+    pub fn goal_share(&self) -> f64 {
+        if self.goals == 0 {
+            0.0
+        } else {
+            f64::from(self.goals_reached.min(self.goals)) / f64::from(self.goals)
+        }
+    }
+
     /// Completed with no IK failure and no collision (counts towards PSR).
     pub fn perfect(&self) -> bool {
         self.completed && self.ik_failures == 0 && self.base_collisions == 0
@@ -74,6 +93,9 @@ pub struct SeedMetrics {
     pub psr: f64,
     /// Mean undiscounted return.
     pub mean_return: f64,
+    /// Mean share of the task's goals reached, percent.
+    #[serde(default)]
+    pub goal_rate: f64,
 }
 
 impl SeedMetrics {
@@ -92,6 +114,7 @@ impl SeedMetrics {
             tcr: 100.0 * mean(&|e| f64::from(u8::from(e.task_completed(criterion)))),
             psr: 100.0 * mean(&|e| f64::from(u8::from(e.perfect()))),
             mean_return: mean(&|e| e.episode_return),
+            goal_rate: 100.0 * mean(&|e| e.goal_share()),
         }
     }
 }
@@ -171,6 +194,8 @@ mod tests {
             steps: 100,
             episode_return: -f64::from(ik + coll),
             joint_speed_violations: 0,
+            goals_reached: if completed { 4 } else { 1 },
+            goals: 4,
         }
     }
 
@@ -194,6 +219,17 @@ mod tests {
         close(s.tcr, 50.0); // episodes 1 and 2
         close(s.psr, 25.0); // episode 1
         close(s.mean_return, -(0.0 + 3.0 + 22.0 + 20.0) / 4.0);
+        close(s.goal_rate, 100.0 * (1.0 + 1.0 + 1.0 + 0.25) / 4.0);
+    }
+
+    #[test]
+    fn goal_share_is_bounded_and_zero_without_goals() {
+        let mut e = ep(0, 0, false);
+        assert_eq!(e.goal_share(), 0.25);
+        e.goals_reached = 7;
+        assert_eq!(e.goal_share(), 1.0);
+        e.goals = 0;
+        assert_eq!(e.goal_share(), 0.0);
     }
 
     #[test]

@@ -249,7 +249,10 @@ impl MmEnv {
         );
         self.prev_action = [0.0; 2];
         self.task = TaskState::default();
-        self.metrics = EpisodeMetrics::default();
+        self.metrics = EpisodeMetrics {
+            goals: u32::try_from(self.scene.goals.len()).unwrap_or(u32::MAX),
+            ..EpisodeMetrics::default()
+        };
         self.steps = 0;
         self.step_limit = self.nominal_limit();
         self.done = false;
@@ -460,6 +463,7 @@ impl mm_core::Env for MmEnv {
                 && d <= f64::from(c.goal_tolerance_m)
                 && a <= f64::from(c.goal_tolerance_rad)
             {
+                self.metrics.goals_reached += 1;
                 match goal.kind {
                     GoalKind::Pick => self.task.holding = true,
                     GoalKind::DoorGrasp => self.task.on_handle = true,

@@ -3,7 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
-use mm_core::{EpisodeMetrics, ResultsTable, TcrCriterion, aggregate};
+use mm_core::{EpisodeMetrics, ResultsTable, SeedMetrics, TcrCriterion, aggregate};
 
 use crate::{ConfigError, ResolvedConfig, Result};
 
@@ -42,7 +42,8 @@ pub fn write_run(
             let line = serde_json::json!({
                 "seed": seed, "episode": e, "ik_failures": m.ik_failures, "base_collisions": m.base_collisions,
                 "completed": m.completed, "perfect": m.perfect(), "steps": m.steps, "return": m.episode_return,
-                "joint_speed_violations": m.joint_speed_violations,
+                "joint_speed_violations": m.joint_speed_violations, "goals_reached": m.goals_reached,
+                "goals": m.goals,
             });
             jsonl.push_str(&line.to_string());
             jsonl.push('\n');
@@ -55,7 +56,8 @@ pub fn write_run(
 /// Writes the learning curves of a trained method as `curves.csv` in its
 /// folder (long format: `step,episode,metric,value,seed,scene,method`, one
 /// row per evaluation point, metric and seed; the metrics are TCR, PSR
-/// (percent), AIKF, ABC (per episode) and the mean return).
+/// (percent), AIKF, ABC (per episode), the mean return and the share of the
+/// task's goals reached, percent).
 pub fn write_curves(
     out: &Path,
     resolved: &ResolvedConfig,
@@ -88,36 +90,19 @@ pub fn write_curves(
     Ok(path)
 }
 
-/// TCR, PSR (percent), AIKF, ABC and the mean return of some episodes.
+/// TCR, PSR (percent), AIKF, ABC, the mean return and the share of the
+/// task's goals reached (percent) of some episodes.
 pub fn curve_metrics(
     metrics: &[EpisodeMetrics],
     criterion: TcrCriterion,
-) -> [(&'static str, f64); 5] {
-    let n = metrics.len().max(1) as f64;
-    let count =
-        |f: &dyn Fn(&EpisodeMetrics) -> bool| metrics.iter().filter(|m| f(m)).count() as f64;
+) -> [(&'static str, f64); 6] {
+    let s = SeedMetrics::from_episodes(metrics, criterion);
     [
-        ("TCR", 100.0 * count(&|m| m.task_completed(criterion)) / n),
-        ("PSR", 100.0 * count(&|m| m.perfect()) / n),
-        (
-            "AIKF",
-            metrics
-                .iter()
-                .map(|m| f64::from(m.ik_failures))
-                .sum::<f64>()
-                / n,
-        ),
-        (
-            "ABC",
-            metrics
-                .iter()
-                .map(|m| f64::from(m.base_collisions))
-                .sum::<f64>()
-                / n,
-        ),
-        (
-            "return",
-            metrics.iter().map(|m| m.episode_return).sum::<f64>() / n,
-        ),
+        ("TCR", s.tcr),
+        ("PSR", s.psr),
+        ("AIKF", s.aikf),
+        ("ABC", s.abc),
+        ("return", s.mean_return),
+        ("goals", s.goal_rate),
     ]
 }
