@@ -65,7 +65,7 @@ pub fn sac_agent_config(config: &ExperimentConfig) -> Result<SacAgentConfig> {
                 end: s.lr_end,
                 steps: updates,
             },
-            init_alpha: 1.0,
+            init_alpha: s.init_alpha,
             target_entropy: None,
             grad_clip: None,
         },

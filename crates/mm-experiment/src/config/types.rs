@@ -163,6 +163,10 @@ pub struct SacConfig {
     pub updates_per_step: f32,
     /// Uniform-random environment steps before learning starts.
     pub warmup_steps: u64,
+    /// Initial entropy temperature (tuned automatically from there towards
+    /// the target entropy `-|A|`). 1.0 as Stable-Baselines3; the
+    /// sample-efficient pixel SACs (SAC-AE, DrQ) start from 0.1.
+    pub init_alpha: f32,
     /// Map and state encoder.
     pub encoder: EncoderConfig,
     /// Network implementation: `cpu` (mm-nn's dedicated CPU path) or
@@ -181,6 +185,7 @@ impl Default for SacConfig {
             lr_end: 1e-6,
             updates_per_step: 0.1,
             warmup_steps: 10_000,
+            init_alpha: 1.0,
             encoder: EncoderConfig::default(),
             backend: mm_sac::Backend::default(),
         }

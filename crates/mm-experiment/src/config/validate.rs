@@ -91,6 +91,7 @@ impl ExperimentConfig {
         c.range("sac.lr_start", sac.lr_start, 1e-9, 1.0);
         c.range("sac.lr_end", sac.lr_end, 0.0, sac.lr_start);
         c.range("sac.updates_per_step", sac.updates_per_step, 0.0, 1000.0);
+        c.range("sac.init_alpha", sac.init_alpha, 1e-6, 1e3);
         for (i, ch) in sac.encoder.channels.iter().enumerate() {
             c.range(&format!("sac.encoder.channels[{i}]"), *ch, 1, 1024);
         }
