@@ -52,6 +52,11 @@ const CHECKS: &[Check] = &[
         run: |_| crate::verify_sac::sac_pendulum_check(),
     },
     Check {
+        name: "rssm-imagination",
+        about: "world model on recorded episodes (AES and uniform windows, cross-room and dynamic-scene): 8-step open-loop imagination beats copying the last map and state",
+        run: |args| crate::verify_rssm::rssm_imagination(&args.configs),
+    },
+    Check {
         name: "ik-fallback",
         about: "targets 1-5 cm beyond reach: the QP fallback lands within the failure threshold",
         run: |_| crate::verify_kinematics::ik_fallback(),

@@ -1,0 +1,813 @@
+//! Training on replay windows, online filtering and batched imagination.
+
+use std::path::Path;
+
+use burn::module::Module as _;
+use burn::tensor::activation::{log_softmax, sigmoid, softmax, softplus};
+use burn::tensor::{Device, Tensor, TensorData};
+use mm_core::{ObsBatch, ObsSpec};
+use mm_nn::checkpoint::Checkpoint;
+use mm_nn::{Optimizer, OptimizerConfig, TwoHot, init_params, symexp, symlog};
+use mm_replay::{Store, WindowBatch};
+use rand::SeedableRng as _;
+use rand_chacha::ChaCha8Rng;
+
+use crate::dist::{kl_losses, mode_one_hot, sample_one_hot, straight_through, unimix_probs};
+use crate::error::check_len;
+use crate::model::RssmNet;
+use crate::{Error, ImaginationMode, Result, RssmConfig};
+
+/// Losses of one training step (means over the real transitions).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct TrainStats {
+    /// The weighted total that was minimised.
+    pub loss: f32,
+    /// Map reconstruction, binary cross-entropy summed over cells.
+    pub map: f32,
+    /// State reconstruction, squared error in symlog space summed over values.
+    pub state: f32,
+    /// Reward, two-hot cross-entropy.
+    pub reward: f32,
+    /// Continuation, binary cross-entropy.
+    pub cont: f32,
+    /// `KL[post || prior]` before free bits, nats.
+    pub kl: f32,
+    /// Each transition's loss, `[batch, length]` (0 on padding): the
+    /// world model's prediction error `P_per` for AES.
+    pub per_transition: Vec<f32>,
+}
+
+/// The filtered model state `(h, z)` of some environments (or imagined
+/// candidates), row-major.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Belief {
+    /// Rows.
+    pub len: usize,
+    /// `h`, `[len, deter]`.
+    pub deter: Vec<f32>,
+    /// `z` one-hot, `[len, stoch * classes]`.
+    pub stoch: Vec<f32>,
+}
+
+impl Belief {
+    /// Each row repeated `times` times in place (row `i` becomes rows
+    /// `i * times .. (i + 1) * times`): the start of `times` candidates per
+    /// environment.
+    pub fn repeat_rows(&self, times: usize) -> Belief {
+        let rep = |v: &[f32], w: usize| {
+            let mut out = Vec::with_capacity(v.len() * times);
+            for row in v.chunks_exact(w.max(1)) {
+                for _ in 0..times {
+                    out.extend_from_slice(row);
+                }
+            }
+            out
+        };
+        let dw = self.deter.len() / self.len.max(1);
+        let sw = self.stoch.len() / self.len.max(1);
+        Belief {
+            len: self.len * times,
+            deter: rep(&self.deter, dw),
+            stoch: rep(&self.stoch, sw),
+        }
+    }
+}
+
+/// Where the actions of an imagined rollout come from.
+pub enum Actions<'a> {
+    /// Given sequences, `[rows, horizon, action_dim]`.
+    Given(&'a [f32]),
+    /// A policy on the decoded observation of every imagined step
+    /// (including the start): `(observations, actions out [rows,
+    /// action_dim])`.
+    Policy(&'a mut dyn FnMut(&ObsBatch, &mut [f32]) -> Result<()>),
+}
+
+impl std::fmt::Debug for Actions<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Actions::Given(a) => f.debug_tuple("Given").field(&a.len()).finish(),
+            Actions::Policy(_) => f.write_str("Policy(..)"),
+        }
+    }
+}
+
+/// What an imagined rollout predicts.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Imagined {
+    /// Rows (environments x candidates).
+    pub rows: usize,
+    /// Steps imagined.
+    pub horizon: usize,
+    /// Predicted reward of each step, `[rows, horizon]`.
+    pub rewards: Vec<f32>,
+    /// Predicted probability that the episode continues after each step,
+    /// `[rows, horizon]`.
+    pub continues: Vec<f32>,
+    /// The actions taken, `[rows, horizon, action_dim]`.
+    pub actions: Vec<f32>,
+    /// The decoded observation after the last step (map as occupancy
+    /// probabilities): what the critic closes the horizon with (paper
+    /// equation 8).
+    pub last: ObsBatch,
+    /// The decoded observation after every step, when asked for.
+    pub steps: Vec<ObsBatch>,
+    /// The model state after the last step.
+    pub belief: Belief,
+}
+
+/// A recurrent state-space world model with its optimiser.
+#[derive(Debug)]
+pub struct WorldModel {
+    config: RssmConfig,
+    net: Option<RssmNet>,
+    /// The inference copy, refreshed after training.
+    infer: Option<RssmNet>,
+    opt: Optimizer,
+    rng: ChaCha8Rng,
+    twohot: TwoHot,
+    device: Device,
+    train_device: Device,
+    steps: u64,
+    maps: Vec<f32>,
+    window: WindowBatch,
+}
+
+fn tensor2(values: Vec<f32>, rows: usize, cols: usize, device: &Device) -> Tensor<2> {
+    Tensor::from_data(TensorData::new(values, [rows, cols]), device)
+}
+
+fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data().try_to_vec::<f32>().unwrap_or_default()
+}
+
+/// `-log sigmoid(x)` for target 1 and `-log(1 - sigmoid(x))` for 0,
+/// stably: `softplus(x) - x y`, summed over the last dimension: `[n, 1]`.
+fn bce_with_logits(logits: Tensor<2>, targets: Tensor<2>) -> Tensor<2> {
+    (softplus(logits.clone(), 1.0) - logits * targets).sum_dim(1)
+}
+
+impl WorldModel {
+    /// A fresh model whose parameters and samples come from `seed`.
+    pub fn new(config: RssmConfig, seed: u64) -> Result<Self> {
+        config.validate()?;
+        let train_device = mm_nn::train_device();
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let net = init_params(RssmNet::new(&config, &train_device)?, &mut rng);
+        let opt = Optimizer::new(OptimizerConfig {
+            lr: config.lr,
+            grad_clip: config.grad_clip,
+            epsilon: config.epsilon,
+        })?;
+        Ok(Self {
+            twohot: TwoHot::new(config.reward_bins, -20.0, 20.0),
+            infer: None,
+            net: Some(net),
+            opt,
+            rng,
+            device: mm_nn::device(),
+            train_device,
+            steps: 0,
+            maps: Vec::new(),
+            window: WindowBatch::default(),
+            config,
+        })
+    }
+
+    /// The config.
+    pub fn config(&self) -> &RssmConfig {
+        &self.config
+    }
+
+    /// Training steps taken.
+    pub fn steps(&self) -> u64 {
+        self.steps
+    }
+
+    fn net(&self) -> &RssmNet {
+        match &self.net {
+            Some(n) => n,
+            // The network is only out of its slot inside `train_step`.
+            None => unreachable!("the world model's network is in place between calls"),
+        }
+    }
+
+    fn infer(&mut self) -> &RssmNet {
+        if self.infer.is_none() {
+            self.infer = Some(self.net().valid());
+        }
+        match &self.infer {
+            Some(n) => n,
+            None => unreachable!("just set"),
+        }
+    }
+
+    /// Samples `batch` windows from `store` (AES or uniform, as the store is
+    /// configured), takes one training step on them and reports each
+    /// transition's loss back to the store (AES's `P_per`).
+    pub fn train_on(
+        &mut self,
+        store: &mut Store,
+        batch: usize,
+        rng: &mut impl rand::Rng,
+    ) -> Result<TrainStats> {
+        let mut window = std::mem::take(&mut self.window);
+        let result = store
+            .sample_windows(batch, rng, &mut window)
+            .map_err(Error::from)
+            .and_then(|()| self.train_step(&window));
+        let result = result.and_then(|stats| {
+            store.update_prediction_errors(&window, &stats.per_transition)?;
+            Ok(stats)
+        });
+        self.window = window;
+        result
+    }
+
+    /// One training step on a window batch: Dreamer V3's prediction,
+    /// dynamics and representation losses over every real transition,
+    /// weighted by the batch's importance weights. A batch whose shapes do
+    /// not match the config, or a non-finite loss, is an error with the
+    /// model unchanged.
+    pub fn train_step(&mut self, batch: &WindowBatch) -> Result<TrainStats> {
+        let c = &self.config;
+        let (b, t) = (batch.batch, batch.length);
+        let steps = t + 1;
+        let (cells, sd, ad) = (c.map_cells(), c.encoder.state_dim, c.action_dim);
+        let (s, k, d) = (c.stoch, c.classes, c.deter);
+        check_len("window map cells", cells, batch.map_cells)?;
+        check_len("window states", b * steps * sd, batch.states.len())?;
+        check_len("window actions", b * t * ad, batch.actions.len())?;
+        check_len("window rewards", b * t, batch.rewards.len())?;
+        check_len("window terminals", b * t, batch.terminals.len())?;
+        check_len("window valid flags", b * t, batch.valid.len())?;
+        check_len("window weights", b, batch.weights.len())?;
+        if b == 0 || t == 0 {
+            return Err(Error::Shape {
+                what: "window batch (batch x length)".into(),
+                expected: 1,
+                got: 0,
+            });
+        }
+        for (what, v) in [
+            ("states", &batch.states),
+            ("actions", &batch.actions),
+            ("rewards", &batch.rewards),
+            ("importance weights", &batch.weights),
+        ] {
+            if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+                return Err(Error::BadInput(format!(
+                    "window {what}: value {i} is {} (windows must hold finite values)",
+                    v[i]
+                )));
+            }
+        }
+        let mut maps = std::mem::take(&mut self.maps);
+        batch.unpack_maps(&mut maps);
+        check_len("window maps", b * steps * cells, maps.len())?;
+
+        // Targets per (window, step), step 0 being the window's first
+        // observation: reward and continuation of the transition that led
+        // to the step, and the mask of real steps.
+        let mut reward_t = vec![0.0f32; b * steps];
+        let mut cont_t = vec![1.0f32; b * steps];
+        let mut mask = vec![0.0f32; b * steps];
+        let mut reward_mask = vec![0.0f32; b * steps];
+        for w in 0..b {
+            mask[w * steps] = batch.weights[w];
+            for j in 0..t {
+                let i = w * steps + j + 1;
+                let v = batch.valid[w * t + j];
+                mask[i] = v * batch.weights[w];
+                reward_mask[i] = v;
+                reward_t[i] = batch.rewards[w * t + j];
+                cont_t[i] = 1.0 - batch.terminals[w * t + j];
+            }
+        }
+        let real: f32 = (0..b)
+            .map(|w| 1.0 + batch.valid[w * t..(w + 1) * t].iter().sum::<f32>())
+            .sum();
+        let twohot = self.twohot.encode(&reward_t);
+
+        let dev = self.train_device.clone();
+        let Some(net) = self.net.take() else {
+            unreachable!("the world model's network is in place between calls")
+        };
+        let n = b * steps;
+        let maps_t = tensor2(maps.clone(), n, cells, &dev);
+        let states_t = tensor2(batch.states.clone(), n, sd, &dev);
+        let actions_t: Tensor<3> =
+            Tensor::from_data(TensorData::new(batch.actions.clone(), [b, t, ad]), &dev);
+        let embed: Tensor<3> =
+            net.embed(maps_t.clone(), states_t.clone())
+                .reshape([b, steps, c.encoder.output]);
+
+        let mut h = Tensor::<2>::zeros([b, d], &dev);
+        let mut z: Option<Tensor<2>> = None;
+        let (mut hs, mut zs, mut posts, mut priors) = (
+            Vec::with_capacity(steps),
+            Vec::with_capacity(steps),
+            Vec::with_capacity(steps),
+            Vec::with_capacity(steps),
+        );
+        for step in 0..steps {
+            if let Some(z_prev) = z.take() {
+                let a = actions_t.clone().narrow(1, step - 1, 1).reshape([b, ad]);
+                h = net.step(h, z_prev, a);
+            }
+            let e = embed
+                .clone()
+                .narrow(1, step, 1)
+                .reshape([b, c.encoder.output]);
+            let prior = unimix_probs(net.prior_logits(h.clone()).reshape([b, s, k]), c.unimix);
+            let post = unimix_probs(net.post_logits(h.clone(), e).reshape([b, s, k]), c.unimix);
+            let z_t = straight_through(post.clone(), &mut self.rng);
+            hs.push(h.clone());
+            zs.push(z_t.clone());
+            posts.push(post);
+            priors.push(prior);
+            z = Some(z_t);
+        }
+        // [b, steps, .] -> [b * steps, .] in window-major order.
+        let h_all: Tensor<3> = Tensor::stack(hs, 1);
+        let z_all: Tensor<3> = Tensor::stack(zs, 1);
+        let feat = Tensor::cat(vec![h_all, z_all], 2).reshape([n, c.feature_dim()]);
+        let post_all: Tensor<4> = Tensor::stack(posts, 1);
+        let prior_all: Tensor<4> = Tensor::stack(priors, 1);
+        let (dyn_loss, rep_loss) = kl_losses(
+            post_all.clone().reshape([n, s, k]),
+            prior_all.clone().reshape([n, s, k]),
+            c.free_bits,
+        );
+        let kl_raw = crate::dist::categorical_kl(
+            post_all.reshape([n, s, k]).detach(),
+            prior_all.reshape([n, s, k]).detach(),
+        );
+
+        let map_loss = bce_with_logits(net.map_dec.forward(feat.clone()), maps_t);
+        let state_loss = (net.state_dec.forward(feat.clone()) - symlog(states_t))
+            .powf_scalar(2.0)
+            .sum_dim(1);
+        let twohot_t = tensor2(twohot, n, c.reward_bins, &dev);
+        let reward_loss = (log_softmax(net.reward_dec.forward(feat.clone()), 1) * twohot_t)
+            .sum_dim(1)
+            .neg()
+            * tensor2(reward_mask.clone(), n, 1, &dev);
+        let cont_loss = bce_with_logits(net.cont_dec.forward(feat), tensor2(cont_t, n, 1, &dev));
+
+        let prediction =
+            map_loss.clone() + state_loss.clone() + reward_loss.clone() + cont_loss.clone();
+        let per_step = prediction * c.loss.prediction
+            + dyn_loss.reshape([n, 1]) * c.loss.dynamics
+            + rep_loss.reshape([n, 1]) * c.loss.representation;
+        let mask_t = tensor2(mask.clone(), n, 1, &dev);
+        let loss = (per_step.clone() * mask_t).sum().reshape([1]) / real;
+
+        let total = to_vec(loss.clone().detach())
+            .first()
+            .copied()
+            .unwrap_or(f32::NAN);
+        if !total.is_finite() {
+            self.net = Some(net);
+            self.maps = maps;
+            return Err(Error::NotFinite {
+                what: format!("the world-model loss ({total})"),
+                step: self.steps,
+            });
+        }
+        let per_step_v = to_vec(per_step.detach());
+        let mean_masked = |v: Vec<f32>, m: &[f32]| {
+            v.iter().zip(m).map(|(x, w)| x * w).sum::<f32>() / m.iter().sum::<f32>().max(1.0)
+        };
+        let plain_mask: Vec<f32> = (0..n)
+            .map(|i| {
+                let (w, st) = (i / steps, i % steps);
+                if st == 0 {
+                    1.0
+                } else {
+                    batch.valid[w * t + st - 1]
+                }
+            })
+            .collect();
+        let stats = TrainStats {
+            loss: total,
+            map: mean_masked(to_vec(map_loss.detach()), &plain_mask),
+            state: mean_masked(to_vec(state_loss.detach()), &plain_mask),
+            reward: mean_masked(to_vec(reward_loss.detach()), &reward_mask),
+            cont: mean_masked(to_vec(cont_loss.detach()), &plain_mask),
+            kl: mean_masked(to_vec(kl_raw), &plain_mask),
+            per_transition: (0..b * t)
+                .map(|i| {
+                    let (w, j) = (i / t, i % t);
+                    per_step_v[w * steps + j + 1] * batch.valid[i]
+                })
+                .collect(),
+        };
+        match self.opt.minimise("world model", loss, net.clone()) {
+            Ok(updated) => self.net = Some(updated),
+            Err(e) => {
+                self.net = Some(net);
+                self.maps = maps;
+                return Err(e.into());
+            }
+        }
+        self.maps = maps;
+        self.infer = None;
+        self.steps += 1;
+        Ok(stats)
+    }
+
+    /// The state of `len` environments before their first observation.
+    pub fn initial_belief(&self, len: usize) -> Belief {
+        Belief {
+            len,
+            deter: vec![0.0; len * self.config.deter],
+            stoch: vec![0.0; len * self.config.stoch_flat()],
+        }
+    }
+
+    fn check_obs(&self, what: &str, obs: &ObsBatch) -> Result<()> {
+        let spec = obs.spec();
+        let c = &self.config;
+        check_len(&format!("{what}: map cells"), c.map_cells(), spec.map_len())?;
+        check_len(
+            &format!("{what}: state values"),
+            c.encoder.state_dim,
+            spec.state_dim,
+        )
+    }
+
+    /// Filtering while acting: folds each environment's new observation
+    /// into its belief, `h = f(h, z, a_prev)` then `z ~ q(z | h, e(o))`;
+    /// rows with `first` set start afresh (`h = 0`, no action) at an
+    /// episode's first observation. Shapes are checked against the config.
+    pub fn observe(
+        &mut self,
+        belief: &mut Belief,
+        obs: &ObsBatch,
+        prev_actions: &[f32],
+        first: &[bool],
+    ) -> Result<()> {
+        self.check_obs("observe", obs)?;
+        let n = belief.len;
+        let (d, sf, ad) = (
+            self.config.deter,
+            self.config.stoch_flat(),
+            self.config.action_dim,
+        );
+        check_len("observe: observations", n, obs.len())?;
+        check_len("observe: previous actions", n * ad, prev_actions.len())?;
+        check_len("observe: first flags", n, first.len())?;
+        check_len("observe: belief h", n * d, belief.deter.len())?;
+        check_len("observe: belief z", n * sf, belief.stoch.len())?;
+        let dev = self.device.clone();
+        let (s, k, unimix) = (self.config.stoch, self.config.classes, self.config.unimix);
+        let (cells, sd) = (self.config.map_cells(), self.config.encoder.state_dim);
+        let mut deter = belief.deter.clone();
+        for (i, &f) in first.iter().enumerate() {
+            if f {
+                deter[i * d..(i + 1) * d].fill(0.0);
+            }
+        }
+        let net = self.infer().clone();
+        let h0 = tensor2(deter, n, d, &dev);
+        let stepped = net.step(
+            h0.clone(),
+            tensor2(belief.stoch.clone(), n, sf, &dev),
+            tensor2(prev_actions.to_vec(), n, ad, &dev),
+        );
+        // Rows starting an episode keep h = 0.
+        let keep: Vec<f32> = first.iter().map(|&f| f32::from(u8::from(!f))).collect();
+        let keep = tensor2(keep, n, 1, &dev);
+        let h = stepped * keep.clone() + h0 * (keep.neg() + 1.0);
+        let e = net.embed(
+            tensor2(obs.maps.clone(), n, cells, &dev),
+            tensor2(obs.states.clone(), n, sd, &dev),
+        );
+        let post = unimix_probs(net.post_logits(h.clone(), e).reshape([n, s, k]), unimix);
+        let z = sample_one_hot(&to_vec(post), k, &mut self.rng);
+        belief.deter = to_vec(h);
+        belief.stoch = z;
+        Ok(())
+    }
+
+    /// Imagines `horizon` steps from `start` (one row per candidate; see
+    /// [`Belief::repeat_rows`]) with actions given or drawn from a policy on
+    /// the decoded observations, in either mode (module docs). Returns the
+    /// predicted rewards and continuation probabilities of every step, the
+    /// decoded last observation, and every step's when `keep_steps`.
+    pub fn imagine(
+        &mut self,
+        start: &Belief,
+        horizon: usize,
+        mode: ImaginationMode,
+        mut actions: Actions<'_>,
+        keep_steps: bool,
+    ) -> Result<Imagined> {
+        let c = self.config.clone();
+        let n = start.len;
+        let (d, sf, ad, s, k) = (c.deter, c.stoch_flat(), c.action_dim, c.stoch, c.classes);
+        if horizon == 0 {
+            return Err(Error::Config(
+                "imagination horizon must be at least 1".into(),
+            ));
+        }
+        check_len("imagine: start h", n * d, start.deter.len())?;
+        check_len("imagine: start z", n * sf, start.stoch.len())?;
+        if let Actions::Given(a) = &actions {
+            check_len("imagine: action sequences", n * horizon * ad, a.len())?;
+        }
+        let dev = self.device.clone();
+        let net = self.infer().clone();
+        let spec = ObsSpec {
+            map_side: c.encoder.map_side,
+            map_resolution: 0.0,
+            state_dim: c.encoder.state_dim,
+        };
+        let mut h = tensor2(start.deter.clone(), n, d, &dev);
+        let mut z = tensor2(start.stoch.clone(), n, sf, &dev);
+        let mut out = Imagined {
+            rows: n,
+            horizon,
+            rewards: vec![0.0; n * horizon],
+            continues: vec![0.0; n * horizon],
+            actions: vec![0.0; n * horizon * ad],
+            last: ObsBatch::with_capacity(spec, 0),
+            steps: Vec::new(),
+            belief: start.clone(),
+        };
+        let decode = |net: &RssmNet, feat: Tensor<2>| -> Result<ObsBatch> {
+            let maps = to_vec(sigmoid(net.map_dec.forward(feat.clone())));
+            let states = to_vec(symexp(net.state_dec.forward(feat)));
+            ObsBatch::from_parts(spec, maps, states).map_err(|e| Error::BadInput(e.to_string()))
+        };
+        let mut step_actions = vec![0.0f32; n * ad];
+        let mut obs_now: Option<ObsBatch> = None;
+        for step in 0..horizon {
+            match &mut actions {
+                Actions::Given(a) => {
+                    for r in 0..n {
+                        let src = &a[(r * horizon + step) * ad..(r * horizon + step + 1) * ad];
+                        step_actions[r * ad..(r + 1) * ad].copy_from_slice(src);
+                    }
+                }
+                Actions::Policy(policy) => {
+                    let obs = match obs_now.take() {
+                        Some(o) => o,
+                        None => decode(&net, Tensor::cat(vec![h.clone(), z.clone()], 1))?,
+                    };
+                    policy(&obs, &mut step_actions)?;
+                    check_len("imagine: policy actions", n * ad, step_actions.len())?;
+                }
+            }
+            for r in 0..n {
+                out.actions[(r * horizon + step) * ad..(r * horizon + step + 1) * ad]
+                    .copy_from_slice(&step_actions[r * ad..(r + 1) * ad]);
+            }
+            h = net.step(h, z, tensor2(step_actions.clone(), n, ad, &dev));
+            let prior = unimix_probs(net.prior_logits(h.clone()).reshape([n, s, k]), c.unimix);
+            let z_prior = tensor2(
+                sample_one_hot(&to_vec(prior), k, &mut self.rng),
+                n,
+                sf,
+                &dev,
+            );
+            let last = step + 1 == horizon;
+            let wants_obs = keep_steps || last || matches!(actions, Actions::Policy(_));
+            let obs = match mode {
+                ImaginationMode::Latent => {
+                    z = z_prior;
+                    None
+                }
+                ImaginationMode::DecodeReencode => {
+                    // Equation 7: o_hat from (h, z_prior), z_hat = q(h, e(o_hat)).
+                    let o_hat = decode(&net, Tensor::cat(vec![h.clone(), z_prior], 1))?;
+                    let e = net.embed(
+                        tensor2(o_hat.maps.clone(), n, c.map_cells(), &dev),
+                        tensor2(o_hat.states.clone(), n, c.encoder.state_dim, &dev),
+                    );
+                    let post =
+                        unimix_probs(net.post_logits(h.clone(), e).reshape([n, s, k]), c.unimix);
+                    z = tensor2(sample_one_hot(&to_vec(post), k, &mut self.rng), n, sf, &dev);
+                    Some(o_hat)
+                }
+            };
+            let feat = Tensor::cat(vec![h.clone(), z.clone()], 1);
+            let reward_probs = softmax(net.reward_dec.forward(feat.clone()), 1);
+            let reward = to_vec(self.twohot.decode(reward_probs));
+            let cont = to_vec(sigmoid(net.cont_dec.forward(feat.clone())));
+            for r in 0..n {
+                out.rewards[r * horizon + step] = reward[r];
+                out.continues[r * horizon + step] = cont[r];
+            }
+            if wants_obs {
+                let obs = match obs {
+                    Some(o) => o,
+                    None => decode(&net, feat)?,
+                };
+                if keep_steps {
+                    out.steps.push(obs.clone());
+                }
+                if last {
+                    out.last = obs.clone();
+                }
+                obs_now = Some(obs);
+            }
+        }
+        out.belief = Belief {
+            len: n,
+            deter: to_vec(h),
+            stoch: to_vec(z),
+        };
+        Ok(out)
+    }
+
+    /// The most likely latent instead of a sample, for `belief` (used by
+    /// evaluations that compare against a deterministic reference).
+    pub fn mode_of(&mut self, belief: &Belief) -> Result<Belief> {
+        let c = self.config.clone();
+        let n = belief.len;
+        check_len("mode_of: belief h", n * c.deter, belief.deter.len())?;
+        let dev = self.device.clone();
+        let net = self.infer().clone();
+        let h = tensor2(belief.deter.clone(), n, c.deter, &dev);
+        let prior = unimix_probs(
+            net.prior_logits(h).reshape([n, c.stoch, c.classes]),
+            c.unimix,
+        );
+        Ok(Belief {
+            len: n,
+            deter: belief.deter.clone(),
+            stoch: mode_one_hot(&to_vec(prior), c.classes),
+        })
+    }
+
+    /// Writes the networks with the config and the step count as metadata
+    /// (the optimiser's moments are not saved).
+    pub fn save(&self, path: &Path) -> Result<()> {
+        let mut ck = Checkpoint::new();
+        ck.add_module("rssm", self.net());
+        ck.set_meta("kind", "mm-rssm");
+        ck.set_meta(
+            "config",
+            serde_json::to_string(&self.config).map_err(|e| Error::Config(e.to_string()))?,
+        );
+        ck.set_meta("steps", self.steps.to_string());
+        Ok(ck.write(path)?)
+    }
+
+    /// Loads networks saved by [`WorldModel::save`]; refused, naming why,
+    /// for another kind of file, another config, or other tensors.
+    pub fn load(&mut self, path: &Path) -> Result<()> {
+        let ck = Checkpoint::read(path)?;
+        let bad = |why: String| {
+            Error::Nn(mm_nn::Error::Checkpoint {
+                path: path.display().to_string(),
+                why,
+            })
+        };
+        if ck.meta("kind", path)? != "mm-rssm" {
+            return Err(bad("not a world-model checkpoint".into()));
+        }
+        let ours = serde_json::to_string(&self.config).map_err(|e| Error::Config(e.to_string()))?;
+        let theirs = ck.meta("config", path)?;
+        if theirs != ours {
+            return Err(bad(format!(
+                "saved with another world-model config: {theirs} (this one: {ours})"
+            )));
+        }
+        let net = ck.load_module("rssm", self.net().clone(), path)?;
+        self.steps = ck.meta("steps", path)?.parse().unwrap_or(0);
+        self.net = Some(net);
+        self.infer = None;
+        Ok(())
+    }
+}
+
+/// [`WorldModel`] with one belief per environment, behind `mm-core`'s
+/// [`WorldModel`](mm_core::WorldModel) trait (the planner's view): observing
+/// filters every environment, imagining starts `batch` candidates from one
+/// environment's belief in the chosen mode.
+#[derive(Debug)]
+pub struct Filtered {
+    /// The model.
+    pub model: WorldModel,
+    /// One belief row per environment.
+    pub belief: Belief,
+    /// Environments whose next observation starts an episode.
+    pub starting: Vec<bool>,
+    /// How imagined steps get their latent.
+    pub mode: ImaginationMode,
+}
+
+impl Filtered {
+    /// `envs` environments, each waiting for its first observation.
+    pub fn new(model: WorldModel, envs: usize, mode: ImaginationMode) -> Self {
+        Self {
+            belief: model.initial_belief(envs),
+            starting: vec![true; envs],
+            model,
+            mode,
+        }
+    }
+
+    fn row(&self, env: usize) -> mm_core::Result<Belief> {
+        let (d, sf) = (self.model.config.deter, self.model.config.stoch_flat());
+        if env >= self.belief.len {
+            return Err(env_out_of_range(env));
+        }
+        Ok(Belief {
+            len: 1,
+            deter: self.belief.deter[env * d..(env + 1) * d].to_vec(),
+            stoch: self.belief.stoch[env * sf..(env + 1) * sf].to_vec(),
+        })
+    }
+
+    fn to_core(im: Imagined) -> mm_core::Imagination {
+        mm_core::Imagination {
+            batch: im.rows,
+            horizon: im.horizon,
+            rewards: im.rewards,
+            continues: im.continues,
+            final_obs: im.last,
+            actions: im.actions,
+        }
+    }
+}
+
+fn core_err(e: Error) -> mm_core::Error {
+    mm_core::Error::other(e)
+}
+
+fn env_out_of_range(env: usize) -> mm_core::Error {
+    mm_core::Error::OutOfRange {
+        what: "environment index",
+        value: env.to_string(),
+        allowed: "below the number of environments the world model filters",
+    }
+}
+
+impl mm_core::WorldModel for Filtered {
+    fn reset_env(&mut self, env: usize) -> mm_core::Result<()> {
+        match self.starting.get_mut(env) {
+            Some(s) => {
+                *s = true;
+                Ok(())
+            }
+            None => Err(env_out_of_range(env)),
+        }
+    }
+
+    fn observe(&mut self, obs: &ObsBatch, prev_actions: &[f32]) -> mm_core::Result<()> {
+        let first = std::mem::take(&mut self.starting);
+        let result = self
+            .model
+            .observe(&mut self.belief, obs, prev_actions, &first)
+            .map_err(core_err);
+        self.starting = if result.is_ok() {
+            vec![false; first.len()]
+        } else {
+            first
+        };
+        result
+    }
+
+    fn imagine(
+        &mut self,
+        env: usize,
+        actions: &[f32],
+        batch: usize,
+        horizon: usize,
+    ) -> mm_core::Result<mm_core::Imagination> {
+        let start = self.row(env)?.repeat_rows(batch);
+        let im = self
+            .model
+            .imagine(&start, horizon, self.mode, Actions::Given(actions), false)
+            .map_err(core_err)?;
+        Ok(Self::to_core(im))
+    }
+
+    fn imagine_with_policy(
+        &mut self,
+        env: usize,
+        batch: usize,
+        horizon: usize,
+        policy: &mut dyn FnMut(&ObsBatch, &mut [f32]) -> mm_core::Result<()>,
+    ) -> mm_core::Result<mm_core::Imagination> {
+        let start = self.row(env)?.repeat_rows(batch);
+        let mut wrapped = |obs: &ObsBatch, out: &mut [f32]| -> Result<()> {
+            policy(obs, out).map_err(|e| Error::BadInput(format!("policy in imagination: {e}")))
+        };
+        let im = self
+            .model
+            .imagine(
+                &start,
+                horizon,
+                self.mode,
+                Actions::Policy(&mut wrapped),
+                false,
+            )
+            .map_err(core_err)?;
+        Ok(Self::to_core(im))
+    }
+}

@@ -1,0 +1,417 @@
+//! The world model's losses, training step, filtering and imagination on a
+//! small config and synthetic episodes.
+#![expect(clippy::unwrap_used, reason = "tests")]
+
+use burn::tensor::{Tensor, TensorData};
+use mm_core::{Episode, ObsBatch, ObsSpec, Observation, StepInfo};
+use mm_nn::LrSchedule;
+use mm_replay::{Store, StoreConfig, WindowBatch, WindowConfig};
+use mm_rssm::dist::{categorical_kl, kl_losses, unimix_probs};
+use mm_rssm::{Actions, Error, ImaginationMode, RssmConfig, WorldModel};
+use rand::{RngExt as _, SeedableRng as _};
+use rand_chacha::ChaCha8Rng;
+
+const SIDE: usize = 8;
+const STATE: usize = 5;
+
+fn config() -> RssmConfig {
+    let mut c = RssmConfig::cpu_default(SIDE, STATE, 2);
+    c.encoder.channels = [2, 4, 4];
+    c.encoder.output = 16;
+    c.deter = 16;
+    c.stoch = 4;
+    c.classes = 4;
+    c.hidden = 16;
+    c.reward_bins = 21;
+    c.lr = LrSchedule::constant(1e-3);
+    c
+}
+
+fn spec() -> ObsSpec {
+    ObsSpec {
+        map_side: SIDE,
+        map_resolution: 0.1,
+        state_dim: STATE,
+    }
+}
+
+/// A wall that drifts one cell per step to the left, with the state
+/// carrying the step and the action.
+fn obs(t: usize, a: f32) -> Observation {
+    let mut map = vec![0.0; SIDE * SIDE];
+    let col = SIDE - 1 - (t % SIDE);
+    for r in 0..SIDE {
+        map[r * SIDE + col] = 1.0;
+    }
+    Observation {
+        map,
+        state: vec![t as f32 * 0.1, a, 1.0, -0.5, (t as f32).sin()],
+    }
+}
+
+fn episode(len: usize, seed: u64) -> Episode {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut e = Episode::start(obs(0, 0.0));
+    for t in 0..len {
+        let a: f32 = rng.random_range(-1.0..=1.0);
+        e.push(vec![a, -a], -a.abs(), obs(t + 1, a), StepInfo::default());
+    }
+    e.terminated = true;
+    e
+}
+
+fn store(length: usize) -> Store {
+    let mut s = Store::new(StoreConfig {
+        capacity: 10_000,
+        map_cells: SIDE * SIDE,
+        state_dim: STATE,
+        action_dim: 2,
+        windows: Some(WindowConfig { length, aes: None }),
+    })
+    .unwrap();
+    for i in 0..4 {
+        s.add(&episode(20 + i, i as u64)).unwrap();
+    }
+    s
+}
+
+fn batch(length: usize) -> WindowBatch {
+    let s = store(length);
+    let mut b = WindowBatch::default();
+    s.sample_windows(4, &mut ChaCha8Rng::seed_from_u64(9), &mut b)
+        .unwrap();
+    b
+}
+
+fn t3(values: Vec<f32>, dims: [usize; 3]) -> Tensor<3> {
+    Tensor::from_data(TensorData::new(values, dims), &mm_nn::train_device())
+}
+
+fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data().try_to_vec::<f32>().unwrap()
+}
+
+#[test]
+fn kl_of_known_categoricals() {
+    // Two latents of two classes: KL of (0.5, 0.5) to (0.9, 0.1) is
+    // 0.5 ln(0.5/0.9) + 0.5 ln(0.5/0.1); the second latent is equal (0).
+    let p = t3(vec![0.5, 0.5, 0.3, 0.7], [1, 2, 2]);
+    let q = t3(vec![0.9, 0.1, 0.3, 0.7], [1, 2, 2]);
+    let kl = values(categorical_kl(p, q))[0];
+    let want = 0.5 * (0.5f32 / 0.9).ln() + 0.5 * (0.5f32 / 0.1).ln();
+    assert!((kl - want).abs() < 1e-6, "{kl} vs {want}");
+}
+
+#[test]
+fn unimix_keeps_every_class_possible() {
+    let logits = t3(vec![50.0, -50.0, 0.0, 0.0], [1, 1, 4]);
+    let p = values(unimix_probs(logits, 0.01));
+    assert!(p.iter().all(|&v| v >= 0.01 / 4.0 - 1e-7), "{p:?}");
+    assert!((p.iter().sum::<f32>() - 1.0).abs() < 1e-6);
+}
+
+#[test]
+fn kl_balancing_routes_gradients_and_free_bits_cut_them() {
+    // Far apart (KL well above 1 nat): the dynamics term's gradient reaches
+    // only the prior, the representation term's only the posterior.
+    let dev = mm_nn::train_device();
+    let post_logits =
+        Tensor::<3>::from_data(TensorData::new(vec![3.0, -3.0, 0.0], [1, 1, 3]), &dev)
+            .require_grad();
+    let prior_logits =
+        Tensor::<3>::from_data(TensorData::new(vec![-3.0, 3.0, 0.0], [1, 1, 3]), &dev)
+            .require_grad();
+    let post = unimix_probs(post_logits.clone(), 0.01);
+    let prior = unimix_probs(prior_logits.clone(), 0.01);
+    let (dynamics, representation) = kl_losses(post.clone(), prior.clone(), 1.0);
+    assert!(values(dynamics.clone())[0] > 1.0);
+    let grads = dynamics.sum().backward();
+    let g_prior = prior_logits.grad(&grads).map(values);
+    let g_post = post_logits.grad(&grads).map(values);
+    assert!(g_prior.is_some_and(|g| g.iter().any(|v| v.abs() > 1e-3)));
+    assert!(g_post.is_none_or(|g| g.iter().all(|v| *v == 0.0)));
+    let grads = representation.sum().backward();
+    let g_prior = prior_logits.grad(&grads).map(values);
+    let g_post = post_logits.grad(&grads).map(values);
+    assert!(g_post.is_some_and(|g| g.iter().any(|v| v.abs() > 1e-3)));
+    assert!(g_prior.is_none_or(|g| g.iter().all(|v| *v == 0.0)));
+
+    // Close (KL below 1 nat): both terms sit at the free bits, no gradient.
+    let a = Tensor::<3>::from_data(TensorData::new(vec![0.1, 0.0, 0.0], [1, 1, 3]), &dev)
+        .require_grad();
+    let b = Tensor::<3>::from_data(TensorData::new(vec![0.0, 0.1, 0.0], [1, 1, 3]), &dev)
+        .require_grad();
+    let (dynamics, representation) = kl_losses(
+        unimix_probs(a.clone(), 0.01),
+        unimix_probs(b.clone(), 0.01),
+        1.0,
+    );
+    assert_eq!(values(dynamics.clone())[0], 1.0);
+    assert_eq!(values(representation.clone())[0], 1.0);
+    let grads = (dynamics + representation).sum().backward();
+    for t in [a, b] {
+        assert!(
+            t.grad(&grads)
+                .map(values)
+                .is_none_or(|g| g.iter().all(|v| *v == 0.0))
+        );
+    }
+}
+
+/// Every parameter tensor of the model, flattened.
+fn params(model: &WorldModel, path: &std::path::Path) -> Vec<(String, Vec<f32>)> {
+    model.save(path).unwrap();
+    let ck = mm_nn::checkpoint::Checkpoint::read(path).unwrap();
+    ck.tensors.into_iter().map(|(k, (_, v))| (k, v)).collect()
+}
+
+#[test]
+fn one_step_changes_every_parameter_and_reports_per_transition_losses() {
+    let dir = tempfile::tempdir().unwrap();
+    // Without free bits: with them, a KL below 1 nat (a fresh model's)
+    // gives the prior no gradient at all, as it should (tested above).
+    let mut c = config();
+    c.free_bits = 0.0;
+    let mut m = WorldModel::new(c, 3).unwrap();
+    let b = batch(8);
+    let before = params(&m, &dir.path().join("a.safetensors"));
+    let stats = m.train_step(&b).unwrap();
+    let after = params(&m, &dir.path().join("b.safetensors"));
+    assert_eq!(before.len(), after.len());
+    assert!(before.len() > 20, "{} tensors", before.len());
+    for ((name, x), (_, y)) in before.iter().zip(&after) {
+        assert!(
+            x.iter().zip(y).any(|(p, q)| p != q),
+            "parameter {name} did not change"
+        );
+    }
+    assert!(stats.loss.is_finite() && stats.loss > 0.0);
+    assert_eq!(stats.per_transition.len(), 4 * 8);
+    assert!(
+        stats
+            .per_transition
+            .iter()
+            .all(|v| v.is_finite() && *v > 0.0)
+    );
+    assert_eq!(m.steps(), 1);
+}
+
+#[test]
+fn training_lowers_the_loss_on_a_fixed_batch() {
+    let mut m = WorldModel::new(config(), 4).unwrap();
+    let b = batch(8);
+    let first = m.train_step(&b).unwrap();
+    let mut last = first.clone();
+    for _ in 0..200 {
+        last = m.train_step(&b).unwrap();
+    }
+    assert!(
+        last.map < 0.6 * first.map,
+        "map {} -> {}",
+        first.map,
+        last.map
+    );
+    assert!(
+        last.loss < first.loss,
+        "loss {} -> {}",
+        first.loss,
+        last.loss
+    );
+}
+
+#[test]
+fn train_on_reports_errors_to_the_store() {
+    let mut s = store(8);
+    let mut m = WorldModel::new(config(), 5).unwrap();
+    let stats = m
+        .train_on(&mut s, 4, &mut ChaCha8Rng::seed_from_u64(1))
+        .unwrap();
+    assert_eq!(stats.per_transition.len(), 32);
+}
+
+#[test]
+fn bad_batches_and_observations_are_errors_naming_the_input() {
+    let mut m = WorldModel::new(config(), 6).unwrap();
+    let mut b = batch(8);
+    b.actions.pop();
+    let e = m.train_step(&b).unwrap_err();
+    assert!(
+        matches!(&e, Error::Shape { what, .. } if what.contains("actions")),
+        "{e}"
+    );
+
+    let mut b = batch(8);
+    b.rewards[3] = f32::NAN;
+    let e = m.train_step(&b).unwrap_err();
+    assert!(
+        e.to_string().contains("window rewards: value 3 is NaN"),
+        "{e}"
+    );
+    assert_eq!(m.steps(), 0);
+
+    // A learning rate that blows the parameters up: training stops at the
+    // first non-finite loss, and that step changes nothing.
+    let mut c = config();
+    c.lr = LrSchedule::constant(1e30);
+    let mut m = WorldModel::new(c, 6).unwrap();
+    let b = batch(8);
+    let dir = tempfile::tempdir().unwrap();
+    let e = loop {
+        let before = params(&m, &dir.path().join("x"));
+        match m.train_step(&b) {
+            Ok(_) => assert!(m.steps() < 50, "the loss stayed finite"),
+            Err(e) => {
+                assert_eq!(
+                    before,
+                    params(&m, &dir.path().join("y")),
+                    "a failed step changed the model"
+                );
+                break e;
+            }
+        }
+    };
+    assert!(matches!(e, Error::NotFinite { .. }), "{e}");
+
+    let wrong = ObsSpec {
+        map_side: SIDE,
+        map_resolution: 0.1,
+        state_dim: STATE + 1,
+    };
+    let o = Observation {
+        map: vec![0.0; SIDE * SIDE],
+        state: vec![0.0; STATE + 1],
+    };
+    let obs = ObsBatch::from_observations(wrong, [&o]).unwrap();
+    let mut belief = m.initial_belief(1);
+    let e = m
+        .observe(&mut belief, &obs, &[0.0, 0.0], &[true])
+        .unwrap_err();
+    assert!(e.to_string().contains("state values"), "{e}");
+    let obs = ObsBatch::from_observations(spec(), [&obs_at(0)]).unwrap();
+    let e = m.observe(&mut belief, &obs, &[0.0], &[true]).unwrap_err();
+    assert!(e.to_string().contains("previous actions"), "{e}");
+}
+
+fn obs_at(t: usize) -> Observation {
+    obs(t, 0.0)
+}
+
+#[test]
+fn imagination_has_the_shapes_asked_for_and_is_deterministic_per_seed() {
+    let run = |mode: ImaginationMode| {
+        let mut m = WorldModel::new(config(), 7).unwrap();
+        let b = batch(8);
+        for _ in 0..3 {
+            m.train_step(&b).unwrap();
+        }
+        let mut belief = m.initial_belief(2);
+        let o = ObsBatch::from_observations(spec(), [&obs_at(0), &obs_at(3)]).unwrap();
+        m.observe(&mut belief, &o, &[0.0; 4], &[true, true])
+            .unwrap();
+        let start = belief.repeat_rows(3);
+        assert_eq!(start.len, 6);
+        let actions: Vec<f32> = (0..6 * 4 * 2).map(|i| ((i as f32) * 0.3).sin()).collect();
+        let given = m
+            .imagine(&start, 4, mode, Actions::Given(&actions), true)
+            .unwrap();
+        assert_eq!(given.rewards.len(), 24);
+        assert_eq!(given.continues.len(), 24);
+        assert_eq!(given.steps.len(), 4);
+        assert_eq!(given.last.len(), 6);
+        assert_eq!(given.actions, actions);
+        assert!(given.continues.iter().all(|p| (0.0..=1.0).contains(p)));
+        assert!(given.last.maps.iter().all(|p| (0.0..=1.0).contains(p)));
+        let mut calls = 0;
+        let mut policy = |obs: &ObsBatch, out: &mut [f32]| {
+            calls += 1;
+            assert_eq!(obs.len(), 6);
+            for (i, a) in out.iter_mut().enumerate() {
+                *a = if i % 2 == 0 { 0.5 } else { -0.5 };
+            }
+            Ok(())
+        };
+        let by_policy = m
+            .imagine(&start, 5, mode, Actions::Policy(&mut policy), false)
+            .unwrap();
+        assert_eq!(calls, 5);
+        assert!(by_policy.steps.is_empty());
+        assert_eq!(by_policy.last.len(), 6);
+        (given, by_policy)
+    };
+    for mode in [ImaginationMode::DecodeReencode, ImaginationMode::Latent] {
+        let (a1, b1) = run(mode);
+        let (a2, b2) = run(mode);
+        assert_eq!(a1, a2, "{mode:?} is not deterministic for a seed");
+        assert_eq!(b1, b2);
+    }
+    let m = &mut WorldModel::new(config(), 7).unwrap();
+    let start = m.initial_belief(1);
+    let e = m
+        .imagine(
+            &start,
+            2,
+            ImaginationMode::Latent,
+            Actions::Given(&[0.0; 3]),
+            false,
+        )
+        .unwrap_err();
+    assert!(e.to_string().contains("action sequences"), "{e}");
+    let e = m
+        .imagine(
+            &start,
+            0,
+            ImaginationMode::Latent,
+            Actions::Given(&[]),
+            false,
+        )
+        .unwrap_err();
+    assert!(e.to_string().contains("horizon"), "{e}");
+}
+
+#[test]
+fn checkpoints_round_trip_and_refuse_another_config() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("rssm.safetensors");
+    let mut m = WorldModel::new(config(), 8).unwrap();
+    m.train_step(&batch(8)).unwrap();
+    m.save(&path).unwrap();
+    let mut n = WorldModel::new(config(), 99).unwrap();
+    n.load(&path).unwrap();
+    assert_eq!(n.steps(), 1);
+    assert_eq!(
+        params(&m, &dir.path().join("m")),
+        params(&n, &dir.path().join("n"))
+    );
+    let mut other = config();
+    other.deter = 24;
+    let mut o = WorldModel::new(other, 1).unwrap();
+    let e = o.load(&path).unwrap_err();
+    assert!(e.to_string().contains("another world-model config"), "{e}");
+}
+
+#[test]
+fn filtered_model_serves_the_core_trait() {
+    use mm_core::WorldModel as _;
+    let mut f = mm_rssm::Filtered::new(
+        WorldModel::new(config(), 10).unwrap(),
+        2,
+        ImaginationMode::Latent,
+    );
+    let o = ObsBatch::from_observations(spec(), [&obs_at(0), &obs_at(1)]).unwrap();
+    f.observe(&o, &[0.0; 4]).unwrap();
+    assert_eq!(f.starting, vec![false, false]);
+    let im = f.imagine(1, &[0.1; 3 * 2 * 2], 3, 2).unwrap();
+    assert_eq!((im.batch, im.horizon, im.rewards.len()), (3, 2, 6));
+    assert_eq!(im.final_obs.len(), 3);
+    let mut policy = |obs: &ObsBatch, out: &mut [f32]| {
+        assert_eq!(obs.len(), 4);
+        out.fill(0.2);
+        Ok(())
+    };
+    let im = f.imagine_with_policy(0, 4, 3, &mut policy).unwrap();
+    assert!(im.actions.iter().all(|&a| a == 0.2));
+    f.reset_env(0).unwrap();
+    assert_eq!(f.starting, vec![true, false]);
+    assert!(f.imagine(2, &[0.0; 4], 1, 2).is_err());
+    assert!(f.reset_env(5).is_err());
+}

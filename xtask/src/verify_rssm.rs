@@ -1,0 +1,283 @@
+//! `cargo xtask verify rssm-imagination`: the world model, trained on
+//! recorded simulator episodes with AES or uniform windows, imagines 8 steps
+//! open loop (given the true actions) on held-out episodes better than
+//! copying the last observed map and state.
+
+use std::path::Path;
+use std::time::Instant;
+
+use indicatif::{ProgressBar, ProgressStyle};
+use mm_core::{Env as _, Episode, ObsBatch};
+use mm_env::MmEnv;
+use mm_experiment::{Selection, resolve};
+use mm_replay::aes::AesConfig;
+use mm_replay::{Store, StoreConfig, WindowConfig};
+use mm_rssm::{Actions, Belief, ImaginationMode, RssmConfig, WorldModel};
+use rand::{RngExt as _, SeedableRng as _};
+use rand_chacha::ChaCha8Rng;
+
+/// Training episodes per scene (seeds 1000..), held-out ones (2000..).
+const TRAIN_EPISODES: u64 = 24;
+const TEST_EPISODES: u64 = 6;
+/// World-model training steps (batch 16 x 32) per scene and window kind.
+pub(crate) const TRAIN_STEPS: u64 = 800;
+const HORIZON: usize = 8;
+/// Imagination starts every this many steps of a held-out episode.
+const START_EVERY: usize = 12;
+const SCENES: [&str; 2] = ["cross-room", "dynamic-scene"];
+
+/// One episode driven by the oracle with bursts of random commands (1 step
+/// in 30 starts 10 of them), so that the data hold IK failures, collisions
+/// and recoveries, not only the oracle's smooth motion.
+fn record(env: &mut MmEnv, seed: u64) -> Result<Episode, String> {
+    let err = |e: mm_core::Error| e.to_string();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed);
+    let mut episode = Episode::start(env.reset(seed).map_err(err)?);
+    let mut burst = 0;
+    loop {
+        if burst == 0 && rng.random::<f32>() < 1.0 / 30.0 {
+            burst = 10;
+        }
+        let action = if burst > 0 {
+            burst -= 1;
+            [rng.random_range(-1.0..=1.0), rng.random_range(-1.0..=1.0)]
+        } else {
+            env.oracle_action()
+        };
+        let step = env.step(&action).map_err(err)?;
+        let done = step.done();
+        episode.push(action.to_vec(), step.reward, step.obs, step.info);
+        episode.terminated = step.terminated;
+        if done {
+            return Ok(episode);
+        }
+    }
+}
+
+/// Per horizon step: sums over the evaluated (start, row) pairs.
+#[derive(Debug, Clone, Default)]
+struct Scores {
+    n: usize,
+    cells: usize,
+    /// Model: summed BCE over cells, occupied cells predicted occupied.
+    bce: f64,
+    occupied_hit: usize,
+    occupied: usize,
+    /// Copy of the last observed map: cells that differ, occupied cells
+    /// that stayed occupied.
+    copy_wrong: usize,
+    copy_hit: usize,
+    /// Squared errors of the state vector (model, copy).
+    state_se: f64,
+    copy_state_se: f64,
+    state_values: usize,
+}
+
+impl Scores {
+    fn model_bce(&self) -> f64 {
+        self.bce / self.cells.max(1) as f64
+    }
+
+    /// The copy baseline's BCE with its best smoothing: a binary guess that
+    /// is wrong on a share `e` of the cells scores at best `H(e)` (predict
+    /// the copied value with probability `1 - e`).
+    fn copy_bce(&self) -> f64 {
+        let e = (self.copy_wrong as f64 / self.cells.max(1) as f64).clamp(1e-12, 1.0 - 1e-12);
+        -(e * e.ln() + (1.0 - e) * (1.0 - e).ln())
+    }
+
+    fn model_acc(&self) -> f64 {
+        self.occupied_hit as f64 / self.occupied.max(1) as f64
+    }
+
+    fn copy_acc(&self) -> f64 {
+        self.copy_hit as f64 / self.occupied.max(1) as f64
+    }
+
+    fn model_mse(&self) -> f64 {
+        self.state_se / self.state_values.max(1) as f64
+    }
+
+    fn copy_mse(&self) -> f64 {
+        self.copy_state_se / self.state_values.max(1) as f64
+    }
+}
+
+/// Open-loop imagination from every `START_EVERY`-th step of each held-out
+/// episode, scored per horizon step.
+fn evaluate(
+    model: &mut WorldModel,
+    test: &[Episode],
+    spec: mm_core::ObsSpec,
+) -> Result<Vec<Scores>, String> {
+    let err = |e: mm_rssm::Error| e.to_string();
+    let mut scores = vec![Scores::default(); HORIZON];
+    for ep in test {
+        let len = ep.len();
+        let mut t0 = START_EVERY;
+        // Filter once along the episode, imagining from the chosen steps.
+        let mut belief: Belief = model.initial_belief(1);
+        for t in 0..=len {
+            let obs = &ep.observations[t];
+            let prev = if t == 0 {
+                vec![0.0; 2]
+            } else {
+                ep.actions[t - 1].clone()
+            };
+            let batch = ObsBatch::from_observations(spec, [obs]).map_err(|e| e.to_string())?;
+            model
+                .observe(&mut belief, &batch, &prev, &[t == 0])
+                .map_err(err)?;
+            if t != t0 || t + HORIZON > len {
+                continue;
+            }
+            t0 += START_EVERY;
+            let actions: Vec<f32> = ep.actions[t..t + HORIZON].concat();
+            let im = model
+                .imagine(
+                    &belief,
+                    HORIZON,
+                    ImaginationMode::Latent,
+                    Actions::Given(&actions),
+                    true,
+                )
+                .map_err(err)?;
+            let last = &ep.observations[t];
+            for (k, s) in scores.iter_mut().enumerate() {
+                let truth = &ep.observations[t + k + 1];
+                let pred = &im.steps[k];
+                s.n += 1;
+                for ((&p, &y), &c) in pred.maps.iter().zip(&truth.map).zip(&last.map) {
+                    let p = f64::from(p).clamp(1e-7, 1.0 - 1e-7);
+                    s.bce -= if y > 0.5 { p.ln() } else { (1.0 - p).ln() };
+                    s.cells += 1;
+                    if y > 0.5 {
+                        s.occupied += 1;
+                        s.occupied_hit += usize::from(p > 0.5);
+                        s.copy_hit += usize::from(c > 0.5);
+                    }
+                    s.copy_wrong += usize::from((c > 0.5) != (y > 0.5));
+                }
+                for ((&p, &y), &c) in pred.states.iter().zip(&truth.state).zip(&last.state) {
+                    s.state_se += f64::from(p - y).powi(2);
+                    s.copy_state_se += f64::from(c - y).powi(2);
+                    s.state_values += 1;
+                }
+            }
+        }
+    }
+    Ok(scores)
+}
+
+pub(crate) fn rssm_imagination(configs: &Path) -> Result<(), String> {
+    let started = Instant::now();
+    let mut failures = Vec::new();
+    println!(
+        "World model (deterministic 256, stochastic 16 x 16, hidden 256, encoder 8/16/16), {TRAIN_STEPS} steps of 16 x 32 windows on {TRAIN_EPISODES} recorded episodes per scene; open-loop {HORIZON}-step imagination (latent, true actions) from every {START_EVERY}th step of {TEST_EPISODES} held-out episodes."
+    );
+    for scene in SCENES {
+        let selection = Selection {
+            scene: scene.into(),
+            method: "ours".into(),
+            profile: "quick".into(),
+            overrides: vec![],
+        };
+        let r = resolve(configs, &selection).map_err(|e| e.to_string())?;
+        let c = &r.config;
+        let mut env = MmEnv::new(c.env.clone(), c.scene.clone(), c.eval.failure_threshold)
+            .map_err(|e| e.to_string())?;
+        let spec = env.spec().obs;
+        let train: Vec<Episode> = (0..TRAIN_EPISODES)
+            .map(|i| record(&mut env, 1000 + i))
+            .collect::<Result<_, _>>()?;
+        let test: Vec<Episode> = (0..TEST_EPISODES)
+            .map(|i| record(&mut env, 2000 + i))
+            .collect::<Result<_, _>>()?;
+        let transitions: usize = train.iter().map(Episode::len).sum();
+        println!(
+            "\n## {scene}: {transitions} training transitions, {} held out",
+            test.iter().map(Episode::len).sum::<usize>()
+        );
+        for (label, aes) in [("AES", Some(AesConfig::default())), ("uniform", None)] {
+            let mut store = Store::new(StoreConfig {
+                capacity: 1_000_000,
+                map_cells: spec.map_len(),
+                state_dim: spec.state_dim,
+                action_dim: 2,
+                windows: Some(WindowConfig { length: 32, aes }),
+            })
+            .map_err(|e| e.to_string())?;
+            for e in &train {
+                store.add(e).map_err(|e| e.to_string())?;
+            }
+            let config = RssmConfig::cpu_default(spec.map_side, spec.state_dim, 2);
+            let mut model = WorldModel::new(config, 0).map_err(|e| e.to_string())?;
+            let mut rng = ChaCha8Rng::seed_from_u64(1);
+            let bar = ProgressBar::new(TRAIN_STEPS);
+            bar.set_style(
+                ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} {msg} ({elapsed})")
+                    .unwrap_or_else(|_| ProgressStyle::default_bar()),
+            );
+            bar.set_prefix(format!("{scene} / {label}"));
+            let t = Instant::now();
+            let mut last = None;
+            for step in 0..TRAIN_STEPS {
+                let stats = model
+                    .train_on(&mut store, 16, &mut rng)
+                    .map_err(|e| format!("{scene} / {label}, step {step}: {e}"))?;
+                bar.inc(1);
+                if step % 25 == 0 {
+                    bar.set_message(format!(
+                        "loss {:.1} (map {:.1}, kl {:.2})",
+                        stats.loss, stats.map, stats.kl
+                    ));
+                }
+                last = Some(stats);
+            }
+            bar.finish_and_clear();
+            let train_s = t.elapsed().as_secs_f64();
+            let scores = evaluate(&mut model, &test, spec)?;
+            if let Some(s) = last {
+                println!(
+                    "\n{label} windows: final training loss {:.2} (map {:.2}, state {:.3}, reward {:.3}, cont {:.3}, KL {:.2}), {train_s:.0} s ({:.2} steps/s)",
+                    s.loss,
+                    s.map,
+                    s.state,
+                    s.reward,
+                    s.cont,
+                    s.kl,
+                    TRAIN_STEPS as f64 / train_s
+                );
+            }
+            println!(
+                "| step | map BCE model / copy | occupied-cell acc. model / copy | state MSE model / copy |"
+            );
+            println!("|---|---|---|---|");
+            for (k, s) in scores.iter().enumerate() {
+                println!(
+                    "| {} | {:.4} / {:.4} | {:.3} / {:.3} | {:.4} / {:.4} |",
+                    k + 1,
+                    s.model_bce(),
+                    s.copy_bce(),
+                    s.model_acc(),
+                    s.copy_acc(),
+                    s.model_mse(),
+                    s.copy_mse()
+                );
+            }
+            let end = &scores[HORIZON - 1];
+            if !(end.model_bce() < end.copy_bce()
+                && end.model_acc() > end.copy_acc()
+                && end.model_mse() < end.copy_mse())
+            {
+                failures.push(format!("{scene} / {label}: at step {HORIZON} the model does not beat the copy on every measure"));
+            }
+        }
+    }
+    println!("\n{:.0} s in all", started.elapsed().as_secs_f64());
+    if failures.is_empty() {
+        Ok(())
+    } else {
+        Err(failures.join("; "))
+    }
+}
