@@ -13,7 +13,7 @@ use mm_experiment::{Selection, resolve};
 use mm_replay::aes::AesConfig;
 use mm_replay::{Store, StoreConfig, WindowConfig};
 use mm_rssm::{Actions, Belief, ImaginationMode, RssmConfig, WorldModel};
-use rand::{RngExt as _, SeedableRng as _};
+use rand::SeedableRng as _;
 use rand_chacha::ChaCha8Rng;
 
 /// Training episodes per scene (seeds 1000..), held-out ones (2000..).
@@ -26,32 +26,8 @@ const HORIZON: usize = 8;
 const START_EVERY: usize = 12;
 const SCENES: [&str; 2] = ["cross-room", "dynamic-scene"];
 
-/// One episode driven by the oracle with bursts of random commands (1 step
-/// in 30 starts 10 of them), so that the data hold IK failures, collisions
-/// and recoveries, not only the oracle's smooth motion.
 fn record(env: &mut MmEnv, seed: u64) -> Result<Episode, String> {
-    let err = |e: mm_core::Error| e.to_string();
-    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed);
-    let mut episode = Episode::start(env.reset(seed).map_err(err)?);
-    let mut burst = 0;
-    loop {
-        if burst == 0 && rng.random::<f32>() < 1.0 / 30.0 {
-            burst = 10;
-        }
-        let action = if burst > 0 {
-            burst -= 1;
-            [rng.random_range(-1.0..=1.0), rng.random_range(-1.0..=1.0)]
-        } else {
-            env.oracle_action()
-        };
-        let step = env.step(&action).map_err(err)?;
-        let done = step.done();
-        episode.push(action.to_vec(), step.reward, step.obs, step.info);
-        episode.terminated = step.terminated;
-        if done {
-            return Ok(episode);
-        }
-    }
+    mm_env::record_oracle_with_bursts(env, seed, seed ^ 0x5eed).map_err(|e| e.to_string())
 }
 
 /// Per horizon step: sums over the evaluated (start, row) pairs.

@@ -552,3 +552,38 @@ pub fn run_episode(
         obs = step.obs;
     }
 }
+
+/// Records one episode driven by the oracle with bursts of uniform random
+/// commands (a burst of 10 starts on 1 step in 30, drawn from a generator
+/// seeded with `burst_seed`) on episode `seed`, so that recorded data hold
+/// IK failures, collisions and recoveries, not only the oracle's smooth
+/// motion: the data of the AES and world-model checks.
+pub fn record_oracle_with_bursts(
+    env: &mut MmEnv,
+    seed: u64,
+    burst_seed: u64,
+) -> mm_core::Result<mm_core::Episode> {
+    use mm_core::Env as _;
+    use rand::{RngExt as _, SeedableRng as _};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(burst_seed);
+    let mut episode = mm_core::Episode::start(env.reset(seed)?);
+    let mut burst = 0;
+    loop {
+        if burst == 0 && rng.random::<f32>() < 1.0 / 30.0 {
+            burst = 10;
+        }
+        let action = if burst > 0 {
+            burst -= 1;
+            [rng.random_range(-1.0..=1.0), rng.random_range(-1.0..=1.0)]
+        } else {
+            env.oracle_action()
+        };
+        let step = env.step(&action)?;
+        let done = step.done();
+        episode.push(action.to_vec(), step.reward, step.obs, step.info);
+        episode.terminated = step.terminated;
+        if done {
+            return Ok(episode);
+        }
+    }
+}

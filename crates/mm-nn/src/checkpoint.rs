@@ -170,6 +170,28 @@ impl Checkpoint {
         Ok(out)
     }
 
+    /// Reads `path` and checks that it was written by the same kind of
+    /// model with the same config: the metadata `kind` must equal `kind`
+    /// (`what` names it in the error, e.g. "a SAC checkpoint") and `config`
+    /// must equal `config` (the JSON the writer stored).
+    pub fn read_expecting(path: &Path, kind: &str, what: &str, config: &str) -> Result<Self> {
+        let ck = Self::read(path)?;
+        let bad = |why: String| Error::Checkpoint {
+            path: path.display().to_string(),
+            why,
+        };
+        if ck.meta("kind", path)? != kind {
+            return Err(bad(format!("not {what}")));
+        }
+        let theirs = ck.meta("config", path)?;
+        if theirs != config {
+            return Err(bad(format!(
+                "saved with another config: {theirs} (this one: {config})"
+            )));
+        }
+        Ok(ck)
+    }
+
     /// `module` with every float parameter replaced by the tensor of the same
     /// name under `prefix`. Refused, naming the tensor: a name missing from
     /// the file, a shape that differs, a tensor under `prefix` the module

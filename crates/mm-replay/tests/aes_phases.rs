@@ -7,12 +7,12 @@
     reason = "the tests print the tables of docs/RESULTS.md"
 )]
 
-use mm_core::{Env as _, Episode};
+use mm_core::Episode;
 use mm_env::{EnvConfig, GoalKind, Layout, MmEnv, SceneConfig};
 use mm_replay::aes::AesConfig;
 use mm_replay::lof::LofSettings;
 use mm_replay::{Store, StoreConfig, WindowBatch, WindowConfig};
-use rand::{RngExt as _, SeedableRng as _};
+use rand::SeedableRng as _;
 use rand_chacha::ChaCha8Rng;
 
 /// Phases of a transition.
@@ -36,28 +36,7 @@ fn record(seed: u64) -> (Episode, Vec<usize>) {
     )
     .expect("valid config");
     env.record_trace(true);
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut episode = Episode::start(env.reset(seed).expect("reset"));
-    let mut burst = 0;
-    loop {
-        // Bursts of random commands: 1 step in 30 starts 10 of them.
-        if burst == 0 && rng.random::<f32>() < 1.0 / 30.0 {
-            burst = 10;
-        }
-        let action = if burst > 0 {
-            burst -= 1;
-            [rng.random_range(-1.0..=1.0), rng.random_range(-1.0..=1.0)]
-        } else {
-            env.oracle_action()
-        };
-        let step = env.step(&action).expect("step");
-        let done = step.done();
-        episode.push(action.to_vec(), step.reward, step.obs, step.info);
-        episode.terminated = step.terminated;
-        if done {
-            break;
-        }
-    }
+    let episode = mm_env::record_oracle_with_bursts(&mut env, seed, seed).expect("episode");
     let goals = &env.scene().goals;
     let phases = env
         .trace()

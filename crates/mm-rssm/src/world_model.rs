@@ -5,7 +5,7 @@ use std::path::Path;
 use burn::module::Module as _;
 use burn::tensor::activation::{log_softmax, sigmoid, softmax, softplus};
 use burn::tensor::{Device, Tensor, TensorData};
-use mm_core::{ObsBatch, ObsSpec};
+use mm_core::{Imagination, ObsBatch, ObsSpec};
 use mm_nn::checkpoint::Checkpoint;
 use mm_nn::{Optimizer, OptimizerConfig, TwoHot, init_params, symexp, symlog};
 use mm_replay::{Store, WindowBatch};
@@ -92,24 +92,16 @@ impl std::fmt::Debug for Actions<'_> {
     }
 }
 
-/// What an imagined rollout predicts.
+/// What an imagined rollout predicts: `mm-core`'s [`Imagination`]
+/// (rewards and continuation probabilities `[rows, horizon]`, the actions
+/// taken `[rows, horizon, action_dim]`, the decoded observation after the
+/// last step, maps as occupancy probabilities, for the critic of paper
+/// equation 8), every step's decoded observation when asked for, and the
+/// model state after the last step.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Imagined {
-    /// Rows (environments x candidates).
-    pub rows: usize,
-    /// Steps imagined.
-    pub horizon: usize,
-    /// Predicted reward of each step, `[rows, horizon]`.
-    pub rewards: Vec<f32>,
-    /// Predicted probability that the episode continues after each step,
-    /// `[rows, horizon]`.
-    pub continues: Vec<f32>,
-    /// The actions taken, `[rows, horizon, action_dim]`.
-    pub actions: Vec<f32>,
-    /// The decoded observation after the last step (map as occupancy
-    /// probabilities): what the critic closes the horizon with (paper
-    /// equation 8).
-    pub last: ObsBatch,
+    /// The rollout as the planner sees it.
+    pub imagination: Imagination,
     /// The decoded observation after every step, when asked for.
     pub steps: Vec<ObsBatch>,
     /// The model state after the last step.
@@ -527,12 +519,14 @@ impl WorldModel {
         let mut h = tensor2(start.deter.clone(), n, d, &dev);
         let mut z = tensor2(start.stoch.clone(), n, sf, &dev);
         let mut out = Imagined {
-            rows: n,
-            horizon,
-            rewards: vec![0.0; n * horizon],
-            continues: vec![0.0; n * horizon],
-            actions: vec![0.0; n * horizon * ad],
-            last: ObsBatch::with_capacity(spec, 0),
+            imagination: Imagination {
+                batch: n,
+                horizon,
+                rewards: vec![0.0; n * horizon],
+                continues: vec![0.0; n * horizon],
+                final_obs: ObsBatch::with_capacity(spec, 0),
+                actions: vec![0.0; n * horizon * ad],
+            },
             steps: Vec::new(),
             belief: start.clone(),
         };
@@ -561,7 +555,7 @@ impl WorldModel {
                 }
             }
             for r in 0..n {
-                out.actions[(r * horizon + step) * ad..(r * horizon + step + 1) * ad]
+                out.imagination.actions[(r * horizon + step) * ad..(r * horizon + step + 1) * ad]
                     .copy_from_slice(&step_actions[r * ad..(r + 1) * ad]);
             }
             h = net.step(h, z, tensor2(step_actions.clone(), n, ad, &dev));
@@ -597,8 +591,8 @@ impl WorldModel {
             let reward = to_vec(self.twohot.decode(reward_probs));
             let cont = to_vec(sigmoid(net.cont_dec.forward(feat.clone())));
             for r in 0..n {
-                out.rewards[r * horizon + step] = reward[r];
-                out.continues[r * horizon + step] = cont[r];
+                out.imagination.rewards[r * horizon + step] = reward[r];
+                out.imagination.continues[r * horizon + step] = cont[r];
             }
             if wants_obs {
                 let obs = match obs {
@@ -609,7 +603,7 @@ impl WorldModel {
                     out.steps.push(obs.clone());
                 }
                 if last {
-                    out.last = obs.clone();
+                    out.imagination.final_obs = obs.clone();
                 }
                 obs_now = Some(obs);
             }
@@ -659,23 +653,8 @@ impl WorldModel {
     /// Loads networks saved by [`WorldModel::save`]; refused, naming why,
     /// for another kind of file, another config, or other tensors.
     pub fn load(&mut self, path: &Path) -> Result<()> {
-        let ck = Checkpoint::read(path)?;
-        let bad = |why: String| {
-            Error::Nn(mm_nn::Error::Checkpoint {
-                path: path.display().to_string(),
-                why,
-            })
-        };
-        if ck.meta("kind", path)? != "mm-rssm" {
-            return Err(bad("not a world-model checkpoint".into()));
-        }
         let ours = serde_json::to_string(&self.config).map_err(|e| Error::Config(e.to_string()))?;
-        let theirs = ck.meta("config", path)?;
-        if theirs != ours {
-            return Err(bad(format!(
-                "saved with another world-model config: {theirs} (this one: {ours})"
-            )));
-        }
+        let ck = Checkpoint::read_expecting(path, "mm-rssm", "a world-model checkpoint", &ours)?;
         let net = ck.load_module("rssm", self.net().clone(), path)?;
         self.steps = ck.meta("steps", path)?.parse().unwrap_or(0);
         self.net = Some(net);
@@ -721,17 +700,6 @@ impl Filtered {
             deter: self.belief.deter[env * d..(env + 1) * d].to_vec(),
             stoch: self.belief.stoch[env * sf..(env + 1) * sf].to_vec(),
         })
-    }
-
-    fn to_core(im: Imagined) -> mm_core::Imagination {
-        mm_core::Imagination {
-            batch: im.rows,
-            horizon: im.horizon,
-            rewards: im.rewards,
-            continues: im.continues,
-            final_obs: im.last,
-            actions: im.actions,
-        }
     }
 }
 
@@ -784,7 +752,7 @@ impl mm_core::WorldModel for Filtered {
             .model
             .imagine(&start, horizon, self.mode, Actions::Given(actions), false)
             .map_err(core_err)?;
-        Ok(Self::to_core(im))
+        Ok(im.imagination)
     }
 
     fn imagine_with_policy(
@@ -808,6 +776,6 @@ impl mm_core::WorldModel for Filtered {
                 false,
             )
             .map_err(core_err)?;
-        Ok(Self::to_core(im))
+        Ok(im.imagination)
     }
 }

@@ -314,13 +314,26 @@ fn imagination_has_the_shapes_asked_for_and_is_deterministic_per_seed() {
         let given = m
             .imagine(&start, 4, mode, Actions::Given(&actions), true)
             .unwrap();
-        assert_eq!(given.rewards.len(), 24);
-        assert_eq!(given.continues.len(), 24);
+        assert_eq!(given.imagination.rewards.len(), 24);
+        assert_eq!(given.imagination.continues.len(), 24);
         assert_eq!(given.steps.len(), 4);
-        assert_eq!(given.last.len(), 6);
-        assert_eq!(given.actions, actions);
-        assert!(given.continues.iter().all(|p| (0.0..=1.0).contains(p)));
-        assert!(given.last.maps.iter().all(|p| (0.0..=1.0).contains(p)));
+        assert_eq!(given.imagination.final_obs.len(), 6);
+        assert_eq!(given.imagination.actions, actions);
+        assert!(
+            given
+                .imagination
+                .continues
+                .iter()
+                .all(|p| (0.0..=1.0).contains(p))
+        );
+        assert!(
+            given
+                .imagination
+                .final_obs
+                .maps
+                .iter()
+                .all(|p| (0.0..=1.0).contains(p))
+        );
         let mut calls = 0;
         let mut policy = |obs: &ObsBatch, out: &mut [f32]| {
             calls += 1;
@@ -335,7 +348,7 @@ fn imagination_has_the_shapes_asked_for_and_is_deterministic_per_seed() {
             .unwrap();
         assert_eq!(calls, 5);
         assert!(by_policy.steps.is_empty());
-        assert_eq!(by_policy.last.len(), 6);
+        assert_eq!(by_policy.imagination.final_obs.len(), 6);
         (given, by_policy)
     };
     for mode in [ImaginationMode::DecodeReencode, ImaginationMode::Latent] {
@@ -386,7 +399,7 @@ fn checkpoints_round_trip_and_refuse_another_config() {
     other.deter = 24;
     let mut o = WorldModel::new(other, 1).unwrap();
     let e = o.load(&path).unwrap_err();
-    assert!(e.to_string().contains("another world-model config"), "{e}");
+    assert!(e.to_string().contains("saved with another config"), "{e}");
 }
 
 #[test]

@@ -582,23 +582,12 @@ impl Sac {
     /// naming why: a file of another kind, another config, or other tensor
     /// names or shapes. The optimisers start afresh.
     pub fn load(&mut self, path: &Path) -> Result<()> {
-        let ck = Checkpoint::read(path)?;
-        let bad = |why: String| {
-            Error::Nn(mm_nn::Error::Checkpoint {
-                path: path.display().to_string(),
-                why,
-            })
-        };
-        if ck.meta("kind", path)? != "mm-sac" {
-            return Err(bad("not a SAC checkpoint".into()));
-        }
-        let ours = config_json(&self.config)?;
-        let theirs = ck.meta("config", path)?;
-        if theirs != ours {
-            return Err(bad(format!(
-                "saved with another SAC config: {theirs} (this one: {ours})"
-            )));
-        }
+        let ck = Checkpoint::read_expecting(
+            path,
+            "mm-sac",
+            "a SAC checkpoint",
+            &config_json(&self.config)?,
+        )?;
         let (actor, critic, target, log_alpha) = self.burn_modules()?;
         let (a, c, t, l) = (
             ck.load_module("actor", actor, path)?,

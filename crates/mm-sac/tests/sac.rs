@@ -186,7 +186,7 @@ fn checkpoints_round_trip_and_refuse_another_config() {
         .err()
         .map(|e| e.to_string())
         .unwrap_or_default();
-    assert!(err.contains("another SAC config"), "{err}");
+    assert!(err.contains("saved with another config"), "{err}");
 }
 
 #[test]

@@ -299,17 +299,9 @@ impl Default for RssmConfig {
     }
 }
 
-/// How imagined steps are taken (paper, equation 7).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "kebab-case")]
-pub enum ImaginationMode {
-    /// Decode o_hat and re-encode it, so the actor acts on decoded
-    /// observations (equation 7 as written).
-    #[default]
-    DecodeReencode,
-    /// Take z from the prior: cheaper, for comparison.
-    Latent,
-}
+/// How imagined steps are taken (paper, equation 7): the world model's own
+/// switch.
+pub use mm_rssm::ImaginationMode;
 
 /// CEM model-predictive forward planning.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
