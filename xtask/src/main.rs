@@ -10,6 +10,7 @@ mod render;
 mod verify;
 mod verify_env;
 mod verify_kinematics;
+mod verify_planner;
 mod verify_rssm;
 mod verify_sac;
 

@@ -57,6 +57,11 @@ const CHECKS: &[Check] = &[
         run: |args| crate::verify_rssm::rssm_imagination(&args.configs),
     },
     Check {
+        name: "cem-toy",
+        about: "CEM on a linear-quadratic toy: the planned first action is the Riccati optimum within 0.05",
+        run: |_| crate::verify_planner::cem_toy(),
+    },
+    Check {
         name: "ik-fallback",
         about: "targets 1-5 cm beyond reach: the QP fallback lands within the failure threshold",
         run: |_| crate::verify_kinematics::ik_fallback(),

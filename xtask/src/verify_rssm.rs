@@ -20,7 +20,10 @@ use rand_chacha::ChaCha8Rng;
 const TRAIN_EPISODES: u64 = 24;
 const TEST_EPISODES: u64 = 6;
 /// World-model training steps (batch 16 x 32) per scene and window kind.
-pub(crate) const TRAIN_STEPS: u64 = 800;
+pub(crate) const TRAIN_STEPS: u64 = 1_200;
+/// Learning rate of this short budget (Dreamer V1's world-model rate; the
+/// default 1e-4 of Dreamer V3 is for runs a hundred times longer).
+const LR: f64 = 6e-4;
 const HORIZON: usize = 8;
 /// Imagination starts every this many steps of a held-out episode.
 const START_EVERY: usize = 12;
@@ -149,7 +152,7 @@ pub(crate) fn rssm_imagination(configs: &Path) -> Result<(), String> {
     let started = Instant::now();
     let mut failures = Vec::new();
     println!(
-        "World model (deterministic 256, stochastic 16 x 16, hidden 256, encoder 8/16/16), {TRAIN_STEPS} steps of 16 x 32 windows on {TRAIN_EPISODES} recorded episodes per scene; open-loop {HORIZON}-step imagination (latent, true actions) from every {START_EVERY}th step of {TEST_EPISODES} held-out episodes."
+        "World model (deterministic 256, stochastic 16 x 16, hidden 256, encoder 8/16/16), {TRAIN_STEPS} steps of 16 x 32 windows at learning rate {LR} on {TRAIN_EPISODES} recorded episodes per scene; open-loop {HORIZON}-step imagination (latent, true actions) from every {START_EVERY}th step of {TEST_EPISODES} held-out episodes."
     );
     for scene in SCENES {
         let selection = Selection {
@@ -186,7 +189,8 @@ pub(crate) fn rssm_imagination(configs: &Path) -> Result<(), String> {
             for e in &train {
                 store.add(e).map_err(|e| e.to_string())?;
             }
-            let config = RssmConfig::cpu_default(spec.map_side, spec.state_dim, 2);
+            let mut config = RssmConfig::cpu_default(spec.map_side, spec.state_dim, 2);
+            config.lr = mm_nn::LrSchedule::constant(LR);
             let mut model = WorldModel::new(config, 0).map_err(|e| e.to_string())?;
             let mut rng = ChaCha8Rng::seed_from_u64(1);
             let bar = ProgressBar::new(TRAIN_STEPS);
