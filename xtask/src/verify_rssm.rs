@@ -17,7 +17,7 @@ use rand::SeedableRng as _;
 use rand_chacha::ChaCha8Rng;
 
 /// Training episodes per scene (seeds 1000..), held-out ones (2000..).
-const TRAIN_EPISODES: u64 = 24;
+const TRAIN_EPISODES: u64 = 48;
 const TEST_EPISODES: u64 = 6;
 /// World-model training steps (batch 16 x 32) per scene and window kind.
 pub(crate) const TRAIN_STEPS: u64 = 1_200;
@@ -27,6 +27,9 @@ const LR: f64 = 6e-4;
 const HORIZON: usize = 8;
 /// Imagination starts every this many steps of a held-out episode.
 const START_EVERY: usize = 12;
+/// Observations filtered before each start, from `h = 0` (a training
+/// window's length: the model never saw a longer filtered history).
+const CONTEXT: usize = 32;
 const SCENES: [&str; 2] = ["cross-room", "dynamic-scene"];
 
 fn record(env: &mut MmEnv, seed: u64) -> Result<Episode, String> {
@@ -83,7 +86,7 @@ impl Scores {
 }
 
 /// Open-loop imagination from every `START_EVERY`-th step of each held-out
-/// episode, scored per horizon step.
+/// episode after `CONTEXT` filtered observations, scored per horizon step.
 fn evaluate(
     model: &mut WorldModel,
     test: &[Episode],
@@ -93,24 +96,25 @@ fn evaluate(
     let mut scores = vec![Scores::default(); HORIZON];
     for ep in test {
         let len = ep.len();
-        let mut t0 = START_EVERY;
-        // Filter once along the episode, imagining from the chosen steps.
-        let mut belief: Belief = model.initial_belief(1);
-        for t in 0..=len {
-            let obs = &ep.observations[t];
-            let prev = if t == 0 {
-                vec![0.0; 2]
-            } else {
-                ep.actions[t - 1].clone()
-            };
-            let batch = ObsBatch::from_observations(spec, [obs]).map_err(|e| e.to_string())?;
-            model
-                .observe(&mut belief, &batch, &prev, &[t == 0])
-                .map_err(err)?;
-            if t != t0 || t + HORIZON > len {
-                continue;
+        // Starts with a full context before them and a horizon after.
+        let mut t = CONTEXT.max(START_EVERY);
+        while t + HORIZON <= len {
+            // Filter the context as the model was trained: from h = 0 at
+            // the context's first observation through o_t.
+            let mut belief: Belief = model.initial_belief(1);
+            for s in t - CONTEXT..=t {
+                let first = s == t - CONTEXT;
+                let prev = if first {
+                    vec![0.0; 2]
+                } else {
+                    ep.actions[s - 1].clone()
+                };
+                let batch = ObsBatch::from_observations(spec, [&ep.observations[s]])
+                    .map_err(|e| e.to_string())?;
+                model
+                    .observe(&mut belief, &batch, &prev, &[first])
+                    .map_err(err)?;
             }
-            t0 += START_EVERY;
             let actions: Vec<f32> = ep.actions[t..t + HORIZON].concat();
             let im = model
                 .imagine(
@@ -143,6 +147,7 @@ fn evaluate(
                     s.state_values += 1;
                 }
             }
+            t += START_EVERY;
         }
     }
     Ok(scores)
@@ -152,7 +157,7 @@ pub(crate) fn rssm_imagination(configs: &Path) -> Result<(), String> {
     let started = Instant::now();
     let mut failures = Vec::new();
     println!(
-        "World model (deterministic 256, stochastic 16 x 16, hidden 256, encoder 8/16/16), {TRAIN_STEPS} steps of 16 x 32 windows at learning rate {LR} on {TRAIN_EPISODES} recorded episodes per scene; open-loop {HORIZON}-step imagination (latent, true actions) from every {START_EVERY}th step of {TEST_EPISODES} held-out episodes."
+        "World model (deterministic 256, stochastic 16 x 16, hidden 256, encoder 8/16/16), {TRAIN_STEPS} steps of 16 x 32 windows at learning rate {LR} on {TRAIN_EPISODES} recorded episodes per scene; open-loop {HORIZON}-step imagination (latent, true actions) from every {START_EVERY}th step of {TEST_EPISODES} held-out episodes, each after {CONTEXT} filtered observations."
     );
     for scene in SCENES {
         let selection = Selection {

@@ -1,6 +1,6 @@
 //! SAC with its experience store, as an `mm-core` agent.
 
-use mm_core::{ActMode, Agent, Episode, ObsBatch, Policy, Transition, UpdateStats};
+use mm_core::{ActMode, Agent, Episode, ObsBatch, Policy, QFunction, Transition, UpdateStats};
 use mm_replay::{Store, StoreConfig, TransitionBatch};
 use rand::{RngExt as _, SeedableRng as _};
 use rand_chacha::ChaCha8Rng;
@@ -115,6 +115,28 @@ impl Policy for SacAgent {
             return Ok(());
         }
         Ok(self.sac.act(obs, mode, out)?)
+    }
+}
+
+/// The critic `min(Q1, Q2)(o, a)`, for the planner's horizon value (paper
+/// equation 8).
+impl QFunction for SacAgent {
+    fn q_values(
+        &mut self,
+        obs: &ObsBatch,
+        actions: &[f32],
+        out: &mut [f32],
+    ) -> mm_core::Result<()> {
+        let q = self.sac.q_values(&obs.maps, &obs.states, actions)?;
+        if out.len() != q.len() {
+            return Err(mm_core::Error::Shape {
+                what: "Q values",
+                expected: q.len(),
+                got: out.len(),
+            });
+        }
+        out.copy_from_slice(&q);
+        Ok(())
     }
 }
 

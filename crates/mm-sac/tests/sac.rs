@@ -327,3 +327,28 @@ fn cpu_and_burn_backends_agree() {
         "loaded Q",
     );
 }
+
+#[test]
+fn the_agent_is_the_planners_critic() {
+    use mm_core::QFunction as _;
+    let cfg = SacAgentConfig {
+        sac: config(),
+        batch_size: 8,
+        replay_size: 1000,
+        updates_per_step: 0.5,
+        warmup_steps: 20,
+        backend: Backend::Cpu,
+    };
+    let mut agent = SacAgent::new(cfg, 2).expect("agent");
+    let o = obs_batch(3, 5);
+    let actions = [0.1, -0.2, 0.5, 0.5, -0.9, 0.0];
+    let mut q = [0.0f32; 3];
+    agent.q_values(&o, &actions, &mut q).expect("q");
+    let want = agent
+        .sac_mut()
+        .q_values(&o.maps, &o.states, &actions)
+        .expect("q");
+    assert_eq!(q.to_vec(), want);
+    let err = agent.q_values(&o, &actions, &mut [0.0; 2]).unwrap_err();
+    assert!(err.to_string().contains("Q values"), "{err}");
+}
