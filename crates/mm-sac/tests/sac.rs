@@ -349,6 +349,8 @@ fn the_agent_is_the_planners_critic() {
         .q_values(&o.maps, &o.states, &actions)
         .expect("q");
     assert_eq!(q.to_vec(), want);
-    let err = agent.q_values(&o, &actions, &mut [0.0; 2]).unwrap_err();
+    let err = agent
+        .q_values(&o, &actions, &mut [0.0; 2])
+        .expect_err("a short output is refused");
     assert!(err.to_string().contains("Q values"), "{err}");
 }
