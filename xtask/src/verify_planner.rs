@@ -1,7 +1,7 @@
 //! `cargo xtask verify cem-toy`: CEM finds the optimal first action of a
 //! scalar linear-quadratic problem over several horizons and starts.
 
-use mm_planner::toy::{Idle, Toy, Zero, optimal_first_action};
+use mm_planner::toy::{Idle, Toy, optimal_first_action};
 use mm_planner::{Cem, CemConfig};
 
 /// Largest allowed gap between the planned and the optimal first action.
@@ -31,7 +31,7 @@ pub(crate) fn cem_toy() -> Result<(), String> {
             let mut toy = Toy::new(vec![x]);
             let mut cem = Cem::new(config, 1, seed).map_err(|e| e.to_string())?;
             let mut out = [0.0];
-            cem.plan_env(&mut toy, &mut Idle, &mut Zero, 0, horizon, &mut out)
+            cem.plan_env(&mut toy, &mut Idle, 0, horizon, &mut out)
                 .map_err(|e| e.to_string())?;
             let gap = (out[0] - want).abs();
             if gap >= worst.0 {

@@ -259,12 +259,12 @@ impl Cem {
 
     /// Plans for environment `env` (whose belief `model` holds) over
     /// `horizon` steps and writes the first action of the final mean into
-    /// `out` (`[action_dim]`).
-    pub fn plan_env(
+    /// `out` (`[action_dim]`). `agent` is the actor (proposals, the action
+    /// at the horizon) and the critic (the horizon value): SAC is both.
+    pub fn plan_env<A: Policy + QFunction + ?Sized>(
         &mut self,
         model: &mut dyn WorldModel,
-        actor: &mut dyn Policy,
-        critic: &mut dyn QFunction,
+        agent: &mut A,
         env: usize,
         horizon: usize,
         out: &mut [f32],
@@ -282,7 +282,7 @@ impl Cem {
         }
         let width = horizon * ad;
         // 1. The actor's imagined rollout seeds the mean.
-        let mut act = |obs: &ObsBatch, a: &mut [f32]| actor.act(obs, ActMode::Deterministic, a);
+        let mut act = |obs: &ObsBatch, a: &mut [f32]| agent.act(obs, ActMode::Deterministic, a);
         let seed = model.imagine_with_policy(env, 1, horizon, &mut act)?;
         if seed.actions.len() != width {
             return Err(Error::Shape {
@@ -308,12 +308,12 @@ impl Cem {
             }
             let im = model.imagine(env, &self.samples, l, horizon)?;
             self.final_actions.resize(l * ad, 0.0);
-            actor.act(
+            agent.act(
                 &im.final_obs,
                 ActMode::Deterministic,
                 &mut self.final_actions,
             )?;
-            critic.q_values(&im.final_obs, &self.final_actions, &mut self.values)?;
+            agent.q_values(&im.final_obs, &self.final_actions, &mut self.values)?;
             returns(
                 &im.rewards,
                 &im.continues,

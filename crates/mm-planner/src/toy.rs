@@ -1,8 +1,8 @@
 //! A known-answer problem for the planner: a scalar linear system with a
 //! quadratic cost, `x' = x + B a`, reward `-(x'^2 + R a^2)`, whose optimal
 //! first action over any horizon the Riccati recursion gives
-//! ([`optimal_first_action`]); with [`Idle`] (an actor proposing 0) and
-//! [`Zero`] (no value beyond the horizon). Used by the tests and by `cargo
+//! ([`optimal_first_action`]); with [`Idle`], an actor proposing 0 and a
+//! critic valuing every horizon at 0. Used by the tests and by `cargo
 //! xtask verify cem-toy`.
 
 use mm_core::{ActMode, Imagination, ObsBatch, ObsSpec, Policy, QFunction, WorldModel};
@@ -113,7 +113,8 @@ impl WorldModel for Toy {
     }
 }
 
-/// Proposes doing nothing: the search must find the optimum itself.
+/// Proposes doing nothing (the search must find the optimum itself) and
+/// values nothing beyond the horizon.
 #[derive(Debug)]
 pub struct Idle;
 
@@ -125,10 +126,7 @@ impl Policy for Idle {
 }
 
 /// No value beyond the horizon.
-#[derive(Debug)]
-pub struct Zero;
-
-impl QFunction for Zero {
+impl QFunction for Idle {
     fn q_values(&mut self, _o: &ObsBatch, _a: &[f32], out: &mut [f32]) -> mm_core::Result<()> {
         out.fill(0.0);
         Ok(())

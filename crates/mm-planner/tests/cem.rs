@@ -3,14 +3,14 @@
 //! pieces: elites, refit, returns, the horizon schedule, config errors.
 #![expect(clippy::unwrap_used, reason = "tests")]
 
-use mm_planner::toy::{Idle, Toy, Zero, optimal_first_action};
+use mm_planner::toy::{Idle, Toy, optimal_first_action};
 use mm_planner::{Cem, CemConfig, HorizonSchedule, refit, returns, top_k};
 
 fn plan(config: CemConfig, x: f32, horizon: usize, seed: u64) -> f32 {
     let mut toy = Toy::new(vec![0.0, x]);
     let mut cem = Cem::new(config, 1, seed).unwrap();
     let mut out = [0.0];
-    cem.plan_env(&mut toy, &mut Idle, &mut Zero, 1, horizon, &mut out)
+    cem.plan_env(&mut toy, &mut Idle, 1, horizon, &mut out)
         .unwrap();
     out[0]
 }
@@ -115,7 +115,7 @@ fn bad_configs_are_errors_naming_the_setting() {
     let mut cem = Cem::new(d, 1, 0).unwrap();
     let mut toy = Toy::new(vec![0.0]);
     let err = cem
-        .plan_env(&mut toy, &mut Idle, &mut Zero, 0, 0, &mut [0.0])
+        .plan_env(&mut toy, &mut Idle, 0, 0, &mut [0.0])
         .unwrap_err();
     assert!(err.to_string().contains("horizon"), "{err}");
 }
