@@ -189,16 +189,21 @@ fn checkpoints_round_trip_and_refuse_another_config() {
     assert!(err.contains("saved with another config"), "{err}");
 }
 
-#[test]
-fn the_agent_warms_up_then_keeps_the_replay_ratio() {
-    let cfg = SacAgentConfig {
+/// A small agent: batch 8, one update per 2 steps after 20 warm-up steps.
+fn agent_config() -> SacAgentConfig {
+    SacAgentConfig {
         sac: config(),
         batch_size: 8,
         replay_size: 1000,
         updates_per_step: 0.5,
         warmup_steps: 20,
         backend: Backend::Cpu,
-    };
+    }
+}
+
+#[test]
+fn the_agent_warms_up_then_keeps_the_replay_ratio() {
+    let cfg = agent_config();
     let mut agent = SacAgent::new(cfg, 1).expect("agent");
     let mut rng = ChaCha8Rng::seed_from_u64(8);
     let o = obs_batch(1, 4);
@@ -331,14 +336,7 @@ fn cpu_and_burn_backends_agree() {
 #[test]
 fn the_agent_is_the_planners_critic() {
     use mm_core::QFunction as _;
-    let cfg = SacAgentConfig {
-        sac: config(),
-        batch_size: 8,
-        replay_size: 1000,
-        updates_per_step: 0.5,
-        warmup_steps: 20,
-        backend: Backend::Cpu,
-    };
+    let cfg = agent_config();
     let mut agent = SacAgent::new(cfg, 2).expect("agent");
     let o = obs_batch(3, 5);
     let actions = [0.1, -0.2, 0.5, 0.5, -0.9, 0.0];
