@@ -31,11 +31,18 @@ pub fn categorical_kl(p: Tensor<3>, q: Tensor<3>) -> Tensor<1> {
 /// The dynamics and representation losses of Dreamer V3 (each `[n]`):
 /// `max(free, KL[sg(post) || prior])` trains the prior towards the
 /// posterior, `max(free, KL[post || sg(prior)])` the posterior towards the
-/// prior; below `free` nats a term has no gradient.
-pub fn kl_losses(post: Tensor<3>, prior: Tensor<3>, free_bits: f32) -> (Tensor<1>, Tensor<1>) {
-    let dynamics = categorical_kl(post.clone().detach(), prior.clone()).clamp_min(free_bits);
+/// prior; below `free` nats a term has no gradient. Third, the KL itself
+/// before free bits, detached (for reporting).
+pub fn kl_losses(
+    post: Tensor<3>,
+    prior: Tensor<3>,
+    free_bits: f32,
+) -> (Tensor<1>, Tensor<1>, Tensor<1>) {
+    let kl = categorical_kl(post.clone().detach(), prior.clone());
+    let raw = kl.clone().detach();
+    let dynamics = kl.clamp_min(free_bits);
     let representation = categorical_kl(post, prior.detach()).clamp_min(free_bits);
-    (dynamics, representation)
+    (dynamics, representation, raw)
 }
 
 /// One class drawn per latent from `[n, stoch, classes]` probabilities
@@ -59,24 +66,6 @@ pub fn sample_one_hot(probs: &[f32], classes: usize, rng: &mut impl Rng) -> Vec<
             mass -= p;
         }
         o[pick] = 1.0;
-    }
-    out
-}
-
-/// The most probable class of each latent, one-hot.
-pub fn mode_one_hot(probs: &[f32], classes: usize) -> Vec<f32> {
-    let mut out = vec![0.0; probs.len()];
-    for (row, o) in probs
-        .chunks_exact(classes)
-        .zip(out.chunks_exact_mut(classes))
-    {
-        let mut best = 0;
-        for (c, &p) in row.iter().enumerate() {
-            if p > row[best] {
-                best = c;
-            }
-        }
-        o[best] = 1.0;
     }
     out
 }

@@ -12,7 +12,7 @@ use mm_replay::{Store, WindowBatch};
 use rand::SeedableRng as _;
 use rand_chacha::ChaCha8Rng;
 
-use crate::dist::{kl_losses, mode_one_hot, sample_one_hot, straight_through, unimix_probs};
+use crate::dist::{kl_losses, sample_one_hot, straight_through, unimix_probs};
 use crate::error::check_len;
 use crate::model::RssmNet;
 use crate::{Error, ImaginationMode, Result, RssmConfig};
@@ -326,14 +326,10 @@ impl WorldModel {
         let feat = Tensor::cat(vec![h_all, z_all], 2).reshape([n, c.feature_dim()]);
         let post_all: Tensor<4> = Tensor::stack(posts, 1);
         let prior_all: Tensor<4> = Tensor::stack(priors, 1);
-        let (dyn_loss, rep_loss) = kl_losses(
-            post_all.clone().reshape([n, s, k]),
-            prior_all.clone().reshape([n, s, k]),
+        let (dyn_loss, rep_loss, kl_raw) = kl_losses(
+            post_all.reshape([n, s, k]),
+            prior_all.reshape([n, s, k]),
             c.free_bits,
-        );
-        let kl_raw = crate::dist::categorical_kl(
-            post_all.reshape([n, s, k]).detach(),
-            prior_all.reshape([n, s, k]).detach(),
         );
 
         let map_loss = bce_with_logits(net.map_dec.forward(feat.clone()), maps_t);
@@ -614,26 +610,6 @@ impl WorldModel {
             stoch: to_vec(z),
         };
         Ok(out)
-    }
-
-    /// The most likely latent instead of a sample, for `belief` (used by
-    /// evaluations that compare against a deterministic reference).
-    pub fn mode_of(&mut self, belief: &Belief) -> Result<Belief> {
-        let c = self.config.clone();
-        let n = belief.len;
-        check_len("mode_of: belief h", n * c.deter, belief.deter.len())?;
-        let dev = self.device.clone();
-        let net = self.infer().clone();
-        let h = tensor2(belief.deter.clone(), n, c.deter, &dev);
-        let prior = unimix_probs(
-            net.prior_logits(h).reshape([n, c.stoch, c.classes]),
-            c.unimix,
-        );
-        Ok(Belief {
-            len: n,
-            deter: belief.deter.clone(),
-            stoch: mode_one_hot(&to_vec(prior), c.classes),
-        })
     }
 
     /// Writes the networks with the config and the step count as metadata

@@ -123,7 +123,12 @@ fn kl_balancing_routes_gradients_and_free_bits_cut_them() {
             .require_grad();
     let post = unimix_probs(post_logits.clone(), 0.01);
     let prior = unimix_probs(prior_logits.clone(), 0.01);
-    let (dynamics, representation) = kl_losses(post.clone(), prior.clone(), 1.0);
+    let (dynamics, representation, raw) = kl_losses(post.clone(), prior.clone(), 1.0);
+    assert_eq!(
+        values(raw.clone()),
+        values(dynamics.clone()),
+        "above free bits the loss is the KL"
+    );
     assert!(values(dynamics.clone())[0] > 1.0);
     let grads = dynamics.sum().backward();
     let g_prior = prior_logits.grad(&grads).map(values);
@@ -141,7 +146,7 @@ fn kl_balancing_routes_gradients_and_free_bits_cut_them() {
         .require_grad();
     let b = Tensor::<3>::from_data(TensorData::new(vec![0.0, 0.1, 0.0], [1, 1, 3]), &dev)
         .require_grad();
-    let (dynamics, representation) = kl_losses(
+    let (dynamics, representation, _) = kl_losses(
         unimix_probs(a.clone(), 0.01),
         unimix_probs(b.clone(), 0.01),
         1.0,
