@@ -121,7 +121,6 @@ pub struct WorldModel {
     device: Device,
     train_device: Device,
     steps: u64,
-    maps: Vec<f32>,
     window: WindowBatch,
 }
 
@@ -160,7 +159,6 @@ impl WorldModel {
             device: mm_nn::device(),
             train_device,
             steps: 0,
-            maps: Vec::new(),
             window: WindowBatch::default(),
             config,
         })
@@ -254,31 +252,35 @@ impl WorldModel {
                 )));
             }
         }
-        let mut maps = std::mem::take(&mut self.maps);
+        let mut maps = Vec::new();
         batch.unpack_maps(&mut maps);
         check_len("window maps", b * steps * cells, maps.len())?;
 
         // Targets per (window, step), step 0 being the window's first
         // observation: reward and continuation of the transition that led
-        // to the step, and the mask of real steps.
+        // to the step; the real steps (`real_step`, the first always), those
+        // with a transition (`reward_mask`), and the real steps weighted by
+        // their window's importance weight (`mask`).
         let mut reward_t = vec![0.0f32; b * steps];
         let mut cont_t = vec![1.0f32; b * steps];
-        let mut mask = vec![0.0f32; b * steps];
+        let mut real_step = vec![1.0f32; b * steps];
         let mut reward_mask = vec![0.0f32; b * steps];
         for w in 0..b {
-            mask[w * steps] = batch.weights[w];
             for j in 0..t {
                 let i = w * steps + j + 1;
                 let v = batch.valid[w * t + j];
-                mask[i] = v * batch.weights[w];
+                real_step[i] = v;
                 reward_mask[i] = v;
                 reward_t[i] = batch.rewards[w * t + j];
                 cont_t[i] = 1.0 - batch.terminals[w * t + j];
             }
         }
-        let real: f32 = (0..b)
-            .map(|w| 1.0 + batch.valid[w * t..(w + 1) * t].iter().sum::<f32>())
-            .sum();
+        let mask: Vec<f32> = real_step
+            .iter()
+            .enumerate()
+            .map(|(i, v)| v * batch.weights[i / steps])
+            .collect();
+        let real: f32 = real_step.iter().sum();
         let twohot = self.twohot.encode(&reward_t);
 
         let dev = self.train_device.clone();
@@ -286,7 +288,7 @@ impl WorldModel {
             unreachable!("the world model's network is in place between calls")
         };
         let n = b * steps;
-        let maps_t = tensor2(maps.clone(), n, cells, &dev);
+        let maps_t = tensor2(maps, n, cells, &dev);
         let states_t = tensor2(batch.states.clone(), n, sd, &dev);
         let actions_t: Tensor<3> =
             Tensor::from_data(TensorData::new(batch.actions.clone(), [b, t, ad]), &dev);
@@ -348,7 +350,7 @@ impl WorldModel {
         let per_step = prediction * c.loss.prediction
             + dyn_loss.reshape([n, 1]) * c.loss.dynamics
             + rep_loss.reshape([n, 1]) * c.loss.representation;
-        let mask_t = tensor2(mask.clone(), n, 1, &dev);
+        let mask_t = tensor2(mask, n, 1, &dev);
         let loss = (per_step.clone() * mask_t).sum().reshape([1]) / real;
 
         let total = to_vec(loss.clone().detach())
@@ -357,7 +359,6 @@ impl WorldModel {
             .unwrap_or(f32::NAN);
         if !total.is_finite() {
             self.net = Some(net);
-            self.maps = maps;
             return Err(Error::NotFinite {
                 what: format!("the world-model loss ({total})"),
                 step: self.steps,
@@ -367,23 +368,13 @@ impl WorldModel {
         let mean_masked = |v: Vec<f32>, m: &[f32]| {
             v.iter().zip(m).map(|(x, w)| x * w).sum::<f32>() / m.iter().sum::<f32>().max(1.0)
         };
-        let plain_mask: Vec<f32> = (0..n)
-            .map(|i| {
-                let (w, st) = (i / steps, i % steps);
-                if st == 0 {
-                    1.0
-                } else {
-                    batch.valid[w * t + st - 1]
-                }
-            })
-            .collect();
         let stats = TrainStats {
             loss: total,
-            map: mean_masked(to_vec(map_loss.detach()), &plain_mask),
-            state: mean_masked(to_vec(state_loss.detach()), &plain_mask),
+            map: mean_masked(to_vec(map_loss.detach()), &real_step),
+            state: mean_masked(to_vec(state_loss.detach()), &real_step),
             reward: mean_masked(to_vec(reward_loss.detach()), &reward_mask),
-            cont: mean_masked(to_vec(cont_loss.detach()), &plain_mask),
-            kl: mean_masked(to_vec(kl_raw), &plain_mask),
+            cont: mean_masked(to_vec(cont_loss.detach()), &real_step),
+            kl: mean_masked(to_vec(kl_raw), &real_step),
             per_transition: (0..b * t)
                 .map(|i| {
                     let (w, j) = (i / t, i % t);
@@ -395,11 +386,9 @@ impl WorldModel {
             Ok(updated) => self.net = Some(updated),
             Err(e) => {
                 self.net = Some(net);
-                self.maps = maps;
                 return Err(e.into());
             }
         }
-        self.maps = maps;
         self.infer = None;
         self.steps += 1;
         Ok(stats)
