@@ -36,10 +36,9 @@ fn record(env: &mut MmEnv, seed: u64) -> Result<Episode, String> {
     mm_env::record_oracle_with_bursts(env, seed, seed ^ 0x5eed).map_err(|e| e.to_string())
 }
 
-/// Per horizon step: sums over the evaluated (start, row) pairs.
+/// Per horizon step: sums over the evaluated starts.
 #[derive(Debug, Clone, Default)]
 struct Scores {
-    n: usize,
     cells: usize,
     /// Model: summed BCE over cells, occupied cells predicted occupied.
     bce: f64,
@@ -129,7 +128,6 @@ fn evaluate(
             for (k, s) in scores.iter_mut().enumerate() {
                 let truth = &ep.observations[t + k + 1];
                 let pred = &im.steps[k];
-                s.n += 1;
                 for ((&p, &y), &c) in pred.maps.iter().zip(&truth.map).zip(&last.map) {
                     let p = f64::from(p).clamp(1e-7, 1.0 - 1e-7);
                     s.bce -= if y > 0.5 { p.ln() } else { (1.0 - p).ln() };
