@@ -11,8 +11,8 @@ use mm_core::EpisodeMetrics;
 use mm_core::{ResultsTable, TcrCriterion, aggregate};
 use mm_experiment::train::Progress;
 use mm_experiment::{
-    MethodKind, ResolvedConfig, Selection, curve_metrics, evaluate_scripted, is_scripted, resolve,
-    train_sac_seed, write_curves, write_run,
+    MethodKind, ResolvedConfig, Selection, TrainedSeed, curve_metrics, evaluate_scripted,
+    is_scripted, resolve, train_ours_seed, train_sac_seed, write_curves, write_run, write_timing,
 };
 
 /// The methods `experiment` runs when `--method` is not given.
@@ -27,9 +27,9 @@ pub(crate) struct Args {
     #[arg(long, default_value = "quick")]
     profile: String,
     /// Methods, comma-separated file stems of configs/methods/
-    /// [default: ours,n2m2,oracle]. `n2m2` trains SAC, `oracle` and `random`
-    /// are evaluated; the other learning methods are resolved and reported
-    /// as not built yet.
+    /// [default: ours,n2m2,oracle]. `ours` and its ablations (`ours-no-aes`,
+    /// `ours-no-ptc`, ...) train SAC + RSSM and plan, `n2m2` trains SAC,
+    /// `oracle` and `random` are evaluated.
     #[arg(long, value_delimiter = ',')]
     method: Vec<String>,
     /// Number of seeds (overrides the profile's run.seeds).
@@ -84,8 +84,8 @@ pub(crate) fn run(args: &Args) -> Result<ExitCode> {
         print!("{}", r.to_toml());
         println!();
         let c = &r.config;
-        if c.method.kind == MethodKind::N2m2 {
-            let per_seed = train_sac(args, r)?;
+        if matches!(c.method.kind, MethodKind::N2m2 | MethodKind::Ours) {
+            let per_seed = train_seeds(args, r)?;
             let dir = write_run(&args.out, r, &per_seed)?;
             let criterion = TcrCriterion {
                 failure_threshold: c.eval.failure_threshold,
@@ -163,10 +163,12 @@ pub(crate) fn progress_bar(total: u64, label: &str, unit: &str) -> ProgressBar {
     }
 }
 
-/// Trains and evaluates SAC (N^2M^2) for every seed of `r`, writing each
-/// seed's checkpoint under `<out>/<scene>/<method>/seed-<n>/` and the
-/// curves beside the results. Returns the final evaluation per seed.
-fn train_sac(args: &Args, r: &ResolvedConfig) -> Result<Vec<Vec<EpisodeMetrics>>> {
+/// Trains and evaluates a learning method (SAC alone for `n2m2`, the
+/// paper's method or an ablation for `ours*`) for every seed of `r`,
+/// writing each seed's checkpoints under `<out>/<scene>/<method>/seed-<n>/`
+/// and the curves and timings beside the results. Returns the final
+/// evaluation per seed.
+fn train_seeds(args: &Args, r: &ResolvedConfig) -> Result<Vec<Vec<EpisodeMetrics>>> {
     let c = &r.config;
     let criterion = TcrCriterion {
         failure_threshold: c.eval.failure_threshold,
@@ -183,7 +185,11 @@ fn train_sac(args: &Args, r: &ResolvedConfig) -> Result<Vec<Vec<EpisodeMetrics>>
             .join(format!("seed-{seed}"));
         let mut last = 0u64;
         let mut latest_tcr: Option<f64> = None;
-        let trained = train_sac_seed(c, seed, &dir, |p| match p {
+        let trainer = match c.method.kind {
+            MethodKind::Ours => train_ours_seed,
+            _ => train_sac_seed,
+        };
+        let trained = trainer(c, seed, &dir, &mut |p: &Progress| match p {
             Progress::Steps {
                 env_steps,
                 episodes,
@@ -216,10 +222,12 @@ fn train_sac(args: &Args, r: &ResolvedConfig) -> Result<Vec<Vec<EpisodeMetrics>>
                 );
             }
         })?;
+        say(&bar, timing_line(&r.method, &trained));
         seeds.push(trained);
     }
     bar.finish_and_clear();
     write_curves(&args.out, r, &seeds)?;
+    write_timing(&args.out, r, &seeds)?;
     Ok(seeds.into_iter().map(|s| s.final_metrics).collect())
 }
 
@@ -231,4 +239,33 @@ pub(crate) fn say(bar: &ProgressBar, line: String) {
     } else {
         bar.println(line);
     }
+}
+
+/// Where one seed's time went, as a log line.
+fn timing_line(method: &str, t: &TrainedSeed) -> String {
+    let w = &t.wall;
+    let train = w.training.as_secs_f64();
+    let mut line = format!(
+        "{method} seed {}: training {:.0} s, curve evaluations {:.0} s, final evaluation {:.0} s",
+        t.seed,
+        train,
+        w.curve_evaluation.as_secs_f64(),
+        w.final_evaluation.as_secs_f64()
+    );
+    let tm = &t.timing;
+    if tm.plans > 0 || tm.wm_steps > 0 {
+        let share = |d: std::time::Duration| 100.0 * d.as_secs_f64() / train.max(1e-9);
+        line.push_str(&format!(
+            "; in training: planning {:.0}% ({:.0} s), world model {:.0}% ({} steps, {:.0} s), filtering {:.0} s; planning in evaluation {:.0} s ({} plans in all)",
+            share(tm.planning_train),
+            tm.planning_train.as_secs_f64(),
+            share(tm.wm_training),
+            tm.wm_steps,
+            tm.wm_training.as_secs_f64(),
+            tm.filtering.as_secs_f64(),
+            tm.planning_eval.as_secs_f64(),
+            tm.plans
+        ));
+    }
+    line
 }

@@ -16,6 +16,30 @@ pub trait Policy {
     /// Writes one action per observation into `out` (`[obs.len(), dim]`
     /// row-major), each component in `[-1, 1]`.
     fn act(&mut self, obs: &ObsBatch, mode: ActMode, out: &mut [f32]) -> Result<()>;
+
+    /// Acts for observations from some environment slots only: row `i` of
+    /// `obs` comes from slot `slots[i]` (evaluation steps only the
+    /// environments still running). A stateful policy (one that filters a
+    /// belief or plans per environment) keeps its state per slot and
+    /// overrides this; the default ignores the slots.
+    fn act_slots(
+        &mut self,
+        obs: &ObsBatch,
+        slots: &[usize],
+        mode: ActMode,
+        out: &mut [f32],
+    ) -> Result<()> {
+        let _ = slots;
+        self.act(obs, mode, out)
+    }
+
+    /// The environments in `slots` start new episodes: their next
+    /// observation is a first one. The default does nothing (a memoryless
+    /// policy).
+    fn begin_episodes(&mut self, slots: &[usize]) -> Result<()> {
+        let _ = slots;
+        Ok(())
+    }
 }
 
 /// Named scalar statistics of one update (losses, entropy coefficient, ...).

@@ -1,13 +1,15 @@
 //! Learning methods in the simulator: SAC alone is N^2M^2.
 
 use std::path::Path;
+use std::time::{Duration, Instant};
 
-use mm_core::{Env as _, EpisodeMetrics, derive_seed};
+use mm_core::{Agent, Env as _, EpisodeMetrics, derive_seed};
 use mm_env::{MmEnv, ParVecEnv};
 use mm_nn::{LrSchedule, MapEncoderConfig};
 use mm_sac::{SacAgent, SacAgentConfig, SacConfig as SacNetConfig};
 
 use crate::eval::eval_episode_seed;
+use crate::ours::{OursAgent, OursSettings, Timing};
 use crate::train::{CurvePoint, Progress, TrainPlan, evaluate_policy, train};
 use crate::{ConfigError, ExperimentConfig, Result};
 
@@ -20,6 +22,22 @@ pub struct TrainedSeed {
     pub curve: Vec<CurvePoint>,
     /// The final evaluation (`eval.episodes` episodes).
     pub final_metrics: Vec<EpisodeMetrics>,
+    /// Wall time by phase.
+    pub wall: SeedWall,
+    /// Where the agent's time went (planning, world model); zeros for
+    /// methods without them.
+    pub timing: Timing,
+}
+
+/// Wall time of one seed by phase.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct SeedWall {
+    /// Training, evaluations during training excluded.
+    pub training: Duration,
+    /// The evaluations of the learning curve.
+    pub curve_evaluation: Duration,
+    /// The final evaluation.
+    pub final_evaluation: Duration,
 }
 
 fn invalid(key: &str, message: impl std::fmt::Display) -> ConfigError {
@@ -77,6 +95,56 @@ pub fn sac_agent_config(config: &ExperimentConfig) -> Result<SacAgentConfig> {
     })
 }
 
+/// What the seed loop needs of a learning agent beyond [`Agent`].
+trait Learner: Agent {
+    /// Writes the networks into `dir` (atomically, file by file).
+    fn checkpoint(&self, dir: &Path) -> mm_core::Result<()>;
+    /// Environment steps observed.
+    fn observed_steps(&self) -> u64;
+    /// Switches to the evaluation stream and back (stateful agents).
+    fn set_evaluating(&mut self, _on: bool) {}
+    /// Where the time went.
+    fn timing(&self) -> Timing {
+        Timing::default()
+    }
+}
+
+impl Learner for SacAgent {
+    fn checkpoint(&self, dir: &Path) -> mm_core::Result<()> {
+        Ok(self.sac().save(&dir.join("sac.safetensors"))?)
+    }
+    fn observed_steps(&self) -> u64 {
+        self.observed()
+    }
+}
+
+impl Learner for OursAgent {
+    fn checkpoint(&self, dir: &Path) -> mm_core::Result<()> {
+        self.save(dir)
+    }
+    fn observed_steps(&self) -> u64 {
+        self.sac().observed()
+    }
+    fn set_evaluating(&mut self, on: bool) {
+        OursAgent::set_evaluating(self, on);
+    }
+    fn timing(&self) -> Timing {
+        OursAgent::timing(self)
+    }
+}
+
+/// Environments of an evaluation, stepped in lockstep.
+const EVAL_ENVS: usize = 16;
+
+fn make_env(config: &ExperimentConfig) -> Result<MmEnv> {
+    MmEnv::new(
+        config.env.clone(),
+        config.scene.clone(),
+        config.eval.failure_threshold,
+    )
+    .map_err(|e| invalid("env", e))
+}
+
 /// Trains SAC (N^2M^2) for one seed on the config's scene, evaluating
 /// during training and at the end, and saves the networks to
 /// `<dir>/sac.safetensors`.
@@ -88,18 +156,64 @@ pub fn train_sac_seed(
 ) -> Result<TrainedSeed> {
     let agent_config = sac_agent_config(config)?;
     let mut agent = SacAgent::new(agent_config, seed).map_err(|e| invalid("sac", e))?;
-    let make = || {
-        MmEnv::new(
-            config.env.clone(),
-            config.scene.clone(),
-            config.eval.failure_threshold,
-        )
-        .map_err(|e| invalid("env", e))
-    };
+    run_seed(config, seed, dir, &mut agent, progress)
+}
+
+/// Trains the paper's method (or one of its ablations, as the config's
+/// `[aes]` and `[planner]` switches say) for one seed: SAC and the RSSM
+/// from one store, MPFP acting; saves `<dir>/sac.safetensors` and
+/// `<dir>/rssm.safetensors`.
+pub fn train_ours_seed(
+    config: &ExperimentConfig,
+    seed: u64,
+    dir: &Path,
+    progress: impl FnMut(&Progress),
+) -> Result<TrainedSeed> {
+    let agent_config = sac_agent_config(config)?;
+    let spec = make_env(config)?.spec();
+    let sac = SacAgent::with_windows(agent_config, seed, Some(crate::ours::window_config(config)))
+        .map_err(|e| invalid("sac", e))?;
+    let net = crate::ours::rssm_net_config(config, spec.obs, spec.action.dim);
+    let wm = mm_rssm::WorldModel::new(net, derive_seed(seed, &[0x4551]))
+        .map_err(|e| invalid("rssm", e))?;
+    let cem = mm_planner::Cem::new(
+        crate::ours::cem_config(config),
+        spec.action.dim,
+        derive_seed(seed, &[0xce3]),
+    )
+    .map_err(|e| invalid("planner", e))?;
+    let slots = config.train.num_envs.max(1).max(EVAL_ENVS);
+    let mut agent = OursAgent::new(
+        sac,
+        wm,
+        cem,
+        OursSettings::from_config(config),
+        slots,
+        config.planner.imagination,
+        seed,
+    );
+    run_seed(config, seed, dir, &mut agent, progress)
+}
+
+/// The seed loop every learning method shares: train on a vector of
+/// environments with evaluations (and a checkpoint) every
+/// `train.eval_every` steps, then the final evaluation.
+fn run_seed<A: Learner>(
+    config: &ExperimentConfig,
+    seed: u64,
+    dir: &Path,
+    agent: &mut A,
+    progress: impl FnMut(&Progress),
+) -> Result<TrainedSeed> {
+    let started = Instant::now();
     let n = config.train.num_envs.max(1);
-    let envs = (0..n).map(|_| make()).collect::<Result<Vec<_>>>()?;
+    let envs = (0..n)
+        .map(|_| make_env(config))
+        .collect::<Result<Vec<_>>>()?;
     let mut vec_env = ParVecEnv::new(envs, derive_seed(seed, &[0x7124]), 0);
-    let mut eval_envs = (0..16).map(|_| make()).collect::<Result<Vec<_>>>()?;
+    let mut eval_envs = (0..EVAL_ENVS)
+        .map(|_| make_env(config))
+        .collect::<Result<Vec<_>>>()?;
     // Evaluation during training: the first `train.eval_episodes` of the
     // final evaluation's seeds (disjoint from the training episodes').
     let curve_seeds: Vec<u64> = (0..config.train.eval_episodes as u64)
@@ -108,19 +222,24 @@ pub fn train_sac_seed(
     // A checkpoint after every evaluation: when training stops (a
     // non-finite loss, a killed process), the last evaluated networks stay
     // on disk (written atomically).
-    let checkpoint = dir.join("sac.safetensors");
     let mut saved_at: Option<u64> = None;
+    let mut eval_time = Duration::ZERO;
     let curve = train(
-        &mut agent,
+        agent,
         &mut vec_env,
         TrainPlan {
             env_steps: config.train.env_steps,
             eval_every: config.train.eval_every,
         },
         |agent| {
-            let metrics = evaluate_policy(agent, &mut eval_envs, &curve_seeds)?;
-            agent.sac().save(&checkpoint)?;
-            saved_at = Some(agent.sac().updates());
+            let t = Instant::now();
+            agent.set_evaluating(true);
+            let metrics = evaluate_policy(agent, &mut eval_envs, &curve_seeds);
+            agent.set_evaluating(false);
+            eval_time += t.elapsed();
+            let metrics = metrics?;
+            agent.checkpoint(dir)?;
+            saved_at = Some(agent.observed_steps());
             Ok(metrics)
         },
         progress,
@@ -128,25 +247,35 @@ pub fn train_sac_seed(
     .map_err(|e| {
         let kept = match saved_at {
             Some(u) => format!(
-                "the last good checkpoint ({u} updates) is kept at {}",
-                checkpoint.display()
+                "the last good checkpoint (after {u} environment steps) is kept in {}",
+                dir.display()
             ),
             None => "no checkpoint was written yet".to_owned(),
         };
         invalid("training", format!("{e}; {kept}"))
     })?;
+    let trained = started.elapsed();
     let final_seeds: Vec<u64> = (0..config.eval.episodes as u64)
         .map(|e| eval_episode_seed(seed, e))
         .collect();
-    let final_metrics = evaluate_policy(&mut agent, &mut eval_envs, &final_seeds)
+    let t = Instant::now();
+    agent.set_evaluating(true);
+    let final_metrics = evaluate_policy(agent, &mut eval_envs, &final_seeds)
         .map_err(|e| invalid("evaluation", e))?;
+    agent.set_evaluating(false);
+    let final_eval = t.elapsed();
     agent
-        .sac()
-        .save(&checkpoint)
+        .checkpoint(dir)
         .map_err(|e| invalid("checkpoint", e))?;
     Ok(TrainedSeed {
         seed,
         curve,
         final_metrics,
+        wall: SeedWall {
+            training: trained.saturating_sub(eval_time),
+            curve_evaluation: eval_time,
+            final_evaluation: final_eval,
+        },
+        timing: agent.timing(),
     })
 }

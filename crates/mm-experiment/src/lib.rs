@@ -7,6 +7,7 @@ mod config;
 mod error;
 mod eval;
 mod learn;
+pub mod ours;
 mod pendulum;
 mod results;
 pub mod train;
@@ -18,6 +19,7 @@ pub use config::{
 };
 pub use error::{ConfigError, Result};
 pub use eval::{eval_episode_seed, evaluate_scripted, is_scripted};
-pub use learn::{TrainedSeed, sac_agent_config, train_sac_seed};
+pub use learn::{SeedWall, TrainedSeed, sac_agent_config, train_ours_seed, train_sac_seed};
+pub use ours::{OursAgent, OursSettings, Timing};
 pub use pendulum::{mean_return, pendulum_sac, sac_pendulum};
-pub use results::{curve_metrics, write_curves, write_run};
+pub use results::{curve_metrics, write_curves, write_run, write_timing};

@@ -90,6 +90,46 @@ pub fn write_curves(
     Ok(path)
 }
 
+/// Writes where each seed's time went as `timing.csv` in the method's
+/// folder (`seed,phase,seconds`, plus `plans` and `wm_steps` counts): the
+/// training, curve-evaluation and final-evaluation wall times, and within
+/// them the time in planning (training and evaluation), filtering and
+/// world-model training.
+pub fn write_timing(
+    out: &Path,
+    resolved: &ResolvedConfig,
+    seeds: &[crate::TrainedSeed],
+) -> Result<PathBuf> {
+    let mut csv = String::from("seed,quantity,value\n");
+    for s in seeds {
+        let (w, t) = (&s.wall, &s.timing);
+        for (name, value) in [
+            ("training_s", w.training.as_secs_f64()),
+            ("curve_evaluation_s", w.curve_evaluation.as_secs_f64()),
+            ("final_evaluation_s", w.final_evaluation.as_secs_f64()),
+            ("planning_train_s", t.planning_train.as_secs_f64()),
+            ("planning_eval_s", t.planning_eval.as_secs_f64()),
+            ("filtering_s", t.filtering.as_secs_f64()),
+            ("wm_training_s", t.wm_training.as_secs_f64()),
+            ("plans", t.plans as f64),
+            ("wm_steps", t.wm_steps as f64),
+        ] {
+            csv.push_str(&format!("{},{name},{value}\n", s.seed));
+        }
+    }
+    let dir = out.join(&resolved.scene).join(&resolved.method);
+    std::fs::create_dir_all(&dir).map_err(|source| ConfigError::Read {
+        path: dir.clone(),
+        source,
+    })?;
+    let path = dir.join("timing.csv");
+    std::fs::write(&path, csv).map_err(|source| ConfigError::Read {
+        path: path.clone(),
+        source,
+    })?;
+    Ok(path)
+}
+
 /// TCR, PSR (percent), AIKF, ABC, the mean return and the share of the
 /// task's goals reached (percent) of some episodes.
 pub fn curve_metrics(

@@ -16,7 +16,9 @@ pub fn eval_seed(seed: u64, index: usize) -> u64 {
 
 /// Runs one episode per seed with `policy` acting deterministically,
 /// stepping up to `envs.len()` environments in lockstep so that the policy
-/// sees a batch per step. Metrics in the order of `seeds`.
+/// sees a batch per step (through [`Policy::act_slots`], each row tagged
+/// with its environment; [`Policy::begin_episodes`] at every reset).
+/// Metrics in the order of `seeds`.
 pub fn evaluate_policy<E: Env, P: Policy + ?Sized>(
     policy: &mut P,
     envs: &mut [E],
@@ -38,6 +40,8 @@ pub fn evaluate_policy<E: Env, P: Policy + ?Sized>(
             next += 1;
         }
     }
+    let started: Vec<usize> = (0..envs.len()).filter(|&i| running[i].is_some()).collect();
+    policy.begin_episodes(&started)?;
     let mut actions = Vec::new();
     while running.iter().any(Option::is_some) {
         let active: Vec<usize> = (0..envs.len()).filter(|&i| running[i].is_some()).collect();
@@ -48,7 +52,7 @@ pub fn evaluate_policy<E: Env, P: Policy + ?Sized>(
             }
         }
         actions.resize(active.len() * spec.action.dim, 0.0);
-        policy.act(&batch, ActMode::Deterministic, &mut actions)?;
+        policy.act_slots(&batch, &active, ActMode::Deterministic, &mut actions)?;
         for (k, &i) in active.iter().enumerate() {
             let a = &actions[k * spec.action.dim..(k + 1) * spec.action.dim];
             let step = envs[i].step(a)?;
@@ -60,6 +64,7 @@ pub fn evaluate_policy<E: Env, P: Policy + ?Sized>(
                     current[i] = Some(envs[i].reset(seeds[next])?);
                     running[i] = Some(next);
                     next += 1;
+                    policy.begin_episodes(&[i])?;
                 } else {
                     running[i] = None;
                     current[i] = None;
@@ -126,6 +131,7 @@ where
     let spec = env.spec();
     let n = env.num_envs();
     let mut obs = env.reset()?;
+    agent.begin_episodes(&(0..n).collect::<Vec<_>>())?;
     let mut actions = vec![0.0; n * spec.action.dim];
     let (mut steps, mut episodes) = (0u64, 0u64);
     let mut next_eval = plan.eval_every.max(1);
@@ -154,6 +160,10 @@ where
         episodes += vs.finished.iter().filter(|f| f.is_some()).count() as u64;
         steps += n as u64;
         agent.observe(&transitions)?;
+        let finished: Vec<usize> = (0..n).filter(|&i| vs.finished[i].is_some()).collect();
+        if !finished.is_empty() {
+            agent.begin_episodes(&finished)?;
+        }
         let stats = agent.update(steps)?;
         obs = vs.obs;
         progress(&Progress::Steps {

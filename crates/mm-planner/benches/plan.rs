@@ -1,7 +1,8 @@
 //! `cargo bench -p mm-planner`: one planning call for one environment with
-//! the paper's L = 50, H = 8 and 6 iterations, on the real networks: the
-//! world model at its CPU-sized defaults (`mm-rssm`) and the SAC actor and
-//! critic with the 8/16/16 encoder (`mm-sac`), in both imagination modes.
+//! the paper's L = 50, H = 8 and 6 iterations on the world model at its
+//! CPU-sized defaults (`mm-rssm`), and with the default profile's smaller
+//! planner and model, both with the SAC actor and critic of the 8/16/16
+//! encoder (`mm-sac`), in both imagination modes.
 #![expect(clippy::unwrap_used, reason = "benchmark setup")]
 
 use std::time::Duration;
@@ -64,26 +65,53 @@ fn bench(c: &mut Criterion) {
         state: (0..STATE).map(|_| rng.random_range(-1.0..1.0)).collect(),
     };
     let obs = ObsBatch::from_observations(spec, [&o]).unwrap();
-    let mut g = c.benchmark_group("plan/L50_H8_I6");
-    g.sample_size(10).measurement_time(Duration::from_secs(20));
-    for (name, mode) in [
-        ("decode-reencode", ImaginationMode::DecodeReencode),
-        ("latent", ImaginationMode::Latent),
+    // The paper's planner on the CPU-sized world model, and the default
+    // (quick) profile's: h 128, z 16 x 8, hidden 128; L 32, K 6, 2
+    // iterations, H 4.
+    let quick_model = || {
+        let mut c = RssmConfig::cpu_default(SIDE, STATE, 2);
+        c.deter = 128;
+        c.classes = 8;
+        c.hidden = 128;
+        c.encoder.output = 128;
+        c
+    };
+    let quick_cem = CemConfig {
+        candidates: 32,
+        elites: 6,
+        iterations: 2,
+        ..CemConfig::default()
+    };
+    for (group, model_config, cem_config, horizon) in [
+        (
+            "plan/L50_H8_I6",
+            RssmConfig::cpu_default(SIDE, STATE, 2),
+            CemConfig::default(),
+            8,
+        ),
+        ("plan/quick_L32_H4_I2", quick_model(), quick_cem, 4),
     ] {
-        let model = WorldModel::new(RssmConfig::cpu_default(SIDE, STATE, 2), 1).unwrap();
-        let mut filtered = Filtered::new(model, 1, mode);
-        filtered.observe(&obs, &[0.0, 0.0]).unwrap();
-        let mut sac = agent();
-        let mut cem = Cem::new(CemConfig::default(), 2, 3).unwrap();
-        let mut out = [0.0f32; 2];
-        g.bench_function(name, |b| {
-            b.iter(|| {
-                cem.plan_env(&mut filtered, &mut sac, 0, 8, &mut out)
-                    .unwrap();
+        let mut g = c.benchmark_group(group);
+        g.sample_size(10).measurement_time(Duration::from_secs(10));
+        for (name, mode) in [
+            ("decode-reencode", ImaginationMode::DecodeReencode),
+            ("latent", ImaginationMode::Latent),
+        ] {
+            let model = WorldModel::new(model_config.clone(), 1).unwrap();
+            let mut filtered = Filtered::new(model, 1, mode);
+            filtered.observe(&obs, &[0.0, 0.0]).unwrap();
+            let mut sac = agent();
+            let mut cem = Cem::new(cem_config, 2, 3).unwrap();
+            let mut out = [0.0f32; 2];
+            g.bench_function(name, |b| {
+                b.iter(|| {
+                    cem.plan_env(&mut filtered, &mut sac, 0, horizon, &mut out)
+                        .unwrap();
+                });
             });
-        });
+        }
+        g.finish();
     }
-    g.finish();
 }
 
 criterion_group!(benches, bench);

@@ -28,10 +28,11 @@
 mod config;
 pub mod dist;
 mod error;
+mod fast;
 mod model;
 mod world_model;
 
 pub use config::{ImaginationMode, LossScales, RssmConfig};
 pub use error::{Error, Result};
 pub use model::RssmNet;
-pub use world_model::{Actions, Belief, Filtered, Imagined, TrainStats, WorldModel};
+pub use world_model::{Actions, Belief, Filtered, Imagined, Inference, TrainStats, WorldModel};

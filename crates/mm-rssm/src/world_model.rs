@@ -14,6 +14,7 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::dist::{kl_losses, sample_one_hot, straight_through, unimix_probs};
 use crate::error::check_len;
+use crate::fast::{FastNet, Scratch};
 use crate::model::RssmNet;
 use crate::{Error, ImaginationMode, Result, RssmConfig};
 
@@ -122,6 +123,31 @@ pub struct WorldModel {
     train_device: Device,
     steps: u64,
     window: WindowBatch,
+    inference: Inference,
+    /// The flat copy of the networks for the CPU inference path, refreshed
+    /// after training.
+    fast: Option<FastNet>,
+    scratch: Scratch,
+}
+
+/// Which implementation filters and imagines.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Inference {
+    /// `mm-rssm`'s flat-buffer path on `mm-nn`'s CPU kernels (the default;
+    /// equal to burn's outputs within float rounding).
+    #[default]
+    Cpu,
+    /// burn's tensor ops (the route to a GPU backend).
+    Burn,
+}
+
+/// `[h, z]` rows.
+fn cat_rows(h: &[f32], d: usize, z: &[f32], sf: usize, rows: usize, out: &mut Vec<f32>) {
+    out.clear();
+    for r in 0..rows {
+        out.extend_from_slice(&h[r * d..(r + 1) * d]);
+        out.extend_from_slice(&z[r * sf..(r + 1) * sf]);
+    }
 }
 
 fn tensor2(values: Vec<f32>, rows: usize, cols: usize, device: &Device) -> Tensor<2> {
@@ -160,6 +186,9 @@ impl WorldModel {
             train_device,
             steps: 0,
             window: WindowBatch::default(),
+            inference: Inference::default(),
+            fast: None,
+            scratch: Scratch::default(),
             config,
         })
     }
@@ -172,6 +201,24 @@ impl WorldModel {
     /// Training steps taken.
     pub fn steps(&self) -> u64 {
         self.steps
+    }
+
+    /// Which implementation filters and imagines.
+    pub fn inference(&self) -> Inference {
+        self.inference
+    }
+
+    /// Switches the implementation of filtering and imagination (training
+    /// is always burn's).
+    pub fn set_inference(&mut self, inference: Inference) {
+        self.inference = inference;
+    }
+
+    fn ensure_fast(&mut self) -> Result<()> {
+        if self.fast.is_none() {
+            self.fast = Some(FastNet::from_burn(self.net(), &self.config, &self.twohot)?);
+        }
+        Ok(())
     }
 
     fn net(&self) -> &RssmNet {
@@ -390,6 +437,7 @@ impl WorldModel {
             }
         }
         self.infer = None;
+        self.fast = None;
         self.steps += 1;
         Ok(stats)
     }
@@ -437,6 +485,9 @@ impl WorldModel {
         check_len("observe: first flags", n, first.len())?;
         check_len("observe: belief h", n * d, belief.deter.len())?;
         check_len("observe: belief z", n * sf, belief.stoch.len())?;
+        if self.inference == Inference::Cpu {
+            return self.observe_cpu(belief, obs, prev_actions, first);
+        }
         let dev = self.device.clone();
         let (s, k, unimix) = (self.config.stoch, self.config.classes, self.config.unimix);
         let (cells, sd) = (self.config.map_cells(), self.config.encoder.state_dim);
@@ -493,6 +544,9 @@ impl WorldModel {
         check_len("imagine: start z", n * sf, start.stoch.len())?;
         if let Actions::Given(a) = &actions {
             check_len("imagine: action sequences", n * horizon * ad, a.len())?;
+        }
+        if self.inference == Inference::Cpu {
+            return self.imagine_cpu(start, horizon, mode, actions, keep_steps);
         }
         let dev = self.device.clone();
         let net = self.infer().clone();
@@ -601,6 +655,161 @@ impl WorldModel {
         Ok(out)
     }
 
+    /// [`WorldModel::observe`] on the CPU path (shapes already checked).
+    fn observe_cpu(
+        &mut self,
+        belief: &mut Belief,
+        obs: &ObsBatch,
+        prev_actions: &[f32],
+        first: &[bool],
+    ) -> Result<()> {
+        self.ensure_fast()?;
+        let (d, k) = (self.config.deter, self.config.classes);
+        let n = belief.len;
+        let Some(fast) = &self.fast else {
+            unreachable!("just built")
+        };
+        let s = &mut self.scratch;
+        let mut h = belief.deter.clone();
+        for (i, &f) in first.iter().enumerate() {
+            if f {
+                h[i * d..(i + 1) * d].fill(0.0);
+            }
+        }
+        fast.step(&mut h, &belief.stoch, prev_actions, n, s);
+        // Rows starting an episode keep h = 0.
+        for (i, &f) in first.iter().enumerate() {
+            if f {
+                h[i * d..(i + 1) * d].fill(0.0);
+            }
+        }
+        let (mut e, mut probs) = (Vec::new(), Vec::new());
+        fast.embed(&obs.maps, &obs.states, n, &mut e, s)?;
+        fast.post_probs(&h, &e, n, &mut probs, s);
+        belief.stoch = sample_one_hot(&probs, k, &mut self.rng);
+        belief.deter = h;
+        Ok(())
+    }
+
+    /// [`WorldModel::imagine`] on the CPU path (shapes already checked):
+    /// the same steps and the same random draws as the burn path.
+    fn imagine_cpu(
+        &mut self,
+        start: &Belief,
+        horizon: usize,
+        mode: ImaginationMode,
+        mut actions: Actions<'_>,
+        keep_steps: bool,
+    ) -> Result<Imagined> {
+        self.ensure_fast()?;
+        let c = &self.config;
+        let n = start.len;
+        let (d, sf, ad, k) = (c.deter, c.stoch_flat(), c.action_dim, c.classes);
+        let spec = ObsSpec {
+            map_side: c.encoder.map_side,
+            map_resolution: 0.0,
+            state_dim: c.encoder.state_dim,
+        };
+        let Some(fast) = &self.fast else {
+            unreachable!("just built")
+        };
+        let s = &mut self.scratch;
+        let rng = &mut self.rng;
+        let mut h = start.deter.clone();
+        let mut z = start.stoch.clone();
+        let mut out = Imagined {
+            imagination: Imagination {
+                batch: n,
+                horizon,
+                rewards: vec![0.0; n * horizon],
+                continues: vec![0.0; n * horizon],
+                final_obs: ObsBatch::with_capacity(spec, 0),
+                actions: vec![0.0; n * horizon * ad],
+            },
+            steps: Vec::new(),
+            belief: start.clone(),
+        };
+        let decode = |feat: &[f32], s: &mut Scratch| -> Result<ObsBatch> {
+            let (mut maps, mut states) = (Vec::new(), Vec::new());
+            fast.decode(feat, n, &mut maps, &mut states, s);
+            ObsBatch::from_parts(spec, maps, states).map_err(|e| Error::BadInput(e.to_string()))
+        };
+        let (mut feat, mut probs, mut e) = (Vec::new(), Vec::new(), Vec::new());
+        let (mut rewards, mut conts) = (Vec::new(), Vec::new());
+        let mut step_actions = vec![0.0f32; n * ad];
+        let mut obs_now: Option<ObsBatch> = None;
+        for step in 0..horizon {
+            match &mut actions {
+                Actions::Given(a) => {
+                    for r in 0..n {
+                        let src = &a[(r * horizon + step) * ad..(r * horizon + step + 1) * ad];
+                        step_actions[r * ad..(r + 1) * ad].copy_from_slice(src);
+                    }
+                }
+                Actions::Policy(policy) => {
+                    let obs = match obs_now.take() {
+                        Some(o) => o,
+                        None => {
+                            cat_rows(&h, d, &z, sf, n, &mut feat);
+                            decode(&feat, s)?
+                        }
+                    };
+                    policy(&obs, &mut step_actions)?;
+                    check_len("imagine: policy actions", n * ad, step_actions.len())?;
+                }
+            }
+            for r in 0..n {
+                out.imagination.actions[(r * horizon + step) * ad..(r * horizon + step + 1) * ad]
+                    .copy_from_slice(&step_actions[r * ad..(r + 1) * ad]);
+            }
+            fast.step(&mut h, &z, &step_actions, n, s);
+            fast.prior_probs(&h, n, &mut probs, s);
+            let z_prior = sample_one_hot(&probs, k, rng);
+            let last = step + 1 == horizon;
+            let wants_obs = keep_steps || last || matches!(actions, Actions::Policy(_));
+            let obs = match mode {
+                ImaginationMode::Latent => {
+                    z = z_prior;
+                    None
+                }
+                ImaginationMode::DecodeReencode => {
+                    // Equation 7: o_hat from (h, z_prior), z_hat = q(h, e(o_hat)).
+                    cat_rows(&h, d, &z_prior, sf, n, &mut feat);
+                    let o_hat = decode(&feat, s)?;
+                    fast.embed(&o_hat.maps, &o_hat.states, n, &mut e, s)?;
+                    fast.post_probs(&h, &e, n, &mut probs, s);
+                    z = sample_one_hot(&probs, k, rng);
+                    Some(o_hat)
+                }
+            };
+            cat_rows(&h, d, &z, sf, n, &mut feat);
+            fast.reward_cont(&feat, n, &mut rewards, &mut conts, s);
+            for r in 0..n {
+                out.imagination.rewards[r * horizon + step] = rewards[r];
+                out.imagination.continues[r * horizon + step] = conts[r];
+            }
+            if wants_obs {
+                let obs = match obs {
+                    Some(o) => o,
+                    None => decode(&feat, s)?,
+                };
+                if keep_steps {
+                    out.steps.push(obs.clone());
+                }
+                if last {
+                    out.imagination.final_obs = obs.clone();
+                }
+                obs_now = Some(obs);
+            }
+        }
+        out.belief = Belief {
+            len: n,
+            deter: h,
+            stoch: z,
+        };
+        Ok(out)
+    }
+
     /// Writes the networks with the config and the step count as metadata
     /// (the optimiser's moments are not saved).
     pub fn save(&self, path: &Path) -> Result<()> {
@@ -624,6 +833,7 @@ impl WorldModel {
         self.steps = ck.meta("steps", path)?.parse().unwrap_or(0);
         self.net = Some(net);
         self.infer = None;
+        self.fast = None;
         Ok(())
     }
 }
@@ -653,6 +863,43 @@ impl Filtered {
             model,
             mode,
         }
+    }
+
+    /// Filters some environments only: row `i` of `obs` (and of
+    /// `prev_actions`, `[rows, action_dim]`) is environment `rows[i]`'s
+    /// newest observation; the other environments' beliefs are untouched.
+    pub fn observe_rows(
+        &mut self,
+        rows: &[usize],
+        obs: &ObsBatch,
+        prev_actions: &[f32],
+    ) -> mm_core::Result<()> {
+        let (d, sf) = (self.model.config.deter, self.model.config.stoch_flat());
+        if let Some(&bad) = rows.iter().find(|&&r| r >= self.belief.len) {
+            return Err(env_out_of_range(bad));
+        }
+        let mut part = Belief {
+            len: rows.len(),
+            deter: Vec::with_capacity(rows.len() * d),
+            stoch: Vec::with_capacity(rows.len() * sf),
+        };
+        for &r in rows {
+            part.deter
+                .extend_from_slice(&self.belief.deter[r * d..(r + 1) * d]);
+            part.stoch
+                .extend_from_slice(&self.belief.stoch[r * sf..(r + 1) * sf]);
+        }
+        let first: Vec<bool> = rows.iter().map(|&r| self.starting[r]).collect();
+        self.model
+            .observe(&mut part, obs, prev_actions, &first)
+            .map_err(core_err)?;
+        for (i, &r) in rows.iter().enumerate() {
+            self.belief.deter[r * d..(r + 1) * d].copy_from_slice(&part.deter[i * d..(i + 1) * d]);
+            self.belief.stoch[r * sf..(r + 1) * sf]
+                .copy_from_slice(&part.stoch[i * sf..(i + 1) * sf]);
+            self.starting[r] = false;
+        }
+        Ok(())
     }
 
     fn row(&self, env: usize) -> mm_core::Result<Belief> {

@@ -433,3 +433,117 @@ fn filtered_model_serves_the_core_trait() {
     assert!(f.imagine(2, &[0.0; 4], 1, 2).is_err());
     assert!(f.reset_env(5).is_err());
 }
+
+fn close(what: &str, a: &[f32], b: &[f32], tol: f32) {
+    assert_eq!(a.len(), b.len(), "{what}: lengths");
+    for (i, (x, y)) in a.iter().zip(b).enumerate() {
+        assert!(
+            (x - y).abs() <= tol * (1.0 + x.abs().max(y.abs())),
+            "{what}[{i}]: cpu {x} vs burn {y}"
+        );
+    }
+}
+
+#[test]
+fn cpu_inference_equals_burn() {
+    use mm_rssm::Inference;
+    // Two identical models (same seed, same training): one on each path.
+    let mut cpu = WorldModel::new(config(), 7).unwrap();
+    let mut burn = WorldModel::new(config(), 7).unwrap();
+    burn.set_inference(Inference::Burn);
+    assert_eq!(cpu.inference(), Inference::Cpu);
+    let b = batch(8);
+    for _ in 0..3 {
+        let x = cpu.train_step(&b).unwrap();
+        let y = burn.train_step(&b).unwrap();
+        assert_eq!(x.loss, y.loss, "training is burn's on both");
+    }
+    // Filtering: three environments over a few steps, one restarting.
+    let rows = 3;
+    let (mut bc, mut bb) = (cpu.initial_belief(rows), burn.initial_belief(rows));
+    for t in 0..4 {
+        let o: Vec<Observation> = (0..rows).map(|r| obs_at(t + r)).collect();
+        let batch = ObsBatch::from_observations(spec(), o.iter()).unwrap();
+        let prev: Vec<f32> = (0..rows * 2).map(|i| (i as f32 * 0.3).sin()).collect();
+        let first: Vec<bool> = (0..rows).map(|r| t == 0 || (t == 2 && r == 1)).collect();
+        cpu.observe(&mut bc, &batch, &prev, &first).unwrap();
+        burn.observe(&mut bb, &batch, &prev, &first).unwrap();
+        close("filtered h", &bc.deter, &bb.deter, 1e-4);
+        assert_eq!(bc.stoch, bb.stoch, "filtered z at step {t}");
+    }
+    // Imagination from the filtered beliefs, given actions and a policy,
+    // in both modes.
+    let start = bc.repeat_rows(4);
+    let horizon = 5;
+    let actions: Vec<f32> = (0..start.len * horizon * 2)
+        .map(|i| (i as f32 * 0.17).cos())
+        .collect();
+    for mode in [ImaginationMode::DecodeReencode, ImaginationMode::Latent] {
+        let x = cpu
+            .imagine(&start, horizon, mode, Actions::Given(&actions), true)
+            .unwrap();
+        let y = burn
+            .imagine(&start, horizon, mode, Actions::Given(&actions), true)
+            .unwrap();
+        let what = format!("{mode:?} given");
+        close(
+            &format!("{what} rewards"),
+            &x.imagination.rewards,
+            &y.imagination.rewards,
+            1e-4,
+        );
+        close(
+            &format!("{what} continues"),
+            &x.imagination.continues,
+            &y.imagination.continues,
+            1e-4,
+        );
+        close(
+            &format!("{what} maps"),
+            &x.imagination.final_obs.maps,
+            &y.imagination.final_obs.maps,
+            1e-4,
+        );
+        close(
+            &format!("{what} states"),
+            &x.imagination.final_obs.states,
+            &y.imagination.final_obs.states,
+            1e-4,
+        );
+        close(&format!("{what} h"), &x.belief.deter, &y.belief.deter, 1e-4);
+        assert_eq!(x.belief.stoch, y.belief.stoch, "{what} z");
+        assert_eq!(x.steps.len(), y.steps.len());
+        let mut policy = |o: &ObsBatch, a: &mut [f32]| -> mm_rssm::Result<()> {
+            for (r, row) in a.chunks_exact_mut(2).enumerate() {
+                row[0] = o.states[r * STATE].tanh();
+                row[1] = -o.maps[r * SIDE * SIDE + 3];
+            }
+            Ok(())
+        };
+        let x = cpu
+            .imagine(&start, horizon, mode, Actions::Policy(&mut policy), false)
+            .unwrap();
+        let y = burn
+            .imagine(&start, horizon, mode, Actions::Policy(&mut policy), false)
+            .unwrap();
+        let what = format!("{mode:?} policy");
+        close(
+            &format!("{what} actions"),
+            &x.imagination.actions,
+            &y.imagination.actions,
+            1e-4,
+        );
+        close(
+            &format!("{what} rewards"),
+            &x.imagination.rewards,
+            &y.imagination.rewards,
+            1e-4,
+        );
+        close(
+            &format!("{what} maps"),
+            &x.imagination.final_obs.maps,
+            &y.imagination.final_obs.maps,
+            1e-4,
+        );
+    }
+}

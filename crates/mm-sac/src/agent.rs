@@ -1,7 +1,7 @@
 //! SAC with its experience store, as an `mm-core` agent.
 
 use mm_core::{ActMode, Agent, Episode, ObsBatch, Policy, QFunction, Transition, UpdateStats};
-use mm_replay::{Store, StoreConfig, TransitionBatch};
+use mm_replay::{Store, StoreConfig, TransitionBatch, WindowConfig};
 use rand::{RngExt as _, SeedableRng as _};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -43,8 +43,19 @@ pub struct SacAgent {
 
 impl SacAgent {
     /// An agent whose networks, warm-up actions and batches all derive
-    /// from `seed`.
+    /// from `seed`; its store serves transitions only.
     pub fn new(config: SacAgentConfig, seed: u64) -> Result<Self> {
+        Self::with_windows(config, seed, None)
+    }
+
+    /// As [`SacAgent::new`], the store also keeping world-model windows
+    /// (AES or uniform): the one buffer SAC's transitions and a world
+    /// model's windows come from (paper section 4).
+    pub fn with_windows(
+        config: SacAgentConfig,
+        seed: u64,
+        windows: Option<WindowConfig>,
+    ) -> Result<Self> {
         if config.batch_size == 0 || config.replay_size < config.batch_size {
             return Err(Error::Config(format!(
                 "batch_size {} and replay_size {} (need 0 < batch <= replay)",
@@ -63,7 +74,7 @@ impl SacAgent {
             map_cells: enc.map_side * enc.map_side,
             state_dim: enc.state_dim,
             action_dim: config.sac.action_dim,
-            windows: None,
+            windows,
         })?;
         Ok(Self {
             sac: Sac::with_backend(
@@ -93,6 +104,12 @@ impl SacAgent {
     /// The experience store.
     pub fn store(&self) -> &Store {
         &self.store
+    }
+
+    /// The experience store, mutably (a world model samples windows from it
+    /// and reports its prediction errors back).
+    pub fn store_mut(&mut self) -> &mut Store {
+        &mut self.store
     }
 
     /// Transitions observed so far.

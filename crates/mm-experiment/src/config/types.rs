@@ -216,8 +216,6 @@ pub struct AesConfig {
     pub lambda: f32,
     /// Neighbours k of the local outlier factor.
     pub lof_k: usize,
-    /// Length of a window, transitions.
-    pub window: usize,
     /// Share of an episode's candidate windows kept.
     pub keep_fraction: f32,
     /// Priority exponent alpha of proportional sampling.
@@ -236,10 +234,9 @@ impl Default for AesConfig {
             w1: 1.0,
             w2: 1.0,
             w3: 1.0,
-            p_tc: 1.0,
-            lambda: 10.0,
+            p_tc: 5.0,
+            lambda: 200.0,
             lof_k: 20,
-            window: 32,
             keep_fraction: 0.25,
             alpha: 0.6,
             beta: 0.4,
@@ -261,7 +258,8 @@ pub struct RssmConfig {
     pub hidden: usize,
     /// Windows per batch.
     pub batch: usize,
-    /// Window length, steps.
+    /// Window length, transitions (the windows AES keeps and scores, and
+    /// uniform sampling draws).
     pub seq_len: usize,
     /// Learning rate.
     pub lr: f64,

@@ -108,7 +108,6 @@ impl ExperimentConfig {
         }
         c.range("aes.lambda", a.lambda, 0.0, 1e6);
         c.range("aes.lof_k", a.lof_k, 1, 1000);
-        c.range("aes.window", a.window, 1, 10_000);
         c.range("aes.keep_fraction", a.keep_fraction, 0.0, 1.0);
         c.positive("aes.keep_fraction", a.keep_fraction.into());
         c.range("aes.alpha", a.alpha, 0.0, 10.0);

@@ -1,0 +1,401 @@
+//! The paper's method (`ours`): SAC and the RSSM learn in the same process
+//! from one store (SAC's transitions, the world model's AES or uniform
+//! windows, section 4.1), and CEM model-predictive forward planning (MPFP,
+//! section 4.2) chooses the executed action in training and in evaluation.
+//! The ablations of Table 4 are switches of the same agent.
+
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use mm_core::{ActMode, Agent, ObsBatch, Policy, Transition, UpdateStats};
+use mm_planner::{Cem, CemConfig, HorizonSchedule};
+use mm_replay::WindowConfig;
+use mm_replay::aes::{AesConfig as StoreAes, AesWeights};
+use mm_replay::lof::LofSettings;
+use mm_rssm::{Belief, Filtered, LossScales, RssmConfig as NetConfig, WorldModel};
+use mm_sac::SacAgent;
+use rand::{RngExt as _, SeedableRng as _};
+use rand_chacha::ChaCha8Rng;
+
+use crate::ExperimentConfig;
+
+/// The world model of a resolved config: `[rssm]` sizes and losses, the
+/// map encoder's conv widths from `[sac.encoder]` (one encoder design for
+/// every network, paper section 5.1) with an `rssm.hidden`-wide embedding.
+pub fn rssm_net_config(
+    config: &ExperimentConfig,
+    spec: mm_core::ObsSpec,
+    action_dim: usize,
+) -> NetConfig {
+    let r = &config.rssm;
+    let mut c = NetConfig::cpu_default(spec.map_side, spec.state_dim, action_dim);
+    c.encoder.channels = config.sac.encoder.channels;
+    c.encoder.output = r.hidden;
+    c.deter = r.deter;
+    c.stoch = r.stoch;
+    c.classes = r.classes;
+    c.hidden = r.hidden;
+    c.unimix = r.unimix;
+    c.free_bits = r.free_bits;
+    c.loss = LossScales {
+        prediction: 1.0,
+        dynamics: r.dyn_scale,
+        representation: r.rep_scale,
+    };
+    c.lr = mm_nn::LrSchedule::constant(r.lr);
+    c.grad_clip = Some(r.grad_clip);
+    c
+}
+
+/// The store's windows: `rssm.seq_len` transitions, chosen by AES with the
+/// `[aes]` weights and switches, or uniformly when `aes.enabled` is off.
+pub fn window_config(config: &ExperimentConfig) -> WindowConfig {
+    let a = &config.aes;
+    let base = StoreAes::default();
+    let aes = a.enabled.then_some(StoreAes {
+        weights: AesWeights {
+            w1: f64::from(a.w1),
+            w2: f64::from(a.w2),
+            w3: f64::from(a.w3),
+            p_tc: f64::from(a.p_tc),
+            informative: a.use_ies,
+            criticality: a.use_tc,
+            prediction_error: a.use_per,
+        },
+        lof: LofSettings {
+            lambda: a.lambda,
+            neighbours: a.lof_k,
+            ..base.lof
+        },
+        keep_fraction: f64::from(a.keep_fraction),
+        alpha: f64::from(a.alpha),
+        beta: f64::from(a.beta),
+        ..base
+    });
+    WindowConfig {
+        length: config.rssm.seq_len,
+        aes,
+    }
+}
+
+/// CEM of `[planner]`, discounting with SAC's gamma.
+pub fn cem_config(config: &ExperimentConfig) -> CemConfig {
+    let p = &config.planner;
+    CemConfig {
+        candidates: p.candidates,
+        elites: p.elites,
+        iterations: p.iterations,
+        min_std: p.min_std,
+        max_std: p.max_std,
+        gamma: config.sac.gamma,
+    }
+}
+
+/// When the agent plans and how the world model keeps pace.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OursSettings {
+    /// Plan while training (`planner.train`).
+    pub plan_train: bool,
+    /// Plan while evaluating (`planner.eval`).
+    pub plan_eval: bool,
+    /// Share of training vector steps that plan.
+    pub train_plan_fraction: f32,
+    /// Horizon over training.
+    pub schedule: HorizonSchedule,
+    /// Horizon in evaluation.
+    pub horizon_eval: usize,
+    /// Windows per world-model step.
+    pub rssm_batch: usize,
+    /// World-model steps per environment step after warm-up.
+    pub rssm_updates_per_step: f64,
+    /// Environment steps before any learning (SAC's warm-up).
+    pub warmup_steps: u64,
+}
+
+impl OursSettings {
+    /// The settings of a resolved config.
+    pub fn from_config(config: &ExperimentConfig) -> Self {
+        let p = &config.planner;
+        Self {
+            plan_train: p.train,
+            plan_eval: p.eval,
+            train_plan_fraction: p.train_plan_fraction,
+            schedule: HorizonSchedule {
+                start: p.horizon_start,
+                end: p.horizon_end,
+                steps: config.train.env_steps,
+            },
+            horizon_eval: p.horizon_eval,
+            rssm_batch: config.rssm.batch,
+            rssm_updates_per_step: f64::from(config.rssm.updates_per_step),
+            warmup_steps: config.sac.warmup_steps,
+        }
+    }
+}
+
+/// Where the time of a run went (wall clock, since the agent was made).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Timing {
+    /// Planning calls (one per environment and step that planned).
+    pub plans: u64,
+    /// Time in planning calls while training.
+    pub planning_train: Duration,
+    /// Time in planning calls while evaluating.
+    pub planning_eval: Duration,
+    /// Time filtering beliefs (both phases).
+    pub filtering: Duration,
+    /// World-model training steps.
+    pub wm_steps: u64,
+    /// Time in world-model training.
+    pub wm_training: Duration,
+}
+
+/// The per-slot state of one stream of episodes (training or
+/// evaluation): beliefs, episode starts and the last executed actions.
+#[derive(Debug, Clone)]
+struct Stream {
+    belief: Belief,
+    starting: Vec<bool>,
+    prev: Vec<f32>,
+}
+
+/// SAC + RSSM + MPFP. Training and evaluation keep separate beliefs, so an
+/// evaluation in the middle of training leaves the training environments'
+/// filters as they were ([`OursAgent::set_evaluating`]).
+#[derive(Debug)]
+pub struct OursAgent {
+    sac: SacAgent,
+    wm: Filtered,
+    cem: Cem,
+    settings: OursSettings,
+    action_dim: usize,
+    /// The previous action of each slot of the stream in use.
+    prev: Vec<f32>,
+    /// The stream not in use.
+    stash: Stream,
+    evaluating: bool,
+    env_steps: u64,
+    plan_rng: ChaCha8Rng,
+    window_rng: ChaCha8Rng,
+    timing: Timing,
+    scratch: Vec<f32>,
+}
+
+impl OursAgent {
+    /// The agent for `slots` environment slots (the larger of the training
+    /// and evaluation vectors), every random choice derived from `seed`.
+    pub fn new(
+        sac: SacAgent,
+        world_model: WorldModel,
+        cem: Cem,
+        settings: OursSettings,
+        slots: usize,
+        imagination: mm_rssm::ImaginationMode,
+        seed: u64,
+    ) -> Self {
+        let action_dim = world_model.config().action_dim;
+        let wm = Filtered::new(world_model, slots, imagination);
+        let stash = Stream {
+            belief: wm.belief.clone(),
+            starting: wm.starting.clone(),
+            prev: vec![0.0; slots * action_dim],
+        };
+        Self {
+            sac,
+            wm,
+            cem,
+            settings,
+            action_dim,
+            prev: vec![0.0; slots * action_dim],
+            stash,
+            evaluating: false,
+            env_steps: 0,
+            plan_rng: ChaCha8Rng::seed_from_u64(mm_core::derive_seed(seed, &[0x91a7])),
+            window_rng: ChaCha8Rng::seed_from_u64(mm_core::derive_seed(seed, &[0x3d0c])),
+            timing: Timing::default(),
+            scratch: Vec::new(),
+        }
+    }
+
+    /// SAC (actor, critics and the shared store).
+    pub fn sac(&self) -> &SacAgent {
+        &self.sac
+    }
+
+    /// The world model.
+    pub fn world_model(&self) -> &WorldModel {
+        &self.wm.model
+    }
+
+    /// Where the time went so far.
+    pub fn timing(&self) -> Timing {
+        self.timing
+    }
+
+    /// Switches between the training and the evaluation stream of episodes
+    /// (each keeps its own beliefs); planning follows `planner.eval` while
+    /// evaluating and `planner.train` otherwise.
+    pub fn set_evaluating(&mut self, on: bool) {
+        if on == self.evaluating {
+            return;
+        }
+        std::mem::swap(&mut self.wm.belief, &mut self.stash.belief);
+        std::mem::swap(&mut self.wm.starting, &mut self.stash.starting);
+        std::mem::swap(&mut self.prev, &mut self.stash.prev);
+        self.evaluating = on;
+    }
+
+    /// Writes SAC's networks to `<dir>/sac.safetensors` and the world
+    /// model's to `<dir>/rssm.safetensors` (each atomically).
+    pub fn save(&self, dir: &Path) -> mm_core::Result<()> {
+        self.sac.sac().save(&dir.join("sac.safetensors"))?;
+        self.wm
+            .model
+            .save(&dir.join("rssm.safetensors"))
+            .map_err(mm_core::Error::other)
+    }
+
+    fn slot_check(&self, slots: &[usize]) -> mm_core::Result<()> {
+        match slots.iter().find(|&&s| s >= self.wm.belief.len) {
+            Some(&bad) => Err(mm_core::Error::OutOfRange {
+                what: "environment slot",
+                value: bad.to_string(),
+                allowed: "below the number of slots the agent was made for",
+            }),
+            None => Ok(()),
+        }
+    }
+
+    /// Whether this phase uses the world model at all (then every step is
+    /// filtered, planned or not).
+    fn phase_plans(&self) -> bool {
+        if self.evaluating {
+            self.settings.plan_eval
+        } else {
+            self.settings.plan_train
+        }
+    }
+}
+
+impl Policy for OursAgent {
+    fn act(&mut self, obs: &ObsBatch, mode: ActMode, out: &mut [f32]) -> mm_core::Result<()> {
+        let slots: Vec<usize> = (0..obs.len()).collect();
+        self.act_slots(obs, &slots, mode, out)
+    }
+
+    fn act_slots(
+        &mut self,
+        obs: &ObsBatch,
+        slots: &[usize],
+        mode: ActMode,
+        out: &mut [f32],
+    ) -> mm_core::Result<()> {
+        let ad = self.action_dim;
+        self.slot_check(slots)?;
+        if slots.len() != obs.len() || out.len() != obs.len() * ad {
+            return Err(mm_core::Error::Shape {
+                what: "actions for the slots",
+                expected: obs.len() * ad,
+                got: out.len().min(slots.len() * ad),
+            });
+        }
+        // The model is worth filtering (and planning with) once it has
+        // trained; before that the actor acts alone.
+        let model_ready = self.wm.model.steps() > 0;
+        let plan = model_ready
+            && self.phase_plans()
+            && (self.evaluating
+                || (self.sac.observed() >= self.settings.warmup_steps
+                    && self.plan_rng.random::<f32>() < self.settings.train_plan_fraction));
+        if model_ready && self.phase_plans() {
+            let t = Instant::now();
+            self.scratch.clear();
+            for &s in slots {
+                self.scratch
+                    .extend_from_slice(&self.prev[s * ad..(s + 1) * ad]);
+            }
+            self.wm.observe_rows(slots, obs, &self.scratch)?;
+            self.timing.filtering += t.elapsed();
+        }
+        if plan {
+            let horizon = if self.evaluating {
+                self.settings.horizon_eval
+            } else {
+                self.settings.schedule.at(self.env_steps)
+            };
+            let t = Instant::now();
+            for (i, &s) in slots.iter().enumerate() {
+                self.cem
+                    .plan_env(
+                        &mut self.wm,
+                        &mut self.sac,
+                        s,
+                        horizon,
+                        &mut out[i * ad..(i + 1) * ad],
+                    )
+                    .map_err(mm_core::Error::other)?;
+            }
+            self.timing.plans += slots.len() as u64;
+            let spent = t.elapsed();
+            if self.evaluating {
+                self.timing.planning_eval += spent;
+            } else {
+                self.timing.planning_train += spent;
+            }
+        } else {
+            self.sac.act(obs, mode, out)?;
+        }
+        for (i, &s) in slots.iter().enumerate() {
+            self.prev[s * ad..(s + 1) * ad].copy_from_slice(&out[i * ad..(i + 1) * ad]);
+        }
+        Ok(())
+    }
+
+    fn begin_episodes(&mut self, slots: &[usize]) -> mm_core::Result<()> {
+        self.slot_check(slots)?;
+        let ad = self.action_dim;
+        for &s in slots {
+            mm_core::WorldModel::reset_env(&mut self.wm, s)?;
+            self.prev[s * ad..(s + 1) * ad].fill(0.0);
+        }
+        Ok(())
+    }
+}
+
+impl Agent for OursAgent {
+    fn observe(&mut self, transitions: &[Transition]) -> mm_core::Result<()> {
+        self.sac.observe(transitions)
+    }
+
+    fn update(&mut self, env_steps: u64) -> mm_core::Result<UpdateStats> {
+        self.env_steps = env_steps;
+        let mut stats = self.sac.update(env_steps)?;
+        let past = env_steps.saturating_sub(self.settings.warmup_steps);
+        let due = (past as f64 * self.settings.rssm_updates_per_step).floor() as u64;
+        let t = Instant::now();
+        let (mut done, mut loss, mut map, mut kl) = (0u32, 0.0f64, 0.0f64, 0.0f64);
+        while self.wm.model.steps() < due && !self.sac.store().is_empty() {
+            let s = {
+                let (wm, sac, rng) = (&mut self.wm.model, &mut self.sac, &mut self.window_rng);
+                wm.train_on(sac.store_mut(), self.settings.rssm_batch, rng)
+                    .map_err(mm_core::Error::other)?
+            };
+            loss += f64::from(s.loss);
+            map += f64::from(s.map);
+            kl += f64::from(s.kl);
+            done += 1;
+        }
+        if done > 0 {
+            self.timing.wm_steps += u64::from(done);
+            self.timing.wm_training += t.elapsed();
+            let n = f64::from(done);
+            stats.extend([
+                ("wm_updates", n),
+                ("wm_loss", loss / n),
+                ("wm_map", map / n),
+                ("wm_kl", kl / n),
+            ]);
+        }
+        Ok(stats)
+    }
+}
