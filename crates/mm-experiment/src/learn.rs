@@ -53,13 +53,7 @@ fn invalid(key: &str, message: impl std::fmt::Display) -> ConfigError {
 /// of that width in every head, the paper's learning-rate schedule over the
 /// run's updates.
 pub fn sac_agent_config(config: &ExperimentConfig) -> Result<SacAgentConfig> {
-    let env = MmEnv::new(
-        config.env.clone(),
-        config.scene.clone(),
-        config.eval.failure_threshold,
-    )
-    .map_err(|e| invalid("env", e))?;
-    let spec = env.spec();
+    let spec = make_env(config)?.spec();
     let s = &config.sac;
     let updates = ((config.train.env_steps.saturating_sub(s.warmup_steps)) as f64
         * f64::from(s.updates_per_step))
