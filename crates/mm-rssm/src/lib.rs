@@ -21,6 +21,10 @@
 //!   [`ImaginationMode::Latent`] mode.
 //! - [`Filtered`]: the model with one belief per environment behind
 //!   `mm-core`'s `WorldModel` trait, the planner's view.
+//! - [`Inference`]: filtering and imagination run on a flat-buffer copy of
+//!   the networks with `mm-nn`'s CPU kernels by default (`Inference::Cpu`,
+//!   tested equal to burn's outputs); `Inference::Burn` keeps burn's path
+//!   (the route to a GPU backend). Training is burn's either way.
 //!
 //! Which of Dreamer V3's versions the choices follow is in
 //! `docs/PAPER-READINGS.md` ("World model").
