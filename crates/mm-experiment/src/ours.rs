@@ -292,12 +292,17 @@ impl Policy for OursAgent {
     ) -> mm_core::Result<()> {
         let ad = self.action_dim;
         self.slot_check(slots)?;
-        if slots.len() != obs.len() || out.len() != obs.len() * ad {
-            return Err(mm_core::Error::Shape {
-                what: "actions for the slots",
-                expected: obs.len() * ad,
-                got: out.len().min(slots.len() * ad),
-            });
+        for (what, expected, got) in [
+            ("slots of the observations", obs.len(), slots.len()),
+            ("actions for the slots", obs.len() * ad, out.len()),
+        ] {
+            if expected != got {
+                return Err(mm_core::Error::Shape {
+                    what,
+                    expected,
+                    got,
+                });
+            }
         }
         // The model is worth filtering (and planning with) once it has
         // trained; before that the actor acts alone.

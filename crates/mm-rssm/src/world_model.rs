@@ -671,13 +671,9 @@ impl WorldModel {
         };
         let s = &mut self.scratch;
         let mut h = belief.deter.clone();
-        for (i, &f) in first.iter().enumerate() {
-            if f {
-                h[i * d..(i + 1) * d].fill(0.0);
-            }
-        }
+        // Rows are independent through the step; rows starting an episode
+        // are set to h = 0 after it.
         fast.step(&mut h, &belief.stoch, prev_actions, n, s);
-        // Rows starting an episode keep h = 0.
         for (i, &f) in first.iter().enumerate() {
             if f {
                 h[i * d..(i + 1) * d].fill(0.0);
