@@ -7,31 +7,32 @@ use std::io::IsTerminal as _;
 
 use anyhow::{Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
-use mm_core::EpisodeMetrics;
-use mm_core::{ResultsTable, TcrCriterion, aggregate};
-use mm_experiment::train::Progress;
-use mm_experiment::{
-    MethodKind, ResolvedConfig, Selection, TrainedSeed, curve_metrics, evaluate_scripted,
-    is_scripted, resolve, train_ours_seed, train_sac_seed, write_curves, write_run, write_timing,
-};
+use mm_experiment::{Plan, RunSpec, Selection, TrainedSeed, resolve};
+
+use crate::plan::{ExecArgs, report_runs, run_plan};
 
 /// The methods `experiment` runs when `--method` is not given.
 pub(crate) const DEFAULT_METHODS: &[&str] = &["ours", "n2m2", "oracle"];
 
+/// The five ablations of the paper's Table 4, beside the full method.
+pub(crate) const ABLATION_METHODS: &[&str] = &[
+    "ours",
+    "ours-no-aes",
+    "ours-no-ptc",
+    "ours-no-pies",
+    "ours-no-mpfp-train",
+    "ours-no-mpfp-eval",
+];
+
+/// The methods `transfer` evaluates when `--method` is not given.
+pub(crate) const TRANSFER_METHODS: &[&str] = &["ours", "n2m2"];
+
+/// Flags every planning command shares.
 #[derive(Debug, clap::Args)]
-pub(crate) struct Args {
-    /// Scene: a file stem of configs/scenes/ (cross-room, warehouse,
-    /// home-scene, dynamic-scene).
-    scene: String,
+pub(crate) struct Common {
     /// Budget profile: a file stem of configs/profiles/ (smoke, quick, paper).
     #[arg(long, default_value = "quick")]
     profile: String,
-    /// Methods, comma-separated file stems of configs/methods/
-    /// [default: ours,n2m2,oracle]. `ours` and its ablations (`ours-no-aes`,
-    /// `ours-no-ptc`, ...) train SAC + RSSM and plan, `n2m2` trains SAC,
-    /// `oracle` and `random` are evaluated.
-    #[arg(long, value_delimiter = ',')]
-    method: Vec<String>,
     /// Number of seeds (overrides the profile's run.seeds).
     #[arg(long)]
     seeds: Option<usize>,
@@ -45,13 +46,53 @@ pub(crate) struct Args {
     /// Folder holding scenes/, methods/ and profiles/.
     #[arg(long, default_value_os_t = crate::default_configs_dir())]
     configs: PathBuf,
+    #[command(flatten)]
+    exec: ExecArgs,
 }
 
-pub(crate) fn run(args: &Args) -> Result<ExitCode> {
-    let methods: Vec<String> = if args.method.is_empty() {
-        DEFAULT_METHODS.iter().map(|m| (*m).to_owned()).collect()
+#[derive(Debug, clap::Args)]
+pub(crate) struct Args {
+    /// Scene: a file stem of configs/scenes/ (cross-room, warehouse,
+    /// home-scene, dynamic-scene).
+    scene: String,
+    /// Methods, comma-separated file stems of configs/methods/
+    /// [default: ours,n2m2,oracle]. `ours` and its ablations (`ours-no-aes`,
+    /// `ours-no-ptc`, ...) train SAC + RSSM and plan, `n2m2` trains SAC,
+    /// `oracle` and `random` are evaluated.
+    #[arg(long, value_delimiter = ',')]
+    method: Vec<String>,
+    #[command(flatten)]
+    common: Common,
+}
+
+#[derive(Debug, clap::Args)]
+pub(crate) struct AblationArgs {
+    /// Scene (the paper's Table 4 is on cross-room).
+    scene: String,
+    #[command(flatten)]
+    common: Common,
+}
+
+#[derive(Debug, clap::Args)]
+pub(crate) struct TransferArgs {
+    /// The scene the checkpoints are trained on.
+    #[arg(long)]
+    from: String,
+    /// The scenes they are evaluated on, comma-separated.
+    #[arg(long, value_delimiter = ',', required = true)]
+    to: Vec<String>,
+    /// Learning methods, comma-separated [default: ours,n2m2].
+    #[arg(long, value_delimiter = ',')]
+    method: Vec<String>,
+    #[command(flatten)]
+    common: Common,
+}
+
+fn methods_or(given: &[String], default: &[&str]) -> Result<Vec<String>> {
+    let methods: Vec<String> = if given.is_empty() {
+        default.iter().map(|m| (*m).to_owned()).collect()
     } else {
-        args.method.clone()
+        given.to_vec()
     };
     if let Some(dup) = methods
         .iter()
@@ -60,70 +101,90 @@ pub(crate) fn run(args: &Args) -> Result<ExitCode> {
     {
         bail!("method `{dup}` is listed twice");
     }
-    let mut overrides = args.overrides.clone();
-    if let Some(n) = args.seeds {
+    Ok(methods)
+}
+
+/// Resolves `method` on `scene` with the flags (so a bad name or key fails
+/// before any work), prints the configuration, and returns one run per seed.
+fn seed_runs(c: &Common, scene: &str, method: &str, from: Option<&str>) -> Result<Vec<RunSpec>> {
+    let mut overrides = c.overrides.clone();
+    if let Some(n) = c.seeds {
         overrides.push(format!("run.seeds={n}"));
     }
-    // Resolve every method first, so a bad name or key fails before any work.
-    let mut resolved = Vec::with_capacity(methods.len());
-    for method in &methods {
-        let selection = Selection {
-            scene: args.scene.clone(),
-            method: method.clone(),
-            profile: args.profile.clone(),
+    let selection = Selection {
+        scene: scene.to_owned(),
+        method: method.to_owned(),
+        profile: c.profile.clone(),
+        overrides: overrides.clone(),
+    };
+    let r = resolve(&c.configs, &selection)?;
+    println!(
+        "# ---- resolved configuration: {} / {} ----",
+        r.scene, r.method
+    );
+    print!("{}", r.to_toml());
+    println!();
+    let run = &r.config.run;
+    Ok((0..run.seeds as u64)
+        .map(|s| RunSpec {
+            scene: scene.to_owned(),
+            method: method.to_owned(),
+            profile: c.profile.clone(),
             overrides: overrides.clone(),
-        };
-        resolved.push(resolve(&args.configs, &selection)?);
+            seed: run.first_seed + s,
+            from: from.map(str::to_owned),
+        })
+        .collect())
+}
+
+fn plan_and_run(c: &Common, name: &str, runs: Vec<RunSpec>) -> Result<ExitCode> {
+    let plan = Plan::new(&c.configs, &c.out, runs)?;
+    let path = c.out.join("plans").join(format!("{name}.jsonl"));
+    if let Some(done) = run_plan(&plan, &path, &c.exec)? {
+        report_runs(&c.out, name, done)?;
     }
-    let mut table = ResultsTable::new([args.scene.as_str()]);
-    for r in &resolved {
-        println!(
-            "# ---- resolved configuration: {} / {} ----",
-            r.scene, r.method
-        );
-        print!("{}", r.to_toml());
-        println!();
-        let c = &r.config;
-        if matches!(c.method.kind, MethodKind::N2m2 | MethodKind::Ours) {
-            let per_seed = train_seeds(args, r)?;
-            let dir = write_run(&args.out, r, &per_seed)?;
-            let criterion = TcrCriterion {
-                failure_threshold: c.eval.failure_threshold,
-            };
-            table.insert(&r.method, &r.scene, aggregate(&per_seed, criterion));
-            eprintln!(
-                "{}: trained and evaluated, results in {}",
-                r.method,
-                dir.display()
-            );
-            continue;
-        }
-        if !is_scripted(c.method.kind) {
-            println!("skipped `{}`: its training loop is not built yet", r.method);
-            continue;
-        }
-        let total = (c.run.seeds * c.eval.episodes) as u64;
-        let bar = progress_bar(total, &format!("{} / {}", r.scene, r.method), "episodes");
-        let per_seed = evaluate_scripted(c, &|| bar.inc(1))?;
-        bar.finish_and_clear();
-        let dir = write_run(&args.out, r, &per_seed)?;
-        let criterion = TcrCriterion {
-            failure_threshold: c.eval.failure_threshold,
-        };
-        table.insert(&r.method, &r.scene, aggregate(&per_seed, criterion));
-        eprintln!(
-            "{}: {} episodes x {} seeds evaluated, results in {}",
-            r.method,
-            c.eval.episodes,
-            c.run.seeds,
-            dir.display()
-        );
-    }
-    println!("{}", table.to_markdown());
     Ok(ExitCode::SUCCESS)
 }
 
-/// A progress bar on a terminal; plain log lines (every 10%) otherwise.
+/// `xtask experiment <scene>`.
+pub(crate) fn run(args: &Args) -> Result<ExitCode> {
+    let methods = methods_or(&args.method, DEFAULT_METHODS)?;
+    let mut runs = Vec::new();
+    for m in &methods {
+        runs.extend(seed_runs(&args.common, &args.scene, m, None)?);
+    }
+    plan_and_run(&args.common, &format!("experiment-{}", args.scene), runs)
+}
+
+/// `xtask ablation <scene>`.
+pub(crate) fn ablation(args: &AblationArgs) -> Result<ExitCode> {
+    let mut runs = Vec::new();
+    for m in ABLATION_METHODS {
+        runs.extend(seed_runs(&args.common, &args.scene, m, None)?);
+    }
+    plan_and_run(&args.common, &format!("ablation-{}", args.scene), runs)
+}
+
+/// `xtask transfer --from <scene> --to <scenes>`: the training runs on the
+/// source scene (skipped when done), then every checkpoint evaluated on
+/// every target scene.
+pub(crate) fn transfer(args: &TransferArgs) -> Result<ExitCode> {
+    let methods = methods_or(&args.method, TRANSFER_METHODS)?;
+    if let Some(t) = args.to.iter().find(|t| **t == args.from) {
+        bail!("--to {t}: the scene trained on is not a transfer target");
+    }
+    let mut runs = Vec::new();
+    for m in &methods {
+        runs.extend(seed_runs(&args.common, &args.from, m, None)?);
+    }
+    for to in &args.to {
+        for m in &methods {
+            runs.extend(seed_runs(&args.common, to, m, Some(&args.from))?);
+        }
+    }
+    plan_and_run(&args.common, &format!("transfer-{}", args.from), runs)
+}
+
 /// A progress bar on a terminal (position, rate, ETA, message); elsewhere
 /// plain log lines at every tenth of the total.
 pub(crate) fn progress_bar(total: u64, label: &str, unit: &str) -> ProgressBar {
@@ -163,74 +224,6 @@ pub(crate) fn progress_bar(total: u64, label: &str, unit: &str) -> ProgressBar {
     }
 }
 
-/// Trains and evaluates a learning method (SAC alone for `n2m2`, the
-/// paper's method or an ablation for `ours*`) for every seed of `r`,
-/// writing each seed's checkpoints under `<out>/<scene>/<method>/seed-<n>/`
-/// and the curves and timings beside the results. Returns the final
-/// evaluation per seed.
-fn train_seeds(args: &Args, r: &ResolvedConfig) -> Result<Vec<Vec<EpisodeMetrics>>> {
-    let c = &r.config;
-    let criterion = TcrCriterion {
-        failure_threshold: c.eval.failure_threshold,
-    };
-    let total = c.train.env_steps * c.run.seeds as u64;
-    let bar = progress_bar(total, &format!("{} / {}", r.scene, r.method), "steps");
-    let mut seeds = Vec::new();
-    for s in 0..c.run.seeds as u64 {
-        let seed = c.run.first_seed + s;
-        let dir = args
-            .out
-            .join(&r.scene)
-            .join(&r.method)
-            .join(format!("seed-{seed}"));
-        let mut last = 0u64;
-        let mut latest_tcr: Option<f64> = None;
-        let trainer = match c.method.kind {
-            MethodKind::Ours => train_ours_seed,
-            _ => train_sac_seed,
-        };
-        let trained = trainer(c, seed, &dir, &mut |p: &Progress| match p {
-            Progress::Steps {
-                env_steps,
-                episodes,
-                ..
-            } => {
-                bar.inc(env_steps - last);
-                last = *env_steps;
-                let tcr = latest_tcr.map_or_else(|| "-".to_owned(), |t| format!("{t:.0}%"));
-                bar.set_message(format!(
-                    "seed {seed}, {episodes} episodes, latest TCR {tcr}"
-                ));
-            }
-            Progress::Evaluated(point) => {
-                let m = curve_metrics(&point.metrics, criterion);
-                latest_tcr = Some(m[0].1);
-                crate::experiment::say(
-                    &bar,
-                    format!(
-                        "{} seed {seed} at {} steps ({} episodes): TCR {:.0} PSR {:.0} AIKF {:.1} ABC {:.1} return {:.1} goals {:.0}%",
-                        r.method,
-                        point.env_steps,
-                        point.episodes,
-                        m[0].1,
-                        m[1].1,
-                        m[2].1,
-                        m[3].1,
-                        m[4].1,
-                        m[5].1
-                    ),
-                );
-            }
-        })?;
-        say(&bar, timing_line(&r.method, &trained));
-        seeds.push(trained);
-    }
-    bar.finish_and_clear();
-    write_curves(&args.out, r, &seeds)?;
-    write_timing(&args.out, r, &seeds)?;
-    Ok(seeds.into_iter().map(|s| s.final_metrics).collect())
-}
-
 /// A line above the progress bar, or on stderr when the bar is hidden (not
 /// a terminal).
 pub(crate) fn say(bar: &ProgressBar, line: String) {
@@ -242,7 +235,7 @@ pub(crate) fn say(bar: &ProgressBar, line: String) {
 }
 
 /// Where one seed's time went, as a log line.
-fn timing_line(method: &str, t: &TrainedSeed) -> String {
+pub(crate) fn timing_line(method: &str, t: &TrainedSeed) -> String {
     let w = &t.wall;
     let train = w.training.as_secs_f64();
     let mut line = format!(

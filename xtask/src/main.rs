@@ -6,6 +6,7 @@
 )]
 
 mod experiment;
+mod plan;
 mod render;
 mod verify;
 mod verify_env;
@@ -34,7 +35,31 @@ enum Command {
     /// configs/scenes/<SCENE>.toml, configs/methods/<METHOD>.toml,
     /// configs/profiles/<PROFILE>.toml and the --set overrides, in that order,
     /// and prints it.
+    ///
+    /// Every (method, seed) is a run with its own folder,
+    /// <OUT>/<SCENE>/<METHOD>/seed-<N>/; a run already done with the same
+    /// configuration is skipped, one made with another configuration is an
+    /// error. The plan is written to <OUT>/plans/experiment-<SCENE>.jsonl,
+    /// the tables and plots to <OUT>/reports/experiment-<SCENE>/.
     Experiment(experiment::Args),
+    /// The paper's Table 4: the full method and its five ablations (w/o AES,
+    /// w/o p_tc, w/o p_ies, w/o MPFP in training, w/o MPFP in evaluation) on
+    /// one scene; report in <OUT>/reports/ablation-<SCENE>/.
+    Ablation(experiment::AblationArgs),
+    /// The paper's Table 3: checkpoints trained on --from evaluated on each
+    /// --to scene without retraining (the training runs are part of the
+    /// plan and skipped when done); report in
+    /// <OUT>/reports/transfer-<FROM>/.
+    Transfer(experiment::TransferArgs),
+    /// Tables and plots from the finished runs under a folder, without
+    /// recomputing anything.
+    Report(plan::ReportArgs),
+    /// Execute one run of a written plan: --index I, or the index a cluster
+    /// gives (SLURM_ARRAY_TASK_ID, JOB_COMPLETION_INDEX).
+    Run(plan::RunArgs),
+    /// Write a cluster script for a plan: `slurm` (an sbatch job array) or
+    /// `k8s` (a Kubernetes Indexed Job).
+    Emit(plan::EmitArgs),
     /// Run slow known-answer checks; each ends with `PASS <check>` or
     /// `FAIL <check>: <why>` and a failing check exits non-zero.
     Verify(verify::Args),
@@ -53,6 +78,11 @@ fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Experiment(args) => experiment::run(&args),
+        Command::Ablation(args) => experiment::ablation(&args),
+        Command::Transfer(args) => experiment::transfer(&args),
+        Command::Report(args) => plan::report(&args),
+        Command::Run(args) => plan::run(&args),
+        Command::Emit(args) => plan::emit(&args),
         Command::Verify(args) => verify::run(&args),
         Command::Render(args) => render::run(&args),
     };

@@ -20,6 +20,7 @@ fn stdout(o: &Output) -> String {
 
 #[test]
 fn experiment_prints_the_resolved_configuration() {
+    let dir = tempfile::tempdir().expect("tempdir");
     let o = xtask(&[
         "experiment",
         "cross-room",
@@ -27,6 +28,8 @@ fn experiment_prints_the_resolved_configuration() {
         "smoke",
         "--set",
         "sac.batch_size=64",
+        "--out",
+        dir.path().to_str().expect("utf-8 path"),
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let out = stdout(&o);
@@ -38,6 +41,15 @@ fn experiment_prints_the_resolved_configuration() {
     }
     assert!(out.contains("batch_size = 64"), "{out}");
     assert!(out.contains("layout = \"cross-room\""), "{out}");
+    for f in [
+        "cross-room/ours/seed-0/rssm.safetensors",
+        "cross-room/ours/seed-1/sac.safetensors",
+        "cross-room/n2m2/curves.csv",
+        "reports/experiment-cross-room/curves-cross-room.png",
+        "reports/experiment-cross-room/results.md",
+    ] {
+        assert!(dir.path().join(f).exists(), "{f} missing");
+    }
 }
 
 #[test]
@@ -127,8 +139,16 @@ fn verify_lists_and_runs_checks() {
 fn help_documents_every_subcommand() {
     let o = xtask(&["--help"]);
     let out = stdout(&o);
-    assert!(
-        out.contains("experiment") && out.contains("verify"),
-        "{out}"
-    );
+    for command in [
+        "experiment",
+        "ablation",
+        "transfer",
+        "report",
+        "run",
+        "emit",
+        "verify",
+        "render",
+    ] {
+        assert!(out.contains(command), "{command}: {out}");
+    }
 }

@@ -52,6 +52,23 @@ pub enum ConfigError {
         /// What is wrong.
         message: String,
     },
+    /// A run folder that cannot be used as asked (another config hash, a
+    /// missing or corrupted file, a source run not finished).
+    #[error("{}: {message}", dir.display())]
+    Run {
+        /// The run's folder (or file).
+        dir: PathBuf,
+        /// What is wrong and what to do.
+        message: String,
+    },
+    /// A run plan (`runs.jsonl`) that cannot be read or used.
+    #[error("{}: {message}", path.display())]
+    Plan {
+        /// The plan file.
+        path: PathBuf,
+        /// What is wrong.
+        message: String,
+    },
 }
 
 /// `Result` with [`ConfigError`] as its default error.

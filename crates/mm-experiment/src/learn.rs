@@ -11,7 +11,7 @@ use mm_sac::{SacAgent, SacAgentConfig, SacConfig as SacNetConfig};
 use crate::eval::eval_episode_seed;
 use crate::ours::{OursAgent, OursSettings, Timing};
 use crate::train::{CurvePoint, Progress, TrainPlan, evaluate_policy, train};
-use crate::{ConfigError, ExperimentConfig, Result};
+use crate::{ConfigError, ExperimentConfig, MethodKind, Result};
 
 /// What one trained seed produced.
 #[derive(Debug, Clone, PartialEq)]
@@ -153,16 +153,9 @@ pub fn train_sac_seed(
     run_seed(config, seed, dir, &mut agent, progress)
 }
 
-/// Trains the paper's method (or one of its ablations, as the config's
-/// `[aes]` and `[planner]` switches say) for one seed: SAC and the RSSM
-/// from one store, MPFP acting; saves `<dir>/sac.safetensors` and
-/// `<dir>/rssm.safetensors`.
-pub fn train_ours_seed(
-    config: &ExperimentConfig,
-    seed: u64,
-    dir: &Path,
-    progress: impl FnMut(&Progress),
-) -> Result<TrainedSeed> {
+/// The paper's method (or one of its ablations, as the config's `[aes]` and
+/// `[planner]` switches say) for one seed, untrained.
+fn ours_agent(config: &ExperimentConfig, seed: u64) -> Result<OursAgent> {
     let agent_config = sac_agent_config(config)?;
     let spec = make_env(config)?.spec();
     let sac = SacAgent::with_windows(agent_config, seed, Some(crate::ours::window_config(config)))
@@ -177,7 +170,7 @@ pub fn train_ours_seed(
     )
     .map_err(|e| invalid("planner", e))?;
     let slots = config.train.num_envs.max(1).max(EVAL_ENVS);
-    let mut agent = OursAgent::new(
+    Ok(OursAgent::new(
         sac,
         wm,
         cem,
@@ -185,8 +178,66 @@ pub fn train_ours_seed(
         slots,
         config.planner.imagination,
         seed,
-    );
+    ))
+}
+
+/// Trains the paper's method (or one of its ablations) for one seed: SAC
+/// and the RSSM from one store, MPFP acting; saves `<dir>/sac.safetensors`
+/// and `<dir>/rssm.safetensors`.
+pub fn train_ours_seed(
+    config: &ExperimentConfig,
+    seed: u64,
+    dir: &Path,
+    progress: impl FnMut(&Progress),
+) -> Result<TrainedSeed> {
+    let mut agent = ours_agent(config, seed)?;
     run_seed(config, seed, dir, &mut agent, progress)
+}
+
+/// Evaluates the checkpoints a learning method saved in `dir` (trained on
+/// any scene) on the config's scene: the final evaluation's protocol
+/// (`eval.episodes` episodes of run seed `seed`, deterministic policy), no
+/// training. A missing checkpoint, or one of another kind or config, is an
+/// error naming the file.
+pub fn evaluate_checkpoint(
+    config: &ExperimentConfig,
+    seed: u64,
+    dir: &Path,
+) -> Result<Vec<EpisodeMetrics>> {
+    let load_error = |file: &str, e: &dyn std::fmt::Display| ConfigError::Run {
+        dir: dir.join(file),
+        message: format!("cannot load the checkpoint: {e}"),
+    };
+    let mut eval_envs = (0..EVAL_ENVS)
+        .map(|_| make_env(config))
+        .collect::<Result<Vec<_>>>()?;
+    let seeds: Vec<u64> = (0..config.eval.episodes as u64)
+        .map(|e| eval_episode_seed(seed, e))
+        .collect();
+    let evaluated = match config.method.kind {
+        MethodKind::N2m2 => {
+            let mut agent =
+                SacAgent::new(sac_agent_config(config)?, seed).map_err(|e| invalid("sac", e))?;
+            agent
+                .sac_mut()
+                .load(&dir.join("sac.safetensors"))
+                .map_err(|e| load_error("sac.safetensors", &e))?;
+            evaluate_policy(&mut agent, &mut eval_envs, &seeds)
+        }
+        MethodKind::Ours => {
+            let mut agent = ours_agent(config, seed)?;
+            agent.load(dir).map_err(|e| load_error("", &e))?;
+            agent.set_evaluating(true);
+            evaluate_policy(&mut agent, &mut eval_envs, &seeds)
+        }
+        other => {
+            return Err(invalid(
+                "method.kind",
+                format!("{other:?} has no checkpoints to evaluate"),
+            ));
+        }
+    };
+    evaluated.map_err(|e| invalid("evaluation", e))
 }
 
 /// The seed loop every learning method shares: train on a vector of

@@ -6,10 +6,13 @@
 mod config;
 mod error;
 mod eval;
+mod execute;
 mod learn;
 pub mod ours;
 mod pendulum;
+pub mod plot;
 mod results;
+pub mod runs;
 pub mod train;
 
 pub use config::{
@@ -19,7 +22,14 @@ pub use config::{
 };
 pub use error::{ConfigError, Result};
 pub use eval::{eval_episode_seed, evaluate_scripted, is_scripted};
-pub use learn::{SeedWall, TrainedSeed, sac_agent_config, train_ours_seed, train_sac_seed};
+pub use execute::{Outcome, execute};
+pub use learn::{
+    SeedWall, TrainedSeed, evaluate_checkpoint, sac_agent_config, train_ours_seed, train_sac_seed,
+};
 pub use ours::{OursAgent, OursSettings, Timing};
 pub use pendulum::{mean_return, pendulum_sac, sac_pendulum};
-pub use results::{curve_metrics, write_curves, write_run, write_timing};
+pub use results::{
+    Group, ReportFiles, TitledTable, curve_metrics, group_runs, tables, timing_csv, write_group,
+    write_plots, write_report,
+};
+pub use runs::{FinishedRun, Plan, PlannedRun, RunRecord, RunSpec, RunStatus, config_hash};

@@ -255,6 +255,21 @@ impl OursAgent {
             .map_err(mm_core::Error::other)
     }
 
+    /// Loads the networks [`OursAgent::save`] wrote into `dir` (refused,
+    /// naming the file and why, for a missing file or one of another kind
+    /// or config). The beliefs start afresh.
+    pub fn load(&mut self, dir: &Path) -> mm_core::Result<()> {
+        self.sac.sac_mut().load(&dir.join("sac.safetensors"))?;
+        self.wm
+            .model
+            .load(&dir.join("rssm.safetensors"))
+            .map_err(mm_core::Error::other)?;
+        let slots = self.wm.belief.len;
+        self.wm.belief = self.wm.model.initial_belief(slots);
+        self.wm.starting = vec![true; slots];
+        Ok(())
+    }
+
     fn slot_check(&self, slots: &[usize]) -> mm_core::Result<()> {
         match slots.iter().find(|&&s| s >= self.wm.belief.len) {
             Some(&bad) => Err(mm_core::Error::OutOfRange {

@@ -1,106 +1,378 @@
-//! Results files of a run: `results.md`, `results.csv`, `metrics.jsonl` and
-//! the resolved `config.toml`, under `<out>/<scene>/<method>/`.
+//! Results built from finished runs only: the paper's tables, the learning
+//! curves and the plots, per method folder and for a whole runs folder
+//! (`cargo xtask report`). Nothing here trains or evaluates.
 
+use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-use mm_core::{EpisodeMetrics, ResultsTable, SeedMetrics, TcrCriterion, aggregate};
+use mm_core::{
+    AggregateMetrics, EpisodeMetrics, ResultsTable, SeedMetrics, TcrCriterion, aggregate,
+};
 
-use crate::{ConfigError, ResolvedConfig, Result};
+use crate::plot::{self, BarGroup, CurveSeries};
+use crate::runs::{CURVES_HEADER, FinishedRun, curves_csv, write_atomic};
+use crate::{Result, TrainedSeed};
 
-/// Writes the results of one (scene, method) run and returns its folder.
-pub fn write_run(
-    out: &Path,
-    resolved: &ResolvedConfig,
-    per_seed: &[Vec<EpisodeMetrics>],
-) -> Result<PathBuf> {
-    let dir = out.join(&resolved.scene).join(&resolved.method);
-    let io = |path: &Path| {
-        let path = path.to_owned();
-        move |source| ConfigError::Read { path, source }
-    };
-    std::fs::create_dir_all(&dir).map_err(io(&dir))?;
-    let criterion = TcrCriterion {
-        failure_threshold: resolved.config.eval.failure_threshold,
-    };
-    let mut table = ResultsTable::new([resolved.scene.as_str()]);
-    table.insert(
-        &resolved.method,
-        &resolved.scene,
-        aggregate(per_seed, criterion),
-    );
-    let write = |name: &str, text: String| {
-        let path = dir.join(name);
-        std::fs::write(&path, text).map_err(io(&path))
-    };
-    write("results.md", table.to_markdown())?;
-    write("results.csv", table.to_csv())?;
-    write("config.toml", resolved.to_toml())?;
-    let mut jsonl = String::new();
-    for (s, episodes) in per_seed.iter().enumerate() {
-        let seed = resolved.config.run.first_seed + s as u64;
-        for (e, m) in episodes.iter().enumerate() {
-            let line = serde_json::json!({
-                "seed": seed, "episode": e, "ik_failures": m.ik_failures, "base_collisions": m.base_collisions,
-                "completed": m.completed, "perfect": m.perfect(), "steps": m.steps, "return": m.episode_return,
-                "joint_speed_violations": m.joint_speed_violations, "goals_reached": m.goals_reached,
-                "goals": m.goals,
-            });
-            jsonl.push_str(&line.to_string());
-            jsonl.push('\n');
-        }
-    }
-    write("metrics.jsonl", jsonl)?;
-    Ok(dir)
+/// The order of methods in tables and legends (the paper's: the full
+/// method, its ablations, the baselines, the references); other methods
+/// follow by name.
+const METHOD_ORDER: &[&str] = &[
+    "ours",
+    "ours-no-aes",
+    "ours-no-ptc",
+    "ours-no-pies",
+    "ours-no-pper",
+    "ours-no-mpfp-train",
+    "ours-no-mpfp-eval",
+    "n2m2",
+    "dreamerv3",
+    "tdmpc2",
+    "bhyrl",
+    "auxdistill",
+    "end-to-end",
+    "oracle",
+    "random",
+];
+
+/// The paper's order of scenes.
+const SCENE_ORDER: &[&str] = &["cross-room", "warehouse", "home-scene", "dynamic-scene"];
+
+/// A method's colour in every plot: its place in the paper's order, or
+/// after it for other methods.
+fn method_color(method: &str) -> usize {
+    METHOD_ORDER
+        .iter()
+        .position(|m| *m == method)
+        .unwrap_or_else(|| METHOD_ORDER.len() + method.len())
 }
 
-/// Writes the learning curves of a trained method as `curves.csv` in its
-/// folder (long format: `step,episode,metric,value,seed,scene,method`, one
-/// row per evaluation point, metric and seed; the metrics are TCR, PSR
-/// (percent), AIKF, ABC (per episode), the mean return and the share of the
-/// task's goals reached, percent).
-pub fn write_curves(
-    out: &Path,
-    resolved: &ResolvedConfig,
-    seeds: &[crate::TrainedSeed],
-) -> Result<PathBuf> {
-    let criterion = TcrCriterion {
-        failure_threshold: resolved.config.eval.failure_threshold,
+fn rank(order: &[&str], name: &str) -> (usize, String) {
+    (
+        order.iter().position(|m| *m == name).unwrap_or(order.len()),
+        name.to_owned(),
+    )
+}
+
+/// The seeds of one method on one scene (and, for transfer, trained on
+/// one other scene), sorted by seed.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Group {
+    /// The scene trained on, for transfer.
+    pub from: Option<String>,
+    /// The scene evaluated on.
+    pub scene: String,
+    /// The method.
+    pub method: String,
+    /// One finished run per seed.
+    pub runs: Vec<FinishedRun>,
+}
+
+impl Group {
+    /// The TCR criterion (the first run's; a group mixes none).
+    pub fn criterion(&self) -> TcrCriterion {
+        self.runs
+            .first()
+            .map(FinishedRun::criterion)
+            .unwrap_or_default()
+    }
+
+    /// Mean and spread across seeds of the final evaluation.
+    pub fn aggregate(&self) -> AggregateMetrics {
+        let per_seed: Vec<Vec<EpisodeMetrics>> =
+            self.runs.iter().map(|r| r.episodes.clone()).collect();
+        aggregate(&per_seed, self.criterion())
+    }
+
+    /// The method's folder (the seeds' parent).
+    pub fn dir(&self) -> Option<PathBuf> {
+        self.runs
+            .first()
+            .and_then(|r| r.dir.parent().map(Path::to_owned))
+    }
+}
+
+/// Groups finished runs by (source scene, scene, method), in the paper's
+/// order of scenes and methods; a seed that appears twice (two copies of a
+/// folder) keeps the first.
+pub fn group_runs(runs: Vec<FinishedRun>) -> Vec<Group> {
+    let mut groups: Vec<Group> = Vec::new();
+    for r in runs {
+        let spec = &r.record.run;
+        let found = groups
+            .iter_mut()
+            .find(|g| g.from == spec.from && g.scene == spec.scene && g.method == spec.method);
+        match found {
+            Some(g) => {
+                if !g.runs.iter().any(|o| o.record.run.seed == spec.seed) {
+                    g.runs.push(r);
+                }
+            }
+            None => groups.push(Group {
+                from: spec.from.clone(),
+                scene: spec.scene.clone(),
+                method: spec.method.clone(),
+                runs: vec![r],
+            }),
+        }
+    }
+    for g in &mut groups {
+        g.runs.sort_by_key(|r| r.record.run.seed);
+    }
+    groups.sort_by_key(|g| {
+        (
+            g.from.as_deref().map(|f| rank(SCENE_ORDER, f)),
+            rank(SCENE_ORDER, &g.scene),
+            rank(METHOD_ORDER, &g.method),
+        )
+    });
+    groups
+}
+
+/// A titled table of the paper's layout.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TitledTable {
+    /// `Trained and evaluated on each scene` or `Trained on cross-room,
+    /// evaluated without retraining`.
+    pub title: String,
+    /// The table: methods as rows, scenes as column groups.
+    pub table: ResultsTable,
+}
+
+/// The tables of some groups: one for runs trained and evaluated on the
+/// same scene (paper Tables 1, 2 and 4), one per source scene for transfer
+/// (Table 3).
+pub fn tables(groups: &[Group]) -> Vec<TitledTable> {
+    let mut out: Vec<TitledTable> = Vec::new();
+    for g in groups {
+        let title = match &g.from {
+            None => "Trained and evaluated on each scene".to_owned(),
+            Some(f) => format!("Trained on {f}, evaluated without retraining"),
+        };
+        let t = match out.iter_mut().find(|t| t.title == title) {
+            Some(t) => t,
+            None => {
+                out.push(TitledTable {
+                    title,
+                    table: ResultsTable::default(),
+                });
+                out.last_mut().expect("just pushed")
+            }
+        };
+        t.table.insert(&g.method, &g.scene, g.aggregate());
+    }
+    out
+}
+
+/// Writes a method folder's aggregate files: `results.md` and
+/// `results.csv` (its row, mean ± std over its seeds), `episodes.jsonl`,
+/// `curves.csv` and `timing.csv` of every seed together. Returns the folder.
+pub fn write_group(g: &Group) -> Result<Option<PathBuf>> {
+    let Some(dir) = g.dir() else {
+        return Ok(None);
     };
-    let mut csv = String::from("step,episode,metric,value,seed,scene,method\n");
-    for s in seeds {
-        for p in &s.curve {
-            for (metric, value) in curve_metrics(&p.metrics, criterion) {
-                csv.push_str(&format!(
-                    "{},{},{metric},{value},{},{},{}\n",
-                    p.env_steps, p.episodes, s.seed, resolved.scene, resolved.method
-                ));
+    let mut table = ResultsTable::new([g.scene.as_str()]);
+    table.insert(&g.method, &g.scene, g.aggregate());
+    write_atomic(&dir.join("results.md"), table.to_markdown().as_bytes())?;
+    write_atomic(&dir.join("results.csv"), table.to_csv().as_bytes())?;
+    let mut episodes = String::new();
+    let mut curves = String::from(CURVES_HEADER);
+    let mut timing = String::new();
+    for r in &g.runs {
+        let seed = r.record.run.seed;
+        episodes.push_str(&crate::runs::episodes_jsonl(seed, &r.episodes));
+        let c = curves_csv(&r.curve, r.criterion(), seed, &g.scene, &g.method);
+        curves.push_str(c.strip_prefix(CURVES_HEADER).unwrap_or(&c));
+        if let Ok(t) = std::fs::read_to_string(r.dir.join("timing.csv")) {
+            let body = t.strip_prefix(TIMING_HEADER).unwrap_or(&t);
+            if timing.is_empty() {
+                timing.push_str(TIMING_HEADER);
+            }
+            timing.push_str(body);
+        }
+    }
+    write_atomic(&dir.join("episodes.jsonl"), episodes.as_bytes())?;
+    if g.runs.iter().any(|r| !r.curve.is_empty()) {
+        write_atomic(&dir.join("curves.csv"), curves.as_bytes())?;
+    }
+    if !timing.is_empty() {
+        write_atomic(&dir.join("timing.csv"), timing.as_bytes())?;
+    }
+    Ok(Some(dir))
+}
+
+/// What [`write_report`] wrote.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReportFiles {
+    /// `results.md`: every table, titled.
+    pub markdown: PathBuf,
+    /// The tables' Markdown, as written.
+    pub tables_markdown: String,
+    /// `results.csv`, `curves.csv` and the plots (PNG and SVG).
+    pub files: Vec<PathBuf>,
+}
+
+/// Writes the report of some groups into `out`: `results.md` (the tables
+/// in the paper's layout, titled), `results.csv` (one row per table,
+/// method, scene and metric: mean, std, seeds), `curves.csv` (every
+/// learning curve, long format), and the plots: per training scene the
+/// TCR and goals-reached curves against training episodes with a band over
+/// seeds (`curves-<scene>.png|svg`, paper Fig. 4), per table and scene a
+/// bar chart of the four metrics (`metrics-<scene>.png|svg`,
+/// `transfer-<from>-<scene>.png|svg`).
+pub fn write_report(out: &Path, groups: &[Group]) -> Result<ReportFiles> {
+    let titled = tables(groups);
+    let mut md = String::new();
+    let mut csv = String::from("table,method,scene,metric,mean,std,seeds\n");
+    for t in &titled {
+        let _ = writeln!(md, "## {}\n\n{}", t.title, t.table.to_markdown());
+        for row in &t.table.rows {
+            for (scene, cell) in t.table.scenes.iter().zip(&row.cells) {
+                let Some(a) = cell else { continue };
+                for (name, m) in [
+                    ("AIKF", a.aikf),
+                    ("ABC", a.abc),
+                    ("TCR", a.tcr),
+                    ("PSR", a.psr),
+                ] {
+                    let _ = writeln!(
+                        csv,
+                        "{},{},{scene},{name},{},{},{}",
+                        t.title, row.method, m.mean, m.std, a.seeds
+                    );
+                }
             }
         }
     }
-    let dir = out.join(&resolved.scene).join(&resolved.method);
-    std::fs::create_dir_all(&dir).map_err(|source| ConfigError::Read {
-        path: dir.clone(),
-        source,
-    })?;
-    let path = dir.join("curves.csv");
-    std::fs::write(&path, csv).map_err(|source| ConfigError::Read {
-        path: path.clone(),
-        source,
-    })?;
-    Ok(path)
+    let markdown = out.join("results.md");
+    write_atomic(&markdown, md.as_bytes())?;
+    let mut files = vec![out.join("results.csv"), out.join("curves.csv")];
+    write_atomic(&files[0], csv.as_bytes())?;
+    let mut curves = String::from(CURVES_HEADER);
+    for g in groups.iter().filter(|g| g.from.is_none()) {
+        for r in &g.runs {
+            let c = curves_csv(
+                &r.curve,
+                r.criterion(),
+                r.record.run.seed,
+                &g.scene,
+                &g.method,
+            );
+            curves.push_str(c.strip_prefix(CURVES_HEADER).unwrap_or(&c));
+        }
+    }
+    write_atomic(&files[1], curves.as_bytes())?;
+    files.extend(write_plots(out, groups)?);
+    Ok(ReportFiles {
+        markdown,
+        tables_markdown: md,
+        files,
+    })
 }
 
-/// Writes where each seed's time went as `timing.csv` in the method's
-/// folder (`seed,phase,seconds`, plus `plans` and `wm_steps` counts): the
-/// training, curve-evaluation and final-evaluation wall times, and within
-/// them the time in planning (training and evaluation), filtering and
-/// world-model training.
-pub fn write_timing(
-    out: &Path,
-    resolved: &ResolvedConfig,
-    seeds: &[crate::TrainedSeed],
-) -> Result<PathBuf> {
-    let mut csv = String::from("seed,quantity,value\n");
+/// The plots of [`write_report`].
+pub fn write_plots(out: &Path, groups: &[Group]) -> Result<Vec<PathBuf>> {
+    let mut written = Vec::new();
+    // Curves: one figure per training scene, one series per method.
+    let mut scenes: Vec<&str> = Vec::new();
+    for g in groups.iter().filter(|g| g.from.is_none()) {
+        if !scenes.contains(&g.scene.as_str()) {
+            scenes.push(&g.scene);
+        }
+    }
+    for scene in &scenes {
+        let series: Vec<CurveSeries> = groups
+            .iter()
+            .filter(|g| g.from.is_none() && g.scene == *scene)
+            .filter_map(curve_series)
+            .collect();
+        if !series.is_empty() {
+            let stem = out.join(format!("curves-{scene}"));
+            written.extend(plot::curves(&stem, scene, &series)?);
+        }
+        let bars: Vec<BarGroup> = groups
+            .iter()
+            .filter(|g| g.from.is_none() && g.scene == *scene)
+            .map(|g| BarGroup {
+                method: g.method.clone(),
+                color: method_color(&g.method),
+                metrics: g.aggregate(),
+            })
+            .collect();
+        let stem = out.join(format!("metrics-{scene}"));
+        written.extend(plot::bars(
+            &stem,
+            &format!("{scene}: final evaluation"),
+            &bars,
+        )?);
+    }
+    let mut pairs: Vec<(&str, &str)> = Vec::new();
+    for g in groups {
+        if let Some(f) = &g.from
+            && !pairs.contains(&(f.as_str(), g.scene.as_str()))
+        {
+            pairs.push((f, &g.scene));
+        }
+    }
+    for (from, scene) in pairs {
+        let bars: Vec<BarGroup> = groups
+            .iter()
+            .filter(|g| g.from.as_deref() == Some(from) && g.scene == scene)
+            .map(|g| BarGroup {
+                method: g.method.clone(),
+                color: method_color(&g.method),
+                metrics: g.aggregate(),
+            })
+            .collect();
+        let stem = out.join(format!("transfer-{from}-{scene}"));
+        written.extend(plot::bars(
+            &stem,
+            &format!("trained on {from}, evaluated on {scene}"),
+            &bars,
+        )?);
+    }
+    Ok(written)
+}
+
+/// A method's learning curves over its seeds, evaluation point by point
+/// (points a seed lacks are dropped for all).
+fn curve_series(g: &Group) -> Option<CurveSeries> {
+    let points = g.runs.iter().map(|r| r.curve.len()).min()?;
+    if points == 0 {
+        return None;
+    }
+    let criterion = g.criterion();
+    let mut s = CurveSeries {
+        method: g.method.clone(),
+        color: method_color(&g.method),
+        episodes: Vec::with_capacity(points),
+        tcr: Vec::with_capacity(points),
+        goals: Vec::with_capacity(points),
+    };
+    for i in 0..points {
+        let (mut eps, mut tcr, mut goals) = (0.0, Vec::new(), Vec::new());
+        for r in &g.runs {
+            let p = &r.curve[i];
+            eps += p.episodes as f64;
+            let m = SeedMetrics::from_episodes(&p.metrics, criterion);
+            tcr.push(m.tcr);
+            goals.push(m.goal_rate);
+        }
+        s.episodes.push(eps / g.runs.len() as f64);
+        s.tcr.push(tcr);
+        s.goals.push(goals);
+    }
+    Some(s)
+}
+
+/// The header of `timing.csv`.
+const TIMING_HEADER: &str = "seed,quantity,value\n";
+
+/// Where each seed's time went, as `timing.csv` text (`seed,quantity,value`:
+/// the training, curve-evaluation and final-evaluation wall times, and
+/// within them the time in planning (training and evaluation), filtering
+/// and world-model training, plus the `plans` and `wm_steps` counts).
+pub fn timing_csv(seeds: &[TrainedSeed]) -> String {
+    let mut csv = String::from(TIMING_HEADER);
     for s in seeds {
         let (w, t) = (&s.wall, &s.timing);
         for (name, value) in [
@@ -114,20 +386,10 @@ pub fn write_timing(
             ("plans", t.plans as f64),
             ("wm_steps", t.wm_steps as f64),
         ] {
-            csv.push_str(&format!("{},{name},{value}\n", s.seed));
+            let _ = writeln!(csv, "{},{name},{value}", s.seed);
         }
     }
-    let dir = out.join(&resolved.scene).join(&resolved.method);
-    std::fs::create_dir_all(&dir).map_err(|source| ConfigError::Read {
-        path: dir.clone(),
-        source,
-    })?;
-    let path = dir.join("timing.csv");
-    std::fs::write(&path, csv).map_err(|source| ConfigError::Read {
-        path: path.clone(),
-        source,
-    })?;
-    Ok(path)
+    csv
 }
 
 /// TCR, PSR (percent), AIKF, ABC, the mean return and the share of the

@@ -1,0 +1,135 @@
+//! Executing one planned run in its folder.
+
+use std::time::Instant;
+
+use mm_core::EpisodeMetrics;
+
+use crate::runs::{
+    FinishedRun, PlannedRun, RunFiles, RunRecord, RunState, RunStatus, config_hash, load_run,
+    run_state, write_finished, write_record,
+};
+use crate::train::Progress;
+use crate::{
+    ConfigError, MethodKind, Result, TrainedSeed, evaluate_checkpoint, evaluate_scripted,
+    is_scripted, timing_csv, train_ours_seed, train_sac_seed,
+};
+
+/// What executing a planned run did.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Outcome {
+    /// The folder was already marked done with the same configuration:
+    /// nothing ran; the finished run as read back.
+    Skipped(FinishedRun),
+    /// The run ran to the end; the finished run as read back, and for
+    /// trained methods what training produced (curve, wall times).
+    Finished(FinishedRun, Option<Box<TrainedSeed>>),
+}
+
+impl Outcome {
+    /// The finished run either way.
+    pub fn run(&self) -> &FinishedRun {
+        match self {
+            Self::Skipped(r) | Self::Finished(r, _) => r,
+        }
+    }
+}
+
+/// Executes `planned` in its folder: skips it when the folder is marked
+/// done with the planned configuration hash; refuses, touching nothing, when
+/// the folder was made with another hash or the config files changed since
+/// planning; otherwise runs it (from the start: an interrupted run's
+/// partial files are overwritten) and marks it done. Transfer runs need
+/// their source run done with the hash its configuration has now.
+/// `progress` gets the training loop's reports; `episode` is called once
+/// per evaluated episode of a scripted method.
+pub fn execute(
+    planned: &PlannedRun,
+    git_rev: Option<String>,
+    progress: &mut dyn FnMut(&Progress),
+    episode: &(dyn Fn() + Sync),
+) -> Result<Outcome> {
+    let resolved = planned.resolve_checked()?;
+    let dir = planned.dir();
+    match run_state(&dir, &planned.config_hash)? {
+        RunState::Done(_) => return Ok(Outcome::Skipped(load_run(&dir)?)),
+        RunState::Fresh | RunState::Interrupted(_) => {}
+    }
+    let run = &planned.run;
+    let c = &resolved.config;
+    let started = Instant::now();
+    let mut record = RunRecord {
+        run: run.clone(),
+        config_hash: planned.config_hash.clone(),
+        status: RunStatus::Running,
+        failure_threshold: c.eval.failure_threshold,
+        git_rev,
+        wall_s: None,
+    };
+    // A transfer run checks its source before it marks its own folder.
+    let source_dir = match run.source() {
+        Some(source) => {
+            let r = source.resolve(&planned.configs)?;
+            let sdir = source.dir(&planned.out);
+            match run_state(&sdir, &config_hash(&r))? {
+                RunState::Done(_) => {}
+                _ => {
+                    return Err(ConfigError::Run {
+                        dir: sdir,
+                        message: format!(
+                            "{} is not finished: train it first (`cargo xtask experiment {}`)",
+                            source.label(),
+                            source.scene
+                        ),
+                    });
+                }
+            }
+            if !matches!(c.method.kind, MethodKind::N2m2 | MethodKind::Ours) {
+                return Err(ConfigError::Run {
+                    dir: sdir,
+                    message: format!("`{}` has no checkpoints to transfer", run.method),
+                });
+            }
+            Some(sdir)
+        }
+        None => None,
+    };
+    write_record(&dir, &record)?;
+    let (episodes, trained): (Vec<EpisodeMetrics>, Option<TrainedSeed>) =
+        if let Some(sdir) = &source_dir {
+            (evaluate_checkpoint(c, run.seed, sdir)?, None)
+        } else if is_scripted(c.method.kind) {
+            let mut per_seed = evaluate_scripted(c, episode)?;
+            (per_seed.pop().unwrap_or_default(), None)
+        } else {
+            let trainer = match c.method.kind {
+                MethodKind::Ours => train_ours_seed,
+                MethodKind::N2m2 => train_sac_seed,
+                other => {
+                    return Err(ConfigError::Invalid {
+                        source_name: "method".into(),
+                        key: "method.kind".into(),
+                        message: format!("{other:?}: its training loop is not built yet"),
+                    });
+                }
+            };
+            let t = trainer(c, run.seed, &dir, &mut *progress)?;
+            (t.final_metrics.clone(), Some(t))
+        };
+    record.status = RunStatus::Done;
+    record.wall_s = Some(started.elapsed().as_secs_f64());
+    let curve = trained.as_ref().map(|t| t.curve.as_slice()).unwrap_or(&[]);
+    write_finished(
+        &dir,
+        &RunFiles {
+            resolved: &resolved,
+            seed: run.seed,
+            episodes: &episodes,
+            curve,
+            timing_csv: trained
+                .as_ref()
+                .map(|t| timing_csv(std::slice::from_ref(t))),
+        },
+        &record,
+    )?;
+    Ok(Outcome::Finished(load_run(&dir)?, trained.map(Box::new)))
+}

@@ -1,0 +1,384 @@
+//! Plots of finished runs, with `plotters`: PNG and SVG, text in the
+//! DejaVu Sans font the crate carries (`assets/fonts/`), so no system font
+//! is needed.
+
+use std::path::{Path, PathBuf};
+
+use mm_core::{AggregateMetrics, MeanStd};
+use plotters::coord::Shift;
+use plotters::coord::ranged1d::SegmentValue;
+use plotters::prelude::*;
+
+use crate::{ConfigError, Result};
+
+static FONT: &[u8] = include_bytes!("../../../assets/fonts/DejaVuSans.ttf");
+
+fn register_font() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        // The bytes are a valid font, checked by the tests.
+        let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, FONT);
+    });
+}
+
+/// One method's learning curves over seeds: per evaluation point, the
+/// training episodes (mean over seeds) and each seed's TCR and share of
+/// goals reached, percent.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CurveSeries {
+    /// The method.
+    pub method: String,
+    /// Its colour (an index into the palette; the same for a method in
+    /// every plot of a report).
+    pub color: usize,
+    /// Training episodes at each point (mean over seeds).
+    pub episodes: Vec<f64>,
+    /// TCR of each seed at each point.
+    pub tcr: Vec<Vec<f64>>,
+    /// Goals reached of each seed at each point.
+    pub goals: Vec<Vec<f64>>,
+}
+
+/// One method's final evaluation.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BarGroup {
+    /// The method.
+    pub method: String,
+    /// Its colour (an index into the palette).
+    pub color: usize,
+    /// Its metrics across seeds.
+    pub metrics: AggregateMetrics,
+}
+
+type Drawn = std::result::Result<(), Box<dyn std::error::Error>>;
+
+/// One metric of a results row.
+type Pick = fn(&AggregateMetrics) -> MeanStd;
+
+/// The palette: Okabe-Ito's colour-blind-safe colours first, in the
+/// order that gives the full method blue and N^2M^2 vermillion (see
+/// `method_color` in `results.rs`), then darker companions.
+fn color(i: usize) -> RGBColor {
+    const C: [RGBColor; 16] = [
+        RGBColor(0, 114, 178),
+        RGBColor(0, 158, 115),
+        RGBColor(204, 121, 167),
+        RGBColor(230, 159, 0),
+        RGBColor(86, 180, 233),
+        RGBColor(0, 90, 60),
+        RGBColor(120, 60, 160),
+        RGBColor(213, 94, 0),
+        RGBColor(140, 86, 75),
+        RGBColor(150, 150, 0),
+        RGBColor(0, 128, 128),
+        RGBColor(230, 120, 160),
+        RGBColor(40, 40, 120),
+        RGBColor(120, 120, 120),
+        RGBColor(30, 30, 30),
+        RGBColor(240, 228, 66),
+    ];
+    C[i % C.len()]
+}
+
+fn plot_error(path: &Path, e: &dyn std::fmt::Display) -> ConfigError {
+    ConfigError::Run {
+        dir: path.to_owned(),
+        message: format!("cannot draw the plot: {e}"),
+    }
+}
+
+/// Draws `<stem>.png` and `<stem>.svg` (each into a temporary file renamed
+/// into place) and returns their paths.
+macro_rules! png_and_svg {
+    ($stem:expr, $size:expr, |$root:ident| $draw:expr) => {{
+        register_font();
+        let stem: &Path = $stem;
+        let mut written = Vec::new();
+        if let Some(dir) = stem.parent() {
+            std::fs::create_dir_all(dir).map_err(|source| ConfigError::Read {
+                path: dir.to_owned(),
+                source,
+            })?;
+        }
+        for ext in ["png", "svg"] {
+            let path = stem.with_extension(ext);
+            let tmp = stem.with_extension(format!("tmp.{ext}"));
+            let drawn: Drawn = if ext == "png" {
+                let $root = BitMapBackend::new(&tmp, $size).into_drawing_area();
+                $draw
+            } else {
+                let $root = SVGBackend::new(&tmp, $size).into_drawing_area();
+                $draw
+            };
+            drawn.map_err(|e| plot_error(&path, &e))?;
+            std::fs::rename(&tmp, &path).map_err(|source| ConfigError::Read {
+                path: path.clone(),
+                source,
+            })?;
+            written.push(path);
+        }
+        Ok(written)
+    }};
+}
+
+/// Paper Fig. 4: TCR (left) and the share of the task's goals reached
+/// (right) against training episodes, one line per method (mean over
+/// seeds) in a band of one standard deviation; `<stem>.png|svg`.
+pub fn curves(stem: &Path, scene: &str, series: &[CurveSeries]) -> Result<Vec<PathBuf>> {
+    png_and_svg!(stem, (1400, 560), |root| draw_curves(&root, scene, series))
+}
+
+/// The four metrics of the final evaluation as horizontal bars, one per
+/// method, with the standard deviation over seeds as a whisker;
+/// `<stem>.png|svg`.
+pub fn bars(stem: &Path, title: &str, groups: &[BarGroup]) -> Result<Vec<PathBuf>> {
+    let height = (120 + 40 * groups.len().max(1) as u32).max(300);
+    png_and_svg!(stem, (1600, height), |root| draw_bars(&root, title, groups))
+}
+
+fn band(values: &[Vec<f64>]) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+    let mut mean = Vec::with_capacity(values.len());
+    let mut lo = Vec::with_capacity(values.len());
+    let mut hi = Vec::with_capacity(values.len());
+    for v in values {
+        let m = MeanStd::of(v.iter().copied());
+        mean.push(m.mean);
+        lo.push((m.mean - m.std).max(0.0));
+        hi.push((m.mean + m.std).min(100.0));
+    }
+    (mean, lo, hi)
+}
+
+fn draw_curves<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    scene: &str,
+    series: &[CurveSeries],
+) -> Drawn
+where
+    DB::ErrorType: 'static,
+{
+    root.fill(&WHITE)?;
+    let root = root.titled(
+        &format!("{scene}: evaluations during training (mean over seeds, band: ± 1 std)"),
+        ("sans-serif", 22),
+    )?;
+    let x_max = series
+        .iter()
+        .flat_map(|s| s.episodes.iter().copied())
+        .fold(1.0_f64, f64::max);
+    let panels = root.split_evenly((1, 2));
+    for (area, (label, pick)) in panels.iter().zip([
+        (
+            "TCR (%)",
+            (|s: &CurveSeries| &s.tcr) as fn(&CurveSeries) -> &Vec<Vec<f64>>,
+        ),
+        ("goals reached (%)", |s: &CurveSeries| &s.goals),
+    ]) {
+        let y_max = series
+            .iter()
+            .flat_map(|s| pick(s).iter().flatten().copied())
+            .fold(0.0_f64, f64::max);
+        let y_max = (y_max * 1.15).clamp(10.0, 100.0);
+        let mut chart = ChartBuilder::on(area)
+            .margin(16)
+            .x_label_area_size(44)
+            .y_label_area_size(56)
+            .build_cartesian_2d(0.0..x_max * 1.02, 0.0..y_max)?;
+        chart
+            .configure_mesh()
+            .light_line_style(WHITE.mix(0.0))
+            .x_desc("training episodes")
+            .y_desc(label)
+            .x_label_formatter(&|x| format!("{x:.0}"))
+            .y_label_formatter(&|y| format!("{y:.0}"))
+            .label_style(("sans-serif", 15))
+            .axis_desc_style(("sans-serif", 17))
+            .draw()?;
+        for s in series {
+            let c = color(s.color);
+            let (mean, lo, hi) = band(pick(s));
+            let mut outline: Vec<(f64, f64)> = s.episodes.iter().copied().zip(hi).collect();
+            outline.extend(s.episodes.iter().copied().zip(lo).rev());
+            chart.draw_series(std::iter::once(Polygon::new(outline, c.mix(0.18).filled())))?;
+            let line: Vec<(f64, f64)> = s.episodes.iter().copied().zip(mean).collect();
+            chart
+                .draw_series(LineSeries::new(line.clone(), c.stroke_width(3)))?
+                .label(s.method.clone())
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 22, y)], c.stroke_width(3))
+                });
+            chart.draw_series(line.into_iter().map(|p| Circle::new(p, 4, c.filled())))?;
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperLeft)
+            .label_font(("sans-serif", 15))
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .draw()?;
+    }
+    root.present()?;
+    Ok(())
+}
+
+fn draw_bars<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    title: &str,
+    groups: &[BarGroup],
+) -> Drawn
+where
+    DB::ErrorType: 'static,
+{
+    root.fill(&WHITE)?;
+    let root = root.titled(
+        &format!("{title} (mean over seeds, whisker: ± 1 std)"),
+        ("sans-serif", 22),
+    )?;
+    let n = groups.len() as i32;
+    let names: Vec<String> = groups.iter().map(|g| g.method.clone()).collect();
+    let panels = root.split_evenly((1, 4));
+    let metrics: [(&str, Pick); 4] = [
+        ("AIKF (IK failures / episode)", |m| m.aikf),
+        ("ABC (collisions / episode)", |m| m.abc),
+        ("TCR (%)", |m| m.tcr),
+        ("PSR (%)", |m| m.psr),
+    ];
+    for (k, (area, (label, pick))) in panels.iter().zip(metrics).enumerate() {
+        let x_max = groups
+            .iter()
+            .map(|g| {
+                let m = pick(&g.metrics);
+                m.mean + m.std
+            })
+            .fold(0.0_f64, f64::max);
+        let x_max = if k >= 2 {
+            112.0
+        } else {
+            (x_max * 1.18).max(1.0)
+        };
+        let mut chart = ChartBuilder::on(area)
+            .margin(12)
+            .x_label_area_size(44)
+            .y_label_area_size(if k == 0 { 150 } else { 8 })
+            .build_cartesian_2d(0.0..x_max, (0..n).into_segmented())?;
+        let names = names.clone();
+        chart
+            .configure_mesh()
+            .disable_y_mesh()
+            .light_line_style(WHITE.mix(0.0))
+            .x_desc(label)
+            .x_label_formatter(&|x| format!("{x:.0}"))
+            .label_style(("sans-serif", 15))
+            .axis_desc_style(("sans-serif", 16))
+            .y_labels(groups.len().max(1))
+            .y_label_formatter(&move |v: &SegmentValue<i32>| match v {
+                SegmentValue::CenterOf(i) if k == 0 => {
+                    names.get(*i as usize).cloned().unwrap_or_default()
+                }
+                _ => String::new(),
+            })
+            .draw()?;
+        for (i, g) in groups.iter().enumerate() {
+            let m = pick(&g.metrics);
+            let i = i as i32;
+            let mut bar: Rectangle<(f64, SegmentValue<i32>)> = Rectangle::new(
+                [
+                    (0.0, SegmentValue::Exact(i)),
+                    (m.mean, SegmentValue::Exact(i + 1)),
+                ],
+                color(g.color).mix(0.85).filled(),
+            );
+            bar.set_margin(8, 8, 0, 0);
+            chart.draw_series(std::iter::once(bar))?;
+            let (lo, hi) = ((m.mean - m.std).max(0.0), m.mean + m.std);
+            chart.draw_series(std::iter::once(PathElement::new(
+                vec![
+                    (lo, SegmentValue::CenterOf(i)),
+                    (hi, SegmentValue::CenterOf(i)),
+                ],
+                BLACK.stroke_width(2),
+            )))?;
+            chart.draw_series(std::iter::once(Text::new(
+                format!("{:.1}", m.mean),
+                (hi + x_max * 0.01, SegmentValue::CenterOf(i)),
+                ("sans-serif", 14),
+            )))?;
+        }
+    }
+    root.present()?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use mm_core::MeanStd;
+
+    fn agg(tcr: f64) -> AggregateMetrics {
+        let m = |mean| MeanStd { mean, std: 1.0 };
+        AggregateMetrics {
+            seeds: 3,
+            episodes: 300,
+            aikf: m(5.0),
+            abc: m(2.0),
+            tcr: m(tcr),
+            psr: m(tcr / 2.0),
+            mean_return: m(-10.0),
+        }
+    }
+
+    #[test]
+    fn the_font_parses() {
+        assert!(plotters::style::register_font("check", FontStyle::Normal, FONT).is_ok());
+    }
+
+    #[test]
+    fn plots_are_written_as_png_and_svg() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let series = vec![CurveSeries {
+            method: "ours".into(),
+            color: 0,
+            episodes: vec![10.0, 20.0, 30.0],
+            tcr: vec![vec![0.0, 2.0], vec![5.0, 9.0], vec![20.0, 30.0]],
+            goals: vec![vec![10.0, 12.0], vec![30.0, 40.0], vec![50.0, 60.0]],
+        }];
+        let files = curves(&dir.path().join("curves-x"), "x", &series).expect("curves");
+        let bars_files = bars(
+            &dir.path().join("metrics-x"),
+            "x",
+            &[
+                BarGroup {
+                    method: "ours".into(),
+                    color: 0,
+                    metrics: agg(40.0),
+                },
+                BarGroup {
+                    method: "n2m2".into(),
+                    color: 7,
+                    metrics: agg(20.0),
+                },
+            ],
+        )
+        .expect("bars");
+        for f in files.iter().chain(&bars_files) {
+            let bytes = std::fs::read(f).expect("read plot");
+            assert!(
+                bytes.len() > 2_000,
+                "{} is {} bytes",
+                f.display(),
+                bytes.len()
+            );
+        }
+        let png = std::fs::read(&files[0]).expect("png");
+        assert_eq!(&png[1..4], b"PNG");
+        let svg = std::fs::read_to_string(&bars_files[1]).expect("svg");
+        assert!(svg.contains("<svg") && svg.contains("n2m2") && svg.contains("TCR"));
+        // Nothing temporary is left behind.
+        let left: Vec<_> = std::fs::read_dir(dir.path())
+            .expect("ls")
+            .map(|e| e.expect("entry").file_name())
+            .filter(|n| n.to_string_lossy().contains("tmp"))
+            .collect();
+        assert!(left.is_empty(), "{left:?}");
+    }
+}

@@ -1,0 +1,737 @@
+//! Runs and run plans.
+//!
+//! A *run* is one method for one seed on one scene (trained and evaluated,
+//! or only evaluated for the scripted references), or, for transfer,
+//! checkpoints trained on one scene evaluated on another. Each run has its
+//! own folder, `<out>/<scene>/<method>/seed-<n>/` (transfer:
+//! `<out>/transfer/<from>/<scene>/<method>/seed-<n>/`), holding:
+//!
+//! - `run.json`: the [`RunRecord`]: what the run is, the hash of its
+//!   resolved configuration and whether it is `running` or `done`. It is
+//!   written (atomically) at the start and again, as the done marker, after
+//!   every other file;
+//! - `config.toml`: the resolved configuration;
+//! - `episodes.jsonl`: the final evaluation, one line per episode;
+//! - for trained methods `curve.jsonl` (the evaluations during training,
+//!   every episode's metrics), `curves.csv` (the same in long format:
+//!   `step,episode,metric,value,seed,scene,method`), `metrics.jsonl` (one
+//!   line of scalars per evaluation, DreamerV3's layout), `timing.csv` and
+//!   the checkpoints (`sac.safetensors`, for `ours` also `rssm.safetensors`).
+//!
+//! A *plan* ([`Plan`], `runs.jsonl`) is the fixed, ordered list of the runs a
+//! command asked for, with the configuration hash each had when planned.
+//! Executing a planned run skips it when its folder is marked done with the
+//! same hash, and refuses, touching nothing, when the folder was made with
+//! another hash.
+
+use std::path::{Path, PathBuf};
+
+use mm_core::{EpisodeMetrics, TcrCriterion};
+use serde::{Deserialize, Serialize};
+use sha2::{Digest as _, Sha256};
+
+use crate::train::CurvePoint;
+use crate::{ConfigError, ResolvedConfig, Result, Selection, resolve};
+
+/// One run: a method, a seed and the scene it is evaluated on; `from` names
+/// the scene its checkpoints were trained on when that is another one
+/// (transfer, paper Table 3).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunSpec {
+    /// The scene evaluated on (and trained on, without `from`).
+    pub scene: String,
+    /// `configs/methods/<method>.toml`.
+    pub method: String,
+    /// `configs/profiles/<profile>.toml`.
+    pub profile: String,
+    /// `--set` overrides, applied after the files.
+    #[serde(default)]
+    pub overrides: Vec<String>,
+    /// The run seed.
+    pub seed: u64,
+    /// Transfer: the scene the checkpoints were trained on.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub from: Option<String>,
+}
+
+impl RunSpec {
+    /// The configuration layers of this run on `scene`: the files, the
+    /// overrides, then this run's seed (one seed per run).
+    fn selection_on(&self, scene: &str) -> Selection {
+        let mut overrides = self.overrides.clone();
+        overrides.push(format!("run.first_seed={}", self.seed));
+        overrides.push("run.seeds=1".to_owned());
+        Selection {
+            scene: scene.to_owned(),
+            method: self.method.clone(),
+            profile: self.profile.clone(),
+            overrides,
+        }
+    }
+
+    /// Resolves and validates this run's configuration under `configs`.
+    pub fn resolve(&self, configs: &Path) -> Result<ResolvedConfig> {
+        resolve(configs, &self.selection_on(&self.scene))
+    }
+
+    /// The run whose checkpoints a transfer run evaluates (the same method,
+    /// profile, overrides and seed on the `from` scene).
+    pub fn source(&self) -> Option<RunSpec> {
+        self.from.as_ref().map(|from| RunSpec {
+            scene: from.clone(),
+            from: None,
+            ..self.clone()
+        })
+    }
+
+    /// The run's folder under `out`.
+    pub fn dir(&self, out: &Path) -> PathBuf {
+        let base = match &self.from {
+            Some(from) => out.join("transfer").join(from).join(&self.scene),
+            None => out.join(&self.scene),
+        };
+        base.join(&self.method).join(format!("seed-{}", self.seed))
+    }
+
+    /// `cross-room / ours / seed 0`, `cross-room -> home-scene / ours / seed 0`.
+    pub fn label(&self) -> String {
+        match &self.from {
+            Some(from) => format!(
+                "{from} -> {} / {} / seed {}",
+                self.scene, self.method, self.seed
+            ),
+            None => format!("{} / {} / seed {}", self.scene, self.method, self.seed),
+        }
+    }
+}
+
+/// The hash of a resolved configuration: SHA-256 of the scene and method
+/// names and the configuration as TOML, first 16 hex digits. It does not
+/// depend on where the config files are (the layer paths are left out), so a
+/// plan made on one machine runs on another.
+pub fn config_hash(resolved: &ResolvedConfig) -> String {
+    let toml = toml::to_string(&resolved.config).unwrap_or_default();
+    let mut h = Sha256::new();
+    h.update(resolved.scene.as_bytes());
+    h.update([0]);
+    h.update(resolved.method.as_bytes());
+    h.update([0]);
+    h.update(toml.as_bytes());
+    let digest = h.finalize();
+    digest[..8].iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// Where a run is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RunStatus {
+    /// Started and not finished (or interrupted).
+    Running,
+    /// Every file written.
+    Done,
+}
+
+/// `run.json`: what a run is and where it is.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunRecord {
+    /// The run.
+    pub run: RunSpec,
+    /// [`config_hash`] of its resolved configuration.
+    pub config_hash: String,
+    /// Running or done.
+    pub status: RunStatus,
+    /// The failure threshold of its TCR criterion (`eval.failure_threshold`).
+    pub failure_threshold: u32,
+    /// The git revision of the code that ran it, when known.
+    #[serde(default)]
+    pub git_rev: Option<String>,
+    /// Wall time of the whole run, seconds (when done).
+    #[serde(default)]
+    pub wall_s: Option<f64>,
+}
+
+/// Writes `bytes` to `path` atomically: a temporary file beside it, then a
+/// rename, so a reader (or a resumed run) sees the old file or the new one,
+/// never half of one.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let io = |source| ConfigError::Read {
+        path: path.to_owned(),
+        source,
+    };
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir).map_err(io)?;
+    }
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(".tmp");
+    let tmp = PathBuf::from(tmp);
+    std::fs::write(&tmp, bytes).map_err(io)?;
+    std::fs::rename(&tmp, path).map_err(io)
+}
+
+/// What a run folder holds, before a planned run executes in it.
+#[derive(Debug, Clone, PartialEq)]
+pub enum RunState {
+    /// No `run.json`: the run has not started (any other file is stale).
+    Fresh,
+    /// Started with the same configuration and not finished.
+    Interrupted(RunRecord),
+    /// Finished with the same configuration.
+    Done(RunRecord),
+}
+
+/// Reads the `run.json` of `dir`, if there is one; a file that is not a
+/// run record is an error naming it.
+pub fn read_record(dir: &Path) -> Result<Option<RunRecord>> {
+    let path = dir.join("run.json");
+    let text = match std::fs::read_to_string(&path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(source) => return Err(ConfigError::Read { path, source }),
+    };
+    serde_json::from_str(&text)
+        .map(Some)
+        .map_err(|e| ConfigError::Run {
+            dir: path,
+            message: format!(
+                "not a run record ({e}); the folder is left as it is: remove it to run again"
+            ),
+        })
+}
+
+/// The state of run folder `dir` for a run whose configuration hashes to
+/// `hash`; a folder made with another configuration is an error (nothing is
+/// touched).
+pub fn run_state(dir: &Path, hash: &str) -> Result<RunState> {
+    match read_record(dir)? {
+        None => Ok(RunState::Fresh),
+        Some(r) if r.config_hash != hash => Err(ConfigError::Run {
+            dir: dir.to_owned(),
+            message: format!(
+                "made with config hash {} but the plan's is {hash} (a config file or override changed since): move the folder away or choose another --out; nothing was touched",
+                r.config_hash
+            ),
+        }),
+        Some(r) if r.status == RunStatus::Done => Ok(RunState::Done(r)),
+        Some(r) => Ok(RunState::Interrupted(r)),
+    }
+}
+
+/// One line of `episodes.jsonl`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct EpisodeLine {
+    seed: u64,
+    episode: usize,
+    #[serde(flatten)]
+    metrics: EpisodeMetrics,
+    perfect: bool,
+}
+
+/// One line of `curve.jsonl`: an evaluation during training.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct CurveLine {
+    env_steps: u64,
+    episodes: u64,
+    metrics: Vec<EpisodeMetrics>,
+}
+
+/// The episodes of one evaluation as `episodes.jsonl` text.
+pub(crate) fn episodes_jsonl(seed: u64, episodes: &[EpisodeMetrics]) -> String {
+    let mut out = String::new();
+    for (e, m) in episodes.iter().enumerate() {
+        let line = EpisodeLine {
+            seed,
+            episode: e,
+            metrics: *m,
+            perfect: m.perfect(),
+        };
+        out.push_str(&serde_json::to_string(&line).unwrap_or_default());
+        out.push('\n');
+    }
+    out
+}
+
+fn read_jsonl<T: serde::de::DeserializeOwned>(path: &Path) -> Result<Vec<T>> {
+    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+        path: path.to_owned(),
+        source,
+    })?;
+    text.lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+        .map(|(i, l)| {
+            serde_json::from_str(l).map_err(|e| ConfigError::Run {
+                dir: path.to_owned(),
+                message: format!("line {}: {e}", i + 1),
+            })
+        })
+        .collect()
+}
+
+/// A finished run read back from its folder.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FinishedRun {
+    /// Its folder.
+    pub dir: PathBuf,
+    /// Its `run.json`.
+    pub record: RunRecord,
+    /// The final evaluation's episodes.
+    pub episodes: Vec<EpisodeMetrics>,
+    /// The evaluations during training (empty for evaluated-only runs).
+    pub curve: Vec<CurvePoint>,
+}
+
+impl FinishedRun {
+    /// The TCR criterion the run was evaluated with.
+    pub fn criterion(&self) -> TcrCriterion {
+        TcrCriterion {
+            failure_threshold: self.record.failure_threshold,
+        }
+    }
+}
+
+/// Reads the finished run in `dir`; a run not marked done, or a missing or
+/// malformed file, is an error naming it.
+pub fn load_run(dir: &Path) -> Result<FinishedRun> {
+    let Some(record) = read_record(dir)? else {
+        return Err(ConfigError::Run {
+            dir: dir.to_owned(),
+            message: "no run.json: not a run folder".into(),
+        });
+    };
+    if record.status != RunStatus::Done {
+        return Err(ConfigError::Run {
+            dir: dir.to_owned(),
+            message: "the run has not finished (run.json says running)".into(),
+        });
+    }
+    let episodes: Vec<EpisodeLine> = read_jsonl(&dir.join("episodes.jsonl"))?;
+    let curve_path = dir.join("curve.jsonl");
+    let curve: Vec<CurveLine> = if curve_path.exists() {
+        read_jsonl(&curve_path)?
+    } else {
+        Vec::new()
+    };
+    Ok(FinishedRun {
+        dir: dir.to_owned(),
+        record,
+        episodes: episodes.into_iter().map(|l| l.metrics).collect(),
+        curve: curve
+            .into_iter()
+            .map(|c| CurvePoint {
+                env_steps: c.env_steps,
+                episodes: c.episodes,
+                metrics: c.metrics,
+            })
+            .collect(),
+    })
+}
+
+/// Every finished run under `root` (any depth), in path order; folders whose
+/// run is still `running` are counted, not read.
+pub fn find_runs(root: &Path) -> Result<(Vec<FinishedRun>, usize)> {
+    let mut done = Vec::new();
+    let mut unfinished = 0;
+    let mut stack = vec![root.to_owned()];
+    let mut dirs = Vec::new();
+    while let Some(dir) = stack.pop() {
+        let entries = std::fs::read_dir(&dir).map_err(|source| ConfigError::Read {
+            path: dir.clone(),
+            source,
+        })?;
+        for entry in entries {
+            let entry = entry.map_err(|source| ConfigError::Read {
+                path: dir.clone(),
+                source,
+            })?;
+            let path = entry.path();
+            if path.is_dir() {
+                stack.push(path);
+            } else if path.file_name().is_some_and(|n| n == "run.json") {
+                dirs.push(dir.clone());
+            }
+        }
+    }
+    dirs.sort();
+    for dir in dirs {
+        match read_record(&dir)? {
+            Some(r) if r.status == RunStatus::Done => done.push(load_run(&dir)?),
+            _ => unfinished += 1,
+        }
+    }
+    Ok((done, unfinished))
+}
+
+/// The files of a finished run other than `run.json` and the checkpoints.
+pub(crate) struct RunFiles<'a> {
+    pub resolved: &'a ResolvedConfig,
+    pub seed: u64,
+    pub episodes: &'a [EpisodeMetrics],
+    pub curve: &'a [CurvePoint],
+    pub timing_csv: Option<String>,
+}
+
+/// Writes a finished run's files into `dir`, then `record` (status done) as
+/// the last file.
+pub(crate) fn write_finished(dir: &Path, files: &RunFiles<'_>, record: &RunRecord) -> Result<()> {
+    let criterion = TcrCriterion {
+        failure_threshold: record.failure_threshold,
+    };
+    write_atomic(
+        &dir.join("config.toml"),
+        files.resolved.to_toml().as_bytes(),
+    )?;
+    write_atomic(
+        &dir.join("episodes.jsonl"),
+        episodes_jsonl(files.seed, files.episodes).as_bytes(),
+    )?;
+    if !files.curve.is_empty() {
+        let mut jsonl = String::new();
+        let mut scalars = String::new();
+        for p in files.curve {
+            let line = CurveLine {
+                env_steps: p.env_steps,
+                episodes: p.episodes,
+                metrics: p.metrics.clone(),
+            };
+            jsonl.push_str(&serde_json::to_string(&line).unwrap_or_default());
+            jsonl.push('\n');
+            let mut m = serde_json::Map::new();
+            m.insert("step".into(), p.env_steps.into());
+            m.insert("episode".into(), p.episodes.into());
+            for (name, value) in crate::curve_metrics(&p.metrics, criterion) {
+                m.insert(format!("eval/{name}"), value.into());
+            }
+            scalars.push_str(&serde_json::Value::Object(m).to_string());
+            scalars.push('\n');
+        }
+        write_atomic(&dir.join("curve.jsonl"), jsonl.as_bytes())?;
+        write_atomic(&dir.join("metrics.jsonl"), scalars.as_bytes())?;
+        let run = &record.run;
+        write_atomic(
+            &dir.join("curves.csv"),
+            curves_csv(files.curve, criterion, run.seed, &run.scene, &run.method).as_bytes(),
+        )?;
+    }
+    if let Some(t) = &files.timing_csv {
+        write_atomic(&dir.join("timing.csv"), t.as_bytes())?;
+    }
+    write_record(dir, record)
+}
+
+/// Writes `record` as `<dir>/run.json` (atomically).
+pub(crate) fn write_record(dir: &Path, record: &RunRecord) -> Result<()> {
+    let text = serde_json::to_string_pretty(record).unwrap_or_default();
+    write_atomic(&dir.join("run.json"), text.as_bytes())
+}
+
+/// The header of every `curves.csv`.
+pub const CURVES_HEADER: &str = "step,episode,metric,value,seed,scene,method\n";
+
+/// A learning curve in long format, without the header.
+pub fn curves_csv(
+    curve: &[CurvePoint],
+    criterion: TcrCriterion,
+    seed: u64,
+    scene: &str,
+    method: &str,
+) -> String {
+    let mut csv = String::from(CURVES_HEADER);
+    for p in curve {
+        for (metric, value) in crate::curve_metrics(&p.metrics, criterion) {
+            csv.push_str(&format!(
+                "{},{},{metric},{value},{seed},{scene},{method}\n",
+                p.env_steps, p.episodes
+            ));
+        }
+    }
+    csv
+}
+
+/// One line of `runs.jsonl`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlannedRun {
+    /// Position in the plan (0-based; the array index of a cluster job).
+    pub index: usize,
+    /// The config root the run resolves against.
+    pub configs: PathBuf,
+    /// The output root its folder is under.
+    pub out: PathBuf,
+    /// [`config_hash`] when planned.
+    pub config_hash: String,
+    /// The run.
+    pub run: RunSpec,
+}
+
+impl PlannedRun {
+    /// The run's folder.
+    pub fn dir(&self) -> PathBuf {
+        self.run.dir(&self.out)
+    }
+
+    /// Resolves the run again and checks that its configuration still has
+    /// the planned hash (the config files may have changed since).
+    pub fn resolve_checked(&self) -> Result<ResolvedConfig> {
+        let r = self.run.resolve(&self.configs)?;
+        let hash = config_hash(&r);
+        if hash != self.config_hash {
+            return Err(ConfigError::Run {
+                dir: self.dir(),
+                message: format!(
+                    "planned with config hash {} but {} now resolves to {hash} (a config file changed since the plan was made): make the plan again",
+                    self.config_hash,
+                    self.run.label()
+                ),
+            });
+        }
+        Ok(r)
+    }
+}
+
+/// A run plan: the fixed, ordered list of runs of one command.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Plan {
+    /// The runs, `runs[i].index == i`.
+    pub runs: Vec<PlannedRun>,
+}
+
+impl Plan {
+    /// Plans `runs` (resolving each, so a bad name or key fails before any
+    /// work) under `configs` and `out` (made absolute, so the plan runs from
+    /// any working directory).
+    pub fn new(configs: &Path, out: &Path, runs: Vec<RunSpec>) -> Result<Self> {
+        let configs = absolute(configs)?;
+        let out = absolute(out)?;
+        let runs = runs
+            .into_iter()
+            .enumerate()
+            .map(|(index, run)| {
+                let r = run.resolve(&configs)?;
+                Ok(PlannedRun {
+                    index,
+                    configs: configs.clone(),
+                    out: out.clone(),
+                    config_hash: config_hash(&r),
+                    run,
+                })
+            })
+            .collect::<Result<Vec<_>>>()?;
+        Ok(Self { runs })
+    }
+
+    /// The planned run at `index`, or an error naming the plan's size.
+    pub fn get(&self, index: usize, path: &Path) -> Result<&PlannedRun> {
+        self.runs.get(index).ok_or_else(|| ConfigError::Plan {
+            path: path.to_owned(),
+            message: format!(
+                "index {index} is outside the plan (it has {} runs, indices 0 to {})",
+                self.runs.len(),
+                self.runs.len().saturating_sub(1)
+            ),
+        })
+    }
+
+    /// The plan as `runs.jsonl` text.
+    pub fn to_jsonl(&self) -> String {
+        let mut out = String::new();
+        for r in &self.runs {
+            out.push_str(&serde_json::to_string(r).unwrap_or_default());
+            out.push('\n');
+        }
+        out
+    }
+
+    /// Writes the plan to `path` (atomically).
+    pub fn write(&self, path: &Path) -> Result<()> {
+        write_atomic(path, self.to_jsonl().as_bytes())
+    }
+
+    /// Reads a plan written by [`Plan::write`]; a malformed line or indices
+    /// out of order are errors naming the file and line.
+    pub fn read(path: &Path) -> Result<Self> {
+        let runs: Vec<PlannedRun> = read_jsonl(path).map_err(|e| match e {
+            ConfigError::Run { message, .. } => ConfigError::Plan {
+                path: path.to_owned(),
+                message,
+            },
+            other => other,
+        })?;
+        if let Some((i, r)) = runs.iter().enumerate().find(|(i, r)| r.index != *i) {
+            return Err(ConfigError::Plan {
+                path: path.to_owned(),
+                message: format!("line {} has index {}, expected {i}", i + 1, r.index),
+            });
+        }
+        if runs.is_empty() {
+            return Err(ConfigError::Plan {
+                path: path.to_owned(),
+                message: "the plan has no runs".into(),
+            });
+        }
+        Ok(Self { runs })
+    }
+}
+
+fn absolute(path: &Path) -> Result<PathBuf> {
+    std::path::absolute(path).map_err(|source| ConfigError::Read {
+        path: path.to_owned(),
+        source,
+    })
+}
+
+/// The cluster array index of this process, if a scheduler set one:
+/// `SLURM_ARRAY_TASK_ID` (SLURM job arrays) or `JOB_COMPLETION_INDEX`
+/// (Kubernetes Indexed Jobs). A value that is not a number is an error.
+pub fn scheduler_index() -> Result<Option<usize>> {
+    for var in ["SLURM_ARRAY_TASK_ID", "JOB_COMPLETION_INDEX"] {
+        if let Ok(v) = std::env::var(var) {
+            return v
+                .trim()
+                .parse()
+                .map(Some)
+                .map_err(|_| ConfigError::Override {
+                    text: format!("{var}={v}"),
+                    message: "not a run index (a non-negative integer)".into(),
+                });
+        }
+    }
+    Ok(None)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn configs() -> PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs")
+    }
+
+    fn spec(method: &str, seed: u64) -> RunSpec {
+        RunSpec {
+            scene: "cross-room".into(),
+            method: method.into(),
+            profile: "smoke".into(),
+            overrides: vec![],
+            seed,
+            from: None,
+        }
+    }
+
+    #[test]
+    fn folders_and_labels() {
+        let s = spec("ours", 2);
+        assert_eq!(s.dir(Path::new("r")), Path::new("r/cross-room/ours/seed-2"));
+        let t = RunSpec {
+            scene: "home-scene".into(),
+            from: Some("cross-room".into()),
+            ..s.clone()
+        };
+        assert_eq!(
+            t.dir(Path::new("r")),
+            Path::new("r/transfer/cross-room/home-scene/ours/seed-2")
+        );
+        assert_eq!(t.label(), "cross-room -> home-scene / ours / seed 2");
+        assert_eq!(t.source(), Some(s));
+    }
+
+    #[test]
+    fn the_hash_follows_the_config_not_the_files_location() {
+        let a = spec("n2m2", 0).resolve(&configs()).expect("resolve");
+        let dir = tempfile::tempdir().expect("tempdir");
+        for kind in ["scenes", "methods", "profiles"] {
+            std::fs::create_dir_all(dir.path().join(kind)).expect("mkdir");
+            for e in std::fs::read_dir(configs().join(kind)).expect("ls") {
+                let p = e.expect("entry").path();
+                std::fs::copy(&p, dir.path().join(kind).join(p.file_name().expect("name")))
+                    .expect("copy");
+            }
+        }
+        let b = spec("n2m2", 0).resolve(dir.path()).expect("resolve copy");
+        assert_eq!(config_hash(&a), config_hash(&b));
+        assert_eq!(config_hash(&a).len(), 16);
+        let other_seed = spec("n2m2", 1).resolve(&configs()).expect("resolve");
+        assert_ne!(config_hash(&a), config_hash(&other_seed));
+        let mut changed = spec("n2m2", 0);
+        changed.overrides.push("sac.batch_size=16".into());
+        let c = changed.resolve(&configs()).expect("resolve");
+        assert_ne!(config_hash(&a), config_hash(&c));
+    }
+
+    #[test]
+    fn plans_round_trip_and_bad_plans_are_named() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let plan = Plan::new(
+            &configs(),
+            dir.path(),
+            vec![spec("oracle", 0), spec("random", 1)],
+        )
+        .expect("plan");
+        let path = dir.path().join("plans/p.jsonl");
+        plan.write(&path).expect("write");
+        assert_eq!(Plan::read(&path).expect("read"), plan);
+        let err = plan.get(2, &path).expect_err("outside").to_string();
+        assert!(
+            err.contains("index 2 is outside the plan (it has 2 runs"),
+            "{err}"
+        );
+
+        let text = plan.to_jsonl();
+        let swapped: Vec<&str> = text.lines().rev().collect();
+        std::fs::write(&path, swapped.join("\n")).expect("write");
+        let err = Plan::read(&path).expect_err("order").to_string();
+        assert!(err.contains("line 1 has index 1, expected 0"), "{err}");
+        std::fs::write(&path, "{\"index\": 0}\n").expect("write");
+        let err = Plan::read(&path).expect_err("malformed").to_string();
+        assert!(err.contains("p.jsonl: line 1: missing field"), "{err}");
+        std::fs::write(&path, "").expect("write");
+        assert!(Plan::read(&path).is_err());
+        // Unknown names fail when planning, before any run.
+        assert!(Plan::new(&configs(), dir.path(), vec![spec("nope", 0)]).is_err());
+    }
+
+    #[test]
+    fn run_state_refuses_another_hash_and_a_corrupted_record() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        assert_eq!(
+            run_state(dir.path(), "abc").expect("fresh"),
+            RunState::Fresh
+        );
+        let mut record = RunRecord {
+            run: spec("oracle", 0),
+            config_hash: "abc".into(),
+            status: RunStatus::Running,
+            failure_threshold: 20,
+            git_rev: None,
+            wall_s: None,
+        };
+        write_record(dir.path(), &record).expect("write");
+        assert!(matches!(
+            run_state(dir.path(), "abc").expect("state"),
+            RunState::Interrupted(_)
+        ));
+        record.status = RunStatus::Done;
+        write_record(dir.path(), &record).expect("write");
+        assert!(matches!(
+            run_state(dir.path(), "abc").expect("state"),
+            RunState::Done(_)
+        ));
+        let err = run_state(dir.path(), "def")
+            .expect_err("mismatch")
+            .to_string();
+        assert!(
+            err.contains("made with config hash abc but the plan's is def"),
+            "{err}"
+        );
+        // A done record without its files is not a finished run.
+        assert!(load_run(dir.path()).is_err());
+        std::fs::write(dir.path().join("run.json"), "{ not json").expect("write");
+        let err = run_state(dir.path(), "abc")
+            .expect_err("corrupt")
+            .to_string();
+        assert!(err.contains("run.json: not a run record"), "{err}");
+        // No temporary file is left by the atomic writes.
+        assert!(!dir.path().join("run.json.tmp").exists());
+    }
+}

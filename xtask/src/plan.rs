@@ -1,0 +1,494 @@
+//! Run plans as the commands use them: `experiment`, `ablation` and
+//! `transfer` each make a plan (`<out>/plans/<command>-<scene>.jsonl`), then
+//! execute it in this process, as `--jobs N` child processes, or one run of
+//! it (`--index I`); `run --plan` executes one run of a written plan (the
+//! entry point of cluster array jobs); `emit` writes the cluster scripts.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, ExitCode, Stdio};
+
+use anyhow::{Context as _, Result, bail};
+use mm_core::TcrCriterion;
+use mm_experiment::runs::scheduler_index;
+use mm_experiment::train::Progress;
+use mm_experiment::{
+    FinishedRun, Outcome, Plan, PlannedRun, curve_metrics, execute, group_runs, tables,
+    write_group, write_report,
+};
+
+use crate::experiment::{progress_bar, say};
+
+/// How to execute a plan: the flags every planning command shares.
+#[derive(Debug, Clone, clap::Args)]
+pub(crate) struct ExecArgs {
+    /// Runs at a time, each a child process (`xtask run --plan ...`) with
+    /// its output in `<run folder>/run.log`; 1 runs them in this process.
+    #[arg(long, default_value_t = 1)]
+    pub jobs: usize,
+    /// Execute only run I of the plan (0-based), then stop.
+    #[arg(long)]
+    pub index: Option<usize>,
+    /// Write the plan and stop (for `emit slurm|k8s` or a later `run`).
+    #[arg(long)]
+    pub plan_only: bool,
+}
+
+/// The git revision of this checkout, when git is there to say.
+pub(crate) fn git_rev() -> Option<String> {
+    let root = crate::default_configs_dir().parent()?.to_owned();
+    let out = Command::new("git")
+        .args(["rev-parse", "--short=12", "HEAD"])
+        .current_dir(root)
+        .stderr(Stdio::null())
+        .output()
+        .ok()?;
+    out.status
+        .success()
+        .then(|| String::from_utf8_lossy(&out.stdout).trim().to_owned())
+}
+
+/// Executes one planned run in this process, with a progress bar.
+pub(crate) fn execute_one(p: &PlannedRun, total: usize) -> Result<FinishedRun> {
+    let label = format!("[{}/{}] {}", p.index + 1, total, p.run.label());
+    let r = p.resolve_checked()?;
+    let c = &r.config;
+    let criterion = TcrCriterion {
+        failure_threshold: c.eval.failure_threshold,
+    };
+    let trained = matches!(
+        c.method.kind,
+        mm_experiment::MethodKind::N2m2 | mm_experiment::MethodKind::Ours
+    ) && p.run.from.is_none();
+    let (len, unit) = if trained {
+        (c.train.env_steps, "steps")
+    } else {
+        (c.eval.episodes as u64, "episodes")
+    };
+    let bar = progress_bar(len, &label, unit);
+    let mut last = 0u64;
+    let mut latest_tcr: Option<f64> = None;
+    let method = p.run.method.clone();
+    let seed = p.run.seed;
+    let outcome = execute(
+        p,
+        git_rev(),
+        &mut |prog: &Progress| match prog {
+            Progress::Steps {
+                env_steps,
+                episodes,
+                ..
+            } => {
+                bar.inc(env_steps - last);
+                last = *env_steps;
+                let tcr = latest_tcr.map_or_else(|| "-".to_owned(), |t| format!("{t:.0}%"));
+                bar.set_message(format!("{episodes} episodes, latest TCR {tcr}"));
+            }
+            Progress::Evaluated(point) => {
+                let m = curve_metrics(&point.metrics, criterion);
+                latest_tcr = Some(m[0].1);
+                say(
+                    &bar,
+                    format!(
+                        "{method} seed {seed} at {} steps ({} episodes): TCR {:.0} PSR {:.0} AIKF {:.1} ABC {:.1} return {:.1} goals {:.0}%",
+                        point.env_steps,
+                        point.episodes,
+                        m[0].1,
+                        m[1].1,
+                        m[2].1,
+                        m[3].1,
+                        m[4].1,
+                        m[5].1
+                    ),
+                );
+            }
+        },
+        &|| bar.inc(1),
+    );
+    bar.finish_and_clear();
+    let outcome = outcome.with_context(|| p.run.label())?;
+    match &outcome {
+        Outcome::Skipped(r) => eprintln!("{label}: already done in {} (skipped)", r.dir.display()),
+        Outcome::Finished(r, trained) => {
+            if let Some(t) = trained {
+                eprintln!("{}", crate::experiment::timing_line(&method, t));
+            }
+            eprintln!(
+                "{label}: done in {:.0} s, results in {}",
+                r.record.wall_s.unwrap_or(0.0),
+                r.dir.display()
+            );
+        }
+    }
+    Ok(outcome.run().clone())
+}
+
+/// Executes the runs `which` of a plan as child processes, `jobs` at a
+/// time; each child's output goes to `<run folder>/run.log`. Fails, after
+/// every child has ended, naming the runs that failed and their logs.
+fn execute_children(plan_path: &Path, plan: &Plan, which: &[usize], jobs: usize) -> Result<()> {
+    let exe = std::env::current_exe().context("finding this program to start its runs")?;
+    // Share the cores between the children.
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let threads = (cores / jobs).max(1).to_string();
+    let mut pending: std::collections::VecDeque<usize> = which.iter().copied().collect();
+    let mut running: Vec<(usize, std::process::Child)> = Vec::new();
+    let mut failed: Vec<String> = Vec::new();
+    let bar = progress_bar(which.len() as u64, "runs", "runs");
+    while !pending.is_empty() || !running.is_empty() {
+        while running.len() < jobs {
+            let Some(i) = pending.pop_front() else { break };
+            let p = &plan.runs[i];
+            let dir = p.dir();
+            std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+            let log = std::fs::OpenOptions::new()
+                .create(true)
+                .append(true)
+                .open(dir.join("run.log"))
+                .with_context(|| format!("opening {}", dir.join("run.log").display()))?;
+            let child = Command::new(&exe)
+                .args(["run", "--plan"])
+                .arg(plan_path)
+                .args(["--index", &i.to_string()])
+                .env("RAYON_NUM_THREADS", &threads)
+                .stdout(log.try_clone()?)
+                .stderr(log)
+                .spawn()
+                .with_context(|| format!("starting {}", p.run.label()))?;
+            say(
+                &bar,
+                format!(
+                    "started {} (log: {})",
+                    p.run.label(),
+                    dir.join("run.log").display()
+                ),
+            );
+            running.push((i, child));
+        }
+        std::thread::sleep(std::time::Duration::from_millis(200));
+        let mut k = 0;
+        while k < running.len() {
+            if let Some(status) = running[k].1.try_wait()? {
+                let (i, _) = running.swap_remove(k);
+                let p = &plan.runs[i];
+                bar.inc(1);
+                if status.success() {
+                    say(&bar, format!("finished {}", p.run.label()));
+                } else {
+                    let log = p.dir().join("run.log");
+                    say(
+                        &bar,
+                        format!(
+                            "FAILED {} ({status}); log: {}",
+                            p.run.label(),
+                            log.display()
+                        ),
+                    );
+                    failed.push(format!("{} (log: {})", p.run.label(), log.display()));
+                }
+            } else {
+                k += 1;
+            }
+        }
+    }
+    bar.finish_and_clear();
+    if !failed.is_empty() {
+        bail!(
+            "{} of {} runs failed: {}",
+            failed.len(),
+            which.len(),
+            failed.join("; ")
+        );
+    }
+    Ok(())
+}
+
+/// Makes, writes and executes a plan as the flags say; returns the
+/// finished runs, or `None` when the flags asked for the plan only or for
+/// one run.
+pub(crate) fn run_plan(
+    plan: &Plan,
+    plan_path: &Path,
+    exec: &ExecArgs,
+) -> Result<Option<Vec<FinishedRun>>> {
+    plan.write(plan_path)?;
+    eprintln!("plan: {} runs in {}", plan.runs.len(), plan_path.display());
+    if exec.plan_only {
+        for p in &plan.runs {
+            println!("{}\t{}\t{}", p.index, p.config_hash, p.run.label());
+        }
+        return Ok(None);
+    }
+    if let Some(i) = exec.index {
+        let p = plan.get(i, plan_path)?;
+        execute_one(p, plan.runs.len())?;
+        return Ok(None);
+    }
+    if exec.jobs == 0 {
+        bail!("--jobs must be at least 1");
+    }
+    if exec.jobs == 1 {
+        let mut done = Vec::with_capacity(plan.runs.len());
+        for p in &plan.runs {
+            done.push(execute_one(p, plan.runs.len())?);
+        }
+        return Ok(Some(done));
+    }
+    // Training runs first, then the transfer runs that read their
+    // checkpoints.
+    let (train, transfer): (Vec<usize>, Vec<usize>) =
+        (0..plan.runs.len()).partition(|&i| plan.runs[i].run.from.is_none());
+    for wave in [train, transfer] {
+        if !wave.is_empty() {
+            execute_children(plan_path, plan, &wave, exec.jobs)?;
+        }
+    }
+    let done = plan
+        .runs
+        .iter()
+        .map(|p| mm_experiment::runs::load_run(&p.dir()))
+        .collect::<mm_experiment::Result<Vec<_>>>()?;
+    Ok(Some(done))
+}
+
+/// Writes each method folder's aggregate files and the command's report
+/// (`<out>/reports/<name>/`), and prints the tables.
+pub(crate) fn report_runs(out: &Path, name: &str, runs: Vec<FinishedRun>) -> Result<PathBuf> {
+    let groups = group_runs(runs);
+    for g in &groups {
+        write_group(g)?;
+    }
+    let dir = out.join("reports").join(name);
+    let files = write_report(&dir, &groups)?;
+    for t in tables(&groups) {
+        println!("{}", t.table.to_markdown());
+    }
+    eprintln!(
+        "report: {} and {} more files in {}",
+        files.markdown.display(),
+        files.files.len(),
+        dir.display()
+    );
+    Ok(dir)
+}
+
+#[derive(Debug, clap::Args)]
+pub(crate) struct RunArgs {
+    /// The plan (`<out>/plans/<command>-<scene>.jsonl`).
+    #[arg(long)]
+    plan: PathBuf,
+    /// The run to execute (0-based); without it, SLURM_ARRAY_TASK_ID or
+    /// JOB_COMPLETION_INDEX.
+    #[arg(long)]
+    index: Option<usize>,
+    /// Resolve against this config folder instead of the plan's (a cluster
+    /// node where the checkout lives elsewhere).
+    #[arg(long)]
+    configs: Option<PathBuf>,
+    /// Write under this output folder instead of the plan's.
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
+/// `xtask run --plan P [--index I]`.
+pub(crate) fn run(args: &RunArgs) -> Result<ExitCode> {
+    let plan = Plan::read(&args.plan)?;
+    let index = match (args.index, scheduler_index()?) {
+        (Some(i), _) | (None, Some(i)) => i,
+        (None, None) => bail!(
+            "which run? give --index I (0 to {}) or run as an array job (SLURM_ARRAY_TASK_ID, JOB_COMPLETION_INDEX)",
+            plan.runs.len() - 1
+        ),
+    };
+    let mut p = plan.get(index, &args.plan)?.clone();
+    if let Some(c) = &args.configs {
+        p.configs = std::path::absolute(c)?;
+    }
+    if let Some(o) = &args.out {
+        p.out = std::path::absolute(o)?;
+    }
+    execute_one(&p, plan.runs.len())?;
+    Ok(ExitCode::SUCCESS)
+}
+
+#[derive(Debug, clap::Args)]
+pub(crate) struct EmitArgs {
+    /// `slurm` (an sbatch job-array script) or `k8s` (an Indexed Job).
+    target: String,
+    /// The plan to run.
+    #[arg(long)]
+    plan: PathBuf,
+    /// Where to write the script [default: beside the plan, `<plan>.sbatch`
+    /// or `<plan>.k8s.yaml`].
+    #[arg(long)]
+    output: Option<PathBuf>,
+    /// Container image (k8s) holding the built `xtask` and the configs.
+    #[arg(long, default_value = "sg-mm:latest")]
+    image: String,
+    /// Runs at a time (k8s `parallelism`, SLURM `%N` array throttle);
+    /// 0: no limit.
+    #[arg(long, default_value_t = 0)]
+    parallel: usize,
+    /// CPUs per run.
+    #[arg(long, default_value_t = 2)]
+    cpus: usize,
+    /// Memory per run, GiB.
+    #[arg(long, default_value_t = 8)]
+    mem_gib: usize,
+    /// Wall-time limit per run, hours.
+    #[arg(long, default_value_t = 24)]
+    hours: usize,
+}
+
+/// An sbatch script running plan `plan_path` as a job array, one task per
+/// planned run.
+pub(crate) fn slurm_script(plan: &Plan, plan_path: &Path, exe: &Path, a: &EmitArgs) -> String {
+    let n = plan.runs.len();
+    let throttle = if a.parallel > 0 {
+        format!("%{}", a.parallel)
+    } else {
+        String::new()
+    };
+    let out = plan.runs.first().map(|p| p.out.clone()).unwrap_or_default();
+    let stem = plan_path
+        .file_stem()
+        .map_or_else(|| "plan".into(), |s| s.to_string_lossy().into_owned());
+    format!(
+        r#"#!/bin/bash
+# Written by `cargo xtask emit slurm --plan {plan}`: one array task per
+# planned run ({n} runs). Each task runs exactly its run; a run already done
+# is skipped, so resubmitting the script is safe. Submit with `sbatch {{this}}`.
+#SBATCH --job-name=sg-mm-{stem}
+#SBATCH --array=0-{last}{throttle}
+#SBATCH --cpus-per-task={cpus}
+#SBATCH --mem={mem}G
+#SBATCH --time={hours}:00:00
+#SBATCH --output={out}/slurm/%A_%a.log
+set -euo pipefail
+export RAYON_NUM_THREADS="${{SLURM_CPUS_PER_TASK:-{cpus}}}"
+exec "${{XTASK:-{exe}}}" run --plan "{plan}"
+"#,
+        plan = plan_path.display(),
+        last = n.saturating_sub(1),
+        cpus = a.cpus,
+        mem = a.mem_gib,
+        hours = a.hours,
+        out = out.display(),
+        exe = exe.display(),
+    )
+}
+
+/// A Kubernetes Indexed Job running plan `plan_path`, one completion per
+/// planned run; the output folder is a persistent volume claim mounted at
+/// the plan's output path.
+pub(crate) fn k8s_manifest(plan: &Plan, plan_path: &Path, a: &EmitArgs) -> String {
+    let n = plan.runs.len();
+    let out = plan.runs.first().map(|p| p.out.clone()).unwrap_or_default();
+    let stem = plan_path
+        .file_stem()
+        .map_or_else(|| "plan".into(), |s| s.to_string_lossy().into_owned())
+        .to_lowercase()
+        .replace(|c: char| !c.is_ascii_alphanumeric(), "-");
+    let parallelism = if a.parallel > 0 { a.parallel.min(n) } else { n };
+    format!(
+        r#"# Written by `cargo xtask emit k8s --plan {plan}`: an Indexed Job with one
+# completion per planned run ({n} runs); each pod runs exactly the run of its
+# JOB_COMPLETION_INDEX, and a run already done is skipped. The image must hold
+# `xtask` on its PATH and the plan's config folder; the plan and the runs live
+# on the volume claim `sg-mm-runs`, mounted at the plan's output folder.
+apiVersion: batch/v1
+kind: Job
+metadata:
+  name: sg-mm-{stem}
+spec:
+  completions: {n}
+  parallelism: {parallelism}
+  completionMode: Indexed
+  backoffLimitPerIndex: 2
+  template:
+    spec:
+      restartPolicy: Never
+      containers:
+        - name: run
+          image: {image}
+          command: ["xtask", "run", "--plan", "{plan}"]
+          env:
+            - name: RAYON_NUM_THREADS
+              value: "{cpus}"
+          resources:
+            requests:
+              cpu: "{cpus}"
+              memory: {mem}Gi
+            limits:
+              memory: {mem}Gi
+          volumeMounts:
+            - name: runs
+              mountPath: {out}
+      volumes:
+        - name: runs
+          persistentVolumeClaim:
+            claimName: sg-mm-runs
+"#,
+        plan = plan_path.display(),
+        image = a.image,
+        cpus = a.cpus,
+        mem = a.mem_gib,
+        out = out.display(),
+    )
+}
+
+/// `xtask emit slurm|k8s --plan P`.
+pub(crate) fn emit(args: &EmitArgs) -> Result<ExitCode> {
+    let plan = Plan::read(&args.plan)?;
+    let plan_path = std::path::absolute(&args.plan)?;
+    let (text, ext) = match args.target.as_str() {
+        "slurm" => {
+            let exe = std::env::current_exe().context("finding this program")?;
+            (slurm_script(&plan, &plan_path, &exe, args), "sbatch")
+        }
+        "k8s" => (k8s_manifest(&plan, &plan_path, args), "k8s.yaml"),
+        other => bail!("unknown emit target `{other}` (available: slurm, k8s)"),
+    };
+    let output = args
+        .output
+        .clone()
+        .unwrap_or_else(|| plan_path.with_extension(ext));
+    mm_experiment::runs::write_atomic(&output, text.as_bytes())?;
+    println!("{}", output.display());
+    Ok(ExitCode::SUCCESS)
+}
+
+#[derive(Debug, clap::Args)]
+pub(crate) struct ReportArgs {
+    /// A runs folder (any depth: every finished run under it is read).
+    runs: PathBuf,
+    /// Where to write the report [default: <RUNS>/reports/all].
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
+/// `xtask report <runs>`: tables and plots from finished runs only.
+pub(crate) fn report(args: &ReportArgs) -> Result<ExitCode> {
+    let (runs, unfinished) = mm_experiment::runs::find_runs(&args.runs)?;
+    if runs.is_empty() {
+        bail!(
+            "no finished run under {} ({unfinished} unfinished)",
+            args.runs.display()
+        );
+    }
+    let n = runs.len();
+    let groups = group_runs(runs);
+    let dir = args
+        .out
+        .clone()
+        .unwrap_or_else(|| args.runs.join("reports").join("all"));
+    let files = write_report(&dir, &groups)?;
+    print!("{}", files.tables_markdown);
+    eprintln!(
+        "{n} finished runs ({unfinished} unfinished, left out) in {} groups; wrote {} and {} more files in {}",
+        groups.len(),
+        files.markdown.display(),
+        files.files.len(),
+        dir.display()
+    );
+    Ok(ExitCode::SUCCESS)
+}

@@ -1,0 +1,306 @@
+//! Run plans from the command line: idempotence, one run by index (flag,
+//! SLURM or Kubernetes), cluster scripts, transfer, report, and the errors
+//! that must touch no finished run.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn xtask(args: &[&str], env: &[(&str, &str)]) -> Output {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_xtask"));
+    c.args(args)
+        .env_remove("SLURM_ARRAY_TASK_ID")
+        .env_remove("JOB_COMPLETION_INDEX");
+    for (k, v) in env {
+        c.env(k, v);
+    }
+    c.output().expect("run xtask")
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn ok(o: &Output) {
+    assert!(o.status.success(), "{}", stderr(o));
+}
+
+fn run_json(out: &Path, rel: &str) -> PathBuf {
+    out.join(rel).join("run.json")
+}
+
+#[test]
+fn a_finished_plan_is_skipped_and_a_changed_config_is_refused() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().to_str().expect("utf-8");
+    let args = [
+        "experiment",
+        "cross-room",
+        "--profile",
+        "smoke",
+        "--method",
+        "oracle,random",
+        "--seeds",
+        "1",
+        "--out",
+        out,
+    ];
+    ok(&xtask(&args, &[]));
+    let record = run_json(dir.path(), "cross-room/oracle/seed-0");
+    let before = std::fs::read_to_string(&record).expect("run.json");
+    assert!(before.contains("\"status\": \"done\""), "{before}");
+    for f in [
+        "reports/experiment-cross-room/results.md",
+        "reports/experiment-cross-room/metrics-cross-room.png",
+        "reports/experiment-cross-room/metrics-cross-room.svg",
+        "cross-room/oracle/results.md",
+        "cross-room/oracle/seed-0/episodes.jsonl",
+        "plans/experiment-cross-room.jsonl",
+    ] {
+        assert!(dir.path().join(f).exists(), "{f} missing");
+    }
+
+    // The same command again does nothing but report.
+    let again = xtask(&args, &[]);
+    ok(&again);
+    assert_eq!(
+        stderr(&again).matches("(skipped)").count(),
+        2,
+        "{}",
+        stderr(&again)
+    );
+    assert_eq!(std::fs::read_to_string(&record).expect("run.json"), before);
+
+    // Another configuration for the same folder: refused, nothing touched.
+    let mut changed = args.to_vec();
+    changed.extend(["--set", "eval.episodes=2"]);
+    let o = xtask(&changed, &[]);
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("made with config hash"),
+        "{}",
+        stderr(&o)
+    );
+    assert_eq!(std::fs::read_to_string(&record).expect("run.json"), before);
+}
+
+#[test]
+fn one_run_by_index_from_the_flag_slurm_or_kubernetes() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().to_str().expect("utf-8");
+    let o = xtask(
+        &[
+            "experiment",
+            "cross-room",
+            "--profile",
+            "smoke",
+            "--method",
+            "oracle,random",
+            "--seeds",
+            "2",
+            "--out",
+            out,
+            "--plan-only",
+        ],
+        &[],
+    );
+    ok(&o);
+    let plan = dir.path().join("plans/experiment-cross-room.jsonl");
+    let plan_s = plan.to_str().expect("utf-8");
+    assert_eq!(
+        std::fs::read_to_string(&plan)
+            .expect("plan")
+            .lines()
+            .count(),
+        4
+    );
+    assert!(
+        !dir.path().join("cross-room").exists(),
+        "--plan-only ran something"
+    );
+
+    // Index outside the plan: a clear error, nothing created.
+    let o = xtask(&["run", "--plan", plan_s, "--index", "4"], &[]);
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("index 4 is outside the plan (it has 4 runs, indices 0 to 3)"),
+        "{}",
+        stderr(&o)
+    );
+    assert!(!dir.path().join("cross-room").exists());
+    // No index at all.
+    let o = xtask(&["run", "--plan", plan_s], &[]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("give --index"), "{}", stderr(&o));
+
+    // Plan order: oracle seeds 0, 1, then random seeds 0, 1.
+    ok(&xtask(
+        &["run", "--plan", plan_s],
+        &[("SLURM_ARRAY_TASK_ID", "1")],
+    ));
+    ok(&xtask(
+        &["run", "--plan", plan_s],
+        &[("JOB_COMPLETION_INDEX", "2")],
+    ));
+    ok(&xtask(&["run", "--plan", plan_s, "--index", "3"], &[]));
+    let done = |rel: &str| run_json(dir.path(), rel).exists();
+    assert!(!done("cross-room/oracle/seed-0"));
+    assert!(done("cross-room/oracle/seed-1"));
+    assert!(done("cross-room/random/seed-0"));
+    assert!(done("cross-room/random/seed-1"));
+
+    // Cluster scripts for the plan.
+    ok(&xtask(&["emit", "slurm", "--plan", plan_s], &[]));
+    let sbatch = std::fs::read_to_string(plan.with_extension("sbatch")).expect("sbatch");
+    assert!(sbatch.contains("#SBATCH --array=0-3"), "{sbatch}");
+    assert!(
+        sbatch.contains(&format!("run --plan \"{}\"", plan.display())),
+        "{sbatch}"
+    );
+    ok(&xtask(
+        &["emit", "k8s", "--plan", plan_s, "--parallel", "2"],
+        &[],
+    ));
+    let job = std::fs::read_to_string(plan.with_extension("k8s.yaml")).expect("manifest");
+    for line in [
+        "completions: 4",
+        "parallelism: 2",
+        "completionMode: Indexed",
+    ] {
+        assert!(job.contains(line), "{job}");
+    }
+    let o = xtask(&["emit", "pbs", "--plan", plan_s], &[]);
+    assert!(
+        stderr(&o).contains("unknown emit target `pbs`"),
+        "{}",
+        stderr(&o)
+    );
+
+    // The report reads the three finished runs and leaves the fourth out.
+    let o = xtask(&["report", out], &[]);
+    ok(&o);
+    assert!(
+        stderr(&o).contains("3 finished runs (0 unfinished, left out) in 2 groups"),
+        "{}",
+        stderr(&o)
+    );
+    let md = std::fs::read_to_string(dir.path().join("reports/all/results.md")).expect("md");
+    assert!(
+        md.contains("| oracle |") && md.contains("| random |"),
+        "{md}"
+    );
+}
+
+fn copy_configs(to: &Path) {
+    let from = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs");
+    for kind in ["scenes", "methods", "profiles"] {
+        std::fs::create_dir_all(to.join(kind)).expect("mkdir");
+        for entry in std::fs::read_dir(from.join(kind)).expect("read configs") {
+            let path = entry.expect("entry").path();
+            std::fs::copy(&path, to.join(kind).join(path.file_name().expect("name")))
+                .expect("copy");
+        }
+    }
+}
+
+#[test]
+fn a_plan_whose_configs_changed_is_refused() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let configs = dir.path().join("configs");
+    copy_configs(&configs);
+    let out = dir.path().join("runs");
+    ok(&xtask(
+        &[
+            "experiment",
+            "cross-room",
+            "--profile",
+            "smoke",
+            "--method",
+            "oracle",
+            "--seeds",
+            "1",
+            "--out",
+            out.to_str().expect("utf-8"),
+            "--configs",
+            configs.to_str().expect("utf-8"),
+            "--plan-only",
+        ],
+        &[],
+    ));
+    let smoke = configs.join("profiles/smoke.toml");
+    let text = std::fs::read_to_string(&smoke).expect("read");
+    std::fs::write(&smoke, text.replace("episodes = 4", "episodes = 3")).expect("write");
+    let plan = out.join("plans/experiment-cross-room.jsonl");
+    let o = xtask(
+        &[
+            "run",
+            "--plan",
+            plan.to_str().expect("utf-8"),
+            "--index",
+            "0",
+        ],
+        &[],
+    );
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("make the plan again"), "{}", stderr(&o));
+    assert!(!out.join("cross-room").exists());
+}
+
+#[test]
+fn transfer_evaluates_checkpoints_and_names_a_bad_one() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().to_str().expect("utf-8");
+    let args = [
+        "transfer",
+        "--from",
+        "cross-room",
+        "--to",
+        "home-scene",
+        "--method",
+        "n2m2",
+        "--profile",
+        "smoke",
+        "--seeds",
+        "1",
+        "--out",
+        out,
+    ];
+    ok(&xtask(&args, &[]));
+    let target = dir
+        .path()
+        .join("transfer/cross-room/home-scene/n2m2/seed-0");
+    assert!(target.join("run.json").exists());
+    assert!(
+        dir.path()
+            .join("reports/transfer-cross-room/transfer-cross-room-home-scene.png")
+            .exists()
+    );
+    let md = std::fs::read_to_string(dir.path().join("reports/transfer-cross-room/results.md"))
+        .expect("md");
+    assert!(
+        md.contains("Trained on cross-room, evaluated without retraining"),
+        "{md}"
+    );
+
+    // A corrupted checkpoint, then a missing one: clear errors, and the
+    // finished training run stays done.
+    std::fs::remove_dir_all(&target).expect("rm");
+    let ck = dir.path().join("cross-room/n2m2/seed-0/sac.safetensors");
+    std::fs::write(&ck, b"not a checkpoint").expect("corrupt");
+    let o = xtask(&args, &[]);
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("sac.safetensors: cannot load the checkpoint"),
+        "{}",
+        stderr(&o)
+    );
+    std::fs::remove_file(&ck).expect("rm");
+    let o = xtask(&args, &[]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("sac.safetensors"), "{}", stderr(&o));
+    let source = dir.path().join("cross-room/n2m2/seed-0/run.json");
+    assert!(
+        std::fs::read_to_string(source)
+            .expect("run.json")
+            .contains("\"done\"")
+    );
+}
