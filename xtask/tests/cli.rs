@@ -1,6 +1,8 @@
 //! The command line as a user meets it: exit codes and one-line errors.
 
-use std::path::Path;
+mod common;
+use common::copy_configs;
+
 use std::process::{Command, Output};
 
 fn xtask(args: &[&str]) -> Output {
@@ -64,18 +66,6 @@ fn unknown_scene_is_a_one_line_error() {
         ),
         "{err}"
     );
-}
-
-fn copy_configs(to: &Path) {
-    let from = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs");
-    for kind in ["scenes", "methods", "profiles"] {
-        std::fs::create_dir_all(to.join(kind)).expect("mkdir");
-        for entry in std::fs::read_dir(from.join(kind)).expect("read configs") {
-            let path = entry.expect("entry").path();
-            std::fs::copy(&path, to.join(kind).join(path.file_name().expect("name")))
-                .expect("copy");
-        }
-    }
 }
 
 #[test]

@@ -2,6 +2,9 @@
 //! SLURM or Kubernetes), cluster scripts, transfer, report, and the errors
 //! that must touch no finished run.
 
+mod common;
+use common::copy_configs;
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -188,18 +191,6 @@ fn one_run_by_index_from_the_flag_slurm_or_kubernetes() {
         md.contains("| oracle |") && md.contains("| random |"),
         "{md}"
     );
-}
-
-fn copy_configs(to: &Path) {
-    let from = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs");
-    for kind in ["scenes", "methods", "profiles"] {
-        std::fs::create_dir_all(to.join(kind)).expect("mkdir");
-        for entry in std::fs::read_dir(from.join(kind)).expect("read configs") {
-            let path = entry.expect("entry").path();
-            std::fs::copy(&path, to.join(kind).join(path.file_name().expect("name")))
-                .expect("copy");
-        }
-    }
 }
 
 #[test]

@@ -267,20 +267,28 @@ where
             .disable_y_mesh()
             .light_line_style(WHITE.mix(0.0))
             .x_desc(label)
-            .x_label_formatter(&|x| format!("{x:.0}"))
+            .x_label_formatter(&|x| {
+                if x_max < 5.0 {
+                    format!("{x:.1}")
+                } else {
+                    format!("{x:.0}")
+                }
+            })
             .label_style(("sans-serif", 15))
             .axis_desc_style(("sans-serif", 16))
             .y_labels(groups.len().max(1))
             .y_label_formatter(&move |v: &SegmentValue<i32>| match v {
-                SegmentValue::CenterOf(i) if k == 0 => {
-                    names.get(*i as usize).cloned().unwrap_or_default()
-                }
+                // The first method on top.
+                SegmentValue::CenterOf(i) if k == 0 && *i < n => names
+                    .get((n - 1 - *i) as usize)
+                    .cloned()
+                    .unwrap_or_default(),
                 _ => String::new(),
             })
             .draw()?;
         for (i, g) in groups.iter().enumerate() {
             let m = pick(&g.metrics);
-            let i = i as i32;
+            let i = n - 1 - i as i32;
             let mut bar: Rectangle<(f64, SegmentValue<i32>)> = Rectangle::new(
                 [
                     (0.0, SegmentValue::Exact(i)),
