@@ -45,6 +45,7 @@ fn experiment_prints_the_resolved_configuration() {
     assert!(out.contains("layout = \"cross-room\""), "{out}");
     for f in [
         "cross-room/ours/seed-0/rssm.safetensors",
+        "cross-room/ours/seed-0/episodes/episode-0.mcap",
         "cross-room/ours/seed-1/sac.safetensors",
         "cross-room/n2m2/curves.csv",
         "reports/experiment-cross-room/curves-cross-room.png",

@@ -57,6 +57,8 @@ fn a_finished_plan_is_skipped_and_a_changed_config_is_refused() {
         "reports/experiment-cross-room/metrics-cross-room.svg",
         "cross-room/oracle/results.md",
         "cross-room/oracle/seed-0/episodes.jsonl",
+        "cross-room/oracle/seed-0/episodes/episode-0.mcap",
+        "cross-room/random/seed-0/episodes/episode-0.mcap",
         "plans/experiment-cross-room.jsonl",
     ] {
         assert!(dir.path().join(f).exists(), "{f} missing");
@@ -260,6 +262,9 @@ fn transfer_evaluates_checkpoints_and_names_a_bad_one() {
         .path()
         .join("transfer/cross-room/home-scene/n2m2/seed-0");
     assert!(target.join("run.json").exists());
+    // The transferred policy's episode on the target scene, as a log.
+    let log = std::fs::metadata(target.join("episodes/episode-0.mcap")).expect("mcap");
+    assert!(log.len() > 10_000, "{} bytes", log.len());
     assert!(
         dir.path()
             .join("reports/transfer-cross-room/transfer-cross-room-home-scene.png")

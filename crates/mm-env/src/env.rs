@@ -76,6 +76,8 @@ pub struct TraceStep {
     pub desired: Vector3<f64>,
     /// Achieved EE position.
     pub achieved: Vector3<f64>,
+    /// The arm's joints after the step.
+    pub joints: [f64; JOINTS],
     /// Per-step flags.
     pub info: StepInfo,
 }
@@ -518,6 +520,7 @@ impl mm_core::Env for MmEnv {
                 base: self.base,
                 desired: desired.translation.vector,
                 achieved: self.achieved.translation.vector,
+                joints: self.q,
                 info,
             });
         }

@@ -115,6 +115,24 @@ pub fn execute(
             let t = trainer(c, run.seed, &dir, &mut *progress)?;
             (t.final_metrics.clone(), Some(t))
         };
+    // The recorded episodes, before the done marker.
+    let checkpoints = source_dir.as_deref().unwrap_or(&dir);
+    let learned = matches!(c.method.kind, MethodKind::N2m2 | MethodKind::Ours);
+    crate::record::record_episodes(
+        c,
+        run.seed,
+        learned.then_some(checkpoints),
+        &dir.join("episodes"),
+        &mm_mcap::RunInfo {
+            scene: run.scene.clone(),
+            method: run.method.clone(),
+            seed: run.seed,
+            episode: 0,
+            config_hash: planned.config_hash.clone(),
+            git_rev: record.git_rev.clone(),
+            config_toml: resolved.to_toml(),
+        },
+    )?;
     record.status = RunStatus::Done;
     record.wall_s = Some(started.elapsed().as_secs_f64());
     let curve = trained.as_ref().map(|t| t.curve.as_slice()).unwrap_or(&[]);

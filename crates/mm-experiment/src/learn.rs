@@ -3,7 +3,7 @@
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use mm_core::{Agent, Env as _, EpisodeMetrics, derive_seed};
+use mm_core::{Agent, Env as _, EpisodeMetrics, Policy, derive_seed};
 use mm_env::{MmEnv, ParVecEnv};
 use mm_nn::{LrSchedule, MapEncoderConfig};
 use mm_sac::{SacAgent, SacAgentConfig, SacConfig as SacNetConfig};
@@ -130,7 +130,7 @@ impl Learner for OursAgent {
 /// Environments of an evaluation, stepped in lockstep.
 const EVAL_ENVS: usize = 16;
 
-fn make_env(config: &ExperimentConfig) -> Result<MmEnv> {
+pub(crate) fn make_env(config: &ExperimentConfig) -> Result<MmEnv> {
     MmEnv::new(
         config.env.clone(),
         config.scene.clone(),
@@ -194,6 +194,41 @@ pub fn train_ours_seed(
     run_seed(config, seed, dir, &mut agent, progress)
 }
 
+/// The deterministic policy a learning method saved in `dir`, ready to
+/// evaluate (for `ours`, on its evaluation stream). A missing checkpoint,
+/// or one of another kind or config, is an error naming the file.
+pub(crate) fn load_policy(
+    config: &ExperimentConfig,
+    seed: u64,
+    dir: &Path,
+) -> Result<Box<dyn Policy + Send>> {
+    let load_error = |file: &str, e: &dyn std::fmt::Display| ConfigError::Run {
+        dir: dir.join(file),
+        message: format!("cannot load the checkpoint: {e}"),
+    };
+    match config.method.kind {
+        MethodKind::N2m2 => {
+            let mut agent =
+                SacAgent::new(sac_agent_config(config)?, seed).map_err(|e| invalid("sac", e))?;
+            agent
+                .sac_mut()
+                .load(&dir.join("sac.safetensors"))
+                .map_err(|e| load_error("sac.safetensors", &e))?;
+            Ok(Box::new(agent))
+        }
+        MethodKind::Ours => {
+            let mut agent = ours_agent(config, seed)?;
+            agent.load(dir).map_err(|e| load_error("", &e))?;
+            agent.set_evaluating(true);
+            Ok(Box::new(agent))
+        }
+        other => Err(invalid(
+            "method.kind",
+            format!("{other:?} has no checkpoints to evaluate"),
+        )),
+    }
+}
+
 /// Evaluates the checkpoints a learning method saved in `dir` (trained on
 /// any scene) on the config's scene: the final evaluation's protocol
 /// (`eval.episodes` episodes of run seed `seed`, deterministic policy), no
@@ -204,40 +239,14 @@ pub fn evaluate_checkpoint(
     seed: u64,
     dir: &Path,
 ) -> Result<Vec<EpisodeMetrics>> {
-    let load_error = |file: &str, e: &dyn std::fmt::Display| ConfigError::Run {
-        dir: dir.join(file),
-        message: format!("cannot load the checkpoint: {e}"),
-    };
+    let mut policy = load_policy(config, seed, dir)?;
     let mut eval_envs = (0..EVAL_ENVS)
         .map(|_| make_env(config))
         .collect::<Result<Vec<_>>>()?;
     let seeds: Vec<u64> = (0..config.eval.episodes as u64)
         .map(|e| eval_episode_seed(seed, e))
         .collect();
-    let evaluated = match config.method.kind {
-        MethodKind::N2m2 => {
-            let mut agent =
-                SacAgent::new(sac_agent_config(config)?, seed).map_err(|e| invalid("sac", e))?;
-            agent
-                .sac_mut()
-                .load(&dir.join("sac.safetensors"))
-                .map_err(|e| load_error("sac.safetensors", &e))?;
-            evaluate_policy(&mut agent, &mut eval_envs, &seeds)
-        }
-        MethodKind::Ours => {
-            let mut agent = ours_agent(config, seed)?;
-            agent.load(dir).map_err(|e| load_error("", &e))?;
-            agent.set_evaluating(true);
-            evaluate_policy(&mut agent, &mut eval_envs, &seeds)
-        }
-        other => {
-            return Err(invalid(
-                "method.kind",
-                format!("{other:?} has no checkpoints to evaluate"),
-            ));
-        }
-    };
-    evaluated.map_err(|e| invalid("evaluation", e))
+    evaluate_policy(&mut *policy, &mut eval_envs, &seeds).map_err(|e| invalid("evaluation", e))
 }
 
 /// The seed loop every learning method shares: train on a vector of

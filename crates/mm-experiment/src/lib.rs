@@ -11,6 +11,7 @@ mod learn;
 pub mod ours;
 mod pendulum;
 pub mod plot;
+mod record;
 mod results;
 pub mod runs;
 pub mod train;

@@ -285,6 +285,19 @@ impl Ur5 {
         to_isometry(&self.fk_affine(q))
     }
 
+    /// The frame after each joint (link `i + 1`'s frame; the last is the
+    /// flange) at `q`, in the DH base frame: what a visualiser draws.
+    pub fn link_frames(&self, q: &[f64; JOINTS]) -> [Isometry3<f64>; JOINTS] {
+        let mut t = self.link(0, q[0]);
+        let mut out = [Isometry3::identity(); JOINTS];
+        out[0] = to_isometry(&t);
+        for i in 1..JOINTS {
+            t = mul(&t, &self.link(i, q[i]));
+            out[i] = to_isometry(&t);
+        }
+        out
+    }
+
     /// The geometric Jacobian at `q`, in the DH base frame: rows 0-2 map joint
     /// rates to the flange's linear velocity, rows 3-5 to its angular velocity.
     pub fn jacobian(&self, q: &[f64; JOINTS]) -> Matrix6<f64> {
@@ -334,6 +347,27 @@ mod tests {
         let d = DhParams::UR5;
         let expect = Vector3::new(d.a[1] + d.a[2], -(d.d[3] + d.d[5]), d.d[0] - d.d[4]);
         assert!((p - expect).norm() < 1e-12, "{p} vs {expect}");
+    }
+
+    #[test]
+    fn link_frames_end_at_the_flange_and_start_at_joint_one() {
+        let ur5 = Ur5::default();
+        let q = [0.3, -1.1, 1.4, -0.7, 0.9, 2.1];
+        let frames = ur5.link_frames(&q);
+        let flange = ur5.fk(&q);
+        assert!((frames[5].translation.vector - flange.translation.vector).norm() < 1e-12);
+        assert!(frames[5].rotation.angle_to(&flange.rotation) < 1e-12);
+        // The first frame is joint 1's: rotated by q0 about z, raised by d1.
+        let d = DhParams::UR5;
+        assert!((frames[0].translation.vector.z - d.d[0]).abs() < 1e-12);
+        // Each frame moves with its own joint and not with later ones.
+        let mut q2 = q;
+        q2[3] += 0.5;
+        let moved = ur5.link_frames(&q2);
+        for i in 0..3 {
+            assert!((moved[i].translation.vector - frames[i].translation.vector).norm() < 1e-12);
+        }
+        assert!(moved[3].rotation.angle_to(&frames[3].rotation) > 0.4);
     }
 
     #[test]

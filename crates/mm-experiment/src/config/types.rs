@@ -111,6 +111,10 @@ pub struct EvalConfig {
     pub episodes: usize,
     /// Failure threshold for truncation and for TCR (paper: 20).
     pub failure_threshold: u32,
+    /// The first this many final-evaluation episodes of each run are
+    /// recorded as MCAP logs, `<run>/episodes/episode-<e>.mcap` (replayed
+    /// with the saved networks; 0 records none).
+    pub record_episodes: usize,
 }
 
 impl Default for EvalConfig {
@@ -118,6 +122,7 @@ impl Default for EvalConfig {
         Self {
             episodes: 100,
             failure_threshold: 20,
+            record_episodes: 1,
         }
     }
 }

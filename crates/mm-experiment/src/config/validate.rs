@@ -77,6 +77,7 @@ impl ExperimentConfig {
         c.range("train.eval_episodes", t.eval_episodes, 0, 100_000);
         c.range("eval.episodes", v.episodes, 1, 1_000_000);
         c.range("eval.failure_threshold", v.failure_threshold, 1, 100_000);
+        c.range("eval.record_episodes", v.record_episodes, 0, v.episodes);
 
         let sac = &self.sac;
         c.range("sac.batch_size", sac.batch_size, 1, 65_536);
