@@ -47,8 +47,33 @@ pub(crate) fn git_rev() -> Option<String> {
         .then(|| String::from_utf8_lossy(&out.stdout).trim().to_owned())
 }
 
-/// Executes one planned run in this process, with a progress bar.
+/// Executes one planned run in this process, with a progress bar, its
+/// `tracing` events appended to `<run folder>/run.log`.
 pub(crate) fn execute_one(p: &PlannedRun, total: usize) -> Result<FinishedRun> {
+    // The checks that must touch nothing come first: a changed config, a
+    // folder of another configuration; a finished run is skipped without
+    // writing to its log.
+    p.resolve_checked().with_context(|| p.run.label())?;
+    let dir = p.dir();
+    let state =
+        mm_experiment::runs::run_state(&dir, &p.config_hash).with_context(|| p.run.label())?;
+    if matches!(state, mm_experiment::runs::RunState::Done(_)) {
+        return execute_logged(p, total);
+    }
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    let log = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(dir.join("run.log"))
+        .with_context(|| format!("opening {}", dir.join("run.log").display()))?;
+    let subscriber = tracing_subscriber::fmt()
+        .with_writer(std::sync::Mutex::new(log))
+        .with_ansi(false)
+        .finish();
+    tracing::subscriber::with_default(subscriber, || execute_logged(p, total))
+}
+
+fn execute_logged(p: &PlannedRun, total: usize) -> Result<FinishedRun> {
     let label = format!("[{}/{}] {}", p.index + 1, total, p.run.label());
     let r = p.resolve_checked()?;
     let c = &r.config;

@@ -64,6 +64,14 @@ fn a_finished_plan_is_skipped_and_a_changed_config_is_refused() {
         assert!(dir.path().join(f).exists(), "{f} missing");
     }
 
+    // The run's log: its tracing events.
+    let log_path = dir.path().join("cross-room/oracle/seed-0/run.log");
+    let log = std::fs::read_to_string(&log_path).expect("run.log");
+    assert!(
+        log.contains("run started") && log.contains("run done"),
+        "{log}"
+    );
+
     // The same command again does nothing but report.
     let again = xtask(&args, &[]);
     ok(&again);
@@ -74,6 +82,7 @@ fn a_finished_plan_is_skipped_and_a_changed_config_is_refused() {
         stderr(&again)
     );
     assert_eq!(std::fs::read_to_string(&record).expect("run.json"), before);
+    assert_eq!(std::fs::read_to_string(&log_path).expect("run.log"), log);
 
     // Another configuration for the same folder: refused, nothing touched.
     let mut changed = args.to_vec();
@@ -262,6 +271,13 @@ fn transfer_evaluates_checkpoints_and_names_a_bad_one() {
         .path()
         .join("transfer/cross-room/home-scene/n2m2/seed-0");
     assert!(target.join("run.json").exists());
+    let log = std::fs::read_to_string(dir.path().join("cross-room/n2m2/seed-0/run.log"))
+        .expect("run.log");
+    assert!(
+        log.contains("evaluation during training; checkpoint written"),
+        "{log}"
+    );
+    assert!(log.contains("final evaluation"), "{log}");
     // The transferred policy's episode on the target scene, as a log.
     let log = std::fs::metadata(target.join("episodes/episode-0.mcap")).expect("mcap");
     assert!(log.len() > 10_000, "{} bytes", log.len());

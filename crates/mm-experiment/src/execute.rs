@@ -51,9 +51,21 @@ pub fn execute(
     let resolved = planned.resolve_checked()?;
     let dir = planned.dir();
     match run_state(&dir, &planned.config_hash)? {
-        RunState::Done(_) => return Ok(Outcome::Skipped(load_run(&dir)?)),
-        RunState::Fresh | RunState::Interrupted(_) => {}
+        RunState::Done(_) => {
+            tracing::info!(run = %planned.run.label(), hash = %planned.config_hash, "already done, skipped");
+            return Ok(Outcome::Skipped(load_run(&dir)?));
+        }
+        RunState::Fresh => {}
+        RunState::Interrupted(_) => {
+            tracing::warn!(run = %planned.run.label(), "interrupted before; starting again from the beginning");
+        }
     }
+    tracing::info!(
+        run = %planned.run.label(),
+        hash = %planned.config_hash,
+        dir = %dir.display(),
+        "run started"
+    );
     let run = &planned.run;
     let c = &resolved.config;
     let started = Instant::now();
@@ -149,5 +161,11 @@ pub fn execute(
         },
         &record,
     )?;
+    tracing::info!(
+        run = %run.label(),
+        wall_s = record.wall_s.unwrap_or(0.0),
+        episodes = episodes.len(),
+        "run done"
+    );
     Ok(Outcome::Finished(load_run(&dir)?, trained.map(Box::new)))
 }

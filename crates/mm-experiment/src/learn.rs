@@ -294,6 +294,23 @@ fn run_seed<A: Learner>(
             let metrics = metrics?;
             agent.checkpoint(dir)?;
             saved_at = Some(agent.observed_steps());
+            let m = crate::curve_metrics(
+                &metrics,
+                mm_core::TcrCriterion {
+                    failure_threshold: config.eval.failure_threshold,
+                },
+            );
+            tracing::info!(
+                seed,
+                env_steps = agent.observed_steps(),
+                tcr = m[0].1,
+                psr = m[1].1,
+                aikf = m[2].1,
+                abc = m[3].1,
+                mean_return = m[4].1,
+                goals = m[5].1,
+                "evaluation during training; checkpoint written"
+            );
             Ok(metrics)
         },
         progress,
@@ -318,6 +335,13 @@ fn run_seed<A: Learner>(
         .map_err(|e| invalid("evaluation", e))?;
     agent.set_evaluating(false);
     let final_eval = t.elapsed();
+    tracing::info!(
+        seed,
+        episodes = final_metrics.len(),
+        training_s = trained.saturating_sub(eval_time).as_secs_f64(),
+        final_evaluation_s = final_eval.as_secs_f64(),
+        "final evaluation"
+    );
     agent
         .checkpoint(dir)
         .map_err(|e| invalid("checkpoint", e))?;
