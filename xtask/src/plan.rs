@@ -47,6 +47,17 @@ pub(crate) fn git_rev() -> Option<String> {
         .then(|| String::from_utf8_lossy(&out.stdout).trim().to_owned())
 }
 
+/// `<dir>/run.log`, opened for appending (the folder made if needed).
+fn open_run_log(dir: &Path) -> Result<std::fs::File> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let path = dir.join("run.log");
+    std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&path)
+        .with_context(|| format!("opening {}", path.display()))
+}
+
 /// Executes one planned run in this process, with a progress bar, its
 /// `tracing` events appended to `<run folder>/run.log`.
 pub(crate) fn execute_one(p: &PlannedRun, total: usize) -> Result<FinishedRun> {
@@ -60,12 +71,7 @@ pub(crate) fn execute_one(p: &PlannedRun, total: usize) -> Result<FinishedRun> {
     if matches!(state, mm_experiment::runs::RunState::Done(_)) {
         return execute_logged(p, total);
     }
-    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
-    let log = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(dir.join("run.log"))
-        .with_context(|| format!("opening {}", dir.join("run.log").display()))?;
+    let log = open_run_log(&dir)?;
     let subscriber = tracing_subscriber::fmt()
         .with_writer(std::sync::Mutex::new(log))
         .with_ansi(false)
@@ -164,12 +170,16 @@ fn execute_children(plan_path: &Path, plan: &Plan, which: &[usize], jobs: usize)
             let Some(i) = pending.pop_front() else { break };
             let p = &plan.runs[i];
             let dir = p.dir();
-            std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
-            let log = std::fs::OpenOptions::new()
-                .create(true)
-                .append(true)
-                .open(dir.join("run.log"))
-                .with_context(|| format!("opening {}", dir.join("run.log").display()))?;
+            // A finished run needs no child (and its log stays as it is).
+            if matches!(
+                mm_experiment::runs::run_state(&dir, &p.config_hash),
+                Ok(mm_experiment::runs::RunState::Done(_))
+            ) {
+                bar.inc(1);
+                say(&bar, format!("{}: already done (skipped)", p.run.label()));
+                continue;
+            }
+            let log = open_run_log(&dir)?;
             let child = Command::new(&exe)
                 .args(["run", "--plan"])
                 .arg(plan_path)
