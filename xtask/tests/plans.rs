@@ -316,3 +316,105 @@ fn transfer_evaluates_checkpoints_and_names_a_bad_one() {
             .contains("\"done\"")
     );
 }
+
+/// A training run killed with SIGKILL after its first checkpoint resumes
+/// from it when the plan runs again, and ends exactly as the same run
+/// uninterrupted: the same training episodes (with their step counts), the
+/// same learning curve, the same final evaluation.
+#[test]
+fn a_run_killed_mid_training_resumes_exactly() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let (whole, killed) = (dir.path().join("whole"), dir.path().join("killed"));
+    let args = |out: &Path| -> Vec<String> {
+        [
+            "experiment",
+            "cross-room",
+            "--profile",
+            "smoke",
+            "--method",
+            "n2m2",
+            "--seeds",
+            "1",
+            "--set",
+            "train.env_steps=2500",
+            "--set",
+            "train.eval_every=500",
+            "--set",
+            "eval.record_episodes=0",
+            "--out",
+            out.to_str().expect("utf-8"),
+        ]
+        .map(String::from)
+        .to_vec()
+    };
+    let run = |v: &[String]| xtask(&v.iter().map(String::as_str).collect::<Vec<_>>(), &[]);
+    ok(&run(&args(&whole)));
+
+    let mut plan_only = args(&killed);
+    plan_only.push("--plan-only".into());
+    ok(&run(&plan_only));
+    let plan = killed.join("plans/experiment-cross-room.jsonl");
+    let run_dir = killed.join("cross-room/n2m2/seed-0");
+    let resume = run_dir.join("resume.safetensors");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_xtask"))
+        .args([
+            "run",
+            "--plan",
+            plan.to_str().expect("utf-8"),
+            "--index",
+            "0",
+        ])
+        .env_remove("SLURM_ARRAY_TASK_ID")
+        .env_remove("JOB_COMPLETION_INDEX")
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("spawn xtask run");
+    let started = std::time::Instant::now();
+    while !resume.exists() {
+        assert!(
+            started.elapsed() < std::time::Duration::from_secs(300),
+            "no checkpoint after 5 minutes"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    child.kill().expect("SIGKILL"); // `Child::kill` is SIGKILL on Unix
+    child.wait().expect("reaped");
+    let record = std::fs::read_to_string(run_dir.join("run.json")).expect("run.json");
+    assert!(
+        record.contains("\"status\": \"running\"") && !run_dir.join("curve.jsonl").exists(),
+        "the run finished before it was killed; give it a longer budget: {record}"
+    );
+
+    // Again: it resumes from the checkpoint, not from the beginning.
+    ok(&xtask(
+        &[
+            "run",
+            "--plan",
+            plan.to_str().expect("utf-8"),
+            "--index",
+            "0",
+        ],
+        &[],
+    ));
+    let log = std::fs::read_to_string(run_dir.join("run.log")).expect("run.log");
+    assert!(
+        log.contains("resuming from its latest checkpoint") && log.contains("resumed from"),
+        "{log}"
+    );
+    assert!(!resume.exists(), "a finished run keeps no resume file");
+    for file in ["training-episodes.jsonl", "curve.jsonl", "episodes.jsonl"] {
+        let read = |root: &Path| {
+            std::fs::read_to_string(root.join("cross-room/n2m2/seed-0").join(file))
+                .unwrap_or_else(|e| panic!("{file}: {e}"))
+        };
+        assert!(
+            read(&killed) == read(&whole),
+            "{file} differs after the resume"
+        );
+    }
+    let episodes = std::fs::read_to_string(run_dir.join("training-episodes.jsonl")).expect("read");
+    assert!(episodes.lines().count() > 4, "{episodes}");
+    let record = std::fs::read_to_string(run_dir.join("run.json")).expect("run.json");
+    assert!(record.contains("\"status\": \"done\""), "{record}");
+}

@@ -35,6 +35,15 @@ pub enum Error {
     /// `step` was called on an environment whose episode has ended.
     #[error("step called after the episode ended; call reset first")]
     EpisodeOver,
+    /// A saved state (a run's resume checkpoint) lacks a key or holds a
+    /// malformed value under it.
+    #[error("resume state: {key}: {why}")]
+    State {
+        /// The key.
+        key: String,
+        /// What is wrong with it.
+        why: String,
+    },
     /// An error from an implementation of one of the traits.
     #[error(transparent)]
     Other(#[from] Box<dyn std::error::Error + Send + Sync + 'static>),

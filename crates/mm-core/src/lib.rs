@@ -10,7 +10,11 @@
 //! - [`EpisodeMetrics`] and [`aggregate`]: the paper's AIKF, ABC, TCR and PSR,
 //!   and [`ResultsTable`], the one results format used everywhere.
 //!
-//! The crate depends on nothing heavier than `serde` and `thiserror`: no
+//! - [`State`] / [`Resumable`]: the named arrays a component saves its whole
+//!   state into, so that an interrupted run resumes exactly.
+//!
+//! The crate depends on nothing heavier than `serde`, `thiserror` and
+//! `rand_chacha` (the generator every component draws from): no
 //! neural-network, physics or linear-algebra crate may appear here.
 
 mod action;
@@ -23,6 +27,7 @@ mod obs;
 mod pendulum;
 mod record;
 mod seed;
+pub mod state;
 mod table;
 pub mod testing;
 
@@ -41,6 +46,7 @@ pub use obs::{ObsBatch, ObsSpec, Observation};
 pub use pendulum::{PENDULUM_STEPS, Pendulum};
 pub use record::{Episode, Transition};
 pub use seed::derive_seed;
+pub use state::{Resumable, State};
 pub use table::{ResultsRow, ResultsTable};
 
 /// Traits only, for `use mm_core::prelude::*`.

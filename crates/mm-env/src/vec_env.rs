@@ -1,8 +1,9 @@
 //! [`ParVecEnv`]: environments stepped in parallel on a rayon pool.
 
+use mm_core::state::{Array, State, key};
 use mm_core::{
-    Env, EnvSpec, ObsBatch, Result, VecEnv, VecStep, collect_vec_step, episode_seed,
-    step_with_auto_reset,
+    Env, EnvSpec, ObsBatch, Observation, Result, Resumable, VecEnv, VecStep, collect_vec_step,
+    episode_seed, step_with_auto_reset,
 };
 use rayon::prelude::*;
 
@@ -17,6 +18,12 @@ pub struct ParVecEnv<E> {
     episodes: Vec<u64>,
     seed: u64,
     pool: rayon::ThreadPool,
+    /// The actions of each environment's episode in progress, flat: with
+    /// the episode's seed they are the environment's whole state
+    /// ([`Resumable`]).
+    actions: Vec<Vec<f32>>,
+    /// The latest observation of each environment.
+    last: Vec<Option<Observation>>,
 }
 
 impl<E: Env> ParVecEnv<E> {
@@ -33,6 +40,8 @@ impl<E: Env> ParVecEnv<E> {
             .expect("a rayon pool starts");
         let episodes = vec![0; envs.len()];
         Self {
+            actions: vec![Vec::new(); envs.len()],
+            last: vec![None; envs.len()],
             envs,
             episodes,
             seed,
@@ -71,8 +80,11 @@ impl<E: Env> VecEnv for ParVecEnv<E> {
                 .collect()
         });
         let mut batch = ObsBatch::with_capacity(self.spec().obs, obs.len());
-        for o in obs {
-            batch.push(&o?)?;
+        for (i, o) in obs.into_iter().enumerate() {
+            let o = o?;
+            batch.push(&o)?;
+            self.actions[i].clear();
+            self.last[i] = Some(o);
         }
         Ok(batch)
     }
@@ -98,6 +110,149 @@ impl<E: Env> VecEnv for ParVecEnv<E> {
                 })
                 .collect()
         });
-        collect_vec_step(spec, steps.into_iter().collect::<Result<Vec<_>>>()?)
+        let steps = steps.into_iter().collect::<Result<Vec<_>>>()?;
+        for (i, s) in steps.iter().enumerate() {
+            if let Some(first) = &s.reset_obs {
+                self.actions[i].clear();
+                self.last[i] = Some(first.clone());
+            } else {
+                self.actions[i].extend_from_slice(&actions[i * dim..(i + 1) * dim]);
+                self.last[i] = Some(s.step.obs.clone());
+            }
+        }
+        collect_vec_step(spec, steps)
+    }
+}
+
+fn replay_error(key: String, why: String) -> mm_core::Error {
+    mm_core::Error::State { key, why }
+}
+
+/// The vector's seed, each environment's episode index, the actions of its
+/// episode in progress and its latest observation. Restoring resets each
+/// environment on its episode's seed and replays the actions (an
+/// environment's state is a function of its seed and actions), then checks
+/// that it arrives at the saved observation: a different one, or an
+/// episode that ends during the replay, is an error (an environment that is
+/// not deterministic, or another scene or config).
+impl<E: Env> Resumable for ParVecEnv<E> {
+    fn save_state(&self, prefix: &str, state: &mut State) -> Result<()> {
+        state.put_u64(key(prefix, "seed"), self.seed);
+        state.put(key(prefix, "episodes"), Array::U64(self.episodes.clone()));
+        for (i, a) in self.actions.iter().enumerate() {
+            state.put(key(prefix, &format!("actions.{i}")), Array::F32(a.clone()));
+        }
+        let last: Option<Vec<Observation>> = self.last.iter().cloned().collect();
+        if let Some(last) = last {
+            state.put_observations(&key(prefix, "last"), &last);
+        }
+        Ok(())
+    }
+
+    fn load_state(&mut self, prefix: &str, state: &State) -> Result<()> {
+        let seed_key = key(prefix, "seed");
+        if state.u64(&seed_key)? != self.seed {
+            return Err(replay_error(
+                seed_key,
+                "saved by a vector with another seed".into(),
+            ));
+        }
+        let episodes_key = key(prefix, "episodes");
+        let episodes = state.u64s(&episodes_key)?.to_vec();
+        mm_core::state::check_len(&episodes_key, episodes.len(), self.envs.len())?;
+        let actions = (0..self.envs.len())
+            .map(|i| Ok(state.f32s(&key(prefix, &format!("actions.{i}")))?.to_vec()))
+            .collect::<Result<Vec<_>>>()?;
+        let last_key = key(prefix, "last");
+        let saved = state.observations(&last_key)?;
+        mm_core::state::check_len(&last_key, saved.len(), self.envs.len())?;
+        let dim = self.spec().action.dim;
+        let seed = self.seed;
+        let replayed: Vec<Result<Observation>> = self.pool.install(|| {
+            self.envs
+                .par_iter_mut()
+                .enumerate()
+                .map(|(i, env)| {
+                    let mut obs = env.reset(episode_seed(seed, i, episodes[i]))?;
+                    let n = actions[i].len() / dim;
+                    for (t, a) in actions[i].chunks_exact(dim).enumerate() {
+                        let step = env.step(a)?;
+                        if step.done() {
+                            return Err(replay_error(
+                                key(prefix, &format!("actions.{i}")),
+                                format!(
+                                    "replaying environment {i}: its episode ended after {} of {n} steps",
+                                    t + 1
+                                ),
+                            ));
+                        }
+                        obs = step.obs;
+                    }
+                    Ok(obs)
+                })
+                .collect()
+        });
+        for (i, (obs, saved)) in replayed.into_iter().zip(&saved).enumerate() {
+            let obs = obs?;
+            if &obs != saved {
+                return Err(replay_error(
+                    key(prefix, &format!("actions.{i}")),
+                    format!(
+                        "replaying environment {i} arrives at another observation than the saved one (another scene or config, or an environment that is not deterministic)"
+                    ),
+                ));
+            }
+            self.last[i] = Some(obs);
+        }
+        self.episodes = episodes;
+        self.actions = actions;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+#[expect(clippy::unwrap_used, reason = "tests")]
+mod tests {
+    use mm_core::{Pendulum, Resumable as _, State, VecEnv as _};
+
+    use super::ParVecEnv;
+
+    fn actions(t: usize) -> Vec<f32> {
+        (0..3)
+            .map(|i| ((t * 7 + i * 3) % 11) as f32 / 5.5 - 1.0)
+            .collect()
+    }
+
+    /// Saved in the middle of episodes (after the first ones ended) and
+    /// restored into a fresh vector, it steps on exactly as the original.
+    #[test]
+    fn a_restored_vector_steps_on_identically() {
+        let make = || ParVecEnv::new(vec![Pendulum::default(); 3], 11, 1);
+        let mut a = make();
+        a.reset().expect("reset");
+        for t in 0..230 {
+            a.step(&actions(t)).expect("step");
+        }
+        let mut state = State::new();
+        a.save_state("env", &mut state).expect("saved");
+        let mut b = make();
+        b.load_state("env", &state).expect("restored");
+        for t in 230..500 {
+            assert_eq!(
+                a.step(&actions(t)).expect("step"),
+                b.step(&actions(t)).expect("step")
+            );
+        }
+        let mut other = ParVecEnv::new(vec![Pendulum::default(); 3], 12, 1);
+        let e = other.load_state("env", &state).unwrap_err().to_string();
+        assert!(e.contains("env.seed"), "{e}");
+        // Actions that do not lead where the saved state was are refused.
+        let mut tampered = state.clone();
+        tampered.put("env.actions.1", mm_core::state::Array::F32(vec![0.5; 3]));
+        let e = make().load_state("env", &tampered).unwrap_err().to_string();
+        assert!(
+            e.contains("env.actions.1") && e.contains("another observation"),
+            "{e}"
+        );
     }
 }

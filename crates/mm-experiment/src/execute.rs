@@ -50,16 +50,21 @@ pub fn execute(
 ) -> Result<Outcome> {
     let resolved = planned.resolve_checked()?;
     let dir = planned.dir();
-    match run_state(&dir, &planned.config_hash)? {
+    let resume = match run_state(&dir, &planned.config_hash)? {
         RunState::Done(_) => {
             tracing::info!(run = %planned.run.label(), hash = %planned.config_hash, "already done, skipped");
             return Ok(Outcome::Skipped(load_run(&dir)?));
         }
-        RunState::Fresh => {}
+        RunState::Fresh => false,
         RunState::Interrupted(_) => {
-            tracing::warn!(run = %planned.run.label(), "interrupted before; starting again from the beginning");
+            if dir.join(crate::RESUME_FILE).exists() {
+                tracing::warn!(run = %planned.run.label(), "interrupted before; resuming from its latest checkpoint");
+            } else {
+                tracing::warn!(run = %planned.run.label(), "interrupted before its first checkpoint; starting again from the beginning");
+            }
+            true
         }
-    }
+    };
     tracing::info!(
         run = %planned.run.label(),
         hash = %planned.config_hash,
@@ -124,7 +129,7 @@ pub fn execute(
                     });
                 }
             };
-            let t = trainer(c, run.seed, &dir, &mut *progress)?;
+            let t = trainer(c, run.seed, &dir, resume, &mut *progress)?;
             (t.final_metrics.clone(), Some(t))
         };
     // The recorded episodes, before the done marker.
@@ -148,6 +153,10 @@ pub fn execute(
     record.status = RunStatus::Done;
     record.wall_s = Some(started.elapsed().as_secs_f64());
     let curve = trained.as_ref().map(|t| t.curve.as_slice()).unwrap_or(&[]);
+    let training_episodes = trained
+        .as_ref()
+        .map(|t| t.training_episodes.as_slice())
+        .unwrap_or(&[]);
     write_finished(
         &dir,
         &RunFiles {
@@ -155,12 +164,20 @@ pub fn execute(
             seed: run.seed,
             episodes: &episodes,
             curve,
+            training_episodes,
             timing_csv: trained
                 .as_ref()
                 .map(|t| timing_csv(std::slice::from_ref(t))),
         },
         &record,
     )?;
+    // Done: the resume file has served (the networks stay as checkpoints).
+    let resume_file = dir.join(crate::RESUME_FILE);
+    if resume_file.exists()
+        && let Err(e) = std::fs::remove_file(&resume_file)
+    {
+        tracing::warn!(file = %resume_file.display(), error = %e, "cannot remove the resume file");
+    }
     tracing::info!(
         run = %run.label(),
         wall_s = record.wall_s.unwrap_or(0.0),

@@ -3,14 +3,18 @@
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use mm_core::{Agent, Env as _, EpisodeMetrics, Policy, derive_seed};
+use mm_core::{
+    Agent, Env as _, EpisodeMetrics, Policy, Resumable, State, VecEnv as _, derive_seed,
+};
 use mm_env::{MmEnv, ParVecEnv};
 use mm_nn::{LrSchedule, MapEncoderConfig};
 use mm_sac::{SacAgent, SacAgentConfig, SacConfig as SacNetConfig};
 
 use crate::eval::eval_episode_seed;
 use crate::ours::{OursAgent, OursSettings, Timing};
-use crate::train::{CurvePoint, Progress, TrainPlan, evaluate_policy, train};
+use crate::train::{
+    CurvePoint, LoopState, Progress, TrainPlan, TrainingEpisode, evaluate_policy, train_resumable,
+};
 use crate::{ConfigError, ExperimentConfig, MethodKind, Result};
 
 /// What one trained seed produced.
@@ -27,6 +31,10 @@ pub struct TrainedSeed {
     /// Where the agent's time went (planning, world model); zeros for
     /// methods without them.
     pub timing: Timing,
+    /// Every training episode, in the order they ended.
+    pub training_episodes: Vec<TrainingEpisode>,
+    /// The environment steps it resumed from, if it was resumed.
+    pub resumed_from: Option<u64>,
 }
 
 /// Wall time of one seed by phase.
@@ -89,8 +97,13 @@ pub fn sac_agent_config(config: &ExperimentConfig) -> Result<SacAgentConfig> {
     })
 }
 
+/// The file in a run's folder that a learning run resumes from: the whole
+/// state of the agent, the training environments and the loop at its latest
+/// evaluation (written atomically after each one).
+pub const RESUME_FILE: &str = "resume.safetensors";
+
 /// What the seed loop needs of a learning agent beyond [`Agent`].
-trait Learner: Agent {
+trait Learner: Agent + Resumable {
     /// Writes the networks into `dir` (atomically, file by file).
     fn checkpoint(&self, dir: &Path) -> mm_core::Result<()>;
     /// Environment steps observed.
@@ -141,16 +154,18 @@ pub(crate) fn make_env(config: &ExperimentConfig) -> Result<MmEnv> {
 
 /// Trains SAC (N^2M^2) for one seed on the config's scene, evaluating
 /// during training and at the end, and saves the networks to
-/// `<dir>/sac.safetensors`.
+/// `<dir>/sac.safetensors`. With `resume`, continues from
+/// `<dir>/`[`RESUME_FILE`] when there is one.
 pub fn train_sac_seed(
     config: &ExperimentConfig,
     seed: u64,
     dir: &Path,
+    resume: bool,
     progress: impl FnMut(&Progress),
 ) -> Result<TrainedSeed> {
     let agent_config = sac_agent_config(config)?;
     let mut agent = SacAgent::new(agent_config, seed).map_err(|e| invalid("sac", e))?;
-    run_seed(config, seed, dir, &mut agent, progress)
+    run_seed(config, seed, dir, resume, &mut agent, progress)
 }
 
 /// The paper's method (or one of its ablations, as the config's `[aes]` and
@@ -183,15 +198,17 @@ fn ours_agent(config: &ExperimentConfig, seed: u64) -> Result<OursAgent> {
 
 /// Trains the paper's method (or one of its ablations) for one seed: SAC
 /// and the RSSM from one store, MPFP acting; saves `<dir>/sac.safetensors`
-/// and `<dir>/rssm.safetensors`.
+/// and `<dir>/rssm.safetensors`. With `resume`, continues from
+/// `<dir>/`[`RESUME_FILE`] when there is one.
 pub fn train_ours_seed(
     config: &ExperimentConfig,
     seed: u64,
     dir: &Path,
+    resume: bool,
     progress: impl FnMut(&Progress),
 ) -> Result<TrainedSeed> {
     let mut agent = ours_agent(config, seed)?;
-    run_seed(config, seed, dir, &mut agent, progress)
+    run_seed(config, seed, dir, resume, &mut agent, progress)
 }
 
 /// The deterministic policy a learning method saved in `dir`, ready to
@@ -249,15 +266,83 @@ pub fn evaluate_checkpoint(
     evaluate_policy(&mut *policy, &mut eval_envs, &seeds).map_err(|e| invalid("evaluation", e))
 }
 
+/// Writes the resume file: the agent, the environments, the loop and the
+/// wall time so far.
+fn save_resume<A: Learner>(
+    path: &Path,
+    seed: u64,
+    agent: &A,
+    envs: &ParVecEnv<MmEnv>,
+    ls: &LoopState,
+    wall: (Duration, Duration),
+) -> mm_core::Result<()> {
+    let mut state = State::new();
+    agent.save_state("agent", &mut state)?;
+    envs.save_state("envs", &mut state)?;
+    ls.save_state("loop", &mut state);
+    let nanos = |d: Duration| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX);
+    state.put(
+        "wall",
+        mm_core::state::Array::U64(vec![nanos(wall.0), nanos(wall.1)]),
+    );
+    let meta = std::collections::BTreeMap::from([
+        ("kind".to_owned(), "mm-experiment-resume".to_owned()),
+        ("seed".to_owned(), seed.to_string()),
+        ("env_steps".to_owned(), ls.env_steps.to_string()),
+    ]);
+    mm_nn::state::write(path, &state, &meta)
+}
+
+/// Restores the agent and the environments from the resume file and
+/// returns the loop's state and the wall time (training, evaluation) spent
+/// before. A file that is not a resume file of this seed, or whose state
+/// does not fit the agent or the environments, is an error naming it.
+fn load_resume<A: Learner>(
+    path: &Path,
+    seed: u64,
+    agent: &mut A,
+    envs: &mut ParVecEnv<MmEnv>,
+) -> Result<(LoopState, (Duration, Duration))> {
+    let bad = |message: String| ConfigError::Run {
+        dir: path.to_path_buf(),
+        message: format!(
+            "cannot resume from it: {message}; delete it to start the run again from the beginning"
+        ),
+    };
+    let (state, meta) = mm_nn::state::read(path).map_err(|e| bad(e.to_string()))?;
+    if meta.get("kind").map(String::as_str) != Some("mm-experiment-resume") {
+        return Err(bad("not a resume file".into()));
+    }
+    if meta.get("seed") != Some(&seed.to_string()) {
+        return Err(bad(format!("written by another seed than {seed}")));
+    }
+    agent
+        .load_state("agent", &state)
+        .map_err(|e| bad(e.to_string()))?;
+    envs.load_state("envs", &state)
+        .map_err(|e| bad(e.to_string()))?;
+    let ls =
+        LoopState::load_state("loop", &state, envs.spec().obs).map_err(|e| bad(e.to_string()))?;
+    let wall = state.u64s("wall").map_err(|e| bad(e.to_string()))?;
+    let (t, e) = match wall {
+        [t, e] => (Duration::from_nanos(*t), Duration::from_nanos(*e)),
+        _ => return Err(bad("the wall times are malformed".into())),
+    };
+    Ok((ls, (t, e)))
+}
+
 /// The seed loop every learning method shares: train on a vector of
-/// environments with evaluations (and a checkpoint) every
-/// `train.eval_every` steps, then the final evaluation.
+/// environments with evaluations, a checkpoint of the networks and a
+/// resume file every `train.eval_every` steps, then the final evaluation.
+/// With `resume` and a resume file in `dir`, training continues from it
+/// exactly as it would have without the interruption.
 fn run_seed<A: Learner>(
     config: &ExperimentConfig,
     seed: u64,
     dir: &Path,
+    resume: bool,
     agent: &mut A,
-    progress: impl FnMut(&Progress),
+    mut progress: impl FnMut(&Progress),
 ) -> Result<TrainedSeed> {
     let started = Instant::now();
     let n = config.train.num_envs.max(1);
@@ -273,24 +358,46 @@ fn run_seed<A: Learner>(
     let curve_seeds: Vec<u64> = (0..config.train.eval_episodes as u64)
         .map(|e| eval_episode_seed(seed, e))
         .collect();
+    let resume_path = dir.join(RESUME_FILE);
+    let (from, before) = if resume && resume_path.exists() {
+        let (ls, before) = load_resume(&resume_path, seed, agent, &mut vec_env)?;
+        tracing::info!(
+            seed,
+            env_steps = ls.env_steps,
+            episodes = ls.episodes,
+            "resumed from {}",
+            resume_path.display()
+        );
+        progress(&Progress::Steps {
+            env_steps: ls.env_steps,
+            episodes: ls.episodes,
+            stats: Vec::new(),
+        });
+        (Some(ls), before)
+    } else {
+        (None, (Duration::ZERO, Duration::ZERO))
+    };
+    let resumed_from = from.as_ref().map(|ls| ls.env_steps);
     // A checkpoint after every evaluation: when training stops (a
     // non-finite loss, a killed process), the last evaluated networks stay
     // on disk (written atomically).
-    let mut saved_at: Option<u64> = None;
-    let mut eval_time = Duration::ZERO;
-    let curve = train(
+    let mut saved_at: Option<u64> = resumed_from;
+    let eval_time = std::cell::Cell::new(before.1);
+    let wall_before = before.0 + before.1;
+    let done = train_resumable(
         agent,
         &mut vec_env,
         TrainPlan {
             env_steps: config.train.env_steps,
             eval_every: config.train.eval_every,
         },
+        from,
         |agent| {
             let t = Instant::now();
             agent.set_evaluating(true);
             let metrics = evaluate_policy(agent, &mut eval_envs, &curve_seeds);
             agent.set_evaluating(false);
-            eval_time += t.elapsed();
+            eval_time.set(eval_time.get() + t.elapsed());
             let metrics = metrics?;
             agent.checkpoint(dir)?;
             saved_at = Some(agent.observed_steps());
@@ -313,6 +420,17 @@ fn run_seed<A: Learner>(
             );
             Ok(metrics)
         },
+        |agent, envs, ls| {
+            let wall = wall_before + started.elapsed();
+            save_resume(
+                &resume_path,
+                seed,
+                agent,
+                envs,
+                ls,
+                (wall.saturating_sub(eval_time.get()), eval_time.get()),
+            )
+        },
         progress,
     )
     .map_err(|e| {
@@ -325,7 +443,8 @@ fn run_seed<A: Learner>(
         };
         invalid("training", format!("{e}; {kept}"))
     })?;
-    let trained = started.elapsed();
+    let trained = wall_before + started.elapsed();
+    let eval_time = eval_time.get();
     let final_seeds: Vec<u64> = (0..config.eval.episodes as u64)
         .map(|e| eval_episode_seed(seed, e))
         .collect();
@@ -347,7 +466,7 @@ fn run_seed<A: Learner>(
         .map_err(|e| invalid("checkpoint", e))?;
     Ok(TrainedSeed {
         seed,
-        curve,
+        curve: done.curve,
         final_metrics,
         wall: SeedWall {
             training: trained.saturating_sub(eval_time),
@@ -355,5 +474,7 @@ fn run_seed<A: Learner>(
             final_evaluation: final_eval,
         },
         timing: agent.timing(),
+        training_episodes: done.finished,
+        resumed_from,
     })
 }

@@ -25,7 +25,8 @@ pub use error::{ConfigError, Result};
 pub use eval::{eval_episode_seed, evaluate_scripted, is_scripted};
 pub use execute::{Outcome, execute};
 pub use learn::{
-    SeedWall, TrainedSeed, evaluate_checkpoint, sac_agent_config, train_ours_seed, train_sac_seed,
+    RESUME_FILE, SeedWall, TrainedSeed, evaluate_checkpoint, sac_agent_config, train_ours_seed,
+    train_sac_seed,
 };
 pub use ours::{OursAgent, OursSettings, Timing};
 pub use pendulum::{mean_return, pendulum_sac, sac_pendulum};

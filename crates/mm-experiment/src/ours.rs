@@ -419,3 +419,86 @@ impl Agent for OursAgent {
         Ok(stats)
     }
 }
+
+fn nanos(d: Duration) -> u64 {
+    u64::try_from(d.as_nanos()).unwrap_or(u64::MAX)
+}
+
+/// Everything the agent carries between steps: SAC with its store, the
+/// world model, the planner's generator, both streams' beliefs and last
+/// actions, the counters and generators of this agent, and the time spent
+/// so far.
+impl mm_core::Resumable for OursAgent {
+    fn save_state(&self, prefix: &str, state: &mut mm_core::State) -> mm_core::Result<()> {
+        use mm_core::state::{Array, key};
+        self.sac.save_state(&key(prefix, "sac"), state)?;
+        self.wm.model.save_state(&key(prefix, "wm"), state)?;
+        self.cem.save_state(&key(prefix, "cem"), state)?;
+        self.wm.belief.save_state(&key(prefix, "belief"), state);
+        state.put_bools(key(prefix, "starting"), &self.wm.starting);
+        state.put(key(prefix, "prev"), Array::F32(self.prev.clone()));
+        self.stash
+            .belief
+            .save_state(&key(prefix, "stash.belief"), state);
+        state.put_bools(key(prefix, "stash.starting"), &self.stash.starting);
+        state.put(
+            key(prefix, "stash.prev"),
+            Array::F32(self.stash.prev.clone()),
+        );
+        state.put_bools(key(prefix, "evaluating"), &[self.evaluating]);
+        state.put_u64(key(prefix, "env_steps"), self.env_steps);
+        state.put_rng(&key(prefix, "plan_rng"), &self.plan_rng);
+        state.put_rng(&key(prefix, "window_rng"), &self.window_rng);
+        let t = &self.timing;
+        state.put(
+            key(prefix, "timing"),
+            Array::U64(vec![
+                t.plans,
+                nanos(t.planning_train),
+                nanos(t.planning_eval),
+                nanos(t.filtering),
+                t.wm_steps,
+                nanos(t.wm_training),
+            ]),
+        );
+        Ok(())
+    }
+
+    fn load_state(&mut self, prefix: &str, state: &mm_core::State) -> mm_core::Result<()> {
+        use mm_core::state::{check_len, key};
+        self.sac.load_state(&key(prefix, "sac"), state)?;
+        self.wm.model.load_state(&key(prefix, "wm"), state)?;
+        self.cem.load_state(&key(prefix, "cem"), state)?;
+        self.wm.belief.load_state(&key(prefix, "belief"), state)?;
+        let flags = |name: &str, len: usize| -> mm_core::Result<Vec<bool>> {
+            let k = key(prefix, name);
+            let v = state.bools(&k)?;
+            check_len(&k, v.len(), len)?;
+            Ok(v)
+        };
+        let slots = self.wm.belief.len;
+        self.wm.starting = flags("starting", slots)?;
+        state.copy_f32s(&key(prefix, "prev"), &mut self.prev)?;
+        self.stash
+            .belief
+            .load_state(&key(prefix, "stash.belief"), state)?;
+        self.stash.starting = flags("stash.starting", slots)?;
+        state.copy_f32s(&key(prefix, "stash.prev"), &mut self.stash.prev)?;
+        self.evaluating = flags("evaluating", 1)?[0];
+        self.env_steps = state.u64(&key(prefix, "env_steps"))?;
+        self.plan_rng = state.rng(&key(prefix, "plan_rng"))?;
+        self.window_rng = state.rng(&key(prefix, "window_rng"))?;
+        let timing_key = key(prefix, "timing");
+        let t = state.u64s(&timing_key)?;
+        check_len(&timing_key, t.len(), 6)?;
+        self.timing = Timing {
+            plans: t[0],
+            planning_train: Duration::from_nanos(t[1]),
+            planning_eval: Duration::from_nanos(t[2]),
+            filtering: Duration::from_nanos(t[3]),
+            wm_steps: t[4],
+            wm_training: Duration::from_nanos(t[5]),
+        };
+        Ok(())
+    }
+}

@@ -30,7 +30,7 @@ use mm_core::{EpisodeMetrics, TcrCriterion};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest as _, Sha256};
 
-use crate::train::CurvePoint;
+use crate::train::{CurvePoint, TrainingEpisode};
 use crate::{ConfigError, ResolvedConfig, Result, Selection, resolve};
 
 /// One run: a method, a seed and the scene it is evaluated on; `from` names
@@ -369,7 +369,17 @@ pub(crate) struct RunFiles<'a> {
     pub seed: u64,
     pub episodes: &'a [EpisodeMetrics],
     pub curve: &'a [CurvePoint],
+    pub training_episodes: &'a [TrainingEpisode],
     pub timing_csv: Option<String>,
+}
+
+/// One line of `training-episodes.jsonl`.
+#[derive(Serialize)]
+struct TrainingLine<'a> {
+    env_steps: u64,
+    env: usize,
+    #[serde(flatten)]
+    metrics: &'a EpisodeMetrics,
 }
 
 /// Writes a finished run's files into `dir`, then `record` (status done) as
@@ -413,6 +423,19 @@ pub(crate) fn write_finished(dir: &Path, files: &RunFiles<'_>, record: &RunRecor
             &dir.join("curves.csv"),
             curves_csv(files.curve, criterion, run.seed, &run.scene, &run.method).as_bytes(),
         )?;
+    }
+    if !files.training_episodes.is_empty() {
+        let mut jsonl = String::new();
+        for e in files.training_episodes {
+            let line = TrainingLine {
+                env_steps: e.env_steps,
+                env: e.env,
+                metrics: &e.metrics,
+            };
+            jsonl.push_str(&serde_json::to_string(&line).unwrap_or_default());
+            jsonl.push('\n');
+        }
+        write_atomic(&dir.join("training-episodes.jsonl"), jsonl.as_bytes())?;
     }
     if let Some(t) = &files.timing_csv {
         write_atomic(&dir.join("timing.csv"), t.as_bytes())?;

@@ -3,8 +3,8 @@
 //! often on fixed evaluation seeds.
 
 use mm_core::{
-    ActMode, Agent, Env, EpisodeMetrics, ObsBatch, Policy, Transition, UpdateStats, VecEnv,
-    derive_seed,
+    ActMode, Agent, Env, EpisodeMetrics, ObsBatch, ObsSpec, Observation, Policy, State, Transition,
+    UpdateStats, VecEnv, derive_seed,
 };
 
 /// The seed of evaluation episode `index` of run seed `seed`: a path of
@@ -114,6 +114,121 @@ pub struct TrainPlan {
     pub eval_every: u64,
 }
 
+/// One training episode that ended.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrainingEpisode {
+    /// Environment steps (over all environments) when it ended.
+    pub env_steps: u64,
+    /// The environment of the vector that ran it.
+    pub env: usize,
+    /// What it achieved.
+    pub metrics: EpisodeMetrics,
+}
+
+/// Where the training loop is: with the agent's and the environments'
+/// states, what a checkpoint needs to resume the loop exactly.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LoopState {
+    /// Environment steps so far.
+    pub env_steps: u64,
+    /// Training episodes finished so far.
+    pub episodes: u64,
+    /// The step count of the next evaluation.
+    pub next_eval: u64,
+    /// The evaluations so far.
+    pub curve: Vec<CurvePoint>,
+    /// Every training episode finished so far, in order.
+    pub finished: Vec<TrainingEpisode>,
+    /// The environments' current observations.
+    pub obs: ObsBatch,
+}
+
+impl LoopState {
+    /// Writes the loop's state under `prefix`.
+    pub fn save_state(&self, prefix: &str, state: &mut State) {
+        use mm_core::state::{Array, key};
+        state.put_u64(key(prefix, "env_steps"), self.env_steps);
+        state.put_u64(key(prefix, "episodes"), self.episodes);
+        state.put_u64(key(prefix, "next_eval"), self.next_eval);
+        state.put(
+            key(prefix, "curve.at"),
+            Array::U64(
+                self.curve
+                    .iter()
+                    .flat_map(|c| [c.env_steps, c.episodes])
+                    .collect(),
+            ),
+        );
+        for (j, c) in self.curve.iter().enumerate() {
+            state.put_metrics(&key(prefix, &format!("curve.{j}")), &c.metrics);
+        }
+        state.put(
+            key(prefix, "finished.at"),
+            Array::U64(
+                self.finished
+                    .iter()
+                    .flat_map(|e| [e.env_steps, e.env as u64])
+                    .collect(),
+            ),
+        );
+        let metrics: Vec<EpisodeMetrics> = self.finished.iter().map(|e| e.metrics).collect();
+        state.put_metrics(&key(prefix, "finished"), &metrics);
+        let obs: Vec<Observation> = (0..self.obs.len()).map(|i| self.obs.get(i)).collect();
+        state.put_observations(&key(prefix, "obs"), &obs);
+    }
+
+    /// The loop's state [`LoopState::save_state`] wrote under `prefix`, for
+    /// environments of `spec`.
+    pub fn load_state(prefix: &str, state: &State, spec: ObsSpec) -> mm_core::Result<Self> {
+        use mm_core::state::{check_len, key};
+        let at_key = key(prefix, "curve.at");
+        let at = state.u64s(&at_key)?;
+        if at.len() % 2 != 0 {
+            return Err(mm_core::Error::State {
+                key: at_key,
+                why: "curve positions come in pairs".into(),
+            });
+        }
+        let curve = at
+            .chunks_exact(2)
+            .enumerate()
+            .map(|(j, c)| {
+                Ok(CurvePoint {
+                    env_steps: c[0],
+                    episodes: c[1],
+                    metrics: state.metrics(&key(prefix, &format!("curve.{j}")))?,
+                })
+            })
+            .collect::<mm_core::Result<Vec<_>>>()?;
+        let fin_key = key(prefix, "finished.at");
+        let fin = state.u64s(&fin_key)?;
+        let metrics = state.metrics(&key(prefix, "finished"))?;
+        check_len(&fin_key, fin.len(), 2 * metrics.len())?;
+        let finished = fin
+            .chunks_exact(2)
+            .zip(metrics)
+            .map(|(c, metrics)| TrainingEpisode {
+                env_steps: c[0],
+                env: c[1] as usize,
+                metrics,
+            })
+            .collect();
+        let observations = state.observations(&key(prefix, "obs"))?;
+        let mut obs = ObsBatch::with_capacity(spec, observations.len());
+        for o in &observations {
+            obs.push(o)?;
+        }
+        Ok(Self {
+            env_steps: state.u64(&key(prefix, "env_steps"))?,
+            episodes: state.u64(&key(prefix, "episodes"))?,
+            next_eval: state.u64(&key(prefix, "next_eval"))?,
+            curve,
+            finished,
+            obs,
+        })
+    }
+}
+
 /// Trains `agent` on `env` for `plan.env_steps` steps, calling `evaluate`
 /// every `plan.eval_every` steps and at the end, and `progress` after every
 /// vector step and evaluation. Returns the learning curve.
@@ -121,24 +236,65 @@ pub fn train<A, V>(
     agent: &mut A,
     env: &mut V,
     plan: TrainPlan,
-    mut evaluate: impl FnMut(&mut A) -> mm_core::Result<Vec<EpisodeMetrics>>,
-    mut progress: impl FnMut(&Progress),
+    evaluate: impl FnMut(&mut A) -> mm_core::Result<Vec<EpisodeMetrics>>,
+    progress: impl FnMut(&Progress),
 ) -> mm_core::Result<Vec<CurvePoint>>
+where
+    A: Agent + ?Sized,
+    V: VecEnv + ?Sized,
+{
+    let done = train_resumable(agent, env, plan, None, evaluate, |_, _, _| Ok(()), progress)?;
+    Ok(done.curve)
+}
+
+/// [`train`], resumable: after every evaluation `checkpoint` gets the
+/// agent, the environments and the loop's state (to save them); with
+/// `resume`, the loop continues from a saved state, the agent and the
+/// environments having been restored to the same checkpoint by the caller.
+/// Returns the loop's final state (the curve and every training episode).
+pub fn train_resumable<A, V>(
+    agent: &mut A,
+    env: &mut V,
+    plan: TrainPlan,
+    resume: Option<LoopState>,
+    mut evaluate: impl FnMut(&mut A) -> mm_core::Result<Vec<EpisodeMetrics>>,
+    mut checkpoint: impl FnMut(&A, &V, &LoopState) -> mm_core::Result<()>,
+    mut progress: impl FnMut(&Progress),
+) -> mm_core::Result<LoopState>
 where
     A: Agent + ?Sized,
     V: VecEnv + ?Sized,
 {
     let spec = env.spec();
     let n = env.num_envs();
-    let mut obs = env.reset()?;
-    agent.begin_episodes(&(0..n).collect::<Vec<_>>())?;
+    let mut ls = match resume {
+        Some(ls) => {
+            if ls.obs.len() != n {
+                return Err(mm_core::Error::Shape {
+                    what: "resumed observations (one per environment)",
+                    expected: n,
+                    got: ls.obs.len(),
+                });
+            }
+            ls
+        }
+        None => {
+            let obs = env.reset()?;
+            agent.begin_episodes(&(0..n).collect::<Vec<_>>())?;
+            LoopState {
+                env_steps: 0,
+                episodes: 0,
+                next_eval: plan.eval_every.max(1),
+                curve: Vec::new(),
+                finished: Vec::new(),
+                obs,
+            }
+        }
+    };
     let mut actions = vec![0.0; n * spec.action.dim];
-    let (mut steps, mut episodes) = (0u64, 0u64);
-    let mut next_eval = plan.eval_every.max(1);
-    let mut curve = Vec::new();
     let mut transitions = Vec::with_capacity(n);
-    while steps < plan.env_steps {
-        agent.act(&obs, ActMode::Stochastic, &mut actions)?;
+    while ls.env_steps < plan.env_steps {
+        agent.act(&ls.obs, ActMode::Stochastic, &mut actions)?;
         let vs = env.step(&actions)?;
         transitions.clear();
         for i in 0..n {
@@ -148,7 +304,7 @@ where
             };
             transitions.push(Transition {
                 env_index: i,
-                obs: obs.get(i),
+                obs: ls.obs.get(i),
                 action: actions[i * spec.action.dim..(i + 1) * spec.action.dim].to_vec(),
                 reward: vs.rewards[i],
                 next_obs,
@@ -157,32 +313,42 @@ where
                 info: vs.infos[i],
             });
         }
-        episodes += vs.finished.iter().filter(|f| f.is_some()).count() as u64;
-        steps += n as u64;
+        ls.env_steps += n as u64;
+        for (i, m) in vs.finished.iter().enumerate() {
+            if let Some(metrics) = m {
+                ls.episodes += 1;
+                ls.finished.push(TrainingEpisode {
+                    env_steps: ls.env_steps,
+                    env: i,
+                    metrics: *metrics,
+                });
+            }
+        }
         agent.observe(&transitions)?;
         let finished: Vec<usize> = (0..n).filter(|&i| vs.finished[i].is_some()).collect();
         if !finished.is_empty() {
             agent.begin_episodes(&finished)?;
         }
-        let stats = agent.update(steps)?;
-        obs = vs.obs;
+        let stats = agent.update(ls.env_steps)?;
+        ls.obs = vs.obs;
         progress(&Progress::Steps {
-            env_steps: steps,
-            episodes,
+            env_steps: ls.env_steps,
+            episodes: ls.episodes,
             stats,
         });
-        if steps >= next_eval || steps >= plan.env_steps {
+        if ls.env_steps >= ls.next_eval || ls.env_steps >= plan.env_steps {
             let point = CurvePoint {
-                env_steps: steps,
-                episodes,
+                env_steps: ls.env_steps,
+                episodes: ls.episodes,
                 metrics: evaluate(agent)?,
             };
             progress(&Progress::Evaluated(point.clone()));
-            curve.push(point);
-            while next_eval <= steps {
-                next_eval += plan.eval_every.max(1);
+            ls.curve.push(point);
+            while ls.next_eval <= ls.env_steps {
+                ls.next_eval += plan.eval_every.max(1);
             }
+            checkpoint(agent, env, &ls)?;
         }
     }
-    Ok(curve)
+    Ok(ls)
 }

@@ -42,7 +42,7 @@ fn tiny(method: &str) -> ResolvedConfig {
 }
 
 fn run(method: &str, dir: &Path) -> TrainedSeed {
-    train_ours_seed(&tiny(method).config, 3, dir, |_| {}).unwrap()
+    train_ours_seed(&tiny(method).config, 3, dir, false, |_| {}).unwrap()
 }
 
 #[test]
@@ -75,4 +75,65 @@ fn the_mpfp_switches_turn_planning_off_where_they_say() {
     // The world model trains either way (it is what planning in the other
     // phase uses).
     assert_eq!(no_train.timing.wm_steps, 20);
+}
+
+/// A run stopped after its first checkpoint (here by a panic at the second
+/// evaluation, before anything of it is saved) and resumed from its resume
+/// file ends exactly where the uninterrupted run ends: the same curve, the
+/// same training episodes, the same final evaluation and networks.
+#[test]
+fn a_resumed_run_equals_the_uninterrupted_one() {
+    let config = tiny("ours").config;
+    let whole_dir = tempfile::tempdir().unwrap();
+    let whole = train_ours_seed(&config, 3, whole_dir.path(), false, |_| {}).unwrap();
+
+    let dir = tempfile::tempdir().unwrap();
+    let mut evaluations = 0;
+    let stopped = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        train_ours_seed(&config, 3, dir.path(), false, |p| {
+            if matches!(p, mm_experiment::train::Progress::Evaluated(_)) {
+                evaluations += 1;
+                assert!(evaluations < 2, "stopped at the second evaluation");
+            }
+        })
+    }));
+    assert!(stopped.is_err());
+    assert!(dir.path().join(mm_experiment::RESUME_FILE).is_file());
+    let mut first = None;
+    let resumed = train_ours_seed(&config, 3, dir.path(), true, |p| {
+        if first.is_none() {
+            first = Some(p.clone());
+        }
+    })
+    .unwrap();
+    // It restarted from the first evaluation's step, not from zero.
+    assert_eq!(resumed.resumed_from, Some(300));
+    assert!(matches!(
+        first,
+        Some(mm_experiment::train::Progress::Steps { env_steps: 300, .. })
+    ));
+    assert_eq!(resumed.curve, whole.curve);
+    assert_eq!(resumed.training_episodes, whole.training_episodes);
+    assert!(!whole.training_episodes.is_empty());
+    assert_eq!(resumed.final_metrics, whole.final_metrics);
+    assert_eq!(resumed.timing.wm_steps, whole.timing.wm_steps);
+    for file in ["sac.safetensors", "rssm.safetensors"] {
+        let read = |d: &Path| mm_nn::checkpoint::Checkpoint::read(&d.join(file)).unwrap();
+        // Compared as content (the files' metadata order is a hash map's).
+        let (a, b) = (read(dir.path()), read(whole_dir.path()));
+        assert!(
+            a.tensors == b.tensors && a.metadata == b.metadata,
+            "{file} differs"
+        );
+    }
+
+    // A resume file that is not one is refused, naming it.
+    std::fs::write(dir.path().join(mm_experiment::RESUME_FILE), b"garbage").unwrap();
+    let e = train_ours_seed(&config, 3, dir.path(), true, |_| {})
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains(mm_experiment::RESUME_FILE) && e.contains("delete it"),
+        "{e}"
+    );
 }

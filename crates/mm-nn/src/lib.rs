@@ -13,7 +13,9 @@
 //!   initialisation from the caller's RNG, target-network blending, and
 //!   parameter access for checks;
 //! - [`checkpoint`]: safetensors files with the resolved config and step in
-//!   their metadata, refused when the architecture differs.
+//!   their metadata, refused when the architecture differs;
+//! - [`state`]: a run's resume state as one safetensors file, and the
+//!   modules', burn optimisers' and CPU Adam's parts of it.
 //!
 //! Everything runs on [`device`] (the CPU); the `cuda` and `wgpu` features
 //! switch on burn's GPU backends (not built or tested here). burn's types
@@ -28,6 +30,7 @@ mod error;
 mod mlp;
 mod optim;
 mod params;
+pub mod state;
 mod twohot;
 
 pub use burn;

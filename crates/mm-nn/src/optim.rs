@@ -79,9 +79,9 @@ impl OptimizerConfig {
 /// Adam over one module, counting its steps for the schedule.
 #[derive(Clone)]
 pub struct Optimizer {
-    inner: ModuleOptimizer,
+    pub(crate) inner: ModuleOptimizer,
     config: OptimizerConfig,
-    steps: u64,
+    pub(crate) steps: u64,
 }
 
 impl std::fmt::Debug for Optimizer {

@@ -341,3 +341,17 @@ impl Cem {
         Ok(())
     }
 }
+
+/// A plan is a function of the models and the generator's position (the
+/// sampling buffers are scratch), so the generator is the whole state.
+impl mm_core::Resumable for Cem {
+    fn save_state(&self, prefix: &str, state: &mut mm_core::State) -> mm_core::Result<()> {
+        state.put_rng(&mm_core::state::key(prefix, "rng"), &self.rng);
+        Ok(())
+    }
+
+    fn load_state(&mut self, prefix: &str, state: &mm_core::State) -> mm_core::Result<()> {
+        self.rng = state.rng(&mm_core::state::key(prefix, "rng"))?;
+        Ok(())
+    }
+}

@@ -24,6 +24,7 @@
 pub mod aes;
 mod error;
 pub mod lof;
+mod state;
 mod store;
 mod sumtree;
 mod window;

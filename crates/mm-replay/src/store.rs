@@ -184,21 +184,21 @@ pub struct Store {
     pub(crate) words: usize,
     pub(crate) episodes: VecDeque<Stored>,
     /// Transitions held.
-    transitions: usize,
+    pub(crate) transitions: usize,
     /// `starts[i]`: transitions before episode `i` (for uniform sampling).
-    starts: Vec<usize>,
+    pub(crate) starts: Vec<usize>,
     /// `window_starts[i]`: window positions before episode `i` (for uniform
     /// windows; an episode has `max(1, len - length + 1)`).
     pub(crate) window_starts: Vec<usize>,
     /// Window positions held.
     pub(crate) window_positions: usize,
-    next_id: u64,
+    pub(crate) next_id: u64,
     /// The kept windows' priorities (AES).
     pub(crate) tree: SumTree,
     /// `slots[s]`: the kept window in tree slot `s`: `(episode id, start,
     /// len)`, or `None` for a free slot.
     pub(crate) slots: Vec<Option<(u64, usize, usize)>>,
-    free: Vec<usize>,
+    pub(crate) free: Vec<usize>,
     /// Kept windows held.
     pub(crate) kept: usize,
     /// The largest prediction error reported so far (or the initial one).
@@ -310,7 +310,15 @@ impl Store {
                 }
             }
         }
-        let length = windows.map_or(1, |w| w.length);
+        self.reindex();
+        let id = self.next_id;
+        self.next_id += 1;
+        Ok(id)
+    }
+
+    /// Recomputes the sampling offsets of the held episodes.
+    pub(crate) fn reindex(&mut self) {
+        let length = self.config.windows.map_or(1, |w| w.length);
         self.starts.clear();
         self.window_starts.clear();
         let (mut at, mut positions) = (0, 0);
@@ -320,10 +328,8 @@ impl Store {
             at += e.len;
             positions += e.len.saturating_sub(length) + 1;
         }
+        self.transitions = at;
         self.window_positions = positions;
-        let id = self.next_id;
-        self.next_id += 1;
-        Ok(id)
     }
 
     /// AES of a packed episode: the LOF of the observation each transition

@@ -10,12 +10,12 @@ use crate::{Error, Result};
 /// children on update (no accumulated deltas, so no drift).
 #[derive(Debug, Clone, PartialEq)]
 pub struct SumTree {
-    capacity: usize,
+    pub(crate) capacity: usize,
     /// Leaves start here (a power of two, at least 1).
-    base: usize,
+    pub(crate) base: usize,
     /// `nodes[1]` is the root; node `i` has children `2i`, `2i + 1`; the
     /// leaves are `nodes[base..base + capacity]`.
-    nodes: Vec<f64>,
+    pub(crate) nodes: Vec<f64>,
 }
 
 impl SumTree {

@@ -987,3 +987,51 @@ impl mm_core::WorldModel for Filtered {
         Ok(im.imagination)
     }
 }
+
+impl mm_core::Resumable for WorldModel {
+    /// The parameters, the optimiser's moments, the step count and the
+    /// generator of latent samples.
+    fn save_state(&self, prefix: &str, state: &mut mm_core::State) -> mm_core::Result<()> {
+        use mm_core::state::key;
+        mm_nn::state::put_module(state, &key(prefix, "net"), self.net());
+        self.opt
+            .save_state(&key(prefix, "opt"), self.net(), state)?;
+        state.put_rng(&key(prefix, "rng"), &self.rng);
+        state.put_u64(key(prefix, "steps"), self.steps);
+        Ok(())
+    }
+
+    fn load_state(&mut self, prefix: &str, state: &mm_core::State) -> mm_core::Result<()> {
+        use mm_core::state::key;
+        let net = mm_nn::state::load_module(state, &key(prefix, "net"), self.net().clone())?;
+        let net = self.opt.load_state(&key(prefix, "opt"), net, state)?;
+        self.rng = state.rng(&key(prefix, "rng"))?;
+        self.steps = state.u64(&key(prefix, "steps"))?;
+        self.net = Some(net);
+        self.infer = None;
+        self.fast = None;
+        Ok(())
+    }
+}
+
+impl Belief {
+    /// Stores the rows under `key`.
+    pub fn save_state(&self, key: &str, state: &mut mm_core::State) {
+        use mm_core::state::Array;
+        state.put_u64(format!("{key}.len"), self.len as u64);
+        state.put(format!("{key}.deter"), Array::F32(self.deter.clone()));
+        state.put(format!("{key}.stoch"), Array::F32(self.stoch.clone()));
+    }
+
+    /// Restores the rows [`Belief::save_state`] stored under `key` (the
+    /// same number of rows and sizes).
+    pub fn load_state(&mut self, key: &str, state: &mm_core::State) -> mm_core::Result<()> {
+        mm_core::state::check_len(
+            &format!("{key}.len"),
+            state.usize(&format!("{key}.len"))?,
+            self.len,
+        )?;
+        state.copy_f32s(&format!("{key}.deter"), &mut self.deter)?;
+        state.copy_f32s(&format!("{key}.stoch"), &mut self.stoch)
+    }
+}

@@ -208,3 +208,63 @@ impl Agent for SacAgent {
         ])
     }
 }
+
+impl mm_core::Resumable for SacAgent {
+    /// The learner, the store, the episodes in progress, the step count and
+    /// the generator of warm-up actions and batches.
+    fn save_state(&self, prefix: &str, state: &mut mm_core::State) -> mm_core::Result<()> {
+        use mm_core::state::{Array, key};
+        self.sac.save_state(&key(prefix, "sac"), state)?;
+        self.store.save_state(&key(prefix, "store"), state)?;
+        state.put_u64(key(prefix, "observed"), self.observed);
+        state.put_rng(&key(prefix, "rng"), &self.rng);
+        state.put_bools(
+            key(prefix, "open"),
+            &self.open.iter().map(Option::is_some).collect::<Vec<_>>(),
+        );
+        for (i, e) in self.open.iter().enumerate() {
+            let Some(e) = e else { continue };
+            let p = key(prefix, &format!("open.{i}"));
+            state.put_observations(&key(&p, "obs"), &e.observations);
+            state.put(
+                key(&p, "actions"),
+                Array::F32(e.actions.iter().flatten().copied().collect()),
+            );
+            state.put(key(&p, "rewards"), Array::F32(e.rewards.clone()));
+            state.put_infos(&key(&p, "infos"), &e.infos);
+        }
+        Ok(())
+    }
+
+    fn load_state(&mut self, prefix: &str, state: &mm_core::State) -> mm_core::Result<()> {
+        use mm_core::state::{check_len, key};
+        self.sac.load_state(&key(prefix, "sac"), state)?;
+        self.store.load_state(&key(prefix, "store"), state)?;
+        self.observed = state.u64(&key(prefix, "observed"))?;
+        self.rng = state.rng(&key(prefix, "rng"))?;
+        let ad = self.config.sac.action_dim;
+        let mut open = Vec::new();
+        for (i, present) in state.bools(&key(prefix, "open"))?.into_iter().enumerate() {
+            if !present {
+                open.push(None);
+                continue;
+            }
+            let p = key(prefix, &format!("open.{i}"));
+            let observations = state.observations(&key(&p, "obs"))?;
+            let steps = observations.len().saturating_sub(1);
+            let actions = state.f32s_len(&key(&p, "actions"), steps * ad)?;
+            let rewards = state.f32s_len(&key(&p, "rewards"), steps)?.to_vec();
+            let infos = state.infos(&key(&p, "infos"))?;
+            check_len(&key(&p, "infos"), infos.len(), steps)?;
+            open.push(Some(Episode {
+                observations,
+                actions: actions.chunks_exact(ad).map(<[f32]>::to_vec).collect(),
+                rewards,
+                infos,
+                ..Episode::default()
+            }));
+        }
+        self.open = open;
+        Ok(())
+    }
+}

@@ -484,3 +484,38 @@ fn q_min(
     net.q2.forward(params, &w.q_in, n, &mut w.q2)?;
     Ok(())
 }
+
+impl CpuSac {
+    /// The flat parameters, the temperature and the three Adams' moments.
+    pub(crate) fn save_state(&self, prefix: &str, state: &mut mm_core::State) {
+        use mm_core::state::{Array, key};
+        state.put(key(prefix, "actor"), Array::F32(self.actor.clone()));
+        state.put(key(prefix, "critic"), Array::F32(self.critic.clone()));
+        state.put(key(prefix, "target"), Array::F32(self.target.clone()));
+        state.put(key(prefix, "log_alpha"), Array::F32(vec![self.log_alpha]));
+        self.actor_opt.save_state(&key(prefix, "actor_opt"), state);
+        self.critic_opt
+            .save_state(&key(prefix, "critic_opt"), state);
+        self.alpha_opt.save_state(&key(prefix, "alpha_opt"), state);
+    }
+
+    /// Restores what [`CpuSac::save_state`] wrote (the same sizes).
+    pub(crate) fn load_state(
+        &mut self,
+        prefix: &str,
+        state: &mm_core::State,
+    ) -> mm_core::Result<()> {
+        use mm_core::state::key;
+        state.copy_f32s(&key(prefix, "actor"), &mut self.actor)?;
+        state.copy_f32s(&key(prefix, "critic"), &mut self.critic)?;
+        state.copy_f32s(&key(prefix, "target"), &mut self.target)?;
+        let mut log_alpha = [0.0f32];
+        state.copy_f32s(&key(prefix, "log_alpha"), &mut log_alpha)?;
+        self.log_alpha = log_alpha[0];
+        self.actor_opt
+            .load_state(&key(prefix, "actor_opt"), state)?;
+        self.critic_opt
+            .load_state(&key(prefix, "critic_opt"), state)?;
+        self.alpha_opt.load_state(&key(prefix, "alpha_opt"), state)
+    }
+}

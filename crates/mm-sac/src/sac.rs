@@ -616,3 +616,68 @@ fn normal(rng: &mut ChaCha8Rng) -> f32 {
     let u2: f64 = rng.random();
     ((-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()) as f32
 }
+
+impl mm_core::Resumable for Sac {
+    /// The update count, the noise generator and, on [`Backend::Cpu`], the
+    /// flat parameters and Adam moments of the CPU path; on
+    /// [`Backend::Burn`], the modules and burn's optimiser records.
+    fn save_state(&self, prefix: &str, state: &mut mm_core::State) -> mm_core::Result<()> {
+        use mm_core::state::key;
+        state.put_rng(&key(prefix, "rng"), &self.rng);
+        state.put_u64(key(prefix, "updates"), self.updates);
+        if let Some(cpu) = &self.cpu {
+            cpu.save_state(&key(prefix, "cpu"), state);
+            return Ok(());
+        }
+        let (Some(actor), Some(critic), Some(log_alpha)) =
+            (&self.actor, &self.critic, &self.log_alpha)
+        else {
+            return Err(mm_core::Error::other(Error::Config(
+                "SAC is in a failed state".into(),
+            )));
+        };
+        mm_nn::state::put_module(state, &key(prefix, "actor"), actor);
+        mm_nn::state::put_module(state, &key(prefix, "critic"), critic);
+        mm_nn::state::put_module(state, &key(prefix, "target"), &self.target);
+        mm_nn::state::put_module(state, &key(prefix, "log_alpha"), log_alpha);
+        self.actor_opt
+            .save_state(&key(prefix, "actor_opt"), actor, state)?;
+        self.critic_opt
+            .save_state(&key(prefix, "critic_opt"), critic, state)?;
+        self.alpha_opt
+            .save_state(&key(prefix, "alpha_opt"), log_alpha, state)?;
+        Ok(())
+    }
+
+    fn load_state(&mut self, prefix: &str, state: &mm_core::State) -> mm_core::Result<()> {
+        use mm_core::state::key;
+        use mm_nn::state::load_module;
+        self.rng = state.rng(&key(prefix, "rng"))?;
+        self.updates = state.u64(&key(prefix, "updates"))?;
+        if let Some(cpu) = &mut self.cpu {
+            return cpu.load_state(&key(prefix, "cpu"), state);
+        }
+        let (Some(actor), Some(critic), Some(log_alpha)) =
+            (self.actor.take(), self.critic.take(), self.log_alpha.take())
+        else {
+            return Err(mm_core::Error::other(Error::Config(
+                "SAC is in a failed state".into(),
+            )));
+        };
+        let actor = load_module(state, &key(prefix, "actor"), actor)?;
+        let critic = load_module(state, &key(prefix, "critic"), critic)?;
+        let log_alpha = load_module(state, &key(prefix, "log_alpha"), log_alpha)?;
+        self.target = load_module(state, &key(prefix, "target"), self.target.clone())?;
+        let actor = self
+            .actor_opt
+            .load_state(&key(prefix, "actor_opt"), actor, state)?;
+        let critic = self
+            .critic_opt
+            .load_state(&key(prefix, "critic_opt"), critic, state)?;
+        let log_alpha = self
+            .alpha_opt
+            .load_state(&key(prefix, "alpha_opt"), log_alpha, state)?;
+        self.restore(actor, critic, log_alpha);
+        Ok(())
+    }
+}

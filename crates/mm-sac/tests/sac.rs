@@ -352,3 +352,85 @@ fn the_agent_is_the_planners_critic() {
         .expect_err("a short output is refused");
     assert!(err.to_string().contains("Q values"), "{err}");
 }
+
+/// Drives an agent for `steps` steps of 2 environments from `from` on
+/// (episodes of 10 steps, some still open at the end) and returns what it
+/// did: the actions taken and the update statistics.
+fn drive(agent: &mut SacAgent, from: u64, steps: u64) -> Vec<String> {
+    let mut log = Vec::new();
+    let mut a = [0.0f32; 4];
+    for t in from..from + steps {
+        let mut rng = ChaCha8Rng::seed_from_u64(t);
+        let o = obs_batch(2, t);
+        agent.act(&o, ActMode::Stochastic, &mut a).expect("act");
+        let transitions: Vec<Transition> = (0..2)
+            .map(|i| Transition {
+                env_index: i,
+                obs: o.get(i),
+                action: a[2 * i..2 * i + 2].to_vec(),
+                reward: o.get(i).state[0],
+                next_obs: obs(&mut rng),
+                terminated: t % 10 == 9 && i == 0,
+                truncated: t % 10 == 9 && i == 1,
+                info: StepInfo::default(),
+            })
+            .collect();
+        agent.observe(&transitions).expect("observe");
+        let stats = agent.update(2 * (t + 1)).expect("update");
+        log.push(format!("{a:?} {stats:?}"));
+    }
+    log
+}
+
+/// An agent saved mid-run (mid-episode) and restored into a freshly made
+/// one continues exactly as the original: same actions, same updates, same
+/// state afterwards, on both backends.
+#[test]
+fn a_restored_agent_continues_exactly() {
+    use mm_core::{Resumable as _, State};
+    for backend in [Backend::Cpu, Backend::Burn] {
+        let cfg = SacAgentConfig {
+            backend,
+            ..agent_config()
+        };
+        let mut original = SacAgent::new(cfg.clone(), 5).expect("agent");
+        drive(&mut original, 0, 25);
+        let mut state = State::new();
+        original.save_state("agent", &mut state).expect("saved");
+        let mut restored = SacAgent::new(cfg.clone(), 99).expect("agent");
+        restored.load_state("agent", &state).expect("loaded");
+        assert_eq!(
+            drive(&mut original, 25, 20),
+            drive(&mut restored, 25, 20),
+            "{backend:?}"
+        );
+        let (mut a, mut b) = (State::new(), State::new());
+        original.save_state("agent", &mut a).expect("saved");
+        restored.save_state("agent", &mut b).expect("saved");
+        // burn's optimiser records list the parameters in hash-map order:
+        // equal content, other bytes. Everything else is equal bit for bit.
+        let differing: Vec<&str> = a
+            .iter()
+            .filter(|(k, v)| !k.ends_with(".record") && b.get(k).ok() != Some(*v))
+            .map(|(k, _)| k)
+            .collect();
+        assert!(differing.is_empty(), "{backend:?}: {differing:?}");
+        assert_eq!(a.len(), b.len());
+        // A state of the other backend is refused, naming a key.
+        let other = if backend == Backend::Cpu {
+            Backend::Burn
+        } else {
+            Backend::Cpu
+        };
+        let mut wrong = SacAgent::new(
+            SacAgentConfig {
+                backend: other,
+                ..cfg
+            },
+            1,
+        )
+        .expect("agent");
+        let e = wrong.load_state("agent", &state).expect_err("refused").to_string();
+        assert!(e.contains("agent.sac."), "{e}");
+    }
+}

@@ -25,9 +25,9 @@ fn flush(x: f32, floor: f32) -> f32 {
 #[derive(Debug, Clone)]
 pub struct Adam {
     config: OptimizerConfig,
-    m: Vec<f32>,
-    v: Vec<f32>,
-    steps: u64,
+    pub(crate) m: Vec<f32>,
+    pub(crate) v: Vec<f32>,
+    pub(crate) steps: u64,
 }
 
 impl Adam {
