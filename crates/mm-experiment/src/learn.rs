@@ -422,6 +422,7 @@ fn run_seed<A: Learner>(
         },
         |agent, envs, ls| {
             let wall = wall_before + started.elapsed();
+            let t = Instant::now();
             save_resume(
                 &resume_path,
                 seed,
@@ -429,7 +430,15 @@ fn run_seed<A: Learner>(
                 envs,
                 ls,
                 (wall.saturating_sub(eval_time.get()), eval_time.get()),
-            )
+            )?;
+            tracing::info!(
+                seed,
+                env_steps = ls.env_steps,
+                bytes = std::fs::metadata(&resume_path).map_or(0, |m| m.len()),
+                write_ms = t.elapsed().as_secs_f64() * 1e3,
+                "resume file written"
+            );
+            Ok(())
         },
         progress,
     )

@@ -430,7 +430,10 @@ fn a_restored_agent_continues_exactly() {
             1,
         )
         .expect("agent");
-        let e = wrong.load_state("agent", &state).expect_err("refused").to_string();
+        let e = wrong
+            .load_state("agent", &state)
+            .expect_err("refused")
+            .to_string();
         assert!(e.contains("agent.sac."), "{e}");
     }
 }
