@@ -6,7 +6,6 @@ use std::path::{Path, PathBuf};
 
 use mm_core::{AggregateMetrics, MeanStd};
 use plotters::coord::Shift;
-use plotters::coord::ranged1d::SegmentValue;
 use plotters::prelude::*;
 
 use crate::{ConfigError, Result};
@@ -256,17 +255,20 @@ where
         } else {
             (x_max * 1.18).max(1.0)
         };
+        // One unit of the vertical axis per method, the first on top:
+        // method `i` is centred at `n - 1 - i`.
         let mut chart = ChartBuilder::on(area)
             .margin(12)
             .x_label_area_size(44)
             .y_label_area_size(if k == 0 { 150 } else { 8 })
-            .build_cartesian_2d(0.0..x_max, (0..n).into_segmented())?;
+            .build_cartesian_2d(0.0..x_max, -0.5..(f64::from(n) - 0.5))?;
         let names = names.clone();
         chart
             .configure_mesh()
             .disable_y_mesh()
             .light_line_style(WHITE.mix(0.0))
             .x_desc(label)
+            .x_labels(8)
             .x_label_formatter(&|x| {
                 if x_max < 5.0 {
                     format!("{x:.1}")
@@ -276,39 +278,33 @@ where
             })
             .label_style(("sans-serif", 15))
             .axis_desc_style(("sans-serif", 16))
-            .y_labels(groups.len().max(1))
-            .y_label_formatter(&move |v: &SegmentValue<i32>| match v {
-                // The first method on top.
-                SegmentValue::CenterOf(i) if k == 0 && *i < n => names
-                    .get((n - 1 - *i) as usize)
+            .y_labels(groups.len().max(1) * 2 + 1)
+            .y_label_formatter(&move |v: &f64| {
+                let i = v.round();
+                if k != 0 || (v - i).abs() > 1e-6 || i < 0.0 || i >= f64::from(n) {
+                    return String::new();
+                }
+                names
+                    .get((f64::from(n) - 1.0 - i) as usize)
                     .cloned()
-                    .unwrap_or_default(),
-                _ => String::new(),
+                    .unwrap_or_default()
             })
             .draw()?;
         for (i, g) in groups.iter().enumerate() {
             let m = pick(&g.metrics);
-            let i = n - 1 - i as i32;
-            let mut bar: Rectangle<(f64, SegmentValue<i32>)> = Rectangle::new(
-                [
-                    (0.0, SegmentValue::Exact(i)),
-                    (m.mean, SegmentValue::Exact(i + 1)),
-                ],
+            let y = f64::from(n - 1 - i as i32);
+            chart.draw_series(std::iter::once(Rectangle::new(
+                [(0.0, y - 0.34), (m.mean, y + 0.34)],
                 color(g.color).mix(0.85).filled(),
-            );
-            bar.set_margin(8, 8, 0, 0);
-            chart.draw_series(std::iter::once(bar))?;
+            )))?;
             let (lo, hi) = ((m.mean - m.std).max(0.0), m.mean + m.std);
             chart.draw_series(std::iter::once(PathElement::new(
-                vec![
-                    (lo, SegmentValue::CenterOf(i)),
-                    (hi, SegmentValue::CenterOf(i)),
-                ],
+                vec![(lo, y), (hi, y)],
                 BLACK.stroke_width(2),
             )))?;
             chart.draw_series(std::iter::once(Text::new(
                 format!("{:.1}", m.mean),
-                (hi + x_max * 0.01, SegmentValue::CenterOf(i)),
+                (hi + x_max * 0.01, y),
                 ("sans-serif", 14),
             )))?;
         }
