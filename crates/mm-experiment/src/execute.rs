@@ -151,7 +151,11 @@ pub fn execute(
         },
     )?;
     record.status = RunStatus::Done;
-    record.wall_s = Some(started.elapsed().as_secs_f64());
+    // With the time of interrupted invocations before a resume.
+    let before = trained
+        .as_ref()
+        .map_or(std::time::Duration::ZERO, |t| t.wall_before_resume);
+    record.wall_s = Some((started.elapsed() + before).as_secs_f64());
     let curve = trained.as_ref().map(|t| t.curve.as_slice()).unwrap_or(&[]);
     let training_episodes = trained
         .as_ref()

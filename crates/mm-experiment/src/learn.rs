@@ -35,6 +35,9 @@ pub struct TrainedSeed {
     pub training_episodes: Vec<TrainingEpisode>,
     /// The environment steps it resumed from, if it was resumed.
     pub resumed_from: Option<u64>,
+    /// Wall time spent before the resume (training and curve evaluations
+    /// of the interrupted invocations), zero if not resumed.
+    pub wall_before_resume: Duration,
 }
 
 /// Wall time of one seed by phase.
@@ -485,5 +488,6 @@ fn run_seed<A: Learner>(
         timing: agent.timing(),
         training_episodes: done.finished,
         resumed_from,
+        wall_before_resume: wall_before,
     })
 }

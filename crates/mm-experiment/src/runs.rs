@@ -147,7 +147,9 @@ pub struct RunRecord {
     /// The git revision of the code that ran it, when known.
     #[serde(default)]
     pub git_rev: Option<String>,
-    /// Wall time of the whole run, seconds (when done).
+    /// Wall time of the whole run, seconds (when done); for a resumed run,
+    /// with the interrupted invocations' time up to the checkpoint it
+    /// resumed from.
     #[serde(default)]
     pub wall_s: Option<f64>,
 }
