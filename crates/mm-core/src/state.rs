@@ -155,24 +155,12 @@ impl State {
 
     /// The single `u64` under `key`.
     pub fn u64(&self, key: &str) -> Result<u64> {
-        match self.u64s(key)? {
-            [v] => Ok(*v),
-            v => Err(state_error(
-                key,
-                format!("holds {} values, expected 1", v.len()),
-            )),
-        }
+        single(key, self.u64s(key)?)
     }
 
     /// The single `f64` under `key`.
     pub fn f64(&self, key: &str) -> Result<f64> {
-        match self.f64s(key)? {
-            [v] => Ok(*v),
-            v => Err(state_error(
-                key,
-                format!("holds {} values, expected 1", v.len()),
-            )),
-        }
+        single(key, self.f64s(key)?)
     }
 
     /// The single `u64` under `key` as a `usize`.
@@ -378,6 +366,17 @@ impl State {
                 })
             })
             .collect()
+    }
+}
+
+/// The one value of a key's array.
+fn single<T: Copy>(key: &str, values: &[T]) -> Result<T> {
+    match values {
+        [v] => Ok(*v),
+        v => Err(state_error(
+            key,
+            format!("holds {} values, expected 1", v.len()),
+        )),
     }
 }
 
