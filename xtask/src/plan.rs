@@ -114,6 +114,25 @@ fn execute_logged(p: &PlannedRun, total: usize) -> Result<FinishedRun> {
                 let tcr = latest_tcr.map_or_else(|| "-".to_owned(), |t| format!("{t:.0}%"));
                 bar.set_message(format!("{episodes} episodes, latest TCR {tcr}"));
             }
+            Progress::Resumed {
+                env_steps,
+                episodes,
+                latest,
+            } => {
+                // Start the bar at the checkpoint, its rate from now on.
+                bar.set_position(*env_steps);
+                bar.reset_eta();
+                last = *env_steps;
+                latest_tcr = latest
+                    .as_ref()
+                    .map(|p| curve_metrics(&p.metrics, criterion)[0].1);
+                say(
+                    &bar,
+                    format!(
+                        "{method} seed {seed}: resumed at {env_steps} steps ({episodes} episodes)"
+                    ),
+                );
+            }
             Progress::Evaluated(point) => {
                 let m = curve_metrics(&point.metrics, criterion);
                 latest_tcr = Some(m[0].1);

@@ -19,6 +19,7 @@ pub(crate) fn sac_pendulum_check() -> Result<(), String> {
     for seed in 0..SEEDS {
         let curve = sac_pendulum(seed, STEPS, EVAL_EVERY, EVAL_EPISODES, |p| match p {
             Progress::Steps { .. } => bar.inc(1),
+            Progress::Resumed { .. } => {}
             Progress::Evaluated(point) => bar.set_message(format!(
                 "seed {seed}: return {:.0} at {} steps",
                 mean_return(&point.metrics),

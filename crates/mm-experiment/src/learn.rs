@@ -345,7 +345,7 @@ fn run_seed<A: Learner>(
     dir: &Path,
     resume: bool,
     agent: &mut A,
-    mut progress: impl FnMut(&Progress),
+    progress: impl FnMut(&Progress),
 ) -> Result<TrainedSeed> {
     let started = Instant::now();
     let n = config.train.num_envs.max(1);
@@ -371,11 +371,6 @@ fn run_seed<A: Learner>(
             "resumed from {}",
             resume_path.display()
         );
-        progress(&Progress::Steps {
-            env_steps: ls.env_steps,
-            episodes: ls.episodes,
-            stats: Vec::new(),
-        });
         (Some(ls), before)
     } else {
         (None, (Duration::ZERO, Duration::ZERO))

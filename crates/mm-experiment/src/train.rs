@@ -92,6 +92,16 @@ pub enum Progress {
     },
     /// An evaluation finished.
     Evaluated(CurvePoint),
+    /// The loop resumed from a saved state, before its first step: where
+    /// it starts again and the latest evaluation before the interruption.
+    Resumed {
+        /// Environment steps already done.
+        env_steps: u64,
+        /// Training episodes already finished.
+        episodes: u64,
+        /// The latest evaluation of the saved curve, if any.
+        latest: Option<CurvePoint>,
+    },
 }
 
 /// One evaluation during training.
@@ -276,6 +286,11 @@ where
                     got: ls.obs.len(),
                 });
             }
+            progress(&Progress::Resumed {
+                env_steps: ls.env_steps,
+                episodes: ls.episodes,
+                latest: ls.curve.last().cloned(),
+            });
             ls
         }
         None => {

@@ -99,18 +99,30 @@ fn a_resumed_run_equals_the_uninterrupted_one() {
     }));
     assert!(stopped.is_err());
     assert!(dir.path().join(mm_experiment::RESUME_FILE).is_file());
-    let mut first = None;
+    let mut reports = Vec::new();
     let resumed = train_ours_seed(&config, 3, dir.path(), true, |p| {
-        if first.is_none() {
-            first = Some(p.clone());
+        if reports.len() < 2 {
+            reports.push(p.clone());
         }
     })
     .unwrap();
-    // It restarted from the first evaluation's step, not from zero.
+    // It restarted from the first evaluation's step, not from zero, and
+    // said so before its first step.
     assert_eq!(resumed.resumed_from, Some(300));
     assert!(matches!(
-        first,
-        Some(mm_experiment::train::Progress::Steps { env_steps: 300, .. })
+        reports.first(),
+        Some(mm_experiment::train::Progress::Resumed {
+            env_steps: 300,
+            latest: Some(_),
+            ..
+        })
+    ));
+    assert!(matches!(
+        reports.get(1),
+        Some(mm_experiment::train::Progress::Steps {
+            env_steps: 301..,
+            ..
+        })
     ));
     assert_eq!(resumed.curve, whole.curve);
     assert_eq!(resumed.training_episodes, whole.training_episodes);
