@@ -20,6 +20,20 @@ pub(crate) struct Args {
     /// Folder holding scenes/, methods/ and profiles/.
     #[arg(long, default_value_os_t = crate::default_configs_dir())]
     configs: PathBuf,
+    /// rssm-imagination: world-model training steps per configuration.
+    #[arg(long, default_value_t = crate::verify_rssm::TRAIN_STEPS)]
+    wm_steps: u64,
+    /// rssm-imagination: recorded training episodes per scene.
+    #[arg(long, default_value_t = crate::verify_rssm::TRAIN_EPISODES)]
+    wm_episodes: u64,
+    /// rssm-imagination: only these scenes (default cross-room and
+    /// dynamic-scene; comma-separated).
+    #[arg(long, value_delimiter = ',')]
+    wm_scenes: Vec<String>,
+    /// rssm-imagination: only these window kinds (`aes`, `uniform`;
+    /// default both).
+    #[arg(long, value_delimiter = ',')]
+    wm_windows: Vec<String>,
 }
 
 /// A check: its name, what it verifies, and the function that runs it
@@ -54,7 +68,17 @@ const CHECKS: &[Check] = &[
     Check {
         name: "rssm-imagination",
         about: "world model on recorded episodes (AES and uniform windows, cross-room and dynamic-scene): 8-step open-loop imagination beats copying the last map and state",
-        run: |args| crate::verify_rssm::rssm_imagination(&args.configs),
+        run: |args| {
+            crate::verify_rssm::rssm_imagination(
+                &args.configs,
+                crate::verify_rssm::Budget {
+                    steps: args.wm_steps,
+                    episodes: args.wm_episodes,
+                    scenes: args.wm_scenes.clone(),
+                    windows: args.wm_windows.clone(),
+                },
+            )
+        },
     },
     Check {
         name: "cem-toy",

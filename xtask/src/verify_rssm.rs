@@ -16,11 +16,47 @@ use mm_rssm::{Actions, Belief, ImaginationMode, RssmConfig, WorldModel};
 use rand::SeedableRng as _;
 use rand_chacha::ChaCha8Rng;
 
-/// Training episodes per scene (seeds 1000..), held-out ones (2000..).
-const TRAIN_EPISODES: u64 = 48;
+/// Training episodes per scene by default (seeds 1000..), held-out ones
+/// (2000..).
+pub(crate) const TRAIN_EPISODES: u64 = 48;
 const TEST_EPISODES: u64 = 6;
-/// World-model training steps (batch 16 x 32) per scene and window kind.
+/// World-model training steps (batch 16 x 32) per scene and window kind by
+/// default.
 pub(crate) const TRAIN_STEPS: u64 = 1_200;
+const SCENES: [&str; 2] = ["cross-room", "dynamic-scene"];
+const WINDOWS: [&str; 2] = ["aes", "uniform"];
+
+/// The check's budget and which of its four configurations to run.
+#[derive(Debug, Clone)]
+pub(crate) struct Budget {
+    /// World-model training steps per configuration.
+    pub steps: u64,
+    /// Recorded training episodes per scene.
+    pub episodes: u64,
+    /// Scenes (default: cross-room and dynamic-scene).
+    pub scenes: Vec<String>,
+    /// Window kinds, `aes` and/or `uniform` (default: both).
+    pub windows: Vec<String>,
+}
+
+impl Budget {
+    /// Fills the defaults and refuses unknown scenes or window kinds.
+    pub(crate) fn resolved(mut self) -> Result<Self, String> {
+        if self.scenes.is_empty() {
+            self.scenes = SCENES.map(str::to_owned).to_vec();
+        }
+        if self.windows.is_empty() {
+            self.windows = WINDOWS.map(str::to_owned).to_vec();
+        }
+        if let Some(w) = self.windows.iter().find(|w| !WINDOWS.contains(&w.as_str())) {
+            return Err(format!("unknown window kind `{w}` (known: aes, uniform)"));
+        }
+        if self.steps == 0 || self.episodes == 0 {
+            return Err("the world-model check needs at least one step and one episode".into());
+        }
+        Ok(self)
+    }
+}
 /// Learning rate of this short budget (Dreamer V1's world-model rate; the
 /// default 1e-4 of Dreamer V3 is for runs a hundred times longer).
 const LR: f64 = 6e-4;
@@ -30,7 +66,6 @@ const START_EVERY: usize = 12;
 /// Observations filtered before each start, from `h = 0` (a training
 /// window's length: the model never saw a longer filtered history).
 const CONTEXT: usize = 32;
-const SCENES: [&str; 2] = ["cross-room", "dynamic-scene"];
 
 fn record(env: &mut MmEnv, seed: u64) -> Result<Episode, String> {
     mm_env::record_oracle_with_bursts(env, seed, seed ^ 0x5eed).map_err(|e| e.to_string())
@@ -84,14 +119,43 @@ impl Scores {
     }
 }
 
+/// Scores `pred` against `truth`, the copy baseline being `last`.
+fn score(
+    s: &mut Scores,
+    pred: &mm_core::Observation,
+    truth: &mm_core::Observation,
+    last: &mm_core::Observation,
+) {
+    for ((&p, &y), &c) in pred.map.iter().zip(&truth.map).zip(&last.map) {
+        let p = f64::from(p).clamp(1e-7, 1.0 - 1e-7);
+        s.bce -= if y > 0.5 { p.ln() } else { (1.0 - p).ln() };
+        s.cells += 1;
+        if y > 0.5 {
+            s.occupied += 1;
+            s.occupied_hit += usize::from(p > 0.5);
+            s.copy_hit += usize::from(c > 0.5);
+        }
+        s.copy_wrong += usize::from((c > 0.5) != (y > 0.5));
+    }
+    for ((&p, &y), &c) in pred.state.iter().zip(&truth.state).zip(&last.state) {
+        s.state_se += f64::from(p - y).powi(2);
+        s.copy_state_se += f64::from(c - y).powi(2);
+        s.state_values += 1;
+    }
+}
+
 /// Open-loop imagination from every `START_EVERY`-th step of each held-out
-/// episode after `CONTEXT` filtered observations, scored per horizon step.
+/// episode after `CONTEXT` filtered observations, scored per horizon step;
+/// and the reconstruction of the last filtered observation (the posterior
+/// decoded), which separates what the encoder and decoders keep from what
+/// the dynamics predict.
 fn evaluate(
     model: &mut WorldModel,
     test: &[Episode],
     spec: mm_core::ObsSpec,
-) -> Result<Vec<Scores>, String> {
+) -> Result<(Scores, Vec<Scores>), String> {
     let err = |e: mm_rssm::Error| e.to_string();
+    let mut recon = Scores::default();
     let mut scores = vec![Scores::default(); HORIZON];
     for ep in test {
         let len = ep.len();
@@ -114,6 +178,9 @@ fn evaluate(
                     .observe(&mut belief, &batch, &prev, &[first])
                     .map_err(err)?;
             }
+            let decoded = model.decode(&belief).map_err(err)?;
+            let last = &ep.observations[t];
+            score(&mut recon, &decoded.get(0), last, last);
             let actions: Vec<f32> = ep.actions[t..t + HORIZON].concat();
             let im = model
                 .imagine(
@@ -124,42 +191,26 @@ fn evaluate(
                     true,
                 )
                 .map_err(err)?;
-            let last = &ep.observations[t];
             for (k, s) in scores.iter_mut().enumerate() {
-                let truth = &ep.observations[t + k + 1];
-                let pred = &im.steps[k];
-                for ((&p, &y), &c) in pred.maps.iter().zip(&truth.map).zip(&last.map) {
-                    let p = f64::from(p).clamp(1e-7, 1.0 - 1e-7);
-                    s.bce -= if y > 0.5 { p.ln() } else { (1.0 - p).ln() };
-                    s.cells += 1;
-                    if y > 0.5 {
-                        s.occupied += 1;
-                        s.occupied_hit += usize::from(p > 0.5);
-                        s.copy_hit += usize::from(c > 0.5);
-                    }
-                    s.copy_wrong += usize::from((c > 0.5) != (y > 0.5));
-                }
-                for ((&p, &y), &c) in pred.states.iter().zip(&truth.state).zip(&last.state) {
-                    s.state_se += f64::from(p - y).powi(2);
-                    s.copy_state_se += f64::from(c - y).powi(2);
-                    s.state_values += 1;
-                }
+                score(s, &im.steps[k].get(0), &ep.observations[t + k + 1], last);
             }
             t += START_EVERY;
         }
     }
-    Ok(scores)
+    Ok((recon, scores))
 }
 
-pub(crate) fn rssm_imagination(configs: &Path) -> Result<(), String> {
+pub(crate) fn rssm_imagination(configs: &Path, budget: Budget) -> Result<(), String> {
+    let budget = budget.resolved()?;
+    let (steps, episodes) = (budget.steps, budget.episodes);
     let started = Instant::now();
     let mut failures = Vec::new();
     println!(
-        "World model (deterministic 256, stochastic 16 x 16, hidden 256, encoder 8/16/16), {TRAIN_STEPS} steps of 16 x 32 windows at learning rate {LR} on {TRAIN_EPISODES} recorded episodes per scene; open-loop {HORIZON}-step imagination (latent, true actions) from every {START_EVERY}th step of {TEST_EPISODES} held-out episodes, each after {CONTEXT} filtered observations."
+        "World model (deterministic 256, stochastic 16 x 16, hidden 256, encoder 8/16/16), {steps} steps of 16 x 32 windows at learning rate {LR} on {episodes} recorded episodes per scene; open-loop {HORIZON}-step imagination (latent, true actions) from every {START_EVERY}th step of {TEST_EPISODES} held-out episodes, each after {CONTEXT} filtered observations."
     );
-    for scene in SCENES {
+    for scene in &budget.scenes {
         let selection = Selection {
-            scene: scene.into(),
+            scene: scene.clone(),
             method: "ours".into(),
             profile: "quick".into(),
             overrides: vec![],
@@ -169,7 +220,7 @@ pub(crate) fn rssm_imagination(configs: &Path) -> Result<(), String> {
         let mut env = MmEnv::new(c.env.clone(), c.scene.clone(), c.eval.failure_threshold)
             .map_err(|e| e.to_string())?;
         let spec = env.spec().obs;
-        let train: Vec<Episode> = (0..TRAIN_EPISODES)
+        let train: Vec<Episode> = (0..episodes)
             .map(|i| record(&mut env, 1000 + i))
             .collect::<Result<_, _>>()?;
         let test: Vec<Episode> = (0..TEST_EPISODES)
@@ -181,6 +232,9 @@ pub(crate) fn rssm_imagination(configs: &Path) -> Result<(), String> {
             test.iter().map(Episode::len).sum::<usize>()
         );
         for (label, aes) in [("AES", Some(AesConfig::default())), ("uniform", None)] {
+            if !budget.windows.iter().any(|w| w.eq_ignore_ascii_case(label)) {
+                continue;
+            }
             let mut store = Store::new(StoreConfig {
                 capacity: 1_000_000,
                 map_cells: spec.map_len(),
@@ -196,7 +250,7 @@ pub(crate) fn rssm_imagination(configs: &Path) -> Result<(), String> {
             config.lr = mm_nn::LrSchedule::constant(LR);
             let mut model = WorldModel::new(config, 0).map_err(|e| e.to_string())?;
             let mut rng = ChaCha8Rng::seed_from_u64(1);
-            let bar = ProgressBar::new(TRAIN_STEPS);
+            let bar = ProgressBar::new(steps);
             bar.set_style(
                 ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} {msg} ({elapsed})")
                     .unwrap_or_else(|_| ProgressStyle::default_bar()),
@@ -204,7 +258,7 @@ pub(crate) fn rssm_imagination(configs: &Path) -> Result<(), String> {
             bar.set_prefix(format!("{scene} / {label}"));
             let t = Instant::now();
             let mut last = None;
-            for step in 0..TRAIN_STEPS {
+            for step in 0..steps {
                 let stats = model
                     .train_on(&mut store, 16, &mut rng)
                     .map_err(|e| format!("{scene} / {label}, step {step}: {e}"))?;
@@ -219,7 +273,7 @@ pub(crate) fn rssm_imagination(configs: &Path) -> Result<(), String> {
             }
             bar.finish_and_clear();
             let train_s = t.elapsed().as_secs_f64();
-            let scores = evaluate(&mut model, &test, spec)?;
+            let (recon, scores) = evaluate(&mut model, &test, spec)?;
             if let Some(s) = last {
                 println!(
                     "\n{label} windows: final training loss {:.2} (map {:.2}, state {:.3}, reward {:.3}, cont {:.3}, KL {:.2}), {train_s:.0} s ({:.2} steps/s)",
@@ -229,13 +283,19 @@ pub(crate) fn rssm_imagination(configs: &Path) -> Result<(), String> {
                     s.reward,
                     s.cont,
                     s.kl,
-                    TRAIN_STEPS as f64 / train_s
+                    steps as f64 / train_s
                 );
             }
             println!(
                 "| step | map BCE model / copy | occupied-cell acc. model / copy | state MSE model / copy |"
             );
             println!("|---|---|---|---|");
+            println!(
+                "| 0 (reconstruction) | {:.4} / - | {:.3} / - | {:.4} / - |",
+                recon.model_bce(),
+                recon.model_acc(),
+                recon.model_mse()
+            );
             for (k, s) in scores.iter().enumerate() {
                 println!(
                     "| {} | {:.4} / {:.4} | {:.3} / {:.3} | {:.4} / {:.4} |",

@@ -519,6 +519,33 @@ impl WorldModel {
         Ok(())
     }
 
+    /// The observations the model decodes from `belief` (occupancy
+    /// probabilities and raw states, one row per belief row): after
+    /// [`observe`](Self::observe), the reconstruction of the latest
+    /// observation. Computed on the flat-buffer CPU path whatever the
+    /// inference setting (the two are tested equal).
+    pub fn decode(&mut self, belief: &Belief) -> Result<ObsBatch> {
+        let c = &self.config;
+        let n = belief.len;
+        let (d, sf) = (c.deter, c.stoch_flat());
+        check_len("decode: h", n * d, belief.deter.len())?;
+        check_len("decode: z", n * sf, belief.stoch.len())?;
+        let spec = ObsSpec {
+            map_side: c.encoder.map_side,
+            map_resolution: 0.0,
+            state_dim: c.encoder.state_dim,
+        };
+        self.ensure_fast()?;
+        let Some(fast) = &self.fast else {
+            unreachable!("just built")
+        };
+        let mut feat = Vec::new();
+        cat_rows(&belief.deter, d, &belief.stoch, sf, n, &mut feat);
+        let (mut maps, mut states) = (Vec::new(), Vec::new());
+        fast.decode(&feat, n, &mut maps, &mut states, &mut self.scratch);
+        ObsBatch::from_parts(spec, maps, states).map_err(|e| Error::BadInput(e.to_string()))
+    }
+
     /// Imagines `horizon` steps from `start` (one row per candidate; see
     /// [`Belief::repeat_rows`]) with actions given or drawn from a policy on
     /// the decoded observations, in either mode (module docs). Returns the

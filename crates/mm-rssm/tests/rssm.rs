@@ -324,6 +324,10 @@ fn imagination_has_the_shapes_asked_for_and_is_deterministic_per_seed() {
         assert_eq!(given.steps.len(), 4);
         assert_eq!(given.imagination.final_obs.len(), 6);
         assert_eq!(given.imagination.actions, actions);
+        if mode == ImaginationMode::Latent {
+            // The last step's observation is what the final state decodes to.
+            assert_eq!(m.decode(&given.belief).unwrap(), given.steps[3]);
+        }
         assert!(
             given
                 .imagination
@@ -384,6 +388,10 @@ fn imagination_has_the_shapes_asked_for_and_is_deterministic_per_seed() {
         )
         .unwrap_err();
     assert!(e.to_string().contains("horizon"), "{e}");
+    let mut short = m.initial_belief(2);
+    short.deter.pop();
+    let e = m.decode(&short).unwrap_err();
+    assert!(e.to_string().contains("decode: h"), "{e}");
 }
 
 #[test]
