@@ -308,6 +308,25 @@ pub(crate) fn rssm_imagination(configs: &Path, budget: Budget) -> Result<(), Str
                     s.copy_mse()
                 );
             }
+            // The same on episodes it trained on: a gap to the held-out
+            // figures is overfitting, not a model that cannot fit.
+            let seen = &train[..train.len().min(TEST_EPISODES as usize)];
+            let (seen_recon, seen_scores) = evaluate(&mut model, seen, spec)?;
+            let line = |what: &str, s: &Scores| {
+                format!(
+                    "{what} BCE {:.4}, occupied acc. {:.3}, state MSE {:.4}",
+                    s.model_bce(),
+                    s.model_acc(),
+                    s.model_mse()
+                )
+            };
+            println!(
+                "On {} training episodes: {}; {}; {}",
+                seen.len(),
+                line("reconstruction", &seen_recon),
+                line("step 1", &seen_scores[0]),
+                line(&format!("step {HORIZON}"), &seen_scores[HORIZON - 1])
+            );
             let end = &scores[HORIZON - 1];
             if !(end.model_bce() < end.copy_bce()
                 && end.model_acc() > end.copy_acc()
