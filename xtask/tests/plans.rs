@@ -8,11 +8,18 @@ use common::copy_configs;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-fn xtask(args: &[&str], env: &[(&str, &str)]) -> Output {
+/// The program with `args`, free of the cluster's index variables (a test
+/// run inside a SLURM or Kubernetes job would otherwise pick them up).
+fn command(args: &[&str]) -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_xtask"));
     c.args(args)
         .env_remove("SLURM_ARRAY_TASK_ID")
         .env_remove("JOB_COMPLETION_INDEX");
+    c
+}
+
+fn xtask(args: &[&str], env: &[(&str, &str)]) -> Output {
+    let mut c = command(args);
     for (k, v) in env {
         c.env(k, v);
     }
@@ -356,16 +363,14 @@ fn a_run_killed_mid_training_resumes_exactly() {
     let plan = killed.join("plans/experiment-cross-room.jsonl");
     let run_dir = killed.join("cross-room/n2m2/seed-0");
     let resume = run_dir.join("resume.safetensors");
-    let mut child = Command::new(env!("CARGO_BIN_EXE_xtask"))
-        .args([
-            "run",
-            "--plan",
-            plan.to_str().expect("utf-8"),
-            "--index",
-            "0",
-        ])
-        .env_remove("SLURM_ARRAY_TASK_ID")
-        .env_remove("JOB_COMPLETION_INDEX")
+    let run_index_0 = [
+        "run",
+        "--plan",
+        plan.to_str().expect("utf-8"),
+        "--index",
+        "0",
+    ];
+    let mut child = command(&run_index_0)
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::null())
         .spawn()
@@ -387,16 +392,7 @@ fn a_run_killed_mid_training_resumes_exactly() {
     );
 
     // Again: it resumes from the checkpoint, not from the beginning.
-    ok(&xtask(
-        &[
-            "run",
-            "--plan",
-            plan.to_str().expect("utf-8"),
-            "--index",
-            "0",
-        ],
-        &[],
-    ));
+    ok(&xtask(&run_index_0, &[]));
     let log = std::fs::read_to_string(run_dir.join("run.log")).expect("run.log");
     assert!(
         log.contains("resuming from its latest checkpoint") && log.contains("resumed from"),
