@@ -87,6 +87,20 @@ struct Scores {
     state_se: f64,
     copy_state_se: f64,
     state_values: usize,
+    /// The same per part of the state (`mm_env::STATE_LAYOUT`).
+    part_se: [f64; PARTS],
+    copy_part_se: [f64; PARTS],
+    part_values: [usize; PARTS],
+}
+
+const PARTS: usize = mm_env::STATE_LAYOUT.len();
+
+/// The part of the state vector index `i` belongs to.
+fn part_of(i: usize) -> usize {
+    mm_env::STATE_LAYOUT
+        .iter()
+        .position(|(_, r)| r.contains(&i))
+        .unwrap_or(PARTS - 1)
 }
 
 impl Scores {
@@ -137,10 +151,21 @@ fn score(
         }
         s.copy_wrong += usize::from((c > 0.5) != (y > 0.5));
     }
-    for ((&p, &y), &c) in pred.state.iter().zip(&truth.state).zip(&last.state) {
-        s.state_se += f64::from(p - y).powi(2);
-        s.copy_state_se += f64::from(c - y).powi(2);
+    for (i, ((&p, &y), &c)) in pred
+        .state
+        .iter()
+        .zip(&truth.state)
+        .zip(&last.state)
+        .enumerate()
+    {
+        let (se, copy_se) = (f64::from(p - y).powi(2), f64::from(c - y).powi(2));
+        s.state_se += se;
+        s.copy_state_se += copy_se;
         s.state_values += 1;
+        let k = part_of(i);
+        s.part_se[k] += se;
+        s.copy_part_se[k] += copy_se;
+        s.part_values[k] += 1;
     }
 }
 
@@ -306,6 +331,23 @@ pub(crate) fn rssm_imagination(configs: &Path, budget: Budget) -> Result<(), Str
                     s.copy_acc(),
                     s.model_mse(),
                     s.copy_mse()
+                );
+            }
+            println!(
+                "\nState MSE per part, model / copy (reconstruction, step 1, step {HORIZON}):"
+            );
+            println!("| part | reconstruction | step 1 | step {HORIZON} |");
+            println!("|---|---|---|---|");
+            for (k, (name, _)) in mm_env::STATE_LAYOUT.iter().enumerate() {
+                let mse = |s: &Scores| s.part_se[k] / s.part_values[k].max(1) as f64;
+                let copy = |s: &Scores| s.copy_part_se[k] / s.part_values[k].max(1) as f64;
+                println!(
+                    "| {name} | {:.4} | {:.4} / {:.4} | {:.4} / {:.4} |",
+                    mse(&recon),
+                    mse(&scores[0]),
+                    copy(&scores[0]),
+                    mse(&scores[HORIZON - 1]),
+                    copy(&scores[HORIZON - 1])
                 );
             }
             // The same on episodes it trained on: a gap to the held-out

@@ -43,6 +43,17 @@ use crate::{Error, Result};
 /// Length of the state vector.
 pub const STATE_DIM: usize = 41;
 
+/// The state vector's parts (module docs): name and index range, in order.
+pub const STATE_LAYOUT: [(&str, std::ops::Range<usize>); 7] = [
+    ("previous action", 0..2),
+    ("joint angles", 2..8),
+    ("achieved EE pose", 8..17),
+    ("next desired EE pose", 17..26),
+    ("planned EE velocity", 26..29),
+    ("goal pose", 29..38),
+    ("EE to goal", 38..41),
+];
+
 /// The arm's configuration at the start of every episode: the flange 0.5 m
 /// ahead of the arm base, 0.35 m above it, pointing down.
 fn home_configuration(robot: &MobileManipulator) -> [f64; JOINTS] {

@@ -27,7 +27,9 @@ mod world;
 
 pub use astar::Grid;
 pub use config::{EnvConfig, Layout, RewardConfig, SceneConfig};
-pub use env::{MmEnv, STATE_DIM, TaskState, TraceStep, record_oracle_with_bursts, run_episode};
+pub use env::{
+    MmEnv, STATE_DIM, STATE_LAYOUT, TaskState, TraceStep, record_oracle_with_bursts, run_episode,
+};
 pub use error::{Error, Result};
 pub use geom::Rect;
 pub use motion::{Goal, GoalKind, MotionGenerator, MotionParams};

@@ -555,3 +555,64 @@ fn cpu_inference_equals_burn() {
         );
     }
 }
+
+/// Filtering a training window with `observe` and decoding each step
+/// reconstructs it as well as the training loss says: the inference path
+/// runs the same recurrence as training (a mismatch, such as another
+/// first-step rule, shows here as a reconstruction far worse than the
+/// loss).
+#[test]
+fn filtered_reconstruction_matches_the_training_loss() {
+    let mut m = WorldModel::new(config(), 11).unwrap();
+    let b = batch(8);
+    for _ in 0..300 {
+        m.train_step(&b).unwrap();
+    }
+    let stats = m.train_step(&b).unwrap();
+    let mut maps = Vec::new();
+    b.unpack_maps(&mut maps);
+    let (steps, cells) = (b.length + 1, SIDE * SIDE);
+    let (mut state_se, mut map_bce, mut n) = (0.0f64, 0.0f64, 0.0f64);
+    for w in 0..b.batch {
+        let mut belief = m.initial_belief(1);
+        for j in 0..steps {
+            if j > 0 && b.valid[w * b.length + j - 1] == 0.0 {
+                break;
+            }
+            let row = w * steps + j;
+            let o = ObsBatch::from_parts(
+                spec(),
+                maps[row * cells..(row + 1) * cells].to_vec(),
+                b.states[row * STATE..(row + 1) * STATE].to_vec(),
+            )
+            .unwrap();
+            let prev = if j == 0 {
+                vec![0.0; 2]
+            } else {
+                b.actions[(w * b.length + j - 1) * 2..(w * b.length + j) * 2].to_vec()
+            };
+            m.observe(&mut belief, &o, &prev, &[j == 0]).unwrap();
+            let d = m.decode(&belief).unwrap();
+            let symlog = |v: f32| f64::from(v.signum() * v.abs().ln_1p());
+            for (p, y) in d.states.iter().zip(&o.states) {
+                state_se += (symlog(*p) - symlog(*y)).powi(2);
+            }
+            for (p, y) in d.maps.iter().zip(&o.maps) {
+                let p = f64::from(*p).clamp(1e-7, 1.0 - 1e-7);
+                map_bce -= if *y > 0.5 { p.ln() } else { (1.0 - p).ln() };
+            }
+            n += 1.0;
+        }
+    }
+    let (state, map) = (state_se / n, map_bce / n);
+    eprintln!(
+        "train state {} map {}; filtered state {state} map {map}",
+        stats.state, stats.map
+    );
+    assert!(
+        state < 2.0 * f64::from(stats.state) + 0.05 && map < 2.0 * f64::from(stats.map) + 0.5,
+        "filtered reconstruction state {state} map {map}, training loss state {} map {}",
+        stats.state,
+        stats.map
+    );
+}

@@ -219,6 +219,32 @@ fn non_finite_actions_are_rejected_without_touching_the_state() {
 }
 
 #[test]
+fn the_state_layout_tiles_the_state_and_names_its_parts() {
+    let mut next = 0;
+    for (name, r) in mm_env::STATE_LAYOUT {
+        assert_eq!(r.start, next, "{name} does not follow its predecessor");
+        next = r.end;
+    }
+    assert_eq!(next, mm_env::STATE_DIM);
+    let part = |name: &str| {
+        mm_env::STATE_LAYOUT
+            .iter()
+            .find(|(n, _)| *n == name)
+            .map(|(_, r)| r.clone())
+            .expect("a part of that name")
+    };
+    let mut e = env();
+    e.reset(3).expect("reset");
+    let obs = e.step(&[0.25, -0.5]).expect("step").obs;
+    assert_eq!(obs.state[part("previous action")], [0.25, -0.5]);
+    assert!(
+        obs.state[part("joint angles")]
+            .iter()
+            .all(|v| (-1.0..=1.0).contains(v))
+    );
+}
+
+#[test]
 fn malformed_configs_name_the_key() {
     let bad = EnvConfig {
         dt: -0.1,
