@@ -37,8 +37,9 @@ impl Outcome {
 /// Executes `planned` in its folder: skips it when the folder is marked
 /// done with the planned configuration hash; refuses, touching nothing, when
 /// the folder was made with another hash or the config files changed since
-/// planning; otherwise runs it (from the start: an interrupted run's
-/// partial files are overwritten) and marks it done. Transfer runs need
+/// planning; otherwise runs it and marks it done. An interrupted run
+/// resumes from its resume file when it has one (its latest evaluation),
+/// and starts again from the beginning otherwise. Transfer runs need
 /// their source run done with the hash its configuration has now.
 /// `progress` gets the training loop's reports; `episode` is called once
 /// per evaluated episode of a scripted method.
