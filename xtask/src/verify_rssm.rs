@@ -40,7 +40,8 @@ pub(crate) struct Budget {
 }
 
 impl Budget {
-    /// Fills the defaults and refuses unknown scenes or window kinds.
+    /// Fills the defaults and refuses unknown window kinds and an empty
+    /// budget (an unknown scene is refused when its config is resolved).
     pub(crate) fn resolved(mut self) -> Result<Self, String> {
         if self.scenes.is_empty() {
             self.scenes = SCENES.map(str::to_owned).to_vec();
