@@ -34,6 +34,10 @@ pub(crate) struct Args {
     /// default both).
     #[arg(long, value_delimiter = ',')]
     wm_windows: Vec<String>,
+    /// rssm-imagination: weight of the state vector's prediction loss
+    /// (Dreamer V3: 1).
+    #[arg(long, default_value_t = 1.0)]
+    wm_state_scale: f32,
 }
 
 /// A check: its name, what it verifies, and the function that runs it
@@ -76,6 +80,7 @@ const CHECKS: &[Check] = &[
                     episodes: args.wm_episodes,
                     scenes: args.wm_scenes.clone(),
                     windows: args.wm_windows.clone(),
+                    state_scale: args.wm_state_scale,
                 },
             )
         },

@@ -37,6 +37,8 @@ pub(crate) struct Budget {
     pub scenes: Vec<String>,
     /// Window kinds, `aes` and/or `uniform` (default: both).
     pub windows: Vec<String>,
+    /// Weight of the state vector's prediction loss.
+    pub state_scale: f32,
 }
 
 impl Budget {
@@ -51,6 +53,12 @@ impl Budget {
         }
         if let Some(w) = self.windows.iter().find(|w| !WINDOWS.contains(&w.as_str())) {
             return Err(format!("unknown window kind `{w}` (known: aes, uniform)"));
+        }
+        if !(self.state_scale.is_finite() && self.state_scale >= 0.0) {
+            return Err(format!(
+                "the state loss weight must be finite and non-negative, not {}",
+                self.state_scale
+            ));
         }
         if self.steps == 0 || self.episodes == 0 {
             return Err("the world-model check needs at least one step and one episode".into());
@@ -232,7 +240,8 @@ pub(crate) fn rssm_imagination(configs: &Path, budget: Budget) -> Result<(), Str
     let started = Instant::now();
     let mut failures = Vec::new();
     println!(
-        "World model (deterministic 256, stochastic 16 x 16, hidden 256, encoder 8/16/16), {steps} steps of 16 x 32 windows at learning rate {LR} on {episodes} recorded episodes per scene; open-loop {HORIZON}-step imagination (latent, true actions) from every {START_EVERY}th step of {TEST_EPISODES} held-out episodes, each after {CONTEXT} filtered observations."
+        "World model (deterministic 256, stochastic 16 x 16, hidden 256, encoder 8/16/16), {steps} steps of 16 x 32 windows at learning rate {LR} (state loss weight {}) on {episodes} recorded episodes per scene; open-loop {HORIZON}-step imagination (latent, true actions) from every {START_EVERY}th step of {TEST_EPISODES} held-out episodes, each after {CONTEXT} filtered observations.",
+        budget.state_scale
     );
     for scene in &budget.scenes {
         let selection = Selection {
@@ -274,6 +283,7 @@ pub(crate) fn rssm_imagination(configs: &Path, budget: Budget) -> Result<(), Str
             }
             let mut config = RssmConfig::cpu_default(spec.map_side, spec.state_dim, 2);
             config.lr = mm_nn::LrSchedule::constant(LR);
+            config.loss.state = budget.state_scale;
             let mut model = WorldModel::new(config, 0).map_err(|e| e.to_string())?;
             let mut rng = ChaCha8Rng::seed_from_u64(1);
             let bar = ProgressBar::new(steps);

@@ -41,6 +41,7 @@ pub fn rssm_net_config(
         prediction: 1.0,
         dynamics: r.dyn_scale,
         representation: r.rep_scale,
+        state: r.state_scale,
     };
     c.lr = mm_nn::LrSchedule::constant(r.lr);
     c.grad_clip = Some(r.grad_clip);

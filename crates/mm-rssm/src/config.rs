@@ -30,6 +30,12 @@ pub struct LossScales {
     pub dynamics: f32,
     /// Representation, `KL[post || sg(prior)]`: 0.1.
     pub representation: f32,
+    /// The state vector's term inside the prediction loss: 1.0 (Dreamer
+    /// V3 weighs every decoder alike). The map's term is summed over its
+    /// cells (900 at 30 x 30) and the state's over its values (41), so at
+    /// 1.0 the map's gradient dominates what the shared latent keeps; a
+    /// larger weight buys a more precise state (`docs/PAPER-READINGS.md`).
+    pub state: f32,
 }
 
 impl Default for LossScales {
@@ -38,6 +44,7 @@ impl Default for LossScales {
             prediction: 1.0,
             dynamics: 0.5,
             representation: 0.1,
+            state: 1.0,
         }
     }
 }
@@ -142,7 +149,7 @@ impl RssmConfig {
             return bad("free_bits must be finite and non-negative");
         }
         let l = self.loss;
-        if [l.prediction, l.dynamics, l.representation]
+        if [l.prediction, l.dynamics, l.representation, l.state]
             .iter()
             .any(|w| !(w.is_finite() && *w >= 0.0))
         {

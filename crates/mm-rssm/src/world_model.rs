@@ -392,8 +392,10 @@ impl WorldModel {
             * tensor2(reward_mask.clone(), n, 1, &dev);
         let cont_loss = bce_with_logits(net.cont_dec.forward(feat), tensor2(cont_t, n, 1, &dev));
 
-        let prediction =
-            map_loss.clone() + state_loss.clone() + reward_loss.clone() + cont_loss.clone();
+        let prediction = map_loss.clone()
+            + state_loss.clone() * c.loss.state
+            + reward_loss.clone()
+            + cont_loss.clone();
         let per_step = prediction * c.loss.prediction
             + dyn_loss.reshape([n, 1]) * c.loss.dynamics
             + rep_loss.reshape([n, 1]) * c.loss.representation;
@@ -530,11 +532,7 @@ impl WorldModel {
         let (d, sf) = (c.deter, c.stoch_flat());
         check_len("decode: h", n * d, belief.deter.len())?;
         check_len("decode: z", n * sf, belief.stoch.len())?;
-        let spec = ObsSpec {
-            map_side: c.encoder.map_side,
-            map_resolution: 0.0,
-            state_dim: c.encoder.state_dim,
-        };
+        let spec = decoded_spec(c);
         self.ensure_fast()?;
         let Some(fast) = &self.fast else {
             unreachable!("just built")
@@ -577,11 +575,7 @@ impl WorldModel {
         }
         let dev = self.device.clone();
         let net = self.infer().clone();
-        let spec = ObsSpec {
-            map_side: c.encoder.map_side,
-            map_resolution: 0.0,
-            state_dim: c.encoder.state_dim,
-        };
+        let spec = decoded_spec(&c);
         let mut h = tensor2(start.deter.clone(), n, d, &dev);
         let mut z = tensor2(start.stoch.clone(), n, sf, &dev);
         let mut out = Imagined {
@@ -728,11 +722,7 @@ impl WorldModel {
         let c = &self.config;
         let n = start.len;
         let (d, sf, ad, k) = (c.deter, c.stoch_flat(), c.action_dim, c.classes);
-        let spec = ObsSpec {
-            map_side: c.encoder.map_side,
-            map_resolution: 0.0,
-            state_dim: c.encoder.state_dim,
-        };
+        let spec = decoded_spec(c);
         let Some(fast) = &self.fast else {
             unreachable!("just built")
         };
@@ -1060,5 +1050,15 @@ impl Belief {
         )?;
         state.copy_f32s(&format!("{key}.deter"), &mut self.deter)?;
         state.copy_f32s(&format!("{key}.stoch"), &mut self.stoch)
+    }
+}
+
+/// The layout of decoded observations: the model's map side and state
+/// width; no resolution (a decoded map is in the robot's frame, in cells).
+fn decoded_spec(c: &RssmConfig) -> ObsSpec {
+    ObsSpec {
+        map_side: c.encoder.map_side,
+        map_resolution: 0.0,
+        state_dim: c.encoder.state_dim,
     }
 }

@@ -202,6 +202,49 @@ fn one_step_changes_every_parameter_and_reports_per_transition_losses() {
 }
 
 #[test]
+fn the_state_weight_scales_the_state_term_alone() {
+    let dir = tempfile::tempdir().unwrap();
+    let b = batch(8);
+    assert!(b.weights.iter().all(|w| *w == 1.0), "uniform windows");
+    let step = |weight: f32| {
+        let mut c = config();
+        c.loss.state = weight;
+        let mut m = WorldModel::new(c, 3).unwrap();
+        let before = params(&m, &dir.path().join("before.safetensors"));
+        let stats = m.train_step(&b).unwrap();
+        let after = params(&m, &dir.path().join("after.safetensors"));
+        let changed: Vec<String> = before
+            .iter()
+            .zip(&after)
+            .filter(|((_, x), (_, y))| x != y)
+            .map(|((name, _), _)| name.clone())
+            .collect();
+        (stats, changed)
+    };
+    let (one, _) = step(1.0);
+    let (three, _) = step(3.0);
+    // The same parameters and draws: every term is the same, the total
+    // grows by twice the state's.
+    assert_eq!(one.state, three.state);
+    assert_eq!(one.map, three.map);
+    let grown = three.loss - one.loss;
+    assert!(
+        (grown - 2.0 * one.state).abs() <= 1e-4 * three.loss.abs().max(1.0),
+        "total {} -> {}, state term {}",
+        one.loss,
+        three.loss,
+        one.state
+    );
+    // At weight 0 the state decoder gets no gradient; everything else moves.
+    let (_, changed) = step(0.0);
+    assert!(!changed.is_empty());
+    assert!(
+        changed.iter().all(|name| !name.starts_with("state_dec")),
+        "changed at weight 0: {changed:?}"
+    );
+}
+
+#[test]
 fn training_lowers_the_loss_on_a_fixed_batch() {
     let mut m = WorldModel::new(config(), 4).unwrap();
     let b = batch(8);

@@ -274,6 +274,9 @@ pub struct RssmConfig {
     pub dyn_scale: f32,
     /// Weight of the representation loss KL[post || sg(prior)].
     pub rep_scale: f32,
+    /// Weight of the state vector's prediction term (Dreamer V3: 1; see
+    /// `mm_rssm::LossScales::state`).
+    pub state_scale: f32,
     /// Free bits of both KL terms, nats.
     pub free_bits: f32,
     /// Uniform mixture of the categorical latents.
@@ -295,6 +298,7 @@ impl Default for RssmConfig {
             updates_per_step: 0.02,
             dyn_scale: 0.5,
             rep_scale: 0.1,
+            state_scale: 1.0,
             free_bits: 1.0,
             unimix: 0.01,
             grad_clip: 1000.0,

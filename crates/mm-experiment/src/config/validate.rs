@@ -125,6 +125,7 @@ impl ExperimentConfig {
         c.range("rssm.updates_per_step", m.updates_per_step, 0.0, 1000.0);
         c.range("rssm.dyn_scale", m.dyn_scale, 0.0, 1e3);
         c.range("rssm.rep_scale", m.rep_scale, 0.0, 1e3);
+        c.range("rssm.state_scale", m.state_scale, 0.0, 1e3);
         c.range("rssm.free_bits", m.free_bits, 0.0, 1e3);
         c.range("rssm.unimix", m.unimix, 0.0, 1.0);
         c.positive("rssm.grad_clip", m.grad_clip.into());
