@@ -1,12 +1,13 @@
 //! `cargo xtask render <scene> --seed N`: a top-down PNG of one episode,
 //! driven by a scripted controller or by a trained SAC checkpoint.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::{Context as _, Result, bail};
 use mm_core::{ActMode, Env as _, ObsBatch, Policy as _};
 use mm_env::{MmEnv, render_episode};
+use mm_experiment::runs::read_record;
 use mm_experiment::{MethodKind, Selection, eval_episode_seed, resolve, sac_agent_config};
 use mm_sac::SacAgent;
 
@@ -22,7 +23,10 @@ pub(crate) struct Args {
     #[arg(long, default_value = "oracle")]
     method: String,
     /// A SAC checkpoint (`runs/<scene>/<method>/seed-<n>/sac.safetensors`)
-    /// to drive the base deterministically, as in evaluation.
+    /// to drive the base deterministically, as in evaluation. When its
+    /// folder holds the run's `run.json`, the run's method, profile,
+    /// overrides and seed are used instead of --method, --profile and
+    /// --run-seed.
     #[arg(long)]
     checkpoint: Option<PathBuf>,
     /// Profile the checkpoint was trained with (its network sizes).
@@ -39,20 +43,57 @@ pub(crate) struct Args {
     configs: PathBuf,
 }
 
-pub(crate) fn run(args: &Args) -> Result<ExitCode> {
-    let selection = Selection {
-        scene: args.scene.clone(),
-        method: args.method.clone(),
-        profile: args.profile.clone(),
-        overrides: vec![],
+/// The configuration layers and run seed to render with: those of the run
+/// the checkpoint belongs to when its folder has a `run.json` (method,
+/// profile, `--set` overrides and seed, so that a checkpoint trained with
+/// overrides loads), else `--method`, `--profile` and `--run-seed`.
+fn selection(args: &Args) -> Result<(Selection, u64)> {
+    let record = match args.checkpoint.as_deref().and_then(Path::parent) {
+        Some(dir) => read_record(dir)?,
+        None => None,
     };
+    Ok(match record {
+        Some(rec) => {
+            let r = rec.run;
+            println!(
+                "configuration of run {} (method {}, profile {}, overrides [{}])",
+                r.label(),
+                r.method,
+                r.profile,
+                r.overrides.join(", ")
+            );
+            let seed = r.seed;
+            (
+                Selection {
+                    scene: args.scene.clone(),
+                    method: r.method,
+                    profile: r.profile,
+                    overrides: r.overrides,
+                },
+                seed,
+            )
+        }
+        None => (
+            Selection {
+                scene: args.scene.clone(),
+                method: args.method.clone(),
+                profile: args.profile.clone(),
+                overrides: vec![],
+            },
+            args.run_seed,
+        ),
+    })
+}
+
+pub(crate) fn run(args: &Args) -> Result<ExitCode> {
+    let (selection, run_seed) = selection(args)?;
     let r = resolve(&args.configs, &selection)?;
     let c = &r.config;
     let scripted = matches!(c.method.kind, MethodKind::Oracle | MethodKind::Random);
     let mut agent = match (&args.checkpoint, scripted) {
         (None, true) => None,
         (Some(path), false) => {
-            let mut agent = SacAgent::new(sac_agent_config(c)?, args.run_seed)?;
+            let mut agent = SacAgent::new(sac_agent_config(c)?, run_seed)?;
             agent
                 .sac_mut()
                 .load(path)
@@ -61,17 +102,16 @@ pub(crate) fn run(args: &Args) -> Result<ExitCode> {
         }
         (None, false) => bail!(
             "--method {} is learned: give its --checkpoint (runs/<scene>/<method>/seed-<n>/sac.safetensors)",
-            args.method
+            selection.method
         ),
-        (Some(_), true) => bail!("--checkpoint needs a learning method, not {}", args.method),
+        (Some(_), true) => bail!(
+            "--checkpoint needs a learning method, not {}",
+            selection.method
+        ),
     };
     let mut env = MmEnv::new(c.env.clone(), c.scene.clone(), c.eval.failure_threshold)?;
     env.record_trace(true);
-    let first_seed = if scripted {
-        c.run.first_seed
-    } else {
-        args.run_seed
-    };
+    let first_seed = if scripted { c.run.first_seed } else { run_seed };
     let episode_seed = eval_episode_seed(first_seed, args.seed);
     let mut obs = env.reset(episode_seed)?;
     let spec = env.spec();

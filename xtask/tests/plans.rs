@@ -324,6 +324,81 @@ fn transfer_evaluates_checkpoints_and_names_a_bad_one() {
     );
 }
 
+/// `render` drives the base with a checkpoint trained under `--set`
+/// overrides: it takes the run's configuration from the `run.json` beside
+/// the checkpoint (the profile alone gives another learning-rate schedule,
+/// which the checkpoint refuses).
+#[test]
+fn a_checkpoint_trained_with_overrides_renders_with_its_runs_config() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().to_str().expect("utf-8");
+    ok(&xtask(
+        &[
+            "experiment",
+            "cross-room",
+            "--profile",
+            "smoke",
+            "--method",
+            "n2m2",
+            "--seeds",
+            "1",
+            "--set",
+            "train.env_steps=1000",
+            "--set",
+            "train.eval_every=1000",
+            "--out",
+            out,
+        ],
+        &[],
+    ));
+    let ck = dir.path().join("cross-room/n2m2/seed-0/sac.safetensors");
+    let png = dir.path().join("render.png");
+    let o = xtask(
+        &[
+            "render",
+            "cross-room",
+            "--checkpoint",
+            ck.to_str().expect("utf-8"),
+            "--out",
+            png.to_str().expect("utf-8"),
+        ],
+        &[],
+    );
+    ok(&o);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        stdout.contains("configuration of run cross-room / n2m2 / seed 0")
+            && stdout.contains("train.env_steps=1000"),
+        "{stdout}"
+    );
+    assert!(std::fs::metadata(&png).expect("png").len() > 1_000);
+
+    // Without the run's record the profile's own configuration is used,
+    // and the checkpoint refuses it by name.
+    std::fs::remove_file(ck.with_file_name("run.json")).expect("rm");
+    let o = xtask(
+        &[
+            "render",
+            "cross-room",
+            "--method",
+            "n2m2",
+            "--profile",
+            "smoke",
+            "--checkpoint",
+            ck.to_str().expect("utf-8"),
+            "--out",
+            png.to_str().expect("utf-8"),
+        ],
+        &[],
+    );
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("saved with another config"),
+        "{}",
+        stderr(&o)
+    );
+}
+
 /// A training run killed with SIGKILL after its first checkpoint resumes
 /// from it when the plan runs again, and ends exactly as the same run
 /// uninterrupted: the same training episodes (with their step counts), the
