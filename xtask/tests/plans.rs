@@ -34,6 +34,29 @@ fn ok(o: &Output) {
     assert!(o.status.success(), "{}", stderr(o));
 }
 
+/// `experiment cross-room` for one seed of `n2m2` on the smoke profile,
+/// with `--set` overrides, into `out`.
+fn smoke_n2m2(out: &Path, sets: &[&str]) -> Vec<String> {
+    let mut args: Vec<String> = [
+        "experiment",
+        "cross-room",
+        "--profile",
+        "smoke",
+        "--method",
+        "n2m2",
+        "--seeds",
+        "1",
+        "--out",
+        out.to_str().expect("utf-8"),
+    ]
+    .map(String::from)
+    .to_vec();
+    for set in sets {
+        args.extend(["--set".to_owned(), (*set).to_owned()]);
+    }
+    args
+}
+
 fn run_json(out: &Path, rel: &str) -> PathBuf {
     out.join(rel).join("run.json")
 }
@@ -332,38 +355,24 @@ fn transfer_evaluates_checkpoints_and_names_a_bad_one() {
 fn a_checkpoint_trained_with_overrides_renders_with_its_runs_config() {
     let dir = tempfile::tempdir().expect("tempdir");
     let out = dir.path().to_str().expect("utf-8");
+    let args = smoke_n2m2(
+        Path::new(out),
+        &["train.env_steps=1000", "train.eval_every=1000"],
+    );
     ok(&xtask(
-        &[
-            "experiment",
-            "cross-room",
-            "--profile",
-            "smoke",
-            "--method",
-            "n2m2",
-            "--seeds",
-            "1",
-            "--set",
-            "train.env_steps=1000",
-            "--set",
-            "train.eval_every=1000",
-            "--out",
-            out,
-        ],
+        &args.iter().map(String::as_str).collect::<Vec<_>>(),
         &[],
     ));
     let ck = dir.path().join("cross-room/n2m2/seed-0/sac.safetensors");
     let png = dir.path().join("render.png");
-    let o = xtask(
-        &[
-            "render",
-            "cross-room",
-            "--checkpoint",
-            ck.to_str().expect("utf-8"),
-            "--out",
-            png.to_str().expect("utf-8"),
-        ],
-        &[],
-    );
+    let render = |flags: &[&str]| {
+        let mut args = vec!["render", "cross-room"];
+        args.extend_from_slice(flags);
+        let (ck, png) = (ck.to_str().expect("utf-8"), png.to_str().expect("utf-8"));
+        args.extend(["--checkpoint", ck, "--out", png]);
+        xtask(&args, &[])
+    };
+    let o = render(&[]);
     ok(&o);
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(
@@ -376,21 +385,7 @@ fn a_checkpoint_trained_with_overrides_renders_with_its_runs_config() {
     // Without the run's record the profile's own configuration is used,
     // and the checkpoint refuses it by name.
     std::fs::remove_file(ck.with_file_name("run.json")).expect("rm");
-    let o = xtask(
-        &[
-            "render",
-            "cross-room",
-            "--method",
-            "n2m2",
-            "--profile",
-            "smoke",
-            "--checkpoint",
-            ck.to_str().expect("utf-8"),
-            "--out",
-            png.to_str().expect("utf-8"),
-        ],
-        &[],
-    );
+    let o = render(&["--method", "n2m2", "--profile", "smoke"]);
     assert!(!o.status.success());
     assert!(
         stderr(&o).contains("saved with another config"),
@@ -407,27 +402,15 @@ fn a_checkpoint_trained_with_overrides_renders_with_its_runs_config() {
 fn a_run_killed_mid_training_resumes_exactly() {
     let dir = tempfile::tempdir().expect("tempdir");
     let (whole, killed) = (dir.path().join("whole"), dir.path().join("killed"));
-    let args = |out: &Path| -> Vec<String> {
-        [
-            "experiment",
-            "cross-room",
-            "--profile",
-            "smoke",
-            "--method",
-            "n2m2",
-            "--seeds",
-            "1",
-            "--set",
-            "train.env_steps=2500",
-            "--set",
-            "train.eval_every=500",
-            "--set",
-            "eval.record_episodes=0",
-            "--out",
-            out.to_str().expect("utf-8"),
-        ]
-        .map(String::from)
-        .to_vec()
+    let args = |out: &Path| {
+        smoke_n2m2(
+            out,
+            &[
+                "train.env_steps=2500",
+                "train.eval_every=500",
+                "eval.record_episodes=0",
+            ],
+        )
     };
     let run = |v: &[String]| xtask(&v.iter().map(String::as_str).collect::<Vec<_>>(), &[]);
     ok(&run(&args(&whole)));
