@@ -74,7 +74,7 @@ fn benches(c: &mut Criterion) {
                     .expect("valid config")
             })
             .collect();
-        let mut vec = ParVecEnv::new(envs, 3, threads);
+        let mut vec = ParVecEnv::new(envs, 3, threads).expect("a vector of environments");
         vec.reset().expect("reset");
         let mut i = 0u64;
         c.bench_function(&format!("vec_step_8_envs/{threads}_threads"), |b| {

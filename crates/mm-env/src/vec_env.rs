@@ -28,25 +28,29 @@ pub struct ParVecEnv<E> {
 
 impl<E: Env> ParVecEnv<E> {
     /// A vector of `envs` seeded with `seed`, stepped on `threads` threads
-    /// (0: one per core). Panics if `envs` is empty or the pool cannot start.
-    pub fn new(envs: Vec<E>, seed: u64, threads: usize) -> Self {
-        assert!(
-            !envs.is_empty(),
-            "a vector environment needs at least one environment"
-        );
+    /// (0: one per core). An empty `envs` is an error, as is a thread pool
+    /// that cannot start.
+    pub fn new(envs: Vec<E>, seed: u64, threads: usize) -> Result<Self> {
+        if envs.is_empty() {
+            return Err(mm_core::Error::OutOfRange {
+                what: "number of environments",
+                value: "0".into(),
+                allowed: "at least 1",
+            });
+        }
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
             .build()
-            .expect("a rayon pool starts");
+            .map_err(mm_core::Error::other)?;
         let episodes = vec![0; envs.len()];
-        Self {
+        Ok(Self {
             actions: vec![Vec::new(); envs.len()],
             last: vec![None; envs.len()],
             envs,
             episodes,
             seed,
             pool,
-        }
+        })
     }
 
     /// The environments.
@@ -223,11 +227,19 @@ mod tests {
             .collect()
     }
 
+    #[test]
+    fn an_empty_vector_is_an_error() {
+        let e = ParVecEnv::<Pendulum>::new(Vec::new(), 1, 1)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("number of environments"), "{e}");
+    }
+
     /// Saved in the middle of episodes (after the first ones ended) and
     /// restored into a fresh vector, it steps on exactly as the original.
     #[test]
     fn a_restored_vector_steps_on_identically() {
-        let make = || ParVecEnv::new(vec![Pendulum::default(); 3], 11, 1);
+        let make = || ParVecEnv::new(vec![Pendulum::default(); 3], 11, 1).unwrap();
         let mut a = make();
         a.reset().expect("reset");
         for t in 0..230 {
@@ -243,7 +255,7 @@ mod tests {
                 b.step(&actions(t)).expect("step")
             );
         }
-        let mut other = ParVecEnv::new(vec![Pendulum::default(); 3], 12, 1);
+        let mut other = ParVecEnv::new(vec![Pendulum::default(); 3], 12, 1).unwrap();
         let e = other.load_state("env", &state).unwrap_err().to_string();
         assert!(e.contains("env.seed"), "{e}");
         // Actions that do not lead where the saved state was are refused.

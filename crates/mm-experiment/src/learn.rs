@@ -352,7 +352,8 @@ fn run_seed<A: Learner>(
     let envs = (0..n)
         .map(|_| make_env(config))
         .collect::<Result<Vec<_>>>()?;
-    let mut vec_env = ParVecEnv::new(envs, derive_seed(seed, &[0x7124]), 0);
+    let mut vec_env = ParVecEnv::new(envs, derive_seed(seed, &[0x7124]), 0)
+        .map_err(|e| invalid("train.num_envs", e))?;
     let mut eval_envs = (0..EVAL_ENVS)
         .map(|_| make_env(config))
         .collect::<Result<Vec<_>>>()?;

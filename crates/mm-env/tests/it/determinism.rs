@@ -67,7 +67,7 @@ fn vec_env_is_identical_with_one_and_two_threads() {
                     .expect("valid config")
             })
             .collect();
-        let mut vec = ParVecEnv::new(envs, 7, threads);
+        let mut vec = ParVecEnv::new(envs, 7, threads).expect("a vector of environments");
         let mut out = vec![bits(&vec.reset().expect("reset").states)];
         let mut finished = 0;
         for i in 0..250 {
