@@ -203,6 +203,7 @@ fn one_step_changes_every_parameter_and_reports_per_transition_losses() {
 
 #[test]
 fn the_state_weight_scales_the_state_term_alone() {
+    const STATE_DEC: &str = "rssm.state_dec.";
     let dir = tempfile::tempdir().unwrap();
     let b = batch(8);
     assert!(b.weights.iter().all(|w| *w == 1.0), "uniform windows");
@@ -211,6 +212,7 @@ fn the_state_weight_scales_the_state_term_alone() {
         c.loss.state = weight;
         let mut m = WorldModel::new(c, 3).unwrap();
         let before = params(&m, &dir.path().join("before.safetensors"));
+        assert!(before.iter().any(|(name, _)| name.starts_with(STATE_DEC)));
         let stats = m.train_step(&b).unwrap();
         let after = params(&m, &dir.path().join("after.safetensors"));
         let changed: Vec<String> = before
@@ -239,7 +241,7 @@ fn the_state_weight_scales_the_state_term_alone() {
     let (_, changed) = step(0.0);
     assert!(!changed.is_empty());
     assert!(
-        changed.iter().all(|name| !name.starts_with("state_dec")),
+        changed.iter().all(|name| !name.starts_with(STATE_DEC)),
         "changed at weight 0: {changed:?}"
     );
 }
