@@ -38,6 +38,28 @@ pub(crate) struct Args {
     /// (Dreamer V3: 1).
     #[arg(long, default_value_t = 1.0)]
     wm_state_scale: f32,
+    /// rssm-imagination: the map decoder, `mlp` or `conv` (transposed
+    /// convolutions).
+    #[arg(long, value_enum, default_value_t = MapDecoderArg::Mlp)]
+    wm_map_decoder: MapDecoderArg,
+}
+
+/// `--wm-map-decoder`'s values (clap's mirror of `mm_rssm::MapDecoderKind`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub(crate) enum MapDecoderArg {
+    /// An MLP to one logit per cell.
+    Mlp,
+    /// A dense layer onto a coarse grid and two transposed convolutions.
+    Conv,
+}
+
+impl From<MapDecoderArg> for mm_rssm::MapDecoderKind {
+    fn from(a: MapDecoderArg) -> Self {
+        match a {
+            MapDecoderArg::Mlp => Self::Mlp,
+            MapDecoderArg::Conv => Self::Conv,
+        }
+    }
 }
 
 /// A check: its name, what it verifies, and the function that runs it
@@ -81,6 +103,7 @@ const CHECKS: &[Check] = &[
                     scenes: args.wm_scenes.clone(),
                     windows: args.wm_windows.clone(),
                     state_scale: args.wm_state_scale,
+                    map_decoder: args.wm_map_decoder.into(),
                 },
             )
         },

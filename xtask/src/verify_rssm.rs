@@ -12,7 +12,7 @@ use mm_env::MmEnv;
 use mm_experiment::{Selection, resolve};
 use mm_replay::aes::AesConfig;
 use mm_replay::{Store, StoreConfig, WindowConfig};
-use mm_rssm::{Actions, Belief, ImaginationMode, RssmConfig, WorldModel};
+use mm_rssm::{Actions, Belief, ImaginationMode, MapDecoderKind, RssmConfig, WorldModel};
 use rand::SeedableRng as _;
 use rand_chacha::ChaCha8Rng;
 
@@ -39,6 +39,8 @@ pub(crate) struct Budget {
     pub windows: Vec<String>,
     /// Weight of the state vector's prediction loss.
     pub state_scale: f32,
+    /// The map decoder's design.
+    pub map_decoder: MapDecoderKind,
 }
 
 impl Budget {
@@ -240,8 +242,8 @@ pub(crate) fn rssm_imagination(configs: &Path, budget: Budget) -> Result<(), Str
     let started = Instant::now();
     let mut failures = Vec::new();
     println!(
-        "World model (deterministic 256, stochastic 16 x 16, hidden 256, encoder 8/16/16), {steps} steps of 16 x 32 windows at learning rate {LR} (state loss weight {}) on {episodes} recorded episodes per scene; open-loop {HORIZON}-step imagination (latent, true actions) from every {START_EVERY}th step of {TEST_EPISODES} held-out episodes, each after {CONTEXT} filtered observations.",
-        budget.state_scale
+        "World model (deterministic 256, stochastic 16 x 16, hidden 256, encoder 8/16/16, {:?} map decoder), {steps} steps of 16 x 32 windows at learning rate {LR} (state loss weight {}) on {episodes} recorded episodes per scene; open-loop {HORIZON}-step imagination (latent, true actions) from every {START_EVERY}th step of {TEST_EPISODES} held-out episodes, each after {CONTEXT} filtered observations.",
+        budget.map_decoder, budget.state_scale
     );
     for scene in &budget.scenes {
         let selection = Selection {
@@ -284,6 +286,7 @@ pub(crate) fn rssm_imagination(configs: &Path, budget: Budget) -> Result<(), Str
             let mut config = RssmConfig::cpu_default(spec.map_side, spec.state_dim, 2);
             config.lr = mm_nn::LrSchedule::constant(LR);
             config.loss.state = budget.state_scale;
+            config.map_decoder = budget.map_decoder;
             let mut model = WorldModel::new(config, 0).map_err(|e| e.to_string())?;
             let mut rng = ChaCha8Rng::seed_from_u64(1);
             let bar = ProgressBar::new(steps);

@@ -43,6 +43,7 @@ pub fn rssm_net_config(
         representation: r.rep_scale,
         state: r.state_scale,
     };
+    c.map_decoder = r.map_decoder;
     c.lr = mm_nn::LrSchedule::constant(r.lr);
     c.grad_clip = Some(r.grad_clip);
     c

@@ -4,6 +4,8 @@
 //! - [`MapEncoder`]: the paper's observation encoder (section 5.1): a
 //!   3-layer CNN with max pooling on the robot-centric occupancy map, its
 //!   features concatenated with the state vector and passed through an MLP;
+//! - [`MapDecoder`]: its counterpart for world models, a dense layer onto a
+//!   coarse grid and two transposed convolutions to a logit per cell;
 //! - [`Mlp`]: linear layers with optional LayerNorm and a chosen activation;
 //! - [`squashed_gaussian`]: the tanh-squashed Gaussian policy head of SAC;
 //! - [`symlog`], [`symexp`], [`TwoHot`]: the value transforms of Dreamer V3;
@@ -24,6 +26,7 @@
 
 pub mod checkpoint;
 pub mod cpu;
+mod decoder;
 mod dist;
 mod encoder;
 mod error;
@@ -34,6 +37,7 @@ pub mod state;
 mod twohot;
 
 pub use burn;
+pub use decoder::{DECONV_KERNEL, MapDecoder, MapDecoderConfig};
 pub use dist::{LOG_STD_MAX, LOG_STD_MIN, SquashedSample, squashed_gaussian, squashed_mode};
 pub use encoder::{MapEncoder, MapEncoderConfig};
 pub use error::{Error, Result};

@@ -4,12 +4,12 @@
 use burn::module::{Module, ModuleMapper, Param};
 use burn::tensor::{Gradients, Tensor, TensorData};
 use mm_nn::cpu::{
-    Adam, EncoderLayout, EncoderTape, Layout, MlpLayout, MlpTape, encoder_from_burn,
+    Adam, EncoderLayout, EncoderTape, Layout, MapDecoderCpu, MlpLayout, MlpTape, encoder_from_burn,
     encoder_to_burn, mlp_from_burn, mlp_to_burn,
 };
 use mm_nn::{
-    Activation, LrSchedule, MapEncoder, MapEncoderConfig, Mlp, MlpConfig, Optimizer,
-    OptimizerConfig, burn, flat_params, init_params,
+    Activation, LrSchedule, MapDecoder, MapDecoderConfig, MapEncoder, MapEncoderConfig, Mlp,
+    MlpConfig, Optimizer, OptimizerConfig, burn, flat_params, init_params,
 };
 use rand::{RngExt as _, SeedableRng as _};
 use rand_chacha::ChaCha8Rng;
@@ -135,6 +135,81 @@ fn encoder_forward_and_gradients_match_burn() {
         // The round trip leaves burn's parameters as they were.
         let back = encoder_to_burn(enc.clone(), &lay, &params);
         assert_eq!(flat_params(&back), flat_params(&enc), "round trip");
+    }
+}
+
+#[test]
+fn map_decoder_forward_matches_burn() {
+    // 30 crops one cell a side of 32; 28 fills 28 exactly; 13 crops 16 to
+    // 13 (one cell on top and left, two at the bottom and right).
+    for side in [30, 28, 13] {
+        let device = mm_nn::device();
+        let cfg = MapDecoderConfig {
+            input: 11,
+            map_side: side,
+            channels: [5, 3],
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(40 + side as u64);
+        let dec: MapDecoder = init_params(cfg.init(&device).expect("config"), &mut rng);
+        // Biases and LayerNorm parameters away from 0 and 1, so that a
+        // misplaced one shows.
+        let dec = dec.map(&mut Perturb(&mut rng));
+        // 19 rows: two full chunks of 8 and a partial one.
+        let rows = 19;
+        let x = uniform(rows * cfg.input, &mut rng);
+        let want = to_vec(dec.forward(tensor(&x, cfg.input, &device)));
+        assert_eq!(want.len(), rows * side * side);
+        let cpu = MapDecoderCpu::from_burn(&dec).expect("from burn");
+        let mut got = Vec::new();
+        cpu.forward(&x, rows, &mut got).expect("forward");
+        assert_close(&format!("side {side}: logits"), &got, &want, 1e-5);
+        assert!(cpu.forward(&x[1..], rows, &mut got).is_err(), "short input");
+    }
+}
+
+/// Adds noise in `[-0.5, 0.5]` to every parameter.
+struct Perturb<'a>(&'a mut ChaCha8Rng);
+
+impl ModuleMapper for Perturb<'_> {
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        let rng = &mut *self.0;
+        param.map(|t| {
+            let dims = t.shape().dims::<D>();
+            let device = t.device();
+            let v: Vec<f32> = to_vec(t)
+                .into_iter()
+                .map(|v| v + rng.random_range(-0.5f32..0.5))
+                .collect();
+            Tensor::from_data(TensorData::new(v, dims), &device)
+        })
+    }
+}
+
+#[test]
+fn map_decoder_sizes_are_checked() {
+    let device = mm_nn::device();
+    let ok = MapDecoderConfig {
+        input: 8,
+        map_side: 30,
+        channels: [4, 4],
+    };
+    assert_eq!((ok.base_side(), ok.crop()), (8, 1));
+    for bad in [
+        MapDecoderConfig {
+            input: 0,
+            ..ok.clone()
+        },
+        MapDecoderConfig {
+            map_side: 3,
+            ..ok.clone()
+        },
+        MapDecoderConfig {
+            channels: [4, 0],
+            ..ok.clone()
+        },
+    ] {
+        let err = bad.init(&device).expect_err("bad sizes").to_string();
+        assert!(err.contains("map decoder"), "{err}");
     }
 }
 

@@ -1,6 +1,6 @@
 //! Sizes, loss scales and optimiser settings of the world model.
 
-use mm_nn::{LrSchedule, MapEncoderConfig};
+use mm_nn::{LrSchedule, MapDecoderConfig, MapEncoderConfig};
 use serde::{Deserialize, Serialize};
 
 use crate::{Error, Result};
@@ -17,6 +17,20 @@ pub enum ImaginationMode {
     /// Dreamer's imagination: the latent is drawn from the prior; the
     /// observation is decoded only where a policy or critic needs it.
     Latent,
+}
+
+/// The network that decodes the occupancy map from the model state.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum MapDecoderKind {
+    /// An MLP (two hidden layers of `hidden`, LayerNorm, SiLU) to one
+    /// logit per cell, as the state and reward heads.
+    #[default]
+    Mlp,
+    /// Dreamer's image decoder sized for the grid: a dense layer onto a
+    /// coarse grid and two 4x4 stride-2 transposed convolutions
+    /// ([`mm_nn::MapDecoder`], channels [`RssmConfig::deconv_channels`]).
+    Conv,
 }
 
 /// The weights of Dreamer V3's three loss terms.
@@ -73,6 +87,13 @@ pub struct RssmConfig {
     pub free_bits: f32,
     /// Loss weights.
     pub loss: LossScales,
+    /// The map decoder's design.
+    #[serde(default)]
+    pub map_decoder: MapDecoderKind,
+    /// Channels of the transposed-convolution decoder's base grid and
+    /// middle layer (used with [`MapDecoderKind::Conv`]).
+    #[serde(default = "default_deconv_channels")]
+    pub deconv_channels: [usize; 2],
     /// Two-hot bins of the reward head (symlog space, `[-20, 20]`).
     pub reward_bins: usize,
     /// Learning rate over training steps.
@@ -81,6 +102,10 @@ pub struct RssmConfig {
     pub grad_clip: Option<f32>,
     /// Adam's epsilon.
     pub epsilon: f32,
+}
+
+fn default_deconv_channels() -> [usize; 2] {
+    [32, 16]
 }
 
 impl RssmConfig {
@@ -107,6 +132,8 @@ impl RssmConfig {
             unimix: 0.01,
             free_bits: 1.0,
             loss: LossScales::default(),
+            map_decoder: MapDecoderKind::Mlp,
+            deconv_channels: default_deconv_channels(),
             reward_bins: 255,
             lr: LrSchedule::constant(1e-4),
             grad_clip: Some(1000.0),
@@ -122,6 +149,15 @@ impl RssmConfig {
     /// Values of the model state `[h, z]` the decoders read.
     pub fn feature_dim(&self) -> usize {
         self.deter + self.stoch_flat()
+    }
+
+    /// The transposed-convolution map decoder's sizes.
+    pub fn conv_decoder(&self) -> MapDecoderConfig {
+        MapDecoderConfig {
+            input: self.feature_dim(),
+            map_side: self.encoder.map_side,
+            channels: self.deconv_channels,
+        }
     }
 
     /// Cells of the map.
@@ -154,6 +190,9 @@ impl RssmConfig {
             .any(|w| !(w.is_finite() && *w >= 0.0))
         {
             return bad("loss scales must be finite and non-negative");
+        }
+        if self.map_decoder == MapDecoderKind::Conv {
+            self.conv_decoder().validate()?;
         }
         if self.reward_bins < 2 {
             return bad("reward_bins must be at least 2");

@@ -10,7 +10,7 @@
 use burn::module::Param;
 use burn::nn::{LayerNorm, Linear};
 use burn::tensor::Tensor;
-use mm_nn::cpu::{EncoderLayout, EncoderTape, Layout, encoder_from_burn, matmul};
+use mm_nn::cpu::{EncoderLayout, EncoderTape, Layout, MapDecoderCpu, encoder_from_burn, matmul};
 use mm_nn::{Mlp, TwoHot};
 
 use crate::model::RssmNet;
@@ -138,6 +138,25 @@ impl Head {
     }
 }
 
+/// The map decoder of either design.
+#[derive(Debug, Clone)]
+enum MapHead {
+    Mlp(Head),
+    Conv(Box<MapDecoderCpu>),
+}
+
+impl MapHead {
+    fn from_burn(net: &RssmNet) -> Result<Self> {
+        match (&net.map_conv, &net.map_dec) {
+            (Some(conv), _) => Ok(Self::Conv(Box::new(MapDecoderCpu::from_burn(conv)?))),
+            (None, Some(mlp)) => Ok(Self::Mlp(Head::from_burn(mlp))),
+            (None, None) => Err(crate::Error::Config(
+                "the network has no map decoder".into(),
+            )),
+        }
+    }
+}
+
 /// Reused buffers of the inference path (no allocation once warm).
 #[derive(Debug, Default)]
 pub(crate) struct Scratch {
@@ -160,7 +179,7 @@ pub(crate) struct FastNet {
     gru_norm: Norm,
     prior: Head,
     post: Head,
-    map_dec: Head,
+    map_dec: MapHead,
     state_dec: Head,
     reward_dec: Head,
     cont_dec: Head,
@@ -186,7 +205,7 @@ impl FastNet {
             gru_norm: Norm::from_burn(&net.gru_norm),
             prior: Head::from_burn(&net.prior),
             post: Head::from_burn(&net.post),
-            map_dec: Head::from_burn(&net.map_dec),
+            map_dec: MapHead::from_burn(net)?,
             state_dec: Head::from_burn(&net.state_dec),
             reward_dec: Head::from_burn(&net.reward_dec),
             cont_dec: Head::from_burn(&net.cont_dec),
@@ -301,8 +320,11 @@ impl FastNet {
         maps: &mut Vec<f32>,
         states: &mut Vec<f32>,
         s: &mut Scratch,
-    ) {
-        self.map_dec.forward(feat, rows, maps, &mut s.c);
+    ) -> Result<()> {
+        match &self.map_dec {
+            MapHead::Mlp(head) => head.forward(feat, rows, maps, &mut s.c),
+            MapHead::Conv(conv) => conv.forward(feat, rows, maps)?,
+        }
         for v in maps.iter_mut() {
             *v = sigmoid(*v);
         }
@@ -310,6 +332,7 @@ impl FastNet {
         for v in states.iter_mut() {
             *v = v.signum() * (v.abs().exp() - 1.0);
         }
+        Ok(())
     }
 
     /// Expected rewards and continuation probabilities of features.

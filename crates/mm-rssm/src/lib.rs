@@ -36,7 +36,7 @@ mod fast;
 mod model;
 mod world_model;
 
-pub use config::{ImaginationMode, LossScales, RssmConfig};
+pub use config::{ImaginationMode, LossScales, MapDecoderKind, RssmConfig};
 pub use error::{Error, Result};
 pub use model::RssmNet;
 pub use world_model::{Actions, Belief, Filtered, Imagined, Inference, TrainStats, WorldModel};

@@ -4,9 +4,9 @@ use burn::module::Module;
 use burn::nn::{LayerNorm, LayerNormConfig, Linear, LinearConfig};
 use burn::tensor::activation::{sigmoid, silu, tanh};
 use burn::tensor::{Device, Tensor};
-use mm_nn::{Activation, MapEncoder, Mlp, MlpConfig, symlog};
+use mm_nn::{Activation, MapDecoder, MapEncoder, Mlp, MlpConfig, symlog};
 
-use crate::{Result, RssmConfig};
+use crate::{MapDecoderKind, Result, RssmConfig};
 
 /// Encoder, recurrent core, prior and posterior heads, and decoders.
 #[derive(Module, Debug)]
@@ -25,8 +25,12 @@ pub struct RssmNet {
     pub prior: Mlp,
     /// `q(z | h, e(o))`: logits of the posterior.
     pub post: Mlp,
-    /// Map decoder: a Bernoulli logit per cell.
-    pub map_dec: Mlp,
+    /// Map decoder, MLP design ([`MapDecoderKind::Mlp`]): a Bernoulli
+    /// logit per cell.
+    pub map_dec: Option<Mlp>,
+    /// Map decoder, transposed-convolution design
+    /// ([`MapDecoderKind::Conv`]).
+    pub map_conv: Option<MapDecoder>,
     /// State decoder: `symlog(state)`.
     pub state_dec: Mlp,
     /// Reward decoder: two-hot logits.
@@ -71,12 +75,27 @@ impl RssmNet {
             gru_norm: LayerNormConfig::new(3 * d).init(device),
             prior: head(d, &[h], sf, device),
             post: head(d + embed, &[h], sf, device),
-            map_dec: head(f, &[h, h], config.map_cells(), device),
+            map_dec: (config.map_decoder == MapDecoderKind::Mlp)
+                .then(|| head(f, &[h, h], config.map_cells(), device)),
+            map_conv: match config.map_decoder {
+                MapDecoderKind::Conv => Some(config.conv_decoder().init(device)?),
+                MapDecoderKind::Mlp => None,
+            },
             state_dec: head(f, &[h, h], config.encoder.state_dim, device),
             reward_dec: head(f, &[h, h], config.reward_bins, device),
             cont_dec: head(f, &[h, h], 1, device),
             deter: d,
         })
+    }
+
+    /// Map logits `[n, cells]` of model states `[n, deter + stoch *
+    /// classes]`, from whichever decoder the config chose.
+    pub fn map_logits(&self, feat: Tensor<2>) -> Tensor<2> {
+        match (&self.map_conv, &self.map_dec) {
+            (Some(conv), _) => conv.forward(feat),
+            (None, Some(mlp)) => mlp.forward(feat),
+            (None, None) => unreachable!("RssmNet::new builds one map decoder"),
+        }
     }
 
     /// `e(o)` of maps `[n, cells]` and raw states `[n, state_dim]`.

@@ -381,7 +381,7 @@ impl WorldModel {
             c.free_bits,
         );
 
-        let map_loss = bce_with_logits(net.map_dec.forward(feat.clone()), maps_t);
+        let map_loss = bce_with_logits(net.map_logits(feat.clone()), maps_t);
         let state_loss = (net.state_dec.forward(feat.clone()) - symlog(states_t))
             .powf_scalar(2.0)
             .sum_dim(1);
@@ -540,7 +540,7 @@ impl WorldModel {
         let mut feat = Vec::new();
         cat_rows(&belief.deter, d, &belief.stoch, sf, n, &mut feat);
         let (mut maps, mut states) = (Vec::new(), Vec::new());
-        fast.decode(&feat, n, &mut maps, &mut states, &mut self.scratch);
+        fast.decode(&feat, n, &mut maps, &mut states, &mut self.scratch)?;
         ObsBatch::from_parts(spec, maps, states).map_err(|e| Error::BadInput(e.to_string()))
     }
 
@@ -591,7 +591,7 @@ impl WorldModel {
             belief: start.clone(),
         };
         let decode = |net: &RssmNet, feat: Tensor<2>| -> Result<ObsBatch> {
-            let maps = to_vec(sigmoid(net.map_dec.forward(feat.clone())));
+            let maps = to_vec(sigmoid(net.map_logits(feat.clone())));
             let states = to_vec(symexp(net.state_dec.forward(feat)));
             ObsBatch::from_parts(spec, maps, states).map_err(|e| Error::BadInput(e.to_string()))
         };
@@ -744,7 +744,7 @@ impl WorldModel {
         };
         let decode = |feat: &[f32], s: &mut Scratch| -> Result<ObsBatch> {
             let (mut maps, mut states) = (Vec::new(), Vec::new());
-            fast.decode(feat, n, &mut maps, &mut states, s);
+            fast.decode(feat, n, &mut maps, &mut states, s)?;
             ObsBatch::from_parts(spec, maps, states).map_err(|e| Error::BadInput(e.to_string()))
         };
         let (mut feat, mut probs, mut e) = (Vec::new(), Vec::new(), Vec::new());

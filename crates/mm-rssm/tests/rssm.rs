@@ -7,7 +7,7 @@ use mm_core::{Episode, ObsBatch, ObsSpec, Observation, StepInfo};
 use mm_nn::LrSchedule;
 use mm_replay::{Store, StoreConfig, WindowBatch, WindowConfig};
 use mm_rssm::dist::{categorical_kl, kl_losses, unimix_probs};
-use mm_rssm::{Actions, Error, ImaginationMode, RssmConfig, WorldModel};
+use mm_rssm::{Actions, Error, ImaginationMode, MapDecoderKind, RssmConfig, WorldModel};
 use rand::{RngExt as _, SeedableRng as _};
 use rand_chacha::ChaCha8Rng;
 
@@ -26,6 +26,17 @@ fn config() -> RssmConfig {
     c.lr = LrSchedule::constant(1e-3);
     c
 }
+
+/// [`config`] with the map decoder of `kind`.
+fn config_with(kind: MapDecoderKind) -> RssmConfig {
+    RssmConfig {
+        map_decoder: kind,
+        deconv_channels: [4, 3],
+        ..config()
+    }
+}
+
+const DECODERS: [MapDecoderKind; 2] = [MapDecoderKind::Mlp, MapDecoderKind::Conv];
 
 fn spec() -> ObsSpec {
     ObsSpec {
@@ -172,10 +183,16 @@ fn params(model: &WorldModel, path: &std::path::Path) -> Vec<(String, Vec<f32>)>
 
 #[test]
 fn one_step_changes_every_parameter_and_reports_per_transition_losses() {
+    for kind in DECODERS {
+        one_step_changes_every_parameter_with(kind);
+    }
+}
+
+fn one_step_changes_every_parameter_with(kind: MapDecoderKind) {
     let dir = tempfile::tempdir().unwrap();
     // Without free bits: with them, a KL below 1 nat (a fresh model's)
     // gives the prior no gradient at all, as it should (tested above).
-    let mut c = config();
+    let mut c = config_with(kind);
     c.free_bits = 0.0;
     let mut m = WorldModel::new(c, 3).unwrap();
     let b = batch(8);
@@ -187,7 +204,7 @@ fn one_step_changes_every_parameter_and_reports_per_transition_losses() {
     for ((name, x), (_, y)) in before.iter().zip(&after) {
         assert!(
             x.iter().zip(y).any(|(p, q)| p != q),
-            "parameter {name} did not change"
+            "{kind:?}: parameter {name} did not change"
         );
     }
     assert!(stats.loss.is_finite() && stats.loss > 0.0);
@@ -499,10 +516,16 @@ fn close(what: &str, a: &[f32], b: &[f32], tol: f32) {
 
 #[test]
 fn cpu_inference_equals_burn() {
+    for kind in DECODERS {
+        cpu_inference_equals_burn_with(kind);
+    }
+}
+
+fn cpu_inference_equals_burn_with(kind: MapDecoderKind) {
     use mm_rssm::Inference;
     // Two identical models (same seed, same training): one on each path.
-    let mut cpu = WorldModel::new(config(), 7).unwrap();
-    let mut burn = WorldModel::new(config(), 7).unwrap();
+    let mut cpu = WorldModel::new(config_with(kind), 7).unwrap();
+    let mut burn = WorldModel::new(config_with(kind), 7).unwrap();
     burn.set_inference(Inference::Burn);
     assert_eq!(cpu.inference(), Inference::Cpu);
     let b = batch(8);

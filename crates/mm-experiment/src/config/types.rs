@@ -277,6 +277,9 @@ pub struct RssmConfig {
     /// Weight of the state vector's prediction term (Dreamer V3: 1; see
     /// `mm_rssm::LossScales::state`).
     pub state_scale: f32,
+    /// The map decoder: `mlp` (one logit per cell from an MLP) or `conv`
+    /// (transposed convolutions; see `mm_rssm::MapDecoderKind`).
+    pub map_decoder: mm_rssm::MapDecoderKind,
     /// Free bits of both KL terms, nats.
     pub free_bits: f32,
     /// Uniform mixture of the categorical latents.
@@ -299,6 +302,7 @@ impl Default for RssmConfig {
             dyn_scale: 0.5,
             rep_scale: 0.1,
             state_scale: 1.0,
+            map_decoder: mm_rssm::MapDecoderKind::Mlp,
             free_bits: 1.0,
             unimix: 0.01,
             grad_clip: 1000.0,

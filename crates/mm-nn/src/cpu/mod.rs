@@ -16,12 +16,13 @@
 //! faer) on NHWC activations, a few samples at a time so that each chunk's
 //! patches stay in cache, chunks in parallel with per-chunk gradients
 //! summed in a fixed order: results do not depend on the thread count.
-//! Supported: ReLU, SiLU and tanh MLPs without LayerNorm, and the map
-//! encoder; anything else is refused by the constructors with
+//! Supported: ReLU, SiLU and tanh MLPs without LayerNorm, the map
+//! encoder, and the forward pass of the map decoder ([`MapDecoderCpu`]); anything else is refused by the constructors with
 //! [`Error::Config`](crate::Error::Config).
 
 mod adam;
 mod convert;
+mod decoder;
 mod encoder;
 mod gemm;
 mod mlp;
@@ -30,6 +31,7 @@ use std::ops::Range;
 
 pub use adam::Adam;
 pub use convert::{encoder_from_burn, encoder_to_burn, mlp_from_burn, mlp_to_burn};
+pub use decoder::MapDecoderCpu;
 pub use encoder::{EncoderLayout, EncoderTape};
 pub use gemm::matmul;
 pub use mlp::{MlpLayout, MlpTape};
