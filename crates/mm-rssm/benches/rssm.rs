@@ -2,10 +2,14 @@
 //! (deterministic 256, stochastic 16 x 16, hidden 256, map encoder
 //! 8/16/16 with a 256-wide embedding) on the paper's observation (30 x 30
 //! map, 41-value state, 2 actions):
-//! - `train_step/16x32`: one training step on 16 windows of 32 transitions
-//!   (forward, backward and Adam);
-//! - `imagine_step/50/<mode>`: one imagined step for 50 candidates with
-//!   given actions, in both imagination modes (the planner's inner loop).
+//! - `train_step/16x32/<decoder>`: one training step on 16 windows of 32
+//!   transitions (forward, backward and Adam);
+//! - `imagine_step/50/<mode>/<decoder>`: one imagined step for 50
+//!   candidates with given actions, in both imagination modes (the
+//!   planner's inner loop);
+//!
+//! each with the MLP map decoder (`mlp`) and the transposed-convolution one
+//! (`conv`).
 #![expect(clippy::unwrap_used, reason = "benchmark setup")]
 
 use std::hint::black_box;
@@ -14,7 +18,7 @@ use std::time::Duration;
 use criterion::{Criterion, criterion_group, criterion_main};
 use mm_core::{Episode, ObsBatch, ObsSpec, Observation, StepInfo};
 use mm_replay::{Store, StoreConfig, WindowBatch, WindowConfig};
-use mm_rssm::{Actions, ImaginationMode, RssmConfig, WorldModel};
+use mm_rssm::{Actions, ImaginationMode, MapDecoderKind, RssmConfig, WorldModel};
 use rand::{RngExt as _, SeedableRng as _};
 use rand_chacha::ChaCha8Rng;
 
@@ -54,15 +58,24 @@ fn store(rng: &mut ChaCha8Rng) -> Store {
 }
 
 fn bench(c: &mut Criterion) {
+    // Both map decoders: the MLP (`mlp`) and the transposed convolutions
+    // (`conv`); the rest of the model is the same.
+    for (kind, label) in [(MapDecoderKind::Mlp, "mlp"), (MapDecoderKind::Conv, "conv")] {
+        bench_decoder(c, kind, label);
+    }
+}
+
+fn bench_decoder(c: &mut Criterion, kind: MapDecoderKind, label: &str) {
     let mut rng = ChaCha8Rng::seed_from_u64(0);
-    let config = RssmConfig::cpu_default(SIDE, STATE, 2);
+    let mut config = RssmConfig::cpu_default(SIDE, STATE, 2);
+    config.map_decoder = kind;
     let mut model = WorldModel::new(config, 1).unwrap();
     let s = store(&mut rng);
     let mut batch = WindowBatch::default();
     s.sample_windows(16, &mut rng, &mut batch).unwrap();
     let mut g = c.benchmark_group("train_step");
     g.sample_size(10).measurement_time(Duration::from_secs(20));
-    g.bench_function("16x32", |b| {
+    g.bench_function(format!("16x32/{label}"), |b| {
         b.iter(|| black_box(model.train_step(&batch).unwrap()));
     });
     g.finish();
@@ -86,7 +99,7 @@ fn bench(c: &mut Criterion) {
         ("decode-reencode", ImaginationMode::DecodeReencode),
         ("latent", ImaginationMode::Latent),
     ] {
-        g.bench_function(name, |b| {
+        g.bench_function(format!("{name}/{label}"), |b| {
             b.iter(|| {
                 black_box(
                     model

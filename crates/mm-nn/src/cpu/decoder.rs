@@ -107,6 +107,7 @@ struct Buffers {
 
 thread_local! {
     static BUFFERS: std::cell::RefCell<Buffers> = std::cell::RefCell::default();
+    static DENSE: std::cell::RefCell<Vec<f32>> = std::cell::RefCell::default();
 }
 
 /// [`MapDecoder`](crate::MapDecoder)'s parameters, copied out, and its
@@ -178,8 +179,10 @@ impl MapDecoderCpu {
         expect_len("map decoder features", features.len(), rows * self.input)?;
         let (b, s) = (self.base, self.side);
         let grid = self.gamma.len();
-        // Dense layer, LayerNorm and SiLU over all rows at once.
-        let mut dense = Vec::with_capacity(rows * grid);
+        // Dense layer, LayerNorm and SiLU over all rows at once (into this
+        // thread's buffer, given back at the end: no allocation once warm).
+        let mut dense = DENSE.with_borrow_mut(std::mem::take);
+        dense.clear();
         for _ in 0..rows {
             dense.extend_from_slice(&self.dense_b);
         }
@@ -235,6 +238,7 @@ impl MapDecoderCpu {
                     }
                 });
             });
+        DENSE.with_borrow_mut(|d| *d = dense);
         Ok(())
     }
 }
