@@ -42,6 +42,15 @@ pub(crate) struct Args {
     /// convolutions).
     #[arg(long, value_enum, default_value_t = MapDecoderArg::Mlp)]
     wm_map_decoder: MapDecoderArg,
+    /// rssm-imagination: imagined rollouts per start, each with its own
+    /// latent samples; the prediction scored is their mean (1: a single
+    /// sampled rollout).
+    #[arg(long, default_value_t = crate::verify_rssm::SAMPLES)]
+    wm_samples: usize,
+    /// rssm-imagination: output channels of the map encoder's three
+    /// convolutions (comma-separated).
+    #[arg(long, value_delimiter = ',', default_values_t = [8, 16, 16])]
+    wm_encoder_channels: Vec<usize>,
 }
 
 /// `--wm-map-decoder`'s values (clap's mirror of `mm_rssm::MapDecoderKind`).
@@ -104,6 +113,11 @@ const CHECKS: &[Check] = &[
                     windows: args.wm_windows.clone(),
                     state_scale: args.wm_state_scale,
                     map_decoder: args.wm_map_decoder.into(),
+                    samples: args.wm_samples,
+                    encoder_channels: <[usize; 3]>::try_from(args.wm_encoder_channels.as_slice())
+                        .map_err(|_| {
+                        "--wm-encoder-channels takes three widths".to_owned()
+                    })?,
                 },
             )
         },

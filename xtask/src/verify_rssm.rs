@@ -23,6 +23,11 @@ const TEST_EPISODES: u64 = 6;
 /// World-model training steps (batch 16 x 32) per scene and window kind by
 /// default.
 pub(crate) const TRAIN_STEPS: u64 = 1_200;
+/// Imagined rollouts per start by default. A rollout draws its latents
+/// from the prior, so one rollout is one sample of the model's prediction;
+/// the mean over rollouts is the predictive distribution the cross-entropy
+/// and the thresholded accuracy score (docs/PAPER-READINGS.md).
+pub(crate) const SAMPLES: usize = 8;
 const SCENES: [&str; 2] = ["cross-room", "dynamic-scene"];
 const WINDOWS: [&str; 2] = ["aes", "uniform"];
 
@@ -41,6 +46,10 @@ pub(crate) struct Budget {
     pub state_scale: f32,
     /// The map decoder's design.
     pub map_decoder: MapDecoderKind,
+    /// Imagined rollouts per start; their mean is the prediction.
+    pub samples: usize,
+    /// Output channels of the map encoder's three convolutions.
+    pub encoder_channels: [usize; 3],
 }
 
 impl Budget {
@@ -61,6 +70,14 @@ impl Budget {
                 "the state loss weight must be finite and non-negative, not {}",
                 self.state_scale
             ));
+        }
+        if self.encoder_channels.contains(&0) {
+            return Err("the map encoder's channels must be positive".into());
+        }
+        if self.samples == 0 {
+            return Err(
+                "the world-model check needs at least one imagined rollout per start".into(),
+            );
         }
         if self.steps == 0 || self.episodes == 0 {
             return Err("the world-model check needs at least one step and one episode".into());
@@ -180,6 +197,26 @@ fn score(
     }
 }
 
+/// The mean observation of a batch's rows (occupancy probabilities and
+/// states averaged).
+fn mean_row(batch: &ObsBatch) -> mm_core::Observation {
+    let mut mean = batch.get(0);
+    for i in 1..batch.len() {
+        let o = batch.get(i);
+        for (m, v) in mean.map.iter_mut().zip(&o.map) {
+            *m += v;
+        }
+        for (m, v) in mean.state.iter_mut().zip(&o.state) {
+            *m += v;
+        }
+    }
+    let n = batch.len().max(1) as f32;
+    for v in mean.map.iter_mut().chain(mean.state.iter_mut()) {
+        *v /= n;
+    }
+    mean
+}
+
 /// Open-loop imagination from every `START_EVERY`-th step of each held-out
 /// episode after `CONTEXT` filtered observations, scored per horizon step;
 /// and the reconstruction of the last filtered observation (the posterior
@@ -189,10 +226,12 @@ fn evaluate(
     model: &mut WorldModel,
     test: &[Episode],
     spec: mm_core::ObsSpec,
-) -> Result<(Scores, Vec<Scores>), String> {
+    samples: usize,
+) -> Result<Evaluation, String> {
     let err = |e: mm_rssm::Error| e.to_string();
     let mut recon = Scores::default();
     let mut scores = vec![Scores::default(); HORIZON];
+    let mut single = vec![Scores::default(); HORIZON];
     for ep in test {
         let len = ep.len();
         // Starts with a full context before them and a horizon after.
@@ -217,10 +256,10 @@ fn evaluate(
             let decoded = model.decode(&belief).map_err(err)?;
             let last = &ep.observations[t];
             score(&mut recon, &decoded.get(0), last, last);
-            let actions: Vec<f32> = ep.actions[t..t + HORIZON].concat();
+            let actions: Vec<f32> = ep.actions[t..t + HORIZON].concat().repeat(samples);
             let im = model
                 .imagine(
-                    &belief,
+                    &belief.repeat_rows(samples),
                     HORIZON,
                     ImaginationMode::Latent,
                     Actions::Given(&actions),
@@ -228,12 +267,34 @@ fn evaluate(
                 )
                 .map_err(err)?;
             for (k, s) in scores.iter_mut().enumerate() {
+                score(
+                    s,
+                    &mean_row(&im.steps[k]),
+                    &ep.observations[t + k + 1],
+                    last,
+                );
+            }
+            for (k, s) in single.iter_mut().enumerate() {
                 score(s, &im.steps[k].get(0), &ep.observations[t + k + 1], last);
             }
             t += START_EVERY;
         }
     }
-    Ok((recon, scores))
+    Ok(Evaluation {
+        recon,
+        scores,
+        single,
+    })
+}
+
+/// What [`evaluate`] measures.
+struct Evaluation {
+    /// The decoded posterior of the last filtered observation.
+    recon: Scores,
+    /// Per horizon step, the mean of the sampled rollouts.
+    scores: Vec<Scores>,
+    /// Per horizon step, the first rollout alone.
+    single: Vec<Scores>,
 }
 
 pub(crate) fn rssm_imagination(configs: &Path, budget: Budget) -> Result<(), String> {
@@ -242,8 +303,8 @@ pub(crate) fn rssm_imagination(configs: &Path, budget: Budget) -> Result<(), Str
     let started = Instant::now();
     let mut failures = Vec::new();
     println!(
-        "World model (deterministic 256, stochastic 16 x 16, hidden 256, encoder 8/16/16, {:?} map decoder), {steps} steps of 16 x 32 windows at learning rate {LR} (state loss weight {}) on {episodes} recorded episodes per scene; open-loop {HORIZON}-step imagination (latent, true actions) from every {START_EVERY}th step of {TEST_EPISODES} held-out episodes, each after {CONTEXT} filtered observations.",
-        budget.map_decoder, budget.state_scale
+        "World model (deterministic 256, stochastic 16 x 16, hidden 256, encoder {:?}, {:?} map decoder), {steps} steps of 16 x 32 windows at learning rate {LR} (state loss weight {}) on {episodes} recorded episodes per scene; open-loop {HORIZON}-step imagination (latent, true actions; the mean of {} sampled rollouts) from every {START_EVERY}th step of {TEST_EPISODES} held-out episodes, each after {CONTEXT} filtered observations.",
+        budget.encoder_channels, budget.map_decoder, budget.state_scale, budget.samples
     );
     for scene in &budget.scenes {
         let selection = Selection {
@@ -287,6 +348,7 @@ pub(crate) fn rssm_imagination(configs: &Path, budget: Budget) -> Result<(), Str
             config.lr = mm_nn::LrSchedule::constant(LR);
             config.loss.state = budget.state_scale;
             config.map_decoder = budget.map_decoder;
+            config.encoder.channels = budget.encoder_channels;
             let mut model = WorldModel::new(config, 0).map_err(|e| e.to_string())?;
             let mut rng = ChaCha8Rng::seed_from_u64(1);
             let bar = ProgressBar::new(steps);
@@ -312,7 +374,11 @@ pub(crate) fn rssm_imagination(configs: &Path, budget: Budget) -> Result<(), Str
             }
             bar.finish_and_clear();
             let train_s = t.elapsed().as_secs_f64();
-            let (recon, scores) = evaluate(&mut model, &test, spec)?;
+            let Evaluation {
+                recon,
+                scores,
+                single,
+            } = evaluate(&mut model, &test, spec, budget.samples)?;
             if let Some(s) = last {
                 println!(
                     "\n{label} windows: final training loss {:.2} (map {:.2}, state {:.3}, reward {:.3}, cont {:.3}, KL {:.2}), {train_s:.0} s ({:.2} steps/s)",
@@ -347,6 +413,13 @@ pub(crate) fn rssm_imagination(configs: &Path, budget: Budget) -> Result<(), Str
                     s.copy_mse()
                 );
             }
+            let one = &single[HORIZON - 1];
+            println!(
+                "One sampled rollout instead of the mean, step {HORIZON}: BCE {:.4}, occupied acc. {:.3}, state MSE {:.4}",
+                one.model_bce(),
+                one.model_acc(),
+                one.model_mse()
+            );
             println!(
                 "\nState MSE per part, model / copy (reconstruction, step 1, step {HORIZON}):"
             );
@@ -367,7 +440,11 @@ pub(crate) fn rssm_imagination(configs: &Path, budget: Budget) -> Result<(), Str
             // The same on episodes it trained on: a gap to the held-out
             // figures is overfitting, not a model that cannot fit.
             let seen = &train[..train.len().min(TEST_EPISODES as usize)];
-            let (seen_recon, seen_scores) = evaluate(&mut model, seen, spec)?;
+            let Evaluation {
+                recon: seen_recon,
+                scores: seen_scores,
+                ..
+            } = evaluate(&mut model, seen, spec, budget.samples)?;
             let line = |what: &str, s: &Scores| {
                 format!(
                     "{what} BCE {:.4}, occupied acc. {:.3}, state MSE {:.4}",
