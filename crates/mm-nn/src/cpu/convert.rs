@@ -9,7 +9,8 @@ use super::encoder::{ConvSlots, EncoderLayout};
 use super::mlp::{LinearSlots, MlpLayout};
 use crate::{Error, MapEncoder, Mlp, Result};
 
-fn values<const D: usize>(p: &Param<Tensor<D>>) -> Vec<f32> {
+/// A parameter's values on the host.
+pub(super) fn values<const D: usize>(p: &Param<Tensor<D>>) -> Vec<f32> {
     p.val().into_data().try_to_vec::<f32>().unwrap_or_default()
 }
 

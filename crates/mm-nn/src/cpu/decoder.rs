@@ -8,10 +8,9 @@
 //! one product per chunk; chunks run in parallel on rayon's threads and
 //! write disjoint output rows, so results do not depend on the thread count.
 
-use burn::module::Param;
-use burn::tensor::Tensor;
 use rayon::prelude::*;
 
+use super::convert::values;
 use super::expect_len;
 use super::gemm::matmul;
 use crate::decoder::DECONV_KERNEL;
@@ -20,10 +19,6 @@ use crate::{MapDecoder, Result};
 /// Rows decoded together: each chunk's columns (`c1 * 16` x `rows * b * b`)
 /// stay in cache.
 const CHUNK: usize = 8;
-
-fn values<const D: usize>(p: &Param<Tensor<D>>) -> Vec<f32> {
-    p.val().into_data().try_to_vec::<f32>().unwrap_or_default()
-}
 
 /// One 4x4 stride-2 padding-1 transposed convolution.
 #[derive(Debug, Clone)]
