@@ -36,11 +36,11 @@ pub(crate) struct Args {
     wm_windows: Vec<String>,
     /// rssm-imagination: weight of the state vector's prediction loss
     /// (Dreamer V3: 1).
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = crate::verify_rssm::STATE_SCALE)]
     wm_state_scale: f32,
     /// rssm-imagination: the map decoder, `mlp` or `conv` (transposed
     /// convolutions).
-    #[arg(long, value_enum, default_value_t = MapDecoderArg::Mlp)]
+    #[arg(long, value_enum, default_value_t = MapDecoderArg::Conv)]
     wm_map_decoder: MapDecoderArg,
     /// rssm-imagination: imagined rollouts per start, each with its own
     /// latent samples; the prediction scored is their mean (1: a single
@@ -49,8 +49,12 @@ pub(crate) struct Args {
     wm_samples: usize,
     /// rssm-imagination: output channels of the map encoder's three
     /// convolutions (comma-separated).
-    #[arg(long, value_delimiter = ',', default_values_t = [8, 16, 16])]
+    #[arg(long, value_delimiter = ',', default_values_t = crate::verify_rssm::ENCODER_CHANNELS)]
     wm_encoder_channels: Vec<usize>,
+    /// rssm-imagination: categorical latents of the stochastic state (16
+    /// classes each).
+    #[arg(long, default_value_t = crate::verify_rssm::STOCH)]
+    wm_stoch: usize,
 }
 
 /// `--wm-map-decoder`'s values (clap's mirror of `mm_rssm::MapDecoderKind`).
@@ -114,6 +118,7 @@ const CHECKS: &[Check] = &[
                     state_scale: args.wm_state_scale,
                     map_decoder: args.wm_map_decoder.into(),
                     samples: args.wm_samples,
+                    stoch: args.wm_stoch,
                     encoder_channels: <[usize; 3]>::try_from(args.wm_encoder_channels.as_slice())
                         .map_err(|_| {
                         "--wm-encoder-channels takes three widths".to_owned()

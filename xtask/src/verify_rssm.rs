@@ -18,11 +18,18 @@ use rand_chacha::ChaCha8Rng;
 
 /// Training episodes per scene by default (seeds 1000..), held-out ones
 /// (2000..).
-pub(crate) const TRAIN_EPISODES: u64 = 48;
+pub(crate) const TRAIN_EPISODES: u64 = 384;
 const TEST_EPISODES: u64 = 6;
 /// World-model training steps (batch 16 x 32) per scene and window kind by
 /// default.
-pub(crate) const TRAIN_STEPS: u64 = 1_200;
+pub(crate) const TRAIN_STEPS: u64 = 2_400;
+/// The state vector's prediction-loss weight by default (Dreamer V3: 1;
+/// docs/PAPER-READINGS.md).
+pub(crate) const STATE_SCALE: f32 = 50.0;
+/// The map encoder's widths by default (`RssmConfig::cpu_default`'s).
+pub(crate) const ENCODER_CHANNELS: [usize; 3] = [16, 32, 32];
+/// Categorical latents by default (`RssmConfig::cpu_default`'s).
+pub(crate) const STOCH: usize = 16;
 /// Imagined rollouts per start by default. A rollout draws its latents
 /// from the prior, so one rollout is one sample of the model's prediction;
 /// the mean over rollouts is the predictive distribution the cross-entropy
@@ -50,6 +57,8 @@ pub(crate) struct Budget {
     pub samples: usize,
     /// Output channels of the map encoder's three convolutions.
     pub encoder_channels: [usize; 3],
+    /// Categorical latents of the stochastic state (16 classes each).
+    pub stoch: usize,
 }
 
 impl Budget {
@@ -73,6 +82,9 @@ impl Budget {
         }
         if self.encoder_channels.contains(&0) {
             return Err("the map encoder's channels must be positive".into());
+        }
+        if self.stoch == 0 {
+            return Err("the world model needs at least one categorical latent".into());
         }
         if self.samples == 0 {
             return Err(
@@ -303,8 +315,12 @@ pub(crate) fn rssm_imagination(configs: &Path, budget: Budget) -> Result<(), Str
     let started = Instant::now();
     let mut failures = Vec::new();
     println!(
-        "World model (deterministic 256, stochastic 16 x 16, hidden 256, encoder {:?}, {:?} map decoder), {steps} steps of 16 x 32 windows at learning rate {LR} (state loss weight {}) on {episodes} recorded episodes per scene; open-loop {HORIZON}-step imagination (latent, true actions; the mean of {} sampled rollouts) from every {START_EVERY}th step of {TEST_EPISODES} held-out episodes, each after {CONTEXT} filtered observations.",
-        budget.encoder_channels, budget.map_decoder, budget.state_scale, budget.samples
+        "World model (deterministic 256, stochastic {} x 16, hidden 256, encoder {:?}, {:?} map decoder), {steps} steps of 16 x 32 windows at learning rate {LR} (state loss weight {}) on {episodes} recorded episodes per scene; open-loop {HORIZON}-step imagination (latent, true actions; the mean of {} sampled rollouts) from every {START_EVERY}th step of {TEST_EPISODES} held-out episodes, each after {CONTEXT} filtered observations.",
+        budget.stoch,
+        budget.encoder_channels,
+        budget.map_decoder,
+        budget.state_scale,
+        budget.samples
     );
     for scene in &budget.scenes {
         let selection = Selection {
@@ -349,6 +365,7 @@ pub(crate) fn rssm_imagination(configs: &Path, budget: Budget) -> Result<(), Str
             config.loss.state = budget.state_scale;
             config.map_decoder = budget.map_decoder;
             config.encoder.channels = budget.encoder_channels;
+            config.stoch = budget.stoch;
             let mut model = WorldModel::new(config, 0).map_err(|e| e.to_string())?;
             let mut rng = ChaCha8Rng::seed_from_u64(1);
             let bar = ProgressBar::new(steps);

@@ -20,8 +20,9 @@ use rand_chacha::ChaCha8Rng;
 use crate::ExperimentConfig;
 
 /// The world model of a resolved config: `[rssm]` sizes and losses, the
-/// map encoder's conv widths from `[sac.encoder]` (one encoder design for
-/// every network, paper section 5.1) with an `rssm.hidden`-wide embedding.
+/// policy's map-encoder design (paper section 5.1) at the world model's
+/// own widths (`rssm.encoder_channels`) with an `rssm.hidden`-wide
+/// embedding.
 pub fn rssm_net_config(
     config: &ExperimentConfig,
     spec: mm_core::ObsSpec,
@@ -29,7 +30,7 @@ pub fn rssm_net_config(
 ) -> NetConfig {
     let r = &config.rssm;
     let mut c = NetConfig::cpu_default(spec.map_side, spec.state_dim, action_dim);
-    c.encoder.channels = config.sac.encoder.channels;
+    c.encoder.channels = r.encoder_channels;
     c.encoder.output = r.hidden;
     c.deter = r.deter;
     c.stoch = r.stoch;

@@ -11,7 +11,7 @@ use criterion::{Criterion, criterion_group, criterion_main};
 use mm_core::{ObsBatch, ObsSpec, Observation, WorldModel as _};
 use mm_nn::{LrSchedule, MapEncoderConfig};
 use mm_planner::{Cem, CemConfig};
-use mm_rssm::{Filtered, ImaginationMode, RssmConfig, WorldModel};
+use mm_rssm::{Filtered, ImaginationMode, MapDecoderKind, RssmConfig, WorldModel};
 use mm_sac::{Backend, SacAgent, SacAgentConfig, SacConfig};
 use rand::{RngExt as _, SeedableRng as _};
 use rand_chacha::ChaCha8Rng;
@@ -66,10 +66,12 @@ fn bench(c: &mut Criterion) {
     };
     let obs = ObsBatch::from_observations(spec, [&o]).unwrap();
     // The paper's planner on the CPU-sized world model, and the default
-    // (quick) profile's: h 128, z 16 x 8, hidden 128; L 32, K 6, 2
-    // iterations, H 4.
+    // (quick) profile's: h 128, z 16 x 8, hidden 128, the 8/16/16 encoder
+    // and the MLP map decoder; L 32, K 6, 2 iterations, H 4.
     let quick_model = || {
         let mut c = RssmConfig::cpu_default(SIDE, STATE, 2);
+        c.encoder.channels = [8, 16, 16];
+        c.map_decoder = MapDecoderKind::Mlp;
         c.deter = 128;
         c.classes = 8;
         c.hidden = 128;

@@ -110,15 +110,18 @@ fn default_deconv_channels() -> [usize; 2] {
 
 impl RssmConfig {
     /// CPU-sized defaults (deterministic 256, stochastic 16 x 16, hidden
-    /// 256, the 8/16/16 map encoder with a 256-wide embedding) for
-    /// `state_dim` state values, a `map_side` map and `action_dim` actions;
-    /// Dreamer V3's world-model optimiser (Adam, learning rate 1e-4,
+    /// 256, the 16/32/32 map encoder with a 256-wide embedding, the
+    /// transposed-convolution map decoder) for `state_dim` state values, a
+    /// `map_side` map and `action_dim` actions; Dreamer V3's loss weights
+    /// (the state's weight among them: raise `loss.state` when the map has
+    /// many more values than the state, as docs/PAPER-READINGS.md
+    /// explains) and world-model optimiser (Adam, learning rate 1e-4,
     /// epsilon 1e-8, clipping at 1000).
     pub fn cpu_default(map_side: usize, state_dim: usize, action_dim: usize) -> Self {
         Self {
             encoder: MapEncoderConfig {
                 map_side,
-                channels: [8, 16, 16],
+                channels: [16, 32, 32],
                 state_dim,
                 hidden: Vec::new(),
                 output: 256,
@@ -132,7 +135,7 @@ impl RssmConfig {
             unimix: 0.01,
             free_bits: 1.0,
             loss: LossScales::default(),
-            map_decoder: MapDecoderKind::Mlp,
+            map_decoder: MapDecoderKind::Conv,
             deconv_channels: default_deconv_channels(),
             reward_bins: 255,
             lr: LrSchedule::constant(1e-4),

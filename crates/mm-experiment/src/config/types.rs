@@ -274,12 +274,18 @@ pub struct RssmConfig {
     pub dyn_scale: f32,
     /// Weight of the representation loss KL[post || sg(prior)].
     pub rep_scale: f32,
-    /// Weight of the state vector's prediction term (Dreamer V3: 1; see
-    /// `mm_rssm::LossScales::state`).
+    /// Weight of the state vector's prediction term (Dreamer V3: 1; 50 by
+    /// default, the weight the imagination check passes with; see
+    /// `mm_rssm::LossScales::state` and docs/PAPER-READINGS.md).
     pub state_scale: f32,
     /// The map decoder: `mlp` (one logit per cell from an MLP) or `conv`
-    /// (transposed convolutions; see `mm_rssm::MapDecoderKind`).
+    /// (transposed convolutions, the default; see
+    /// `mm_rssm::MapDecoderKind`).
     pub map_decoder: mm_rssm::MapDecoderKind,
+    /// Output channels of the world model's three map-encoder
+    /// convolutions (its own widths: the policy's `[sac.encoder]` ones
+    /// are too narrow for predicting maps; docs/PAPER-READINGS.md).
+    pub encoder_channels: [usize; 3],
     /// Free bits of both KL terms, nats.
     pub free_bits: f32,
     /// Uniform mixture of the categorical latents.
@@ -301,8 +307,9 @@ impl Default for RssmConfig {
             updates_per_step: 0.02,
             dyn_scale: 0.5,
             rep_scale: 0.1,
-            state_scale: 1.0,
-            map_decoder: mm_rssm::MapDecoderKind::Mlp,
+            state_scale: 50.0,
+            map_decoder: mm_rssm::MapDecoderKind::Conv,
+            encoder_channels: [16, 32, 32],
             free_bits: 1.0,
             unimix: 0.01,
             grad_clip: 1000.0,

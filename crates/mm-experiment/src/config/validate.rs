@@ -126,6 +126,9 @@ impl ExperimentConfig {
         c.range("rssm.dyn_scale", m.dyn_scale, 0.0, 1e3);
         c.range("rssm.rep_scale", m.rep_scale, 0.0, 1e3);
         c.range("rssm.state_scale", m.state_scale, 0.0, 1e3);
+        for (i, ch) in m.encoder_channels.iter().enumerate() {
+            c.range(&format!("rssm.encoder_channels[{i}]"), *ch, 1, 1024);
+        }
         c.range("rssm.free_bits", m.free_bits, 0.0, 1e3);
         c.range("rssm.unimix", m.unimix, 0.0, 1.0);
         c.positive("rssm.grad_clip", m.grad_clip.into());
@@ -182,5 +185,10 @@ mod tests {
         check(&|c| c.planner.min_std = 0.0, "planner.min_std", "> 0");
         check(&|c| c.sac.lr_end = 1e-3, "sac.lr_end", "out of range");
         check(&|c| c.run.seeds = 0, "run.seeds", "allowed [1, 1000]");
+        check(
+            &|c| c.rssm.encoder_channels[1] = 0,
+            "rssm.encoder_channels[1]",
+            "allowed [1, 1024]",
+        );
     }
 }
