@@ -275,7 +275,7 @@ pub struct RssmConfig {
     /// Weight of the representation loss KL[post || sg(prior)].
     pub rep_scale: f32,
     /// Weight of the state vector's prediction term (Dreamer V3: 1; 50 by
-    /// default, the weight the imagination check passes with; see
+    /// default, the imagination check's weight; see
     /// `mm_rssm::LossScales::state` and docs/PAPER-READINGS.md).
     pub state_scale: f32,
     /// The map decoder: `mlp` (one logit per cell from an MLP) or `conv`
