@@ -80,12 +80,6 @@ impl Budget {
                 self.state_scale
             ));
         }
-        if self.encoder_channels.contains(&0) {
-            return Err("the map encoder's channels must be positive".into());
-        }
-        if self.stoch == 0 {
-            return Err("the world model needs at least one categorical latent".into());
-        }
         if self.samples == 0 {
             return Err(
                 "the world-model check needs at least one imagined rollout per start".into(),
@@ -95,6 +89,17 @@ impl Budget {
             return Err("the world-model check needs at least one step and one episode".into());
         }
         Ok(self)
+    }
+
+    /// The world model this budget trains on observations of `spec`.
+    fn model_config(&self, spec: mm_core::ObsSpec) -> RssmConfig {
+        let mut config = RssmConfig::cpu_default(spec.map_side, spec.state_dim, 2);
+        config.lr = mm_nn::LrSchedule::constant(LR);
+        config.loss.state = self.state_scale;
+        config.map_decoder = self.map_decoder;
+        config.encoder.channels = self.encoder_channels;
+        config.stoch = self.stoch;
+        config
     }
 }
 /// Learning rate of this short budget (Dreamer V1's world-model rate; the
@@ -334,6 +339,9 @@ pub(crate) fn rssm_imagination(configs: &Path, budget: Budget) -> Result<(), Str
         let mut env = MmEnv::new(c.env.clone(), c.scene.clone(), c.eval.failure_threshold)
             .map_err(|e| e.to_string())?;
         let spec = env.spec().obs;
+        // The model's sizes are checked before minutes of recording.
+        let model_config = budget.model_config(spec);
+        model_config.validate().map_err(|e| e.to_string())?;
         let train: Vec<Episode> = (0..episodes)
             .map(|i| record(&mut env, 1000 + i))
             .collect::<Result<_, _>>()?;
@@ -360,13 +368,7 @@ pub(crate) fn rssm_imagination(configs: &Path, budget: Budget) -> Result<(), Str
             for e in &train {
                 store.add(e).map_err(|e| e.to_string())?;
             }
-            let mut config = RssmConfig::cpu_default(spec.map_side, spec.state_dim, 2);
-            config.lr = mm_nn::LrSchedule::constant(LR);
-            config.loss.state = budget.state_scale;
-            config.map_decoder = budget.map_decoder;
-            config.encoder.channels = budget.encoder_channels;
-            config.stoch = budget.stoch;
-            let mut model = WorldModel::new(config, 0).map_err(|e| e.to_string())?;
+            let mut model = WorldModel::new(model_config.clone(), 0).map_err(|e| e.to_string())?;
             let mut rng = ChaCha8Rng::seed_from_u64(1);
             let bar = ProgressBar::new(steps);
             bar.set_style(
