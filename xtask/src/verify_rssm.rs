@@ -22,7 +22,7 @@ pub(crate) const TRAIN_EPISODES: u64 = 384;
 const TEST_EPISODES: u64 = 6;
 /// World-model training steps (batch 16 x 32) per scene and window kind by
 /// default.
-pub(crate) const TRAIN_STEPS: u64 = 2_400;
+pub(crate) const TRAIN_STEPS: u64 = 4_800;
 /// The state vector's prediction-loss weight by default (Dreamer V3: 1;
 /// docs/PAPER-READINGS.md).
 pub(crate) const STATE_SCALE: f32 = 50.0;
