@@ -6,7 +6,7 @@
 use std::path::Path;
 use std::time::Instant;
 
-use indicatif::{ProgressBar, ProgressStyle};
+use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 use mm_core::{Env as _, Episode, ObsBatch};
 use mm_env::MmEnv;
 use mm_experiment::{Selection, resolve};
@@ -318,7 +318,6 @@ pub(crate) fn rssm_imagination(configs: &Path, budget: Budget) -> Result<(), Str
     let budget = budget.resolved()?;
     let (steps, episodes) = (budget.steps, budget.episodes);
     let started = Instant::now();
-    let mut failures = Vec::new();
     println!(
         "World model (deterministic 256, stochastic {} x 16, hidden 256, encoder {:?}, {:?} map decoder), {steps} steps of 16 x 32 windows at learning rate {LR} (state loss weight {}) on {episodes} recorded episodes per scene; open-loop {HORIZON}-step imagination (latent, true actions; the mean of {} sampled rollouts) from every {START_EVERY}th step of {TEST_EPISODES} held-out episodes, each after {CONTEXT} filtered observations.",
         budget.stoch,
@@ -327,171 +326,296 @@ pub(crate) fn rssm_imagination(configs: &Path, budget: Budget) -> Result<(), Str
         budget.state_scale,
         budget.samples
     );
-    for scene in &budget.scenes {
-        let selection = Selection {
-            scene: scene.clone(),
-            method: "ours".into(),
-            profile: "quick".into(),
-            overrides: vec![],
-        };
-        let r = resolve(configs, &selection).map_err(|e| e.to_string())?;
-        let c = &r.config;
-        let mut env = MmEnv::new(c.env.clone(), c.scene.clone(), c.eval.failure_threshold)
-            .map_err(|e| e.to_string())?;
-        let spec = env.spec().obs;
-        // The model's sizes are checked before minutes of recording.
-        let model_config = budget.model_config(spec);
-        model_config.validate().map_err(|e| e.to_string())?;
-        let train: Vec<Episode> = (0..episodes)
-            .map(|i| record(&mut env, 1000 + i))
-            .collect::<Result<_, _>>()?;
-        let test: Vec<Episode> = (0..TEST_EPISODES)
-            .map(|i| record(&mut env, 2000 + i))
-            .collect::<Result<_, _>>()?;
-        let transitions: usize = train.iter().map(Episode::len).sum();
+    // Each scene is recorded once, in its own thread; then every
+    // configuration trains in its own thread (the model is single-threaded
+    // on the CPU backend, so the configurations share the cores). Each
+    // configuration is seeded on its own, so its figures do not depend on
+    // what runs beside it, and its report is printed as soon as it ends.
+    let bars = MultiProgress::new();
+    let recorded: Vec<Recorded> = std::thread::scope(|s| {
+        let handles: Vec<_> = budget
+            .scenes
+            .iter()
+            .map(|scene| s.spawn(|| record_scene(configs, scene, &budget, &bars)))
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| {
+                h.join()
+                    .unwrap_or_else(|_| Err("a recording thread panicked".into()))
+            })
+            .collect::<Result<_, String>>()
+    })?;
+    let (sender, receiver) = std::sync::mpsc::channel();
+    let mut failures: Vec<(usize, String)> = std::thread::scope(|s| {
+        let mut index = 0;
+        for r in &recorded {
+            for (label, aes) in [("AES", Some(AesConfig::default())), ("uniform", None)] {
+                if !budget.windows.iter().any(|w| w.eq_ignore_ascii_case(label)) {
+                    continue;
+                }
+                let (sender, budget, bars) = (sender.clone(), &budget, &bars);
+                s.spawn(move || {
+                    let result = train_and_score(r, label, aes, budget, bars);
+                    // The receiver outlives every sender.
+                    let _ = sender.send((index, format!("{} / {label}", r.scene), result));
+                });
+                index += 1;
+            }
+        }
+        drop(sender);
+        let mut failures = Vec::new();
+        for (index, name, result) in receiver {
+            match result {
+                Ok((report, passed)) => {
+                    bars.suspend(|| print!("{report}"));
+                    if !passed {
+                        failures.push((
+                            index,
+                            format!(
+                                "{name}: at step {HORIZON} the model does not beat the copy on every measure"
+                            ),
+                        ));
+                    }
+                }
+                Err(e) => failures.push((index, e)),
+            }
+        }
+        failures
+    });
+    println!("\n{:.0} s in all", started.elapsed().as_secs_f64());
+    // In the order of the configurations, not of their ends.
+    failures.sort_by_key(|(index, _)| *index);
+    if failures.is_empty() {
+        Ok(())
+    } else {
+        let failures: Vec<String> = failures.into_iter().map(|(_, f)| f).collect();
+        Err(failures.join("; "))
+    }
+}
+
+/// Appends one formatted line to a report.
+macro_rules! report {
+    ($out:expr, $($arg:tt)*) => {{
+        $out.push_str(&format!($($arg)*));
+        $out.push('\n');
+    }};
+}
+
+/// One scene's recorded episodes and the world model they train.
+struct Recorded {
+    scene: String,
+    spec: mm_core::ObsSpec,
+    model_config: RssmConfig,
+    train: Vec<Episode>,
+    test: Vec<Episode>,
+}
+
+/// Records `scene`'s training and held-out episodes.
+fn record_scene(
+    configs: &Path,
+    scene: &str,
+    budget: &Budget,
+    bars: &MultiProgress,
+) -> Result<Recorded, String> {
+    let selection = Selection {
+        scene: scene.to_owned(),
+        method: "ours".into(),
+        profile: "quick".into(),
+        overrides: vec![],
+    };
+    let r = resolve(configs, &selection).map_err(|e| e.to_string())?;
+    let c = &r.config;
+    let mut env = MmEnv::new(c.env.clone(), c.scene.clone(), c.eval.failure_threshold)
+        .map_err(|e| e.to_string())?;
+    let spec = env.spec().obs;
+    // The model's sizes are checked before minutes of recording.
+    let model_config = budget.model_config(spec);
+    model_config.validate().map_err(|e| e.to_string())?;
+    let bar = bars.add(ProgressBar::new(budget.episodes + TEST_EPISODES));
+    bar.set_style(
+        ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} episodes ({elapsed})")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    bar.set_prefix(format!("{scene}: recording"));
+    let mut one = |seed| {
+        bar.inc(1);
+        record(&mut env, seed)
+    };
+    let train: Vec<Episode> = (0..budget.episodes)
+        .map(|i| one(1000 + i))
+        .collect::<Result<_, _>>()?;
+    let test: Vec<Episode> = (0..TEST_EPISODES)
+        .map(|i| one(2000 + i))
+        .collect::<Result<_, _>>()?;
+    bar.finish_and_clear();
+    let transitions: usize = train.iter().map(Episode::len).sum();
+    bars.suspend(|| {
         println!(
             "\n## {scene}: {transitions} training transitions, {} held out",
             test.iter().map(Episode::len).sum::<usize>()
         );
-        for (label, aes) in [("AES", Some(AesConfig::default())), ("uniform", None)] {
-            if !budget.windows.iter().any(|w| w.eq_ignore_ascii_case(label)) {
-                continue;
-            }
-            let mut store = Store::new(StoreConfig {
-                capacity: 1_000_000,
-                map_cells: spec.map_len(),
-                state_dim: spec.state_dim,
-                action_dim: 2,
-                windows: Some(WindowConfig { length: 32, aes }),
-            })
-            .map_err(|e| e.to_string())?;
-            for e in &train {
-                store.add(e).map_err(|e| e.to_string())?;
-            }
-            let mut model = WorldModel::new(model_config.clone(), 0).map_err(|e| e.to_string())?;
-            let mut rng = ChaCha8Rng::seed_from_u64(1);
-            let bar = ProgressBar::new(steps);
-            bar.set_style(
-                ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} {msg} ({elapsed})")
-                    .unwrap_or_else(|_| ProgressStyle::default_bar()),
-            );
-            bar.set_prefix(format!("{scene} / {label}"));
-            let t = Instant::now();
-            let mut last = None;
-            for step in 0..steps {
-                let stats = model
-                    .train_on(&mut store, 16, &mut rng)
-                    .map_err(|e| format!("{scene} / {label}, step {step}: {e}"))?;
-                bar.inc(1);
-                if step % 25 == 0 {
-                    bar.set_message(format!(
-                        "loss {:.1} (map {:.1}, kl {:.2})",
-                        stats.loss, stats.map, stats.kl
-                    ));
-                }
-                last = Some(stats);
-            }
-            bar.finish_and_clear();
-            let train_s = t.elapsed().as_secs_f64();
-            let Evaluation {
-                recon,
-                scores,
-                single,
-            } = evaluate(&mut model, &test, spec, budget.samples)?;
-            if let Some(s) = last {
-                println!(
-                    "\n{label} windows: final training loss {:.2} (map {:.2}, state {:.3}, reward {:.3}, cont {:.3}, KL {:.2}), {train_s:.0} s ({:.2} steps/s)",
-                    s.loss,
-                    s.map,
-                    s.state,
-                    s.reward,
-                    s.cont,
-                    s.kl,
-                    steps as f64 / train_s
-                );
-            }
-            println!(
-                "| step | map BCE model / copy | occupied-cell acc. model / copy | state MSE model / copy |"
-            );
-            println!("|---|---|---|---|");
-            println!(
-                "| 0 (reconstruction) | {:.4} / - | {:.3} / - | {:.4} / - |",
-                recon.model_bce(),
-                recon.model_acc(),
-                recon.model_mse()
-            );
-            for (k, s) in scores.iter().enumerate() {
-                println!(
-                    "| {} | {:.4} / {:.4} | {:.3} / {:.3} | {:.4} / {:.4} |",
-                    k + 1,
-                    s.model_bce(),
-                    s.copy_bce(),
-                    s.model_acc(),
-                    s.copy_acc(),
-                    s.model_mse(),
-                    s.copy_mse()
-                );
-            }
-            let one = &single[HORIZON - 1];
-            println!(
-                "One sampled rollout instead of the mean, step {HORIZON}: BCE {:.4}, occupied acc. {:.3}, state MSE {:.4}",
-                one.model_bce(),
-                one.model_acc(),
-                one.model_mse()
-            );
-            println!(
-                "\nState MSE per part, model / copy (reconstruction, step 1, step {HORIZON}):"
-            );
-            println!("| part | reconstruction | step 1 | step {HORIZON} |");
-            println!("|---|---|---|---|");
-            for (k, (name, _)) in mm_env::STATE_LAYOUT.iter().enumerate() {
-                let mse = |s: &Scores| s.part_se[k] / s.part_values[k].max(1) as f64;
-                let copy = |s: &Scores| s.copy_part_se[k] / s.part_values[k].max(1) as f64;
-                println!(
-                    "| {name} | {:.4} | {:.4} / {:.4} | {:.4} / {:.4} |",
-                    mse(&recon),
-                    mse(&scores[0]),
-                    copy(&scores[0]),
-                    mse(&scores[HORIZON - 1]),
-                    copy(&scores[HORIZON - 1])
-                );
-            }
-            // The same on episodes it trained on: a gap to the held-out
-            // figures is overfitting, not a model that cannot fit.
-            let seen = &train[..train.len().min(TEST_EPISODES as usize)];
-            let Evaluation {
-                recon: seen_recon,
-                scores: seen_scores,
-                ..
-            } = evaluate(&mut model, seen, spec, budget.samples)?;
-            let line = |what: &str, s: &Scores| {
-                format!(
-                    "{what} BCE {:.4}, occupied acc. {:.3}, state MSE {:.4}",
-                    s.model_bce(),
-                    s.model_acc(),
-                    s.model_mse()
-                )
-            };
-            println!(
-                "On {} training episodes: {}; {}; {}",
-                seen.len(),
-                line("reconstruction", &seen_recon),
-                line("step 1", &seen_scores[0]),
-                line(&format!("step {HORIZON}"), &seen_scores[HORIZON - 1])
-            );
-            let end = &scores[HORIZON - 1];
-            if !(end.model_bce() < end.copy_bce()
-                && end.model_acc() > end.copy_acc()
-                && end.model_mse() < end.copy_mse())
-            {
-                failures.push(format!("{scene} / {label}: at step {HORIZON} the model does not beat the copy on every measure"));
-            }
+    });
+    Ok(Recorded {
+        scene: scene.to_owned(),
+        spec,
+        model_config,
+        train,
+        test,
+    })
+}
+
+/// Trains one configuration's world model and scores its imagination:
+/// the report, and whether the model beat the copy at the last step.
+fn train_and_score(
+    recorded: &Recorded,
+    label: &str,
+    aes: Option<AesConfig>,
+    budget: &Budget,
+    bars: &MultiProgress,
+) -> Result<(String, bool), String> {
+    let Recorded {
+        scene,
+        spec,
+        model_config,
+        train,
+        test,
+    } = recorded;
+    let (spec, steps) = (*spec, budget.steps);
+    let mut out = String::new();
+    let mut store = Store::new(StoreConfig {
+        capacity: 1_000_000,
+        map_cells: spec.map_len(),
+        state_dim: spec.state_dim,
+        action_dim: 2,
+        windows: Some(WindowConfig { length: 32, aes }),
+    })
+    .map_err(|e| e.to_string())?;
+    for e in train {
+        store.add(e).map_err(|e| e.to_string())?;
+    }
+    let mut model = WorldModel::new(model_config.clone(), 0).map_err(|e| e.to_string())?;
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let bar = bars.add(ProgressBar::new(steps));
+    bar.set_style(
+        ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} {msg} ({elapsed})")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    bar.set_prefix(format!("{scene} / {label}"));
+    let t = Instant::now();
+    let mut last = None;
+    for step in 0..steps {
+        let stats = model
+            .train_on(&mut store, 16, &mut rng)
+            .map_err(|e| format!("{scene} / {label}, step {step}: {e}"))?;
+        bar.inc(1);
+        if step % 25 == 0 {
+            bar.set_message(format!(
+                "loss {:.1} (map {:.1}, kl {:.2})",
+                stats.loss, stats.map, stats.kl
+            ));
         }
+        last = Some(stats);
     }
-    println!("\n{:.0} s in all", started.elapsed().as_secs_f64());
-    if failures.is_empty() {
-        Ok(())
-    } else {
-        Err(failures.join("; "))
+    bar.finish_and_clear();
+    let train_s = t.elapsed().as_secs_f64();
+    let Evaluation {
+        recon,
+        scores,
+        single,
+    } = evaluate(&mut model, test, spec, budget.samples)?;
+    if let Some(s) = last {
+        report!(
+            out,
+            "\n## {scene} / {label} windows: final training loss {:.2} (map {:.2}, state {:.3}, reward {:.3}, cont {:.3}, KL {:.2}), {train_s:.0} s ({:.2} steps/s)",
+            s.loss,
+            s.map,
+            s.state,
+            s.reward,
+            s.cont,
+            s.kl,
+            steps as f64 / train_s
+        );
     }
+    report!(
+        out,
+        "| step | map BCE model / copy | occupied-cell acc. model / copy | state MSE model / copy |"
+    );
+    report!(out, "|---|---|---|---|");
+    report!(
+        out,
+        "| 0 (reconstruction) | {:.4} / - | {:.3} / - | {:.4} / - |",
+        recon.model_bce(),
+        recon.model_acc(),
+        recon.model_mse()
+    );
+    for (k, s) in scores.iter().enumerate() {
+        report!(
+            out,
+            "| {} | {:.4} / {:.4} | {:.3} / {:.3} | {:.4} / {:.4} |",
+            k + 1,
+            s.model_bce(),
+            s.copy_bce(),
+            s.model_acc(),
+            s.copy_acc(),
+            s.model_mse(),
+            s.copy_mse()
+        );
+    }
+    let one = &single[HORIZON - 1];
+    report!(
+        out,
+        "One sampled rollout instead of the mean, step {HORIZON}: BCE {:.4}, occupied acc. {:.3}, state MSE {:.4}",
+        one.model_bce(),
+        one.model_acc(),
+        one.model_mse()
+    );
+    report!(
+        out,
+        "\nState MSE per part, model / copy (reconstruction, step 1, step {HORIZON}):"
+    );
+    report!(out, "| part | reconstruction | step 1 | step {HORIZON} |");
+    report!(out, "|---|---|---|---|");
+    for (k, (name, _)) in mm_env::STATE_LAYOUT.iter().enumerate() {
+        let mse = |s: &Scores| s.part_se[k] / s.part_values[k].max(1) as f64;
+        let copy = |s: &Scores| s.copy_part_se[k] / s.part_values[k].max(1) as f64;
+        report!(
+            out,
+            "| {name} | {:.4} | {:.4} / {:.4} | {:.4} / {:.4} |",
+            mse(&recon),
+            mse(&scores[0]),
+            copy(&scores[0]),
+            mse(&scores[HORIZON - 1]),
+            copy(&scores[HORIZON - 1])
+        );
+    }
+    // The same on episodes it trained on: a gap to the held-out
+    // figures is overfitting, not a model that cannot fit.
+    let seen = &train[..train.len().min(TEST_EPISODES as usize)];
+    let Evaluation {
+        recon: seen_recon,
+        scores: seen_scores,
+        ..
+    } = evaluate(&mut model, seen, spec, budget.samples)?;
+    let line = |what: &str, s: &Scores| {
+        format!(
+            "{what} BCE {:.4}, occupied acc. {:.3}, state MSE {:.4}",
+            s.model_bce(),
+            s.model_acc(),
+            s.model_mse()
+        )
+    };
+    report!(
+        out,
+        "On {} training episodes: {}; {}; {}",
+        seen.len(),
+        line("reconstruction", &seen_recon),
+        line("step 1", &seen_scores[0]),
+        line(&format!("step {HORIZON}"), &seen_scores[HORIZON - 1])
+    );
+    let end = &scores[HORIZON - 1];
+    let passed = end.model_bce() < end.copy_bce()
+        && end.model_acc() > end.copy_acc()
+        && end.model_mse() < end.copy_mse();
+    Ok((out, passed))
 }
