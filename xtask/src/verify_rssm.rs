@@ -6,7 +6,7 @@
 use std::path::Path;
 use std::time::Instant;
 
-use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
+use indicatif::MultiProgress;
 use mm_core::{Env as _, Episode, ObsBatch};
 use mm_env::MmEnv;
 use mm_experiment::{Selection, resolve};
@@ -432,12 +432,11 @@ fn record_scene(
     // The model's sizes are checked before minutes of recording.
     let model_config = budget.model_config(spec);
     model_config.validate().map_err(|e| e.to_string())?;
-    let bar = bars.add(ProgressBar::new(budget.episodes + TEST_EPISODES));
-    bar.set_style(
-        ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} episodes ({elapsed})")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
-    bar.set_prefix(format!("{scene}: recording"));
+    let bar = bars.add(crate::experiment::progress_bar(
+        budget.episodes + TEST_EPISODES,
+        &format!("{scene}: recording"),
+        "episodes",
+    ));
     let mut one = |seed| {
         bar.inc(1);
         record(&mut env, seed)
@@ -496,12 +495,11 @@ fn train_and_score(
     }
     let mut model = WorldModel::new(model_config.clone(), 0).map_err(|e| e.to_string())?;
     let mut rng = ChaCha8Rng::seed_from_u64(1);
-    let bar = bars.add(ProgressBar::new(steps));
-    bar.set_style(
-        ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} {msg} ({elapsed})")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
-    bar.set_prefix(format!("{scene} / {label}"));
+    let bar = bars.add(crate::experiment::progress_bar(
+        steps,
+        &format!("{scene} / {label}"),
+        "steps",
+    ));
     let t = Instant::now();
     let mut last = None;
     for step in 0..steps {
