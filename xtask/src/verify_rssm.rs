@@ -617,3 +617,17 @@ fn train_and_score(
         && end.model_mse() < end.copy_mse();
     Ok((out, passed))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The check's size flags default to the crate's CPU-sized model: the
+    /// consts exist only because clap's defaults need them.
+    #[test]
+    fn size_defaults_are_the_crates() {
+        let config = RssmConfig::cpu_default(30, 12, 2);
+        assert_eq!(ENCODER_CHANNELS, config.encoder.channels);
+        assert_eq!(STOCH, config.stoch);
+    }
+}
