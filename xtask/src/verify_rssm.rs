@@ -18,7 +18,7 @@ use rand_chacha::ChaCha8Rng;
 
 /// Training episodes per scene by default (seeds 1000..), held-out ones
 /// (2000..).
-pub(crate) const TRAIN_EPISODES: u64 = 384;
+pub(crate) const TRAIN_EPISODES: u64 = 768;
 const TEST_EPISODES: u64 = 6;
 /// World-model training steps (batch 16 x 32) per scene and window kind by
 /// default.
