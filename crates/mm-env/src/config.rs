@@ -30,6 +30,27 @@ impl Layout {
             Layout::DynamicScene => "dynamic-scene",
         }
     }
+
+    /// The layout named `name` (as in configs), if any.
+    pub fn from_name(name: &str) -> Option<Self> {
+        [
+            Layout::CrossRoom,
+            Layout::Warehouse,
+            Layout::HomeScene,
+            Layout::DynamicScene,
+        ]
+        .into_iter()
+        .find(|l| l.name() == name)
+    }
+
+    /// The names of the goals of this layout's task, in order (cross-room:
+    /// pick, door handle, door open, place; the others pick and place).
+    pub fn goal_names(self) -> &'static [&'static str] {
+        match self {
+            Layout::CrossRoom => &["pick", "handle", "door", "place"],
+            _ => &["pick", "place"],
+        }
+    }
 }
 
 /// Scene generation.
@@ -60,34 +81,104 @@ impl Default for SceneConfig {
     }
 }
 
-/// Reward weights (N^2M^2's terms). Per step the reward is
+/// How the gap between two EE orientations is measured, everywhere one is
+/// compared: the IK failure test, the goal test, the reward and the metrics.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum RotationGap {
+    /// N^2M^2's `1 - <q_a, q_b>^2` = `sin^2(theta / 2)` of the relative
+    /// rotation's angle theta (mobile-rl `scripts/modulation/envs/env_utils.py`,
+    /// `calc_rot_dist`); its tolerance 0.05 is about 0.45 rad (26 deg).
+    #[default]
+    Quaternion,
+    /// The relative rotation's angle theta in radians (the first sessions'
+    /// reading of N^2M^2's 0.05, about 9 times stricter).
+    Angle,
+}
+
+impl RotationGap {
+    /// The gap of a relative rotation of angle `theta` (rad, in `[0, pi]`).
+    pub fn of_angle(self, theta: f64) -> f64 {
+        match self {
+            RotationGap::Quaternion => (0.5 * theta).sin().powi(2),
+            RotationGap::Angle => theta,
+        }
+    }
+
+    /// The angle (rad) whose gap is `gap`: the inverse of
+    /// [`RotationGap::of_angle`] (gaps beyond the largest give pi).
+    pub fn to_angle(self, gap: f64) -> f64 {
+        match self {
+            RotationGap::Quaternion => 2.0 * gap.clamp(0.0, 1.0).sqrt().asin(),
+            RotationGap::Angle => gap.min(std::f64::consts::PI),
+        }
+    }
+}
+
+/// What the arm does on a step where IK has no exact solution.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum ArmOnFailure {
+    /// Adopt the QP fallback's best configuration (joint motion bounded by
+    /// one control period at the velocity limits), also for a pose beyond
+    /// reach, and judge the failure on that pose: N^2M^2's IK returns its
+    /// best approximate solution and the arm goes there (mobile-rl
+    /// `src/robot_env.cpp`, `return_approximate_solution = true`).
+    #[default]
+    BestEffort,
+    /// Keep the joints; the plan moves on without the arm (the first
+    /// sessions' reading).
+    Hold,
+}
+
+/// What a training episode is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum TrainTask {
+    /// The scene's whole chain of goals, as in evaluation.
+    #[default]
+    Chain,
+    /// One goal of the scene's chain per episode (N^2M^2 trains on
+    /// single-goal tasks and runs the chained ones in evaluation only,
+    /// mobile-rl `scripts/modulation/envs/tasks.py`): the goal drawn
+    /// uniformly from the reset seed, the robot starting where the
+    /// previous goal was reached (a collision-free base pose from which
+    /// the arm holds it, the arm there, the door and the object as the
+    /// chain leaves them); the episode succeeds when that goal is reached.
+    Segments,
+}
+
+/// Reward weights (N^2M^2's l2 reward, mobile-rl
+/// `scripts/modulation/envs/combined_env.py`, `ik_reward` and
+/// `calculate_reward`). Per step the reward is
 ///
 /// ```text
 /// -collision * [collided] - ik_failure * [IK failed]
-///     - ee_gap * min((d / pos_scale)^2 + (theta / rot_scale)^2, gap_cap)
+///     - ee_gap * min((d / pos_scale)^2 + (gap_rot / rot_scale)^2, gap_cap)
 ///     - action_change * |a - a_prev|^2
 /// ```
 ///
-/// with `(d, theta)` the gap between the desired and the achieved EE pose.
-/// The tracking term is capped: after an IK failure the arm stays while the
-/// plan moves on, and the uncapped quadratic of a gap of decimetres (scaled
-/// by 0.1 m and 0.05 rad) reaches hundreds per step, so that Q values are
-/// dominated by a few failures (docs/PAPER-READINGS.md).
+/// with `(d, gap_rot)` the gap between the desired and the achieved EE pose
+/// after the step (the rotation gap in the units of `env.rotation_gap`).
+/// N^2M^2's defaults: no IK-failure term and no cap. With
+/// `env.arm_on_failure = "hold"` the gap grows with the plan whatever the
+/// base does; the first sessions capped it (`gap_cap = 4`) and added an
+/// IK-failure term (`ik_failure = 1`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RewardConfig {
     /// Penalty per base collision.
     pub collision: f32,
-    /// Penalty per IK failure.
+    /// Penalty per IK failure (N^2M^2's l2 reward: 0).
     pub ik_failure: f32,
     /// Weight of the EE tracking term.
     pub ee_gap: f32,
     /// Position scale of the tracking term, m.
     pub pos_scale: f32,
-    /// Rotation scale of the tracking term, rad.
+    /// Rotation scale of the tracking term, in `env.rotation_gap`'s units.
     pub rot_scale: f32,
-    /// Cap of the scaled squared gap in the tracking term.
-    pub gap_cap: f32,
+    /// Cap of the scaled squared gap in the tracking term (none: N^2M^2).
+    pub gap_cap: Option<f32>,
     /// Weight of the action-smoothness term.
     pub action_change: f32,
 }
@@ -96,11 +187,11 @@ impl Default for RewardConfig {
     fn default() -> Self {
         Self {
             collision: 10.0,
-            ik_failure: 1.0,
+            ik_failure: 0.0,
             ee_gap: 0.5,
             pos_scale: 0.1,
             rot_scale: 0.05,
-            gap_cap: 4.0,
+            gap_cap: None,
             action_change: 0.05,
         }
     }
@@ -128,16 +219,32 @@ pub struct EnvConfig {
     pub ee_max_angular_speed: f32,
     /// Clearance the EE path keeps from obstacles taller than the EE, m.
     pub ee_clearance: f32,
+    /// The EE plan holds this long at the start of every goal after the
+    /// first (each follows a gripper action: grasping the object or the
+    /// handle, releasing the handle), so the base can catch up, s
+    /// (N^2M^2's `SUBGOAL_PAUSE` of 2 s, mobile-rl
+    /// `scripts/modulation/envs/tasks_chained.py`).
+    pub subgoal_pause: f32,
+    /// How rotation gaps are measured (tolerances and `reward.rot_scale`
+    /// are in its units).
+    pub rotation_gap: RotationGap,
+    /// What the arm does when IK has no exact solution.
+    pub arm_on_failure: ArmOnFailure,
     /// A goal is reached within this position error, m.
     pub goal_tolerance_m: f32,
-    /// A goal is reached within this rotation error, rad.
-    pub goal_tolerance_rad: f32,
-    /// IK fails when the best solution's position residual exceeds this, m.
+    /// A goal is reached within this rotation gap (`rotation_gap`'s units).
+    pub goal_tolerance_rot: f32,
+    /// IK fails when the achieved pose is farther than this from the
+    /// desired one, m.
     pub ik_tolerance_m: f32,
-    /// IK fails when the best solution's rotation residual exceeds this, rad.
-    pub ik_tolerance_rad: f32,
-    /// A training episode is truncated when IK failures or collisions exceed this.
+    /// IK fails when the achieved rotation's gap to the desired one
+    /// exceeds this (`rotation_gap`'s units).
+    pub ik_tolerance_rot: f32,
+    /// A training episode is truncated when IK failures or collisions
+    /// exceed this (evaluation episodes: `eval.failure_threshold`).
     pub train_failure_threshold: u32,
+    /// What a training episode is.
+    pub train_task: TrainTask,
     /// Step limit as a multiple of the EE path's nominal duration.
     pub step_limit_factor: f32,
     /// Reward weights.
@@ -156,11 +263,15 @@ impl Default for EnvConfig {
             ee_speed: 0.2,
             ee_max_angular_speed: 0.3,
             ee_clearance: 0.1,
+            subgoal_pause: 2.0,
+            rotation_gap: RotationGap::Quaternion,
+            arm_on_failure: ArmOnFailure::BestEffort,
             goal_tolerance_m: 0.025,
-            goal_tolerance_rad: 0.05,
+            goal_tolerance_rot: 0.05,
             ik_tolerance_m: 0.1,
-            ik_tolerance_rad: 0.05,
+            ik_tolerance_rot: 0.05,
             train_failure_threshold: 20,
+            train_task: TrainTask::Chain,
             step_limit_factor: 3.0,
             reward: RewardConfig::default(),
         }
@@ -230,10 +341,15 @@ impl EnvConfig {
         c.positive("env.ee_speed", self.ee_speed);
         c.positive("env.ee_max_angular_speed", self.ee_max_angular_speed);
         c.range("env.ee_clearance", self.ee_clearance, 0.0, 1.0);
+        c.range("env.subgoal_pause", self.subgoal_pause, 0.0, 60.0);
         c.positive("env.goal_tolerance_m", self.goal_tolerance_m);
-        c.positive("env.goal_tolerance_rad", self.goal_tolerance_rad);
+        c.positive("env.goal_tolerance_rot", self.goal_tolerance_rot);
         c.positive("env.ik_tolerance_m", self.ik_tolerance_m);
-        c.positive("env.ik_tolerance_rad", self.ik_tolerance_rad);
+        c.positive("env.ik_tolerance_rot", self.ik_tolerance_rot);
+        if self.rotation_gap == RotationGap::Quaternion {
+            c.range("env.goal_tolerance_rot", self.goal_tolerance_rot, 0.0, 1.0);
+            c.range("env.ik_tolerance_rot", self.ik_tolerance_rot, 0.0, 1.0);
+        }
         c.range(
             "env.train_failure_threshold",
             self.train_failure_threshold,
@@ -245,7 +361,9 @@ impl EnvConfig {
         c.range("env.reward.collision", r.collision, 0.0, 1e6);
         c.range("env.reward.ik_failure", r.ik_failure, 0.0, 1e6);
         c.range("env.reward.ee_gap", r.ee_gap, 0.0, 1e6);
-        c.positive("env.reward.gap_cap", r.gap_cap);
+        if let Some(cap) = r.gap_cap {
+            c.positive("env.reward.gap_cap", cap);
+        }
         c.positive("env.reward.pos_scale", r.pos_scale);
         c.positive("env.reward.rot_scale", r.rot_scale);
         c.range("env.reward.action_change", r.action_change, 0.0, 1e6);

@@ -4,10 +4,14 @@
 //! a collision); the base moves by the commanded unicycle arc
 //! unless that collides (then it stays and a collision is counted); the EE
 //! motion generator advances; the arm solves IK for the desired EE pose from
-//! its current joints (`ik_nearest`), failing when no exact solution exists and
-//! the fallback's residual exceeds the tolerance (the arm then keeps its
-//! joints); a goal is reached when the achieved EE pose is within tolerance of
-//! it while the plan holds there.
+//! its current joints (`ik_nearest`); when no exact solution exists the QP
+//! fallback's best configuration within one control period's joint motion is
+//! adopted (`env.arm_on_failure = "best-effort"`, N^2M^2's approximate IK; or
+//! the joints are kept, `"hold"`), and the step is an IK failure when the
+//! achieved pose is farther from the desired one than the tolerances; a goal
+//! is reached when the achieved EE pose is within tolerance of it while the
+//! plan holds there. Rotation gaps are measured as `env.rotation_gap` says
+//! (N^2M^2's `1 - <q_a, q_b>^2` by default).
 //!
 //! # Observation
 //! The local map (`map_side^2` cells, see [`World::local_map`]) and a state
@@ -26,18 +30,23 @@
 //!
 //! # Reward
 //! `-collision * [collided] - ik_failure * [IK failed] - ee_gap * min((d /
-//! pos_scale)^2 + (theta / rot_scale)^2, gap_cap) - action_change * |a -
-//! a_prev|^2` (N^2M^2's terms, the tracking term capped; see
-//! [`RewardConfig`](crate::RewardConfig)), with `(d, theta)` the gap between
-//! the desired and the achieved EE pose after the step.
+//! pos_scale)^2 + (rot / rot_scale)^2, gap_cap) - action_change * |a -
+//! a_prev|^2` (N^2M^2's l2 reward: no IK-failure term and no cap by default;
+//! see [`RewardConfig`](crate::RewardConfig)), with `(d, rot)` the gap
+//! between the desired and the achieved EE pose after the step.
+//!
+//! # Training episodes
+//! [`MmEnv::training`] makes an environment for training: truncated at
+//! `env.train_failure_threshold`, and with `env.train_task = "segments"` each
+//! episode is one goal of the scene's chain ([`TrainTask`](crate::TrainTask)).
 
 use mm_core::{ActionSpec, EnvSpec, EpisodeMetrics, ObsSpec, Observation, Step, StepInfo};
 use mm_kinematics::{BasePose, FallbackSettings, JOINTS, MobileManipulator};
 use nalgebra::{Isometry3, UnitQuaternion, Vector3};
 
-use crate::config::{EnvConfig, SceneConfig};
+use crate::config::{ArmOnFailure, EnvConfig, SceneConfig, TrainTask};
 use crate::motion::{GoalKind, MotionGenerator, MotionParams};
-use crate::scene::{Scene, footprint_rect, generate};
+use crate::scene::{Scene, base_candidates, footprint_rect, generate, reachable_from};
 use crate::{Error, Result};
 
 /// Length of the state vector.
@@ -102,6 +111,7 @@ pub struct MmEnv {
     fallback: FallbackSettings,
     home: [f64; JOINTS],
     failure_threshold: u32,
+    task_kind: TrainTask,
     pub(crate) scene: Scene,
     pub(crate) base: BasePose,
     pub(crate) q: [f64; JOINTS],
@@ -151,6 +161,7 @@ impl MmEnv {
             fallback,
             home,
             failure_threshold,
+            task_kind: TrainTask::Chain,
             base: scene.start,
             q: home,
             achieved: start,
@@ -169,6 +180,23 @@ impl MmEnv {
         env.reset_with(0)?;
         env.done = true;
         Ok(env)
+    }
+
+    /// An environment for training: episodes truncated at
+    /// `config.train_failure_threshold`, each one goal of the chain when
+    /// `config.train_task` is [`TrainTask::Segments`].
+    pub fn training(config: EnvConfig, scene_config: SceneConfig) -> Result<Self> {
+        let threshold = config.train_failure_threshold;
+        let task = config.train_task;
+        let mut env = Self::new(config, scene_config, threshold)?;
+        env.task_kind = task;
+        Ok(env)
+    }
+
+    /// What an episode of this environment is: the whole chain, or one
+    /// goal of it ([`MmEnv::training`]).
+    pub fn task_kind(&self) -> TrainTask {
+        self.task_kind
     }
 
     /// Records a [`TraceStep`] per step from the next reset on.
@@ -239,8 +267,88 @@ impl MmEnv {
 
     fn reset_with(&mut self, seed: u64) -> Result<()> {
         let scene = generate(&self.scene_config, seed, &self.robot)?;
-        self.start_scene(scene);
+        match self.task_kind {
+            TrainTask::Chain => self.start_scene(scene),
+            TrainTask::Segments => self.start_segment(scene, seed),
+        }
         Ok(())
+    }
+
+    /// One goal of `scene`'s chain, drawn from `seed`: the robot where the
+    /// previous goal was reached (a collision-free base pose drawn among
+    /// those from which the arm holds it exactly, the arm on it), the door
+    /// open once the chain has opened it, the object held once picked, and
+    /// the plan's head start as after that goal's gripper action.
+    fn start_segment(&mut self, mut scene: Scene, seed: u64) {
+        use rand::{RngExt as _, SeedableRng as _};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(mm_core::derive_seed(seed, &[0x5e9]));
+        let n = scene.goals.len();
+        let k = if n == 0 { 0 } else { rng.random_range(0..n) };
+        let start = (k > 0).then(|| {
+            let opened = scene.goals[..k]
+                .iter()
+                .any(|g| g.kind == GoalKind::DoorOpen);
+            if let Some(door) = scene.world.door.as_mut() {
+                door.angle = if opened { door.open_angle } else { 0.0 };
+            }
+            let held = scene.goals[k - 1].pose;
+            let fp = self.footprint();
+            let mut world = scene.world.clone();
+            world.movers.clear();
+            let candidates: Vec<BasePose> = base_candidates(&held)
+                .filter(|b| {
+                    !world.collides(&footprint_rect(b, fp).inflated(0.03))
+                        && reachable_from(&self.robot, b, &held)
+                })
+                .collect();
+            let base = *candidates.get(rng.random_range(0..candidates.len().max(1)))?;
+            let q = self
+                .robot
+                .model
+                .arm
+                .ik_nearest(&self.robot.world_to_arm(&base, &held), &self.home)
+                .ok()
+                .filter(|s| s.exact)?
+                .q;
+            Some((base, q, opened))
+        });
+        let task = TaskState {
+            holding: scene.goals[..k].iter().any(|g| g.kind == GoalKind::Pick)
+                && !scene.goals[..k].iter().any(|g| g.kind == GoalKind::Place),
+            placed: false,
+            on_handle: scene
+                .goals
+                .get(k)
+                .is_some_and(|g| g.kind == GoalKind::DoorOpen),
+        };
+        match start.flatten() {
+            Some((base, q, _)) => {
+                scene.start = base;
+                scene.goals = vec![scene.goals[k]];
+                self.start_scene(scene);
+                self.q = q;
+                self.achieved = self.robot.ee_in_world(&self.base, &self.q);
+                self.plan = MotionGenerator::new(
+                    motion_params(&self.config),
+                    &self.achieved,
+                    &self.scene.goals,
+                    &self.scene.world,
+                );
+                self.plan.hold_for(motion_params(&self.config).pause_steps);
+                self.task = task;
+                self.step_limit = self.nominal_limit();
+            }
+            None => {
+                // The first goal, or no base holds the previous goal (the
+                // generator only guarantees one was reachable at
+                // generation): the chain's first goal alone.
+                if let Some(door) = scene.world.door.as_mut() {
+                    door.angle = 0.0;
+                }
+                scene.goals.truncate(1);
+                self.start_scene(scene);
+            }
+        }
     }
 
     /// Starts an episode on a given scene (for tests and hand-made tasks).
@@ -277,7 +385,8 @@ impl MmEnv {
 
     /// `step_limit_factor` times the EE path's nominal duration (straight
     /// segments at `ee_speed`, or the rotation at its cap if slower, plus the
-    /// door's arc), plus 100 steps for the base to get going.
+    /// door's arc and the head starts), plus 100 steps for the base to get
+    /// going.
     fn nominal_limit(&self) -> u32 {
         let c = &self.config;
         let (v, w) = (f64::from(c.ee_speed), f64::from(c.ee_max_angular_speed));
@@ -297,6 +406,8 @@ impl MmEnv {
             };
             pose = g.pose;
         }
+        seconds += f64::from(self.plan.holding()) * f64::from(c.dt)
+            + self.scene.goals.len().saturating_sub(1) as f64 * f64::from(c.subgoal_pause);
         (f64::from(c.step_limit_factor) * seconds / f64::from(c.dt)).ceil() as u32 + 100
     }
 
@@ -378,10 +489,12 @@ fn motion_params(c: &EnvConfig) -> MotionParams {
         dt: f64::from(c.dt),
         clearance: f64::from(c.ee_clearance),
         resolution: f64::from(c.global_resolution),
+        pause_steps: (c.subgoal_pause / c.dt).round() as u32,
     }
 }
 
-/// Position and rotation gap between two poses (rotation angle exact near 0).
+/// Position and rotation gap between two poses (the rotation as the
+/// relative rotation's angle, exact near 0).
 pub(crate) fn pose_gap(a: &Isometry3<f64>, b: &Isometry3<f64>) -> (f64, f64) {
     let d = (a.translation.vector - b.translation.vector).norm();
     let q: UnitQuaternion<f64> = a.rotation.inverse() * b.rotation;
@@ -435,14 +548,17 @@ impl mm_core::Env for MmEnv {
         // sqrt((|a2| + |a3| + d5)^2 + d4^2) of the shoulder; a target whose
         // wrist centre is farther than that plus the position tolerance (and
         // the few millimetres the rotation tolerance allows) cannot be
-        // approximated within the tolerance: skip the QP fallback.
+        // approximated within the tolerance. Holding the joints, such a step
+        // skips the QP fallback; a best effort still moves toward it.
+        let gap_metric = c.rotation_gap;
         let arm_target = self.robot.world_to_arm(&self.base, &desired);
         let dh = self.robot.model.arm.dh();
         let reach = ((dh.a[1].abs() + dh.a[2].abs() + dh.d[4]).powi(2) + dh.d[3].powi(2)).sqrt()
-            + dh.d[5] * f64::from(c.ik_tolerance_rad);
+            + dh.d[5] * gap_metric.to_angle(f64::from(c.ik_tolerance_rot));
         let wrist = arm_target.translation.vector - dh.d[5] * (arm_target.rotation * Vector3::z());
         let from_shoulder = (wrist - Vector3::new(0.0, 0.0, dh.d[0])).norm();
-        let sol = if from_shoulder > reach + f64::from(c.ik_tolerance_m) {
+        let best_effort = c.arm_on_failure == ArmOnFailure::BestEffort;
+        let sol = if !best_effort && from_shoulder > reach + f64::from(c.ik_tolerance_m) {
             None
         } else {
             Some(
@@ -453,13 +569,14 @@ impl mm_core::Env for MmEnv {
                     .map_err(Error::from)?,
             )
         };
-        let ik_ok = sol.is_some_and(|sol| {
-            sol.exact
-                || (sol.position_residual <= f64::from(c.ik_tolerance_m)
-                    && sol.rotation_residual <= f64::from(c.ik_tolerance_rad))
-        });
+        let within = |sol: &mm_kinematics::IkSolution| {
+            sol.position_residual <= f64::from(c.ik_tolerance_m)
+                && gap_metric.of_angle(sol.rotation_residual) <= f64::from(c.ik_tolerance_rot)
+        };
+        let ik_ok = sol.is_some_and(|sol| sol.exact || within(&sol));
+        let adopt = sol.filter(|_| ik_ok || best_effort);
         let mut speed_violation = false;
-        if let (true, Some(sol)) = (ik_ok, sol) {
+        if let Some(sol) = adopt {
             let lim = self.robot.model.arm.limits();
             speed_violation =
                 (0..JOINTS).any(|i| (sol.q[i] - self.q[i]).abs() > lim.velocity[i] * dt + 1e-9);
@@ -474,7 +591,7 @@ impl mm_core::Env for MmEnv {
             let (d, a) = pose_gap(&self.achieved, &goal.pose);
             if self.plan.at_goal(&self.scene.goals, &self.scene.world)
                 && d <= f64::from(c.goal_tolerance_m)
-                && a <= f64::from(c.goal_tolerance_rad)
+                && gap_metric.of_angle(a) <= f64::from(c.goal_tolerance_rot)
             {
                 self.metrics.goals_reached += 1;
                 match goal.kind {
@@ -497,10 +614,11 @@ impl mm_core::Env for MmEnv {
             action[0] - self.prev_action[0],
             action[1] - self.prev_action[1],
         ];
-        let gap = (d as f32 / r.pos_scale).powi(2) + (theta as f32 / r.rot_scale).powi(2);
+        let rot = gap_metric.of_angle(theta) as f32;
+        let gap = (d as f32 / r.pos_scale).powi(2) + (rot / r.rot_scale).powi(2);
         let reward = -r.collision * f32::from(u8::from(collision))
             - r.ik_failure * f32::from(u8::from(!ik_ok))
-            - r.ee_gap * gap.min(r.gap_cap)
+            - r.ee_gap * r.gap_cap.map_or(gap, |cap| gap.min(cap))
             - r.action_change * (da[0] * da[0] + da[1] * da[1]);
         self.prev_action = [action[0], action[1]];
 

@@ -26,7 +26,9 @@ mod vec_env;
 mod world;
 
 pub use astar::Grid;
-pub use config::{EnvConfig, Layout, RewardConfig, SceneConfig};
+pub use config::{
+    ArmOnFailure, EnvConfig, Layout, RewardConfig, RotationGap, SceneConfig, TrainTask,
+};
 pub use env::{
     MmEnv, STATE_DIM, STATE_LAYOUT, TaskState, TraceStep, record_oracle_with_bursts, run_episode,
 };

@@ -8,7 +8,9 @@
 //! obstacle taller than the EE follows an A* path on the global raster instead.
 //! From the handle grasp (`DoorGrasp`) the plan follows the handle's arc about
 //! the hinge to `DoorOpen`, carrying the door with it. At a goal the plan holds
-//! until the achieved pose is within tolerance; then the next goal starts.
+//! until the achieved pose is within tolerance; then the next goal starts,
+//! after `pause_steps` steps in which the plan holds still (N^2M^2's sub-goal
+//! head start: the base catches up after each gripper action).
 
 use nalgebra::{Isometry3, Translation3, Unit, UnitQuaternion, Vector3};
 
@@ -50,6 +52,8 @@ pub struct MotionParams {
     pub clearance: f64,
     /// Resolution of the planning raster, m.
     pub resolution: f64,
+    /// Steps the plan holds at the start of every goal after the first.
+    pub pause_steps: u32,
 }
 
 /// A polyline with cumulative arc lengths.
@@ -123,6 +127,8 @@ pub struct MotionGenerator {
     rotation: UnitQuaternion<f64>,
     position: Vector3<f64>,
     door_angle: f64,
+    /// Steps left of the current goal's head start.
+    hold: u32,
 }
 
 impl MotionGenerator {
@@ -142,6 +148,7 @@ impl MotionGenerator {
             rotation: start.rotation,
             position,
             door_angle: 0.0,
+            hold: 0,
         };
         if let Some(first) = goals.first() {
             g.segment = plan_segment(&params, world, position, first.pose.translation.vector);
@@ -170,6 +177,9 @@ impl MotionGenerator {
         let Some(goal) = goals.get(self.goal) else {
             return (self.s, self.position, self.rotation, self.door_angle);
         };
+        if self.hold > 0 {
+            return (self.s, self.position, self.rotation, self.door_angle);
+        }
         let p = &self.params;
         let step = p.speed * p.dt;
         if self.in_arc(goals)
@@ -210,6 +220,10 @@ impl MotionGenerator {
 
     /// Advances one step; in the door phase the door turns with the handle.
     pub fn advance(&mut self, goals: &[Goal], world: &mut World) {
+        if self.hold > 0 {
+            self.hold -= 1;
+            return;
+        }
         let (s, position, rotation, door_angle) = self.next(goals, world);
         self.s = s;
         self.position = position;
@@ -222,11 +236,25 @@ impl MotionGenerator {
         }
     }
 
+    /// Steps left of the current goal's head start (0 while moving).
+    pub fn holding(&self) -> u32 {
+        self.hold
+    }
+
+    /// Holds the plan still for the next `steps` steps (the head start of
+    /// an episode that begins after a gripper action).
+    pub fn hold_for(&mut self, steps: u32) {
+        self.hold = steps;
+    }
+
     /// Whether the plan has arrived at (and holds) the current goal.
     pub fn at_goal(&self, goals: &[Goal], world: &World) -> bool {
         let Some(goal) = goals.get(self.goal) else {
             return true;
         };
+        if self.hold > 0 {
+            return false;
+        }
         if self.in_arc(goals) {
             return world.door.is_some_and(|d| self.door_angle >= d.open_angle);
         }
@@ -245,6 +273,7 @@ impl MotionGenerator {
             return false;
         };
         self.s = 0.0;
+        self.hold = self.params.pause_steps;
         self.segment = if next.kind == GoalKind::DoorOpen {
             Segment::new(vec![self.position, self.position])
         } else {
@@ -429,6 +458,7 @@ mod tests {
             dt: 0.1,
             clearance: 0.1,
             resolution: 0.05,
+            pause_steps: 0,
         }
     }
 
@@ -471,6 +501,37 @@ mod tests {
         m.advance(&goals, &mut world);
         assert_eq!(m.desired(), goals[0].pose, "holds");
         assert!(!m.next_goal(&goals, &world));
+    }
+
+    #[test]
+    fn the_next_goal_starts_after_its_head_start() {
+        let mut world = empty_world();
+        let start = Isometry3::translation(1.0, 1.0, 0.8);
+        let goals = [goal(1.2, 1.0, 0.8, 0.0), goal(2.2, 1.0, 0.8, 0.0)];
+        let p = MotionParams {
+            pause_steps: 20,
+            ..params()
+        };
+        let mut m = MotionGenerator::new(p, &start, &goals, &world);
+        assert_eq!(m.holding(), 0, "the first goal starts at once");
+        while !m.at_goal(&goals, &world) {
+            m.advance(&goals, &mut world);
+        }
+        assert!(m.next_goal(&goals, &world));
+        let held = m.desired();
+        for i in 0..20 {
+            assert_eq!(m.peek(&goals, &world), held, "step {i} of the pause");
+            assert!(!m.at_goal(&goals, &world));
+            m.advance(&goals, &mut world);
+            assert_eq!(m.desired(), held, "step {i} of the pause");
+        }
+        assert_eq!(m.holding(), 0);
+        m.advance(&goals, &mut world);
+        let moved = (m.desired().translation.vector - held.translation.vector).norm();
+        assert!(
+            (moved - 0.02).abs() < 1e-9,
+            "moves on after the pause: {moved}"
+        );
     }
 
     #[test]

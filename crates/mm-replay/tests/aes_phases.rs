@@ -25,9 +25,27 @@ const NEAR: f64 = 0.4;
 /// One cross-room episode driven by the oracle, with bursts of random
 /// commands (so that some IK failures happen), and the phase
 /// of each of its transitions.
+///
+/// The episodes are recorded with the simulator semantics the AES defaults
+/// were chosen on (the first sessions': rotation gaps in radians, the arm
+/// holding its joints on a failure, no sub-goal head start). Under
+/// N^2M^2's semantics (the simulator's defaults since) the same defaults
+/// select more navigation than the episodes hold (docs/RESULTS.md, "AES on
+/// recorded episodes"): revisiting AES's scales is issue 25's.
 fn record(seed: u64) -> (Episode, Vec<usize>) {
+    let first_semantics = EnvConfig {
+        rotation_gap: mm_env::RotationGap::Angle,
+        arm_on_failure: mm_env::ArmOnFailure::Hold,
+        subgoal_pause: 0.0,
+        reward: mm_env::RewardConfig {
+            ik_failure: 1.0,
+            gap_cap: Some(4.0),
+            ..mm_env::RewardConfig::default()
+        },
+        ..EnvConfig::default()
+    };
     let mut env = MmEnv::new(
-        EnvConfig::default(),
+        first_semantics,
         SceneConfig {
             layout: Layout::CrossRoom,
             ..SceneConfig::default()

@@ -4,8 +4,8 @@ use std::f64::consts::FRAC_PI_2;
 
 use mm_core::Env;
 use mm_env::{
-    Door, EnvConfig, Goal, GoalKind, Layout, MmEnv, Obstacle, ObstacleKind, Rect, Scene,
-    SceneConfig, World, gripper_down,
+    ArmOnFailure, Door, EnvConfig, Goal, GoalKind, Layout, MmEnv, Obstacle, ObstacleKind, Rect,
+    RotationGap, Scene, SceneConfig, TrainTask, World, gripper_down,
 };
 use mm_kinematics::BasePose;
 use nalgebra::Vector3;
@@ -69,16 +69,25 @@ fn a_colliding_command_leaves_the_base_in_place_and_counts() {
     assert_eq!(e.episode_metrics().base_collisions, 8);
 }
 
-#[test]
-fn unreachable_desired_poses_count_ik_failures_and_keep_the_joints() {
-    // The goal is 3 m behind a base that never moves: the EE walks out of reach.
+/// A base that never moves with its goal 3 m behind: the EE walks out of
+/// reach.
+fn walk_out_of_reach(config: EnvConfig) -> MmEnv {
     let start = BasePose::new(5.0, 3.0, 0.0);
     let goal = Goal {
         pose: gripper_down(2.0, 3.0, 0.8, 0.0),
         kind: GoalKind::Pick,
     };
-    let mut e = env();
+    let mut e = MmEnv::new(config, SceneConfig::default(), 1000).expect("valid config");
     e.reset_to_scene(scene(room(), start, vec![goal]));
+    e
+}
+
+#[test]
+fn unreachable_desired_poses_count_ik_failures_and_keep_the_joints_when_holding() {
+    let mut e = walk_out_of_reach(EnvConfig {
+        arm_on_failure: ArmOnFailure::Hold,
+        ..EnvConfig::default()
+    });
     let mut failures = 0;
     for _ in 0..150 {
         let q = e.joints();
@@ -90,6 +99,119 @@ fn unreachable_desired_poses_count_ik_failures_and_keep_the_joints() {
     }
     assert!(failures > 50, "{failures}");
     assert_eq!(e.episode_metrics().ik_failures, failures);
+}
+
+#[test]
+fn on_a_failure_the_arm_makes_a_bounded_best_effort_and_the_reward_is_its_gap() {
+    let config = EnvConfig::default();
+    assert_eq!(config.arm_on_failure, ArmOnFailure::BestEffort);
+    let mut best = walk_out_of_reach(config.clone());
+    let mut held = walk_out_of_reach(EnvConfig {
+        arm_on_failure: ArmOnFailure::Hold,
+        ..config.clone()
+    });
+    let limits = best.robot().model.arm.limits().clone();
+    let mut failures = 0;
+    let mut moved_on_failure = false;
+    for i in 0..150 {
+        let q = best.joints();
+        let s = best.step(&[0.0, 0.0]).expect("step");
+        let h = held.step(&[0.0, 0.0]).expect("step");
+        assert_eq!(s.info.ik_failure, h.info.ik_failure, "step {i}");
+        let gap =
+            |e: &MmEnv| (e.desired().translation.vector - e.achieved().translation.vector).norm();
+        if s.info.ik_failure {
+            failures += 1;
+            moved_on_failure |= q != best.joints();
+            // Bounded by one control period of joint motion.
+            for j in 0..6 {
+                let dq = (best.joints()[j] - q[j]).abs();
+                assert!(
+                    dq <= limits.velocity[j] * f64::from(config.dt) + 1e-9,
+                    "step {i}, joint {j} moved {dq}"
+                );
+            }
+            assert!(
+                gap(&best) <= gap(&held) + 1e-9,
+                "step {i}: best effort is no worse"
+            );
+        }
+        // N^2M^2's l2 reward on the achieved pose, nothing else (the base
+        // stands still and the action never changes).
+        let d = gap(&best);
+        let q_gap = best.desired().rotation.inverse() * best.achieved().rotation;
+        let rot = 1.0 - q_gap.quaternion().w.powi(2);
+        let want = -0.5 * ((d / 0.1).powi(2) + (rot / 0.05).powi(2));
+        assert!(
+            (f64::from(s.reward) - want).abs() <= 1e-3 * want.abs().max(1.0),
+            "step {i}: reward {} against {want}",
+            s.reward
+        );
+    }
+    assert!(failures > 50, "{failures}");
+    assert!(moved_on_failure, "the arm reaches toward the plan");
+}
+
+#[test]
+fn rotation_gaps_are_n2m2s_units_by_default() {
+    let g = RotationGap::Quaternion;
+    // N^2M^2's tolerance 0.05 is about 26 degrees.
+    let angle = g.to_angle(0.05);
+    assert!(
+        (angle.to_degrees() - 25.84).abs() < 0.01,
+        "{}",
+        angle.to_degrees()
+    );
+    for theta in [0.0, 0.01, 0.3, 1.0, 2.5, std::f64::consts::PI] {
+        assert!((g.to_angle(g.of_angle(theta)) - theta).abs() < 1e-9);
+        assert_eq!(RotationGap::Angle.of_angle(theta), theta);
+    }
+    assert_eq!(EnvConfig::default().rotation_gap, g);
+}
+
+#[test]
+fn segment_training_episodes_are_one_goal_of_the_chain() {
+    let config = EnvConfig {
+        train_task: TrainTask::Segments,
+        ..EnvConfig::default()
+    };
+    let mut e = MmEnv::training(config, SceneConfig::default()).expect("valid config");
+    assert_eq!(e.task_kind(), TrainTask::Segments);
+    let mut chain = MmEnv::new(EnvConfig::default(), SceneConfig::default(), 20).expect("valid");
+    let mut kinds = std::collections::BTreeSet::new();
+    for seed in 0..40 {
+        e.reset(seed).expect("reset");
+        chain.reset(seed).expect("reset");
+        let goal = e.scene().goals.as_slice();
+        assert_eq!(goal.len(), 1, "seed {seed}");
+        let k = chain
+            .scene()
+            .goals
+            .iter()
+            .position(|g| g == &goal[0])
+            .expect("a goal of the chain");
+        kinds.insert(k);
+        assert_eq!(e.episode_metrics().goals, 1);
+        if k > 0 {
+            // The arm holds the previous goal from a collision-free base.
+            let previous = chain.scene().goals[k - 1].pose;
+            let gap = (e.achieved().translation.vector - previous.translation.vector).norm();
+            assert!(
+                gap < 1e-6,
+                "seed {seed}: starts {gap} m from the previous goal"
+            );
+            assert_eq!(
+                e.task().holding,
+                chain.scene().goals[..k]
+                    .iter()
+                    .any(|g| g.kind == GoalKind::Pick)
+            );
+        }
+    }
+    assert!(
+        kinds.len() >= 3,
+        "every goal of the chain is trained: {kinds:?}"
+    );
 }
 
 #[test]
@@ -261,4 +383,28 @@ fn malformed_configs_name_the_key() {
         err.to_string().starts_with("`scene.dynamic_speed`:"),
         "{err}"
     );
+}
+
+#[test]
+fn each_layouts_goal_names_match_its_scenes() {
+    for layout in [
+        Layout::CrossRoom,
+        Layout::Warehouse,
+        Layout::HomeScene,
+        Layout::DynamicScene,
+    ] {
+        assert_eq!(Layout::from_name(layout.name()), Some(layout));
+        let scene_config = SceneConfig {
+            layout,
+            ..SceneConfig::default()
+        };
+        let mut e = MmEnv::new(EnvConfig::default(), scene_config, 20).expect("valid");
+        e.reset(3).expect("reset");
+        assert_eq!(
+            e.scene().goals.len(),
+            layout.goal_names().len(),
+            "{layout:?}"
+        );
+    }
+    assert_eq!(Layout::from_name("kitchen"), None);
 }
