@@ -29,12 +29,16 @@ pub fn pendulum_sac() -> SacAgentConfig {
             init_alpha: 1.0,
             target_entropy: None,
             grad_clip: None,
+            clip_norm: mm_nn::ClipNorm::PerTensor,
+            critic_loss: mm_sac::CriticLoss::Mse,
         },
         batch_size: 256,
         replay_size: 100_000,
         updates_per_step: 1.0,
         warmup_steps: 1_000,
         backend: mm_sac::Backend::default(),
+        n_step: 1,
+        demo_fraction: 0.0,
     }
 }
 

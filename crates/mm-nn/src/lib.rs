@@ -42,7 +42,7 @@ pub use dist::{LOG_STD_MAX, LOG_STD_MIN, SquashedSample, squashed_gaussian, squa
 pub use encoder::{MapEncoder, MapEncoderConfig};
 pub use error::{Error, Result};
 pub use mlp::{Activation, Mlp, MlpConfig};
-pub use optim::{LrSchedule, Optimizer, OptimizerConfig};
+pub use optim::{ClipNorm, LrSchedule, Optimizer, OptimizerConfig, global_clip_factor};
 pub use params::{flat_params, init_params, polyak};
 pub use twohot::{TwoHot, symexp, symlog};
 

@@ -53,14 +53,30 @@ impl LrSchedule {
     }
 }
 
+/// Which norm `grad_clip` bounds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ClipNorm {
+    /// Each parameter tensor's gradient separately (burn's
+    /// `GradientClippingConfig::Norm`).
+    #[default]
+    PerTensor,
+    /// The norm of all the optimiser's gradients together (PyTorch's
+    /// `clip_grad_norm_`: scaled by `clip / (norm + 1e-6)` when above),
+    /// as RLlib's SAC clips (N^2M^2's `grad_clip = 10`).
+    Global,
+}
+
 /// Settings of an [`Optimizer`].
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct OptimizerConfig {
     /// The learning rate over steps.
     pub lr: LrSchedule,
-    /// Clip each parameter's gradient to this L2 norm (burn clips per
-    /// parameter tensor), or not at all.
+    /// Clip the gradient to this L2 norm (see `clip_norm`), or not at all.
     pub grad_clip: Option<f32>,
+    /// Which norm `grad_clip` bounds.
+    #[serde(default)]
+    pub clip_norm: ClipNorm,
     /// Adam's epsilon (PyTorch's default 1e-8).
     pub epsilon: f32,
 }
@@ -71,9 +87,16 @@ impl OptimizerConfig {
         Self {
             lr,
             grad_clip: None,
+            clip_norm: ClipNorm::PerTensor,
             epsilon: 1e-8,
         }
     }
+}
+
+/// The factor PyTorch's `clip_grad_norm_` scales gradients by: 1 below
+/// `clip`, `clip / (norm + 1e-6)` above.
+pub fn global_clip_factor(norm: f32, clip: f32) -> f32 {
+    (clip / (norm + 1e-6)).min(1.0)
 }
 
 /// Adam over one module, counting its steps for the schedule.
@@ -113,7 +136,7 @@ impl Optimizer {
             )));
         }
         let mut adam = AdamConfig::new().with_epsilon(config.epsilon);
-        if let Some(c) = config.grad_clip {
+        if let (Some(c), ClipNorm::PerTensor) = (config.grad_clip, config.clip_norm) {
             adam = adam.with_grad_clipping(Some(GradientClippingConfig::Norm(c)));
         }
         Ok(Self {
@@ -152,9 +175,58 @@ impl Optimizer {
     /// One step on gradients already computed (for several modules sharing
     /// one backward pass: each takes its own parameters' gradients).
     pub fn apply<M: Module>(&mut self, grads: Gradients, module: M) -> M {
-        let grads = GradientsParams::from_grads(grads, &module);
+        let mut grads = GradientsParams::from_grads(grads, &module);
+        if let (Some(clip), ClipNorm::Global) = (self.config.grad_clip, self.config.clip_norm) {
+            clip_global(&mut grads, &module, clip);
+        }
         let lr = self.lr();
         self.steps += 1;
         self.inner.step(lr, module, grads)
+    }
+}
+
+/// Scales every gradient of `module`'s parameters in `grads` by
+/// [`global_clip_factor`] of their joint L2 norm.
+fn clip_global<M: Module>(grads: &mut GradientsParams, module: &M, clip: f32) {
+    use burn::module::{ModuleVisitor, Param, ParamId};
+    struct Ids(Vec<(ParamId, usize)>);
+    impl ModuleVisitor for Ids {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            self.0.push((param.id, D));
+        }
+    }
+    let mut ids = Ids(Vec::new());
+    module.visit(&mut ids);
+    fn squares<const D: usize>(grads: &GradientsParams, id: ParamId) -> f32 {
+        grads
+            .get::<D>(id)
+            .map_or(0.0, |g| g.powi_scalar(2).sum().into_scalar::<f32>())
+    }
+    fn scale<const D: usize>(grads: &mut GradientsParams, id: ParamId, f: f32) {
+        if let Some(g) = grads.remove::<D>(id) {
+            grads.register::<D>(id, g.mul_scalar(f));
+        }
+    }
+    let mut total = 0.0f32;
+    for &(id, d) in &ids.0 {
+        total += match d {
+            1 => squares::<1>(grads, id),
+            2 => squares::<2>(grads, id),
+            3 => squares::<3>(grads, id),
+            4 => squares::<4>(grads, id),
+            _ => 0.0,
+        };
+    }
+    let f = global_clip_factor(total.sqrt(), clip);
+    if f < 1.0 {
+        for &(id, d) in &ids.0 {
+            match d {
+                1 => scale::<1>(grads, id, f),
+                2 => scale::<2>(grads, id, f),
+                3 => scale::<3>(grads, id, f),
+                4 => scale::<4>(grads, id, f),
+                _ => {}
+            }
+        }
     }
 }

@@ -8,8 +8,8 @@ use mm_nn::cpu::{
     encoder_to_burn, mlp_from_burn, mlp_to_burn,
 };
 use mm_nn::{
-    Activation, LrSchedule, MapDecoder, MapDecoderConfig, MapEncoder, MapEncoderConfig, Mlp,
-    MlpConfig, Optimizer, OptimizerConfig, burn, flat_params, init_params,
+    Activation, ClipNorm, LrSchedule, MapDecoder, MapDecoderConfig, MapEncoder, MapEncoderConfig,
+    Mlp, MlpConfig, Optimizer, OptimizerConfig, burn, flat_params, init_params,
 };
 use rand::{RngExt as _, SeedableRng as _};
 use rand_chacha::ChaCha8Rng;
@@ -252,16 +252,24 @@ fn mlp_forward_and_gradients_match_burn_for_each_activation() {
     }
 }
 
-/// Three Adam steps with clipping and a decaying rate: the flat optimiser
-/// and burn's land on the same parameters.
+/// Three Adam steps with clipping (per tensor and by the global norm) and
+/// a decaying rate: the flat optimiser and burn's land on the same
+/// parameters.
 #[test]
 fn adam_steps_match_burn() {
+    for clip_norm in [ClipNorm::PerTensor, ClipNorm::Global] {
+        adam_steps_match_burn_with(clip_norm);
+    }
+}
+
+fn adam_steps_match_burn_with(clip_norm: ClipNorm) {
     let device = mm_nn::train_device();
     let cfg = MlpConfig::new(4, &[5], 2);
     let mut rng = ChaCha8Rng::seed_from_u64(2);
     let mut mlp: Mlp = init_params(cfg.init(&device), &mut rng);
     let opt_cfg = OptimizerConfig {
         grad_clip: Some(0.5),
+        clip_norm,
         ..OptimizerConfig::adam(LrSchedule {
             start: 1e-2,
             end: 1e-3,
@@ -275,6 +283,7 @@ fn adam_steps_match_burn() {
     mlp_from_burn(&mlp, &lay, &mut params).expect("from burn");
     let mut adam = Adam::new(opt_cfg, layout.len).expect("adam");
     let mut tape = MlpTape::default();
+    let mut clipped = false;
     for step in 0..3 {
         let x = uniform(8 * 4, &mut rng);
         let dy = uniform(8 * 2, &mut rng);
@@ -284,17 +293,23 @@ fn adam_steps_match_burn() {
         let mut g = vec![0.0; layout.len];
         lay.backward(&params, Some(&mut g), &mut tape, &dy, None)
             .expect("backward");
+        clipped |= g.iter().map(|v| v * v).sum::<f32>().sqrt() > 0.5;
         adam.step("mlp", &layout, &mut params, &mut g)
             .expect("finite");
+        if clip_norm == ClipNorm::Global {
+            let norm = g.iter().map(|v| v * v).sum::<f32>().sqrt();
+            assert!(norm <= 0.5 + 1e-5, "global norm after clipping {norm}");
+        }
         let mut want = vec![0.0; layout.len];
         mlp_from_burn(&mlp, &lay, &mut want).expect("from burn");
         assert_close(
-            &format!("parameters after step {step}"),
+            &format!("parameters after step {step} ({clip_norm:?})"),
             &params,
             &want,
             1e-5,
         );
     }
+    assert!(clipped, "the clip bound at least once ({clip_norm:?})");
     let mut g = vec![f32::NAN; layout.len];
     let before = params.clone();
     let err = adam

@@ -30,6 +30,6 @@ mod sumtree;
 mod window;
 
 pub use error::{Error, Result};
-pub use store::{Store, StoreConfig, TransitionBatch, WindowConfig, unpack_maps};
+pub use store::{NStep, Store, StoreConfig, TransitionBatch, WindowConfig, unpack_maps};
 pub use sumtree::SumTree;
 pub use window::{WindowBatch, WindowRef};

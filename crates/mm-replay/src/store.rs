@@ -94,8 +94,13 @@ pub struct TransitionBatch {
     pub next_maps: Vec<u64>,
     /// Next observation states.
     pub next_states: Vec<f32>,
-    /// 1.0 for a terminal transition, else 0.0.
+    /// 1.0 when the task ended (terminated) within the transition's steps:
+    /// nothing to bootstrap from; else 0.0.
     pub terminals: Vec<f32>,
+    /// Steps `k` from the observation to the next one (1 for one-step
+    /// transitions; up to `n` for n-step ones, fewer at an episode's end):
+    /// the target bootstraps with `gamma^k`.
+    pub horizons: Vec<f32>,
     /// Words per packed map.
     pub words: usize,
     /// Cells per map.
@@ -482,37 +487,99 @@ impl Store {
         rng: &mut impl Rng,
         out: &mut TransitionBatch,
     ) -> Result<()> {
+        self.sample_n_step(batch, NStep::ONE, rng, out, false)
+    }
+
+    /// Draws `batch` positions uniformly (with replacement) from all held
+    /// transitions and writes each as an n-step transition: the
+    /// observation at `t`, its action, the discounted sum `sum_{i<k}
+    /// gamma^i r_{t+i}` of the `k = min(n, len - t)` rewards that follow,
+    /// and the observation at `t + k` (`horizons` holds `k`, `terminals` 1
+    /// when the episode terminated at `t + k`). With `append`, the
+    /// transitions are added after those already in `out` (two stores'
+    /// samples in one batch); otherwise `out` is overwritten, its buffers
+    /// reused.
+    pub fn sample_n_step(
+        &self,
+        batch: usize,
+        n_step: NStep,
+        rng: &mut impl Rng,
+        out: &mut TransitionBatch,
+        append: bool,
+    ) -> Result<()> {
         if self.transitions == 0 {
             return Err(Error::Empty);
         }
+        if n_step.n == 0 || !(n_step.gamma.is_finite() && (0.0..=1.0).contains(&n_step.gamma)) {
+            return Err(Error::BadConfig(format!(
+                "n-step returns need n >= 1 and gamma in [0, 1], got n = {} and gamma = {}",
+                n_step.n, n_step.gamma
+            )));
+        }
         let c = &self.config;
         let (w, sd, ad) = (self.words, c.state_dim, c.action_dim);
+        let start = if append {
+            if !out.is_empty() && (out.words != w || out.map_cells != c.map_cells) {
+                return Err(Error::BadConfig(format!(
+                    "cannot append transitions of {} map cells to a batch of {}",
+                    c.map_cells, out.map_cells
+                )));
+            }
+            out.len()
+        } else {
+            0
+        };
         out.words = w;
         out.map_cells = c.map_cells;
-        // Every array is overwritten below; resizing only allocates.
-        out.maps.resize(batch * w, 0);
-        out.next_maps.resize(batch * w, 0);
-        out.states.resize(batch * sd, 0.0);
-        out.next_states.resize(batch * sd, 0.0);
-        out.actions.resize(batch * ad, 0.0);
-        out.rewards.resize(batch, 0.0);
-        out.terminals.resize(batch, 0.0);
-        for b in 0..batch {
+        let total = start + batch;
+        // Every new entry is overwritten below; resizing only allocates.
+        out.maps.resize(total * w, 0);
+        out.next_maps.resize(total * w, 0);
+        out.states.resize(total * sd, 0.0);
+        out.next_states.resize(total * sd, 0.0);
+        out.actions.resize(total * ad, 0.0);
+        out.rewards.resize(total, 0.0);
+        out.terminals.resize(total, 0.0);
+        out.horizons.resize(total, 0.0);
+        for b in start..total {
             let g = rng.random_range(0..self.transitions);
             let e = self.starts.partition_point(|&s| s <= g) - 1;
             let ep = &self.episodes[e];
             let t = g - self.starts[e];
+            let k = n_step.n.min(ep.len - t);
+            let u = t + k;
             out.maps[b * w..(b + 1) * w].copy_from_slice(&ep.maps[t * w..(t + 1) * w]);
-            out.next_maps[b * w..(b + 1) * w].copy_from_slice(&ep.maps[(t + 1) * w..(t + 2) * w]);
+            out.next_maps[b * w..(b + 1) * w].copy_from_slice(&ep.maps[u * w..(u + 1) * w]);
             out.states[b * sd..(b + 1) * sd].copy_from_slice(&ep.states[t * sd..(t + 1) * sd]);
-            out.next_states[b * sd..(b + 1) * sd]
-                .copy_from_slice(&ep.states[(t + 1) * sd..(t + 2) * sd]);
+            out.next_states[b * sd..(b + 1) * sd].copy_from_slice(&ep.states[u * sd..(u + 1) * sd]);
             out.actions[b * ad..(b + 1) * ad].copy_from_slice(&ep.actions[t * ad..(t + 1) * ad]);
-            out.rewards[b] = ep.rewards[t];
-            out.terminals[b] = f32::from(u8::from(ep.terminated && t + 1 == ep.len));
+            let mut ret = 0.0f32;
+            let mut discount = 1.0f32;
+            for r in &ep.rewards[t..u] {
+                ret += discount * r;
+                discount *= n_step.gamma;
+            }
+            out.rewards[b] = ret;
+            out.terminals[b] = f32::from(u8::from(ep.terminated && u == ep.len));
+            out.horizons[b] = k as f32;
         }
         Ok(())
     }
+}
+
+/// How many rewards a sampled transition sums before it bootstraps, and
+/// their discount.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NStep {
+    /// Rewards summed (1: the one-step transition).
+    pub n: usize,
+    /// Their discount.
+    pub gamma: f32,
+}
+
+impl NStep {
+    /// One-step transitions.
+    pub const ONE: NStep = NStep { n: 1, gamma: 1.0 };
 }
 
 /// Writes the bits of a packed map as 0.0 / 1.0 values (bit `i` of word
@@ -633,6 +700,53 @@ mod tests {
             terminal_seen |= terminal;
         }
         assert!(terminal_seen);
+        assert!(b.horizons.iter().all(|&h| h == 1.0));
+    }
+
+    #[test]
+    fn n_step_samples_sum_discounted_rewards_and_stop_at_the_episode_end() {
+        let mut s = Store::new(config(1000)).unwrap_or_else(|e| panic!("{e}"));
+        s.add(&episode(1.0, 7, true))
+            .unwrap_or_else(|e| panic!("{e}"));
+        s.add(&episode(2.0, 12, false))
+            .unwrap_or_else(|e| panic!("{e}"));
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+        let mut b = TransitionBatch::default();
+        let n_step = NStep { n: 3, gamma: 0.5 };
+        s.sample_n_step(400, n_step, &mut rng, &mut b, false)
+            .unwrap_or_else(|e| panic!("{e}"));
+        let mut short_seen = [false; 2];
+        for i in 0..400 {
+            let (tag, t) = (b.states[i * 3], b.states[i * 3 + 1] as usize);
+            let len = if tag == 1.0 { 7 } else { 12 };
+            let k = 3.min(len - t);
+            assert_eq!(b.horizons[i], k as f32);
+            assert_eq!(b.next_states[i * 3 + 1], (t + k) as f32);
+            // Rewards are t, t + 1, ...: sum_i 0.5^i (t + i).
+            let want: f32 = (0..k).map(|j| 0.5f32.powi(j as i32) * (t + j) as f32).sum();
+            assert!(
+                (b.rewards[i] - want).abs() < 1e-6,
+                "{} vs {want}",
+                b.rewards[i]
+            );
+            // Terminal only where the terminated episode ends.
+            let terminal = tag == 1.0 && t + k == 7;
+            assert_eq!(b.terminals[i], f32::from(u8::from(terminal)));
+            if k < 3 {
+                short_seen[usize::from(tag == 2.0)] = true;
+            }
+        }
+        assert_eq!(short_seen, [true, true], "both episode ends were sampled");
+        // Appending a second store's samples keeps the first ones.
+        let first = b.clone();
+        s.sample_n_step(100, NStep::ONE, &mut rng, &mut b, true)
+            .unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(b.len(), 500);
+        assert_eq!(b.states[..1200], first.states[..]);
+        assert_eq!(b.maps[..400 * b.words], first.maps[..]);
+        assert!(b.horizons[400..].iter().all(|&h| h == 1.0));
+        let bad = NStep { n: 0, gamma: 0.5 };
+        assert!(s.sample_n_step(1, bad, &mut rng, &mut b, false).is_err());
     }
 
     #[test]

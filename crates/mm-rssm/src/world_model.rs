@@ -174,6 +174,7 @@ impl WorldModel {
         let opt = Optimizer::new(OptimizerConfig {
             lr: config.lr,
             grad_clip: config.grad_clip,
+            clip_norm: mm_nn::ClipNorm::PerTensor,
             epsilon: config.epsilon,
         })?;
         Ok(Self {

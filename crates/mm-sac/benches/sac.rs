@@ -34,6 +34,8 @@ fn config(channels: [usize; 3]) -> SacConfig {
         init_alpha: 1.0,
         target_entropy: None,
         grad_clip: None,
+        clip_norm: mm_nn::ClipNorm::PerTensor,
+        critic_loss: mm_sac::CriticLoss::Mse,
     }
 }
 

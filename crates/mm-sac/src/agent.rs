@@ -1,7 +1,7 @@
 //! SAC with its experience store, as an `mm-core` agent.
 
 use mm_core::{ActMode, Agent, Episode, ObsBatch, Policy, QFunction, Transition, UpdateStats};
-use mm_replay::{Store, StoreConfig, TransitionBatch, WindowConfig};
+use mm_replay::{NStep, Store, StoreConfig, TransitionBatch, WindowConfig};
 use rand::{RngExt as _, SeedableRng as _};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -25,6 +25,19 @@ pub struct SacAgentConfig {
     /// Which implementation runs the networks.
     #[serde(default)]
     pub backend: Backend,
+    /// Rewards summed per sampled transition before bootstrapping (1:
+    /// one-step SAC, as N^2M^2).
+    #[serde(default = "one")]
+    pub n_step: usize,
+    /// Share of each batch drawn from the demonstrations, once there are
+    /// any ([`SacAgent::set_demonstrations`]; RLPD's symmetric sampling is
+    /// 0.5).
+    #[serde(default)]
+    pub demo_fraction: f64,
+}
+
+fn one() -> usize {
+    1
 }
 
 /// SAC with its store: episodes enter the store when they end; updates
@@ -39,6 +52,8 @@ pub struct SacAgent {
     observed: u64,
     rng: ChaCha8Rng,
     batch: TransitionBatch,
+    /// Demonstrations sampled beside the agent's own experience.
+    demos: Option<Store>,
 }
 
 impl SacAgent {
@@ -68,6 +83,17 @@ impl SacAgent {
                 config.updates_per_step
             )));
         }
+        if config.n_step == 0 {
+            return Err(Error::Config(
+                "n_step = 0 (need at least one reward)".into(),
+            ));
+        }
+        if !(0.0..1.0).contains(&config.demo_fraction) {
+            return Err(Error::Config(format!(
+                "demo_fraction = {} (need 0 <= f < 1)",
+                config.demo_fraction
+            )));
+        }
         let enc = &config.sac.encoder;
         let store = Store::new(StoreConfig {
             capacity: config.replay_size,
@@ -87,8 +113,37 @@ impl SacAgent {
             observed: 0,
             rng: ChaCha8Rng::seed_from_u64(mm_core::derive_seed(seed, &[2])),
             batch: TransitionBatch::default(),
+            demos: None,
             config,
         })
+    }
+
+    /// Demonstrations to learn from beside the agent's own experience:
+    /// each batch then draws `demo_fraction` of its transitions from them
+    /// (RLPD's symmetric sampling at 0.5). The store's sizes must match
+    /// the agent's.
+    pub fn set_demonstrations(&mut self, demos: Store) -> Result<()> {
+        let (mine, theirs) = (self.store.config(), demos.config());
+        if (mine.map_cells, mine.state_dim, mine.action_dim)
+            != (theirs.map_cells, theirs.state_dim, theirs.action_dim)
+        {
+            return Err(Error::Config(format!(
+                "demonstrations of {} map cells, {} state values and {} action values do not fit an agent of {}, {} and {}",
+                theirs.map_cells,
+                theirs.state_dim,
+                theirs.action_dim,
+                mine.map_cells,
+                mine.state_dim,
+                mine.action_dim
+            )));
+        }
+        self.demos = (demos.len() > 0).then_some(demos);
+        Ok(())
+    }
+
+    /// The demonstrations, if any.
+    pub fn demonstrations(&self) -> Option<&Store> {
+        self.demos.as_ref()
     }
 
     /// The learner.
@@ -181,10 +236,30 @@ impl Agent for SacAgent {
         let due = self.updates_due(env_steps);
         let mut sums = [0.0f64; 5];
         let mut done = 0u32;
-        while self.sac.updates() < due && self.store.len() >= self.config.batch_size {
+        let n_step = NStep {
+            n: self.config.n_step,
+            gamma: self.config.sac.gamma,
+        };
+        let batch = self.config.batch_size;
+        let from_demos = match &self.demos {
+            Some(_) => (batch as f64 * self.config.demo_fraction).round() as usize,
+            None => 0,
+        };
+        while self.sac.updates() < due && self.store.len() >= batch {
             self.store
-                .sample_transitions(self.config.batch_size, &mut self.rng, &mut self.batch)
+                .sample_n_step(
+                    batch - from_demos,
+                    n_step,
+                    &mut self.rng,
+                    &mut self.batch,
+                    false,
+                )
                 .map_err(Error::from)?;
+            if let (Some(demos), true) = (&self.demos, from_demos > 0) {
+                demos
+                    .sample_n_step(from_demos, n_step, &mut self.rng, &mut self.batch, true)
+                    .map_err(Error::from)?;
+            }
             let r = self.sac.update(&self.batch)?;
             for (s, v) in
                 sums.iter_mut()

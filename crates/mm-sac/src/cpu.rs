@@ -205,6 +205,7 @@ pub(crate) struct Inputs<'a> {
     pub(crate) actions: &'a [f32],
     pub(crate) rewards: &'a [f32],
     pub(crate) terminals: &'a [f32],
+    pub(crate) horizons: &'a [f32],
     pub(crate) noise_next: &'a [f32],
     pub(crate) noise_pi: &'a [f32],
 }
@@ -223,6 +224,7 @@ impl CpuSac {
         let critic_net = CriticNet::new(&config.encoder, &config.hidden, config.action_dim)?;
         let opt = OptimizerConfig {
             grad_clip: config.grad_clip,
+            clip_norm: config.clip_norm,
             ..OptimizerConfig::adam(config.lr)
         };
         let mut alpha_layout = Layout::default();
@@ -316,7 +318,8 @@ impl CpuSac {
         let w = &mut self.work;
         let (an, cn) = (&self.actor_net, &self.critic_net);
 
-        // Target: y = r + gamma (1 - d) (min Q'(o', a') - alpha log pi(a'|o')).
+        // Target: y = r + gamma^k (1 - d) (min Q'(o', a') - alpha log pi(a'|o'))
+        // for a k-step transition.
         an.encoder
             .forward(&self.actor, x.next_maps, x.next_states, n, &mut w.actor_enc)?;
         an.head
@@ -336,7 +339,7 @@ impl CpuSac {
             .map(|i| {
                 let q = w.q1.output()[i].min(w.q2.output()[i]);
                 let soft = q - w.sample.log_prob[i] * alpha;
-                x.rewards[i] + (1.0 - x.terminals[i]) * soft * cfg.gamma
+                x.rewards[i] + (1.0 - x.terminals[i]) * soft * cfg.gamma.powf(x.horizons[i])
             })
             .collect();
 
@@ -348,12 +351,14 @@ impl CpuSac {
         let mut dq1 = Vec::with_capacity(n);
         let mut dq2 = Vec::with_capacity(n);
         for i in 0..n {
-            let (e1, e2) = (q1[i] - y[i], q2[i] - y[i]);
-            loss += e1 * e1 + e2 * e2;
-            dq1.push(e1 / n as f32);
-            dq2.push(e2 / n as f32);
+            let (l1, s1) = cfg.critic_loss.value_and_slope(q1[i] - y[i]);
+            let (l2, s2) = cfg.critic_loss.value_and_slope(q2[i] - y[i]);
+            loss += l1 + l2;
+            dq1.push(s1 / n as f32);
+            dq2.push(s2 / n as f32);
         }
-        let critic_loss = 0.5 * loss / n as f32;
+        // Mse: 0.5 (mean e1^2 + mean e2^2); Huber: mean h(e1) + mean h(e2).
+        let critic_loss = loss / n as f32;
         if !critic_loss.is_finite() {
             return Err(mm_nn::Error::NotFinite {
                 what: format!("critic loss ({critic_loss})"),

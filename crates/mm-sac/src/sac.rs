@@ -32,6 +32,30 @@ pub enum Backend {
     Burn,
 }
 
+/// The critic's regression loss on the TD error `e = Q - y`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum CriticLoss {
+    /// `e^2 / 2` (Haarnoja et al.; Stable-Baselines3).
+    #[default]
+    Mse,
+    /// Huber with delta 1: `e^2 / 2` for `|e| <= 1`, `|e| - 1/2` beyond
+    /// (RLlib's SAC, which N^2M^2 trains with: mobile-rl
+    /// `scripts/modulation/myray/custom_sac.py`, `huber_loss`).
+    Huber,
+}
+
+impl CriticLoss {
+    /// The loss of one TD error and its derivative.
+    pub fn value_and_slope(self, e: f32) -> (f32, f32) {
+        match self {
+            CriticLoss::Mse => (0.5 * e * e, e),
+            CriticLoss::Huber if e.abs() <= 1.0 => (0.5 * e * e, e),
+            CriticLoss::Huber => (e.abs() - 0.5, e.signum()),
+        }
+    }
+}
+
 /// Sizes and hyperparameters of [`Sac`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SacConfig {
@@ -51,8 +75,14 @@ pub struct SacConfig {
     pub init_alpha: f32,
     /// Target entropy (`None`: `-action_dim`).
     pub target_entropy: Option<f32>,
-    /// Per-tensor gradient clipping norm, or none.
+    /// Gradient clipping norm of each optimiser, or none.
     pub grad_clip: Option<f32>,
+    /// Which norm `grad_clip` bounds (N^2M^2: the global norm).
+    #[serde(default)]
+    pub clip_norm: mm_nn::ClipNorm,
+    /// The critic's loss.
+    #[serde(default)]
+    pub critic_loss: CriticLoss,
 }
 
 impl SacConfig {
@@ -116,7 +146,7 @@ pub struct Sac {
 /// Losses and diagnostics of one update.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct UpdateReport {
-    /// `0.5 (MSE(Q1, y) + MSE(Q2, y))`.
+    /// The critic loss: `0.5 (MSE(Q1, y) + MSE(Q2, y))`, or the two heads' mean Huber losses summed.
     pub critic_loss: f32,
     /// `E[alpha log pi - min Q]`.
     pub actor_loss: f32,
@@ -179,6 +209,7 @@ impl Sac {
         let optim = || {
             Optimizer::new(OptimizerConfig {
                 grad_clip: config.grad_clip,
+                clip_norm: config.clip_norm,
                 ..OptimizerConfig::adam(config.lr)
             })
         };
@@ -257,6 +288,7 @@ impl Sac {
             ("batch words per map", batch.words, cells.div_ceil(64)),
             ("batch next states", batch.next_states.len(), n * sd),
             ("batch terminals", batch.terminals.len(), n),
+            ("batch horizons", batch.horizons.len(), n),
         ] {
             if got != expected {
                 return Err(Error::Shape {
@@ -308,6 +340,7 @@ impl Sac {
                 actions: &batch.actions,
                 rewards: &batch.rewards,
                 terminals: &batch.terminals,
+                horizons: &batch.horizons,
                 noise_next: &noise_next,
                 noise_pi: &noise_pi,
             },
@@ -332,8 +365,15 @@ impl Sac {
         let n_s = tensor2(&batch.next_states, sd, &dev);
         let act = tensor2(&batch.actions, ad, &dev);
         let rew = tensor2(&batch.rewards, 1, &dev);
-        let not_done = tensor2(&batch.terminals, 1, &dev).neg() + 1.0;
-        let (gamma, tau) = (cfg.gamma, cfg.tau);
+        // gamma^k (1 - d): the bootstrap weight of a k-step transition.
+        let bootstrap: Vec<f32> = batch
+            .terminals
+            .iter()
+            .zip(&batch.horizons)
+            .map(|(d, k)| (1.0 - d) * cfg.gamma.powf(*k))
+            .collect();
+        let bootstrap = tensor2(&bootstrap, 1, &dev);
+        let tau = cfg.tau;
 
         let (Some(actor), Some(critic), Some(log_alpha)) =
             (self.actor.take(), self.critic.take(), self.log_alpha.take())
@@ -347,13 +387,25 @@ impl Sac {
         let next = squashed_gaussian(actor.forward(n_m.clone(), n_s.clone()), noise);
         let next_q = self.target.q_min(n_m, n_s, next.action.detach()).detach();
         let soft = next_q - next.log_prob.detach() * alpha_value;
-        let y = (rew + not_done * soft * gamma).detach();
+        let y = (rew + bootstrap * soft).detach();
 
         // Critic.
         let (q1, q2) = critic.heads(critic.encoder.forward(o_m.clone(), o_s.clone()), act);
         let q_mean = scalar(q1.clone().mean().detach());
-        let critic_loss =
-            ((q1 - y.clone()).powf_scalar(2.0).mean() + (q2 - y).powf_scalar(2.0).mean()) * 0.5;
+        let critic_loss = match self.config.critic_loss {
+            CriticLoss::Mse => {
+                ((q1 - y.clone()).powf_scalar(2.0).mean() + (q2 - y).powf_scalar(2.0).mean()) * 0.5
+            }
+            CriticLoss::Huber => {
+                // 0.5 min(|e|, 1)^2 + (|e| - min(|e|, 1)): Huber with delta 1.
+                let huber = |e: Tensor<2>| {
+                    let a = e.abs();
+                    let quad = a.clone().clamp_max(1.0);
+                    (quad.clone().powf_scalar(2.0) * 0.5 + (a - quad)).mean()
+                };
+                huber(q1 - y.clone()) + huber(q2 - y)
+            }
+        };
         let critic_loss_value = scalar(critic_loss.clone().detach());
         let step = self.updates;
         let critic = match self

@@ -26,6 +26,8 @@ fn config() -> SacConfig {
         init_alpha: 0.5,
         target_entropy: None,
         grad_clip: None,
+        clip_norm: mm_nn::ClipNorm::PerTensor,
+        critic_loss: mm_sac::CriticLoss::Mse,
     }
 }
 
@@ -198,6 +200,8 @@ fn agent_config() -> SacAgentConfig {
         updates_per_step: 0.5,
         warmup_steps: 20,
         backend: Backend::Cpu,
+        n_step: 1,
+        demo_fraction: 0.0,
     }
 }
 
@@ -243,6 +247,8 @@ fn the_agent_warms_up_then_keeps_the_replay_ratio() {
                 updates_per_step: 1.0,
                 warmup_steps: 0,
                 backend: Backend::Burn,
+                n_step: 1,
+                demo_fraction: 0.0,
             },
             1
         )
@@ -255,11 +261,29 @@ fn the_agent_warms_up_then_keeps_the_replay_ratio() {
 /// checkpoint written by one loads into the other.
 #[test]
 fn cpu_and_burn_backends_agree() {
-    let mut cfg = config();
+    backends_agree(config(), 1.0);
+}
+
+/// The same with N^2M^2's critic settings: Huber loss (rewards large
+/// enough for TD errors beyond its quadratic zone) and global-norm
+/// clipping that binds.
+#[test]
+fn cpu_and_burn_backends_agree_with_huber_and_global_clipping() {
+    let cfg = SacConfig {
+        critic_loss: mm_sac::CriticLoss::Huber,
+        grad_clip: Some(0.5),
+        clip_norm: mm_nn::ClipNorm::Global,
+        ..config()
+    };
+    backends_agree(cfg, 30.0);
+}
+
+fn backends_agree(mut cfg: SacConfig, reward_scale: f32) {
     cfg.encoder.map_side = 12;
     cfg.encoder.channels = [3, 4, 2];
     let rng_batch = |seed| {
         let mut b = batch(20, seed);
+        b.rewards.iter_mut().for_each(|r| *r *= reward_scale);
         // batch() draws 8x8 maps; rebuild 12x12 ones from the same bits.
         let words = 144usize.div_ceil(64);
         b.map_cells = 144;

@@ -71,6 +71,8 @@ impl Adam {
                 got: params.len().min(grads.len()),
             });
         }
+        let per_tensor = self.config.clip_norm == crate::ClipNorm::PerTensor;
+        let mut total_sq = 0.0f32;
         for slot in &layout.slots {
             let g = &mut grads[slot.range.clone()];
             let norm_sq = sum_squares(g);
@@ -80,11 +82,18 @@ impl Adam {
                     step: self.steps,
                 });
             }
-            if let Some(clip) = self.config.grad_clip {
+            total_sq += norm_sq;
+            if let (Some(clip), true) = (self.config.grad_clip, per_tensor) {
                 let coef = (clip / (norm_sq.sqrt() + f32::MIN_POSITIVE)).min(1.0);
                 if coef < 1.0 {
                     g.iter_mut().for_each(|v| *v *= coef);
                 }
+            }
+        }
+        if let (Some(clip), false) = (self.config.grad_clip, per_tensor) {
+            let coef = crate::global_clip_factor(total_sq.sqrt(), clip);
+            if coef < 1.0 {
+                grads.iter_mut().for_each(|v| *v *= coef);
             }
         }
         let lr = self.lr() as f32;
