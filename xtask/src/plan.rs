@@ -100,6 +100,7 @@ fn execute_logged(p: &PlannedRun, total: usize) -> Result<FinishedRun> {
     let mut latest_tcr: Option<f64> = None;
     let method = p.run.method.clone();
     let seed = p.run.seed;
+    let goal_names = c.scene.layout.goal_names();
     let outcome = execute(
         p,
         git_rev(),
@@ -136,6 +137,7 @@ fn execute_logged(p: &PlannedRun, total: usize) -> Result<FinishedRun> {
             Progress::Evaluated(point) => {
                 let m = curve_metrics(&point.metrics, criterion);
                 latest_tcr = Some(m[0].1);
+                let ends = mm_core::EndTable::new(&point.metrics, criterion, goal_names);
                 say(
                     &bar,
                     format!(
@@ -150,6 +152,7 @@ fn execute_logged(p: &PlannedRun, total: usize) -> Result<FinishedRun> {
                         m[5].1
                     ),
                 );
+                say(&bar, format!("  episodes end: {}", ends.summary()));
             }
         },
         &|| bar.inc(1),
@@ -166,6 +169,10 @@ fn execute_logged(p: &PlannedRun, total: usize) -> Result<FinishedRun> {
                 "{label}: done in {:.0} s, results in {}",
                 r.record.wall_s.unwrap_or(0.0),
                 r.dir.display()
+            );
+            eprintln!(
+                "where the final evaluation's episodes end:\n{}",
+                mm_core::EndTable::new(&r.episodes, criterion, goal_names).to_markdown()
             );
         }
     }

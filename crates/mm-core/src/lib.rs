@@ -39,7 +39,8 @@ pub use env::{
 };
 pub use error::{Error, Result};
 pub use metrics::{
-    AggregateMetrics, EpisodeMetrics, MeanStd, SeedMetrics, TcrCriterion, aggregate,
+    AggregateMetrics, EndReason, EndTable, EpisodeMetrics, MeanStd, SeedMetrics, TcrCriterion,
+    aggregate,
 };
 pub use model::{Imagination, Planner, QFunction, WorldModel};
 pub use obs::{ObsBatch, ObsSpec, Observation};

@@ -182,6 +182,155 @@ pub fn aggregate(per_seed: &[Vec<EpisodeMetrics>], criterion: TcrCriterion) -> A
     }
 }
 
+/// Why an episode ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum EndReason {
+    /// The last goal was reached.
+    Completed,
+    /// IK failures exceeded the threshold.
+    IkFailures,
+    /// Base collisions exceeded the threshold.
+    Collisions,
+    /// The step limit (neither count exceeded the threshold).
+    StepLimit,
+}
+
+impl EndReason {
+    /// The three ways an episode ends unfinished, in table order.
+    pub const FAILURES: [EndReason; 3] = [
+        EndReason::IkFailures,
+        EndReason::Collisions,
+        EndReason::StepLimit,
+    ];
+
+    /// A column heading.
+    pub fn name(self) -> &'static str {
+        match self {
+            EndReason::Completed => "completed",
+            EndReason::IkFailures => "IK failures",
+            EndReason::Collisions => "collisions",
+            EndReason::StepLimit => "step limit",
+        }
+    }
+}
+
+impl EpisodeMetrics {
+    /// Why the episode ended, for episodes truncated when a count exceeds
+    /// `criterion.failure_threshold` (the IK count first when both do).
+    pub fn end_reason(&self, criterion: TcrCriterion) -> EndReason {
+        if self.completed {
+            EndReason::Completed
+        } else if self.ik_failures > criterion.failure_threshold {
+            EndReason::IkFailures
+        } else if self.base_collisions > criterion.failure_threshold {
+            EndReason::Collisions
+        } else {
+            EndReason::StepLimit
+        }
+    }
+}
+
+/// Where episodes end: per goal of the task (the one being pursued when
+/// the episode ended) and per [`EndReason`], the number of episodes.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct EndTable {
+    /// The goals' names, in task order.
+    pub phases: Vec<String>,
+    /// Per phase, episodes ended by each of [`EndReason::FAILURES`].
+    pub ended: Vec<[usize; 3]>,
+    /// Episodes completed.
+    pub completed: usize,
+    /// Episodes counted.
+    pub episodes: usize,
+}
+
+impl EndTable {
+    /// Counts `episodes` by where and why they ended; `phases` names the
+    /// task's goals (an episode pursuing a goal beyond the names counts
+    /// under the last; an empty list counts every episode under one
+    /// phase `task`).
+    pub fn new<S: AsRef<str>>(
+        episodes: &[EpisodeMetrics],
+        criterion: TcrCriterion,
+        phases: &[S],
+    ) -> Self {
+        let mut phases: Vec<String> = phases.iter().map(|p| p.as_ref().to_owned()).collect();
+        if phases.is_empty() {
+            phases.push("task".into());
+        }
+        let mut ended = vec![[0; 3]; phases.len()];
+        let mut completed = 0;
+        for e in episodes {
+            let reason = e.end_reason(criterion);
+            let Some(col) = EndReason::FAILURES.iter().position(|r| *r == reason) else {
+                completed += 1;
+                continue;
+            };
+            let phase = (e.goals_reached as usize).min(phases.len() - 1);
+            ended[phase][col] += 1;
+        }
+        Self {
+            phases,
+            ended,
+            completed,
+            episodes: episodes.len(),
+        }
+    }
+
+    fn percent(&self, n: usize) -> f64 {
+        if self.episodes == 0 {
+            0.0
+        } else {
+            100.0 * n as f64 / self.episodes as f64
+        }
+    }
+
+    /// A Markdown table: one row per goal (`ends while pursuing`), shares
+    /// of all episodes in percent by reason, and a `completed` row.
+    pub fn to_markdown(&self) -> String {
+        use std::fmt::Write as _;
+        let mut out = String::from(
+            "| ends while pursuing | IK failures (%) | collisions (%) | step limit (%) | all (%) |\n|---|---|---|---|---|\n",
+        );
+        for (phase, row) in self.phases.iter().zip(&self.ended) {
+            let _ = writeln!(
+                out,
+                "| {phase} | {:.1} | {:.1} | {:.1} | {:.1} |",
+                self.percent(row[0]),
+                self.percent(row[1]),
+                self.percent(row[2]),
+                self.percent(row.iter().sum())
+            );
+        }
+        let _ = writeln!(
+            out,
+            "| completed | - | - | - | {:.1} |",
+            self.percent(self.completed)
+        );
+        out
+    }
+
+    /// One line: `pick 12% (ik 10, col 2, limit 0) | ... | completed 30%`.
+    pub fn summary(&self) -> String {
+        let mut parts: Vec<String> = self
+            .phases
+            .iter()
+            .zip(&self.ended)
+            .map(|(p, r)| {
+                format!(
+                    "{p} {:.0}% (ik {:.0}, col {:.0}, limit {:.0})",
+                    self.percent(r.iter().sum()),
+                    self.percent(r[0]),
+                    self.percent(r[1]),
+                    self.percent(r[2])
+                )
+            })
+            .collect();
+        parts.push(format!("completed {:.0}%", self.percent(self.completed)));
+        parts.join(" | ")
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -268,6 +417,37 @@ mod tests {
         close(a.aikf.std, ((25.0 + 1.0 + 36.0) / 3.0f64).sqrt());
         close(a.abc.mean, 1.0);
         close(a.abc.std, (2.0f64 / 3.0).sqrt());
+    }
+
+    #[test]
+    fn episodes_end_where_and_why_they_stopped() {
+        let c = TcrCriterion::default();
+        let mut pick_ik = ep(21, 0, false);
+        pick_ik.goals_reached = 0;
+        let mut door_col = ep(3, 21, false);
+        door_col.goals_reached = 2;
+        let mut place_limit = ep(3, 2, false);
+        place_limit.goals_reached = 3;
+        let both = ep(21, 21, false);
+        assert_eq!(both.end_reason(c), EndReason::IkFailures);
+        let eps = [pick_ik, door_col, place_limit, both, ep(0, 0, true)];
+        let t = EndTable::new(&eps, c, &["pick", "handle", "door", "place"]);
+        assert_eq!(t.ended, vec![[1, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]]);
+        assert_eq!((t.completed, t.episodes), (1, 5));
+        let md = t.to_markdown();
+        assert!(md.contains("| pick | 20.0 | 0.0 | 0.0 | 20.0 |"), "{md}");
+        assert!(md.contains("| completed | - | - | - | 20.0 |"), "{md}");
+        assert!(t.summary().ends_with("completed 20%"), "{}", t.summary());
+        // Without names every episode is under one phase; none is lost.
+        let t = EndTable::new::<&str>(&eps, c, &[]);
+        assert_eq!(t.ended, vec![[2, 1, 1]]);
+        assert_eq!(
+            EndTable::new::<&str>(&[], c, &[])
+                .to_markdown()
+                .lines()
+                .count(),
+            4
+        );
     }
 
     #[test]

@@ -130,7 +130,12 @@ pub fn execute(
                     });
                 }
             };
-            let t = trainer(c, run.seed, &dir, resume, &mut *progress)?;
+            let demos = planned.out.join("demos");
+            let dirs = crate::SeedDirs {
+                run: &dir,
+                demos: &demos,
+            };
+            let t = trainer(c, run.seed, dirs, resume, &mut *progress)?;
             (t.final_metrics.clone(), Some(t))
         };
     // The recorded episodes, before the done marker.

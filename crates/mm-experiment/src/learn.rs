@@ -90,13 +90,21 @@ pub fn sac_agent_config(config: &ExperimentConfig) -> Result<SacAgentConfig> {
             },
             init_alpha: s.init_alpha,
             target_entropy: None,
-            grad_clip: None,
+            grad_clip: s.grad_clip,
+            clip_norm: s.clip_norm,
+            critic_loss: s.critic_loss,
         },
         batch_size: s.batch_size,
         replay_size: s.replay_size,
         updates_per_step: f64::from(s.updates_per_step),
         warmup_steps: s.warmup_steps,
         backend: s.backend,
+        n_step: s.n_step,
+        demo_fraction: if config.demos.enabled {
+            f64::from(config.demos.fraction)
+        } else {
+            0.0
+        },
     })
 }
 
@@ -117,9 +125,14 @@ trait Learner: Agent + Resumable {
     fn timing(&self) -> Timing {
         Timing::default()
     }
+    /// Demonstrations to learn from beside the agent's own experience.
+    fn set_demonstrations(&mut self, demos: mm_replay::Store) -> mm_core::Result<()>;
 }
 
 impl Learner for SacAgent {
+    fn set_demonstrations(&mut self, demos: mm_replay::Store) -> mm_core::Result<()> {
+        SacAgent::set_demonstrations(self, demos).map_err(mm_core::Error::other)
+    }
     fn checkpoint(&self, dir: &Path) -> mm_core::Result<()> {
         Ok(self.sac().save(&dir.join("sac.safetensors"))?)
     }
@@ -129,6 +142,9 @@ impl Learner for SacAgent {
 }
 
 impl Learner for OursAgent {
+    fn set_demonstrations(&mut self, demos: mm_replay::Store) -> mm_core::Result<()> {
+        OursAgent::set_demonstrations(self, demos)
+    }
     fn checkpoint(&self, dir: &Path) -> mm_core::Result<()> {
         self.save(dir)
     }
@@ -146,6 +162,8 @@ impl Learner for OursAgent {
 /// Environments of an evaluation, stepped in lockstep.
 const EVAL_ENVS: usize = 16;
 
+/// An evaluation environment: the scene's whole chain, truncated at
+/// `eval.failure_threshold`.
 pub(crate) fn make_env(config: &ExperimentConfig) -> Result<MmEnv> {
     MmEnv::new(
         config.env.clone(),
@@ -155,6 +173,12 @@ pub(crate) fn make_env(config: &ExperimentConfig) -> Result<MmEnv> {
     .map_err(|e| invalid("env", e))
 }
 
+/// A training environment: truncated at `env.train_failure_threshold`, its
+/// episodes as `env.train_task` says.
+fn make_training_env(config: &ExperimentConfig) -> Result<MmEnv> {
+    MmEnv::training(config.env.clone(), config.scene.clone()).map_err(|e| invalid("env", e))
+}
+
 /// Trains SAC (N^2M^2) for one seed on the config's scene, evaluating
 /// during training and at the end, and saves the networks to
 /// `<dir>/sac.safetensors`. With `resume`, continues from
@@ -162,13 +186,23 @@ pub(crate) fn make_env(config: &ExperimentConfig) -> Result<MmEnv> {
 pub fn train_sac_seed(
     config: &ExperimentConfig,
     seed: u64,
-    dir: &Path,
+    dirs: SeedDirs<'_>,
     resume: bool,
     progress: impl FnMut(&Progress),
 ) -> Result<TrainedSeed> {
     let agent_config = sac_agent_config(config)?;
     let mut agent = SacAgent::new(agent_config, seed).map_err(|e| invalid("sac", e))?;
-    run_seed(config, seed, dir, resume, &mut agent, progress)
+    run_seed(config, seed, dirs, resume, &mut agent, progress)
+}
+
+/// Where a training run writes and reads.
+#[derive(Debug, Clone, Copy)]
+pub struct SeedDirs<'a> {
+    /// The run's folder (checkpoints, the resume file).
+    pub run: &'a Path,
+    /// The folder of the demonstration caches (`<out>/demos`), read and
+    /// written only with `demos.enabled`.
+    pub demos: &'a Path,
 }
 
 /// The paper's method (or one of its ablations, as the config's `[aes]` and
@@ -206,12 +240,12 @@ fn ours_agent(config: &ExperimentConfig, seed: u64) -> Result<OursAgent> {
 pub fn train_ours_seed(
     config: &ExperimentConfig,
     seed: u64,
-    dir: &Path,
+    dirs: SeedDirs<'_>,
     resume: bool,
     progress: impl FnMut(&Progress),
 ) -> Result<TrainedSeed> {
     let mut agent = ours_agent(config, seed)?;
-    run_seed(config, seed, dir, resume, &mut agent, progress)
+    run_seed(config, seed, dirs, resume, &mut agent, progress)
 }
 
 /// The deterministic policy a learning method saved in `dir`, ready to
@@ -342,15 +376,24 @@ fn load_resume<A: Learner>(
 fn run_seed<A: Learner>(
     config: &ExperimentConfig,
     seed: u64,
-    dir: &Path,
+    dirs: SeedDirs<'_>,
     resume: bool,
     agent: &mut A,
     progress: impl FnMut(&Progress),
 ) -> Result<TrainedSeed> {
+    let dir = dirs.run;
     let started = Instant::now();
+    // Demonstrations are not part of the resume state: they are the
+    // cache's, the same before and after an interruption.
+    if config.demos.enabled {
+        let demos = crate::demos::load_or_record(config, dirs.demos)?;
+        agent
+            .set_demonstrations(demos)
+            .map_err(|e| invalid("demos", e))?;
+    }
     let n = config.train.num_envs.max(1);
     let envs = (0..n)
-        .map(|_| make_env(config))
+        .map(|_| make_training_env(config))
         .collect::<Result<Vec<_>>>()?;
     let mut vec_env = ParVecEnv::new(envs, derive_seed(seed, &[0x7124]), 0)
         .map_err(|e| invalid("train.num_envs", e))?;
@@ -400,12 +443,12 @@ fn run_seed<A: Learner>(
             let metrics = metrics?;
             agent.checkpoint(dir)?;
             saved_at = Some(agent.observed_steps());
-            let m = crate::curve_metrics(
-                &metrics,
-                mm_core::TcrCriterion {
-                    failure_threshold: config.eval.failure_threshold,
-                },
-            );
+            let criterion = mm_core::TcrCriterion {
+                failure_threshold: config.eval.failure_threshold,
+            };
+            let m = crate::curve_metrics(&metrics, criterion);
+            let ends =
+                mm_core::EndTable::new(&metrics, criterion, config.scene.layout.goal_names());
             tracing::info!(
                 seed,
                 env_steps = agent.observed_steps(),
@@ -415,6 +458,7 @@ fn run_seed<A: Learner>(
                 abc = m[3].1,
                 mean_return = m[4].1,
                 goals = m[5].1,
+                ends = %ends.summary(),
                 "evaluation during training; checkpoint written"
             );
             Ok(metrics)

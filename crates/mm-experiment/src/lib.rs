@@ -4,6 +4,7 @@
 //! write. `xtask` only parses arguments and calls this crate.
 
 mod config;
+pub mod demos;
 mod error;
 mod eval;
 mod execute;
@@ -17,16 +18,16 @@ pub mod runs;
 pub mod train;
 
 pub use config::{
-    AesConfig, EncoderConfig, EnvConfig, EvalConfig, ExperimentConfig, ImaginationMode, Layout,
-    MethodConfig, MethodKind, PlannerConfig, ResolvedConfig, RewardConfig, RssmConfig, RunConfig,
-    SacConfig, SceneConfig, Selection, TrainConfig, available, resolve,
+    AesConfig, DemoConfig, EncoderConfig, EnvConfig, EvalConfig, ExperimentConfig, ImaginationMode,
+    Layout, MethodConfig, MethodKind, PlannerConfig, ResolvedConfig, RewardConfig, RssmConfig,
+    RunConfig, SacConfig, SceneConfig, Selection, TrainConfig, available, resolve,
 };
 pub use error::{ConfigError, Result};
 pub use eval::{eval_episode_seed, evaluate_scripted, is_scripted};
 pub use execute::{Outcome, execute};
 pub use learn::{
-    RESUME_FILE, SeedWall, TrainedSeed, evaluate_checkpoint, sac_agent_config, train_ours_seed,
-    train_sac_seed,
+    RESUME_FILE, SeedDirs, SeedWall, TrainedSeed, evaluate_checkpoint, sac_agent_config,
+    train_ours_seed, train_sac_seed,
 };
 pub use ours::{OursAgent, OursSettings, Timing};
 pub use pendulum::{mean_return, pendulum_sac, sac_pendulum};

@@ -225,6 +225,14 @@ impl OursAgent {
         &self.sac
     }
 
+    /// Demonstrations for SAC's batches ([`SacAgent::set_demonstrations`];
+    /// the world model trains on the agent's own windows only).
+    pub fn set_demonstrations(&mut self, demos: mm_replay::Store) -> mm_core::Result<()> {
+        self.sac
+            .set_demonstrations(demos)
+            .map_err(mm_core::Error::other)
+    }
+
     /// The world model.
     pub fn world_model(&self) -> &WorldModel {
         &self.wm.model

@@ -17,6 +17,7 @@ use crate::{Result, TrainedSeed};
 /// method, its ablations, the baselines, the references); other methods
 /// follow by name.
 const METHOD_ORDER: &[&str] = &[
+    "ours-demos",
     "ours",
     "ours-no-aes",
     "ours-no-ptc",
@@ -24,6 +25,7 @@ const METHOD_ORDER: &[&str] = &[
     "ours-no-pper",
     "ours-no-mpfp-train",
     "ours-no-mpfp-eval",
+    "n2m2-demos",
     "n2m2",
     "dreamerv3",
     "tdmpc2",
@@ -81,6 +83,18 @@ impl Group {
         let per_seed: Vec<Vec<EpisodeMetrics>> =
             self.runs.iter().map(|r| r.episodes.clone()).collect();
         aggregate(&per_seed, self.criterion())
+    }
+
+    /// Where the final evaluation's episodes end, over every seed (goals
+    /// named after the scene's layout).
+    pub fn ends(&self) -> mm_core::EndTable {
+        let episodes: Vec<EpisodeMetrics> = self
+            .runs
+            .iter()
+            .flat_map(|r| r.episodes.iter().copied())
+            .collect();
+        let names = mm_env::Layout::from_name(&self.scene).map_or(&[][..], |l| l.goal_names());
+        mm_core::EndTable::new(&episodes, self.criterion(), names)
     }
 
     /// The method's folder (the seeds' parent).
@@ -172,7 +186,13 @@ pub fn write_group(g: &Group) -> Result<Option<PathBuf>> {
     };
     let mut table = ResultsTable::new([g.scene.as_str()]);
     table.insert(&g.method, &g.scene, g.aggregate());
-    write_atomic(&dir.join("results.md"), table.to_markdown().as_bytes())?;
+    let md = format!(
+        "{}\nWhere the final evaluation's episodes end ({} episodes):\n\n{}",
+        table.to_markdown(),
+        g.runs.iter().map(|r| r.episodes.len()).sum::<usize>(),
+        g.ends().to_markdown()
+    );
+    write_atomic(&dir.join("results.md"), md.as_bytes())?;
     write_atomic(&dir.join("results.csv"), table.to_csv().as_bytes())?;
     let mut episodes = String::new();
     let mut curves = String::from(CURVES_HEADER);
@@ -242,6 +262,14 @@ pub fn write_report(out: &Path, groups: &[Group]) -> Result<ReportFiles> {
                 }
             }
         }
+    }
+    let _ = writeln!(md, "## Where the final evaluation's episodes end\n");
+    for g in groups {
+        let on = match &g.from {
+            None => g.scene.clone(),
+            Some(f) => format!("{} (trained on {f})", g.scene),
+        };
+        let _ = writeln!(md, "### {} on {on}\n\n{}", g.method, g.ends().to_markdown());
     }
     let markdown = out.join("results.md");
     write_atomic(&markdown, md.as_bytes())?;

@@ -5,7 +5,15 @@
 
 use std::path::Path;
 
-use mm_experiment::{ResolvedConfig, Selection, TrainedSeed, resolve, train_ours_seed};
+use mm_experiment::{ResolvedConfig, SeedDirs, Selection, TrainedSeed, resolve, train_ours_seed};
+
+/// A run in `dir` (its demonstration cache folder beside it, unused here).
+fn dirs(dir: &std::path::Path) -> SeedDirs<'_> {
+    SeedDirs {
+        run: dir,
+        demos: dir,
+    }
+}
 
 fn configs() -> std::path::PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs")
@@ -42,7 +50,7 @@ fn tiny(method: &str) -> ResolvedConfig {
 }
 
 fn run(method: &str, dir: &Path) -> TrainedSeed {
-    train_ours_seed(&tiny(method).config, 3, dir, false, |_| {}).unwrap()
+    train_ours_seed(&tiny(method).config, 3, dirs(dir), false, |_| {}).unwrap()
 }
 
 #[test]
@@ -85,12 +93,12 @@ fn the_mpfp_switches_turn_planning_off_where_they_say() {
 fn a_resumed_run_equals_the_uninterrupted_one() {
     let config = tiny("ours").config;
     let whole_dir = tempfile::tempdir().unwrap();
-    let whole = train_ours_seed(&config, 3, whole_dir.path(), false, |_| {}).unwrap();
+    let whole = train_ours_seed(&config, 3, dirs(whole_dir.path()), false, |_| {}).unwrap();
 
     let dir = tempfile::tempdir().unwrap();
     let mut evaluations = 0;
     let stopped = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-        train_ours_seed(&config, 3, dir.path(), false, |p| {
+        train_ours_seed(&config, 3, dirs(dir.path()), false, |p| {
             if matches!(p, mm_experiment::train::Progress::Evaluated(_)) {
                 evaluations += 1;
                 assert!(evaluations < 2, "stopped at the second evaluation");
@@ -100,7 +108,7 @@ fn a_resumed_run_equals_the_uninterrupted_one() {
     assert!(stopped.is_err());
     assert!(dir.path().join(mm_experiment::RESUME_FILE).is_file());
     let mut reports = Vec::new();
-    let resumed = train_ours_seed(&config, 3, dir.path(), true, |p| {
+    let resumed = train_ours_seed(&config, 3, dirs(dir.path()), true, |p| {
         if reports.len() < 2 {
             reports.push(p.clone());
         }
@@ -141,7 +149,7 @@ fn a_resumed_run_equals_the_uninterrupted_one() {
 
     // A resume file that is not one is refused, naming it.
     std::fs::write(dir.path().join(mm_experiment::RESUME_FILE), b"garbage").unwrap();
-    let e = train_ours_seed(&config, 3, dir.path(), true, |_| {})
+    let e = train_ours_seed(&config, 3, dirs(dir.path()), true, |_| {})
         .unwrap_err()
         .to_string();
     assert!(

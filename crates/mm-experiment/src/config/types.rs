@@ -33,6 +33,34 @@ pub struct ExperimentConfig {
     pub rssm: RssmConfig,
     /// CEM model-predictive forward planning (paper, section 4.2).
     pub planner: PlannerConfig,
+    /// Learning from the oracle's demonstrations (beyond the paper).
+    pub demos: DemoConfig,
+}
+
+/// Learning from the scripted oracle's demonstrations, beyond the paper:
+/// oracle episodes of the scene are recorded once (cached under
+/// `<out>/demos/`) and each SAC batch draws `fraction` of its transitions
+/// from them (RLPD's symmetric sampling at 0.5; Ball et al. 2023).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DemoConfig {
+    /// Learn from demonstrations.
+    pub enabled: bool,
+    /// Oracle episodes recorded (their seeds are disjoint from training's
+    /// and evaluation's).
+    pub episodes: usize,
+    /// Share of each SAC batch drawn from the demonstrations.
+    pub fraction: f32,
+}
+
+impl Default for DemoConfig {
+    fn default() -> Self {
+        Self {
+            enabled: false,
+            episodes: 200,
+            fraction: 0.5,
+        }
+    }
 }
 
 /// Seeds.
@@ -158,7 +186,7 @@ pub struct SacConfig {
     pub replay_size: usize,
     /// Discount factor.
     pub gamma: f32,
-    /// Polyak factor of the target critics.
+    /// Polyak factor of the target critics (N^2M^2: 0.001).
     pub tau: f32,
     /// Initial learning rate (paper: 1e-4), decayed linearly to `lr_end`.
     pub lr_start: f64,
@@ -174,6 +202,16 @@ pub struct SacConfig {
     pub init_alpha: f32,
     /// Map and state encoder.
     pub encoder: EncoderConfig,
+    /// The critic's loss: `huber` (RLlib's SAC, as N^2M^2 trains) or `mse`.
+    pub critic_loss: mm_sac::CriticLoss,
+    /// Rewards summed per sampled transition before bootstrapping
+    /// (N^2M^2: 1).
+    pub n_step: usize,
+    /// Gradient clipping norm of each optimiser (N^2M^2: 10), or none.
+    pub grad_clip: Option<f32>,
+    /// Which norm `grad_clip` bounds: `global` (PyTorch's
+    /// `clip_grad_norm_`, as RLlib clips) or `per-tensor`.
+    pub clip_norm: mm_nn::ClipNorm,
     /// Network implementation: `cpu` (mm-nn's dedicated CPU path) or
     /// `burn` (burn's autodiff; the route to a GPU).
     pub backend: mm_sac::Backend,
@@ -185,13 +223,17 @@ impl Default for SacConfig {
             batch_size: 256,
             replay_size: 1_000_000,
             gamma: 0.99,
-            tau: 0.005,
+            tau: 0.001,
             lr_start: 1e-4,
             lr_end: 1e-6,
             updates_per_step: 0.1,
             warmup_steps: 10_000,
             init_alpha: 1.0,
             encoder: EncoderConfig::default(),
+            critic_loss: mm_sac::CriticLoss::Huber,
+            n_step: 1,
+            grad_clip: Some(10.0),
+            clip_norm: mm_nn::ClipNorm::Global,
             backend: mm_sac::Backend::default(),
         }
     }

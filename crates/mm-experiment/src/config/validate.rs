@@ -93,6 +93,10 @@ impl ExperimentConfig {
         c.range("sac.lr_end", sac.lr_end, 0.0, sac.lr_start);
         c.range("sac.updates_per_step", sac.updates_per_step, 0.0, 1000.0);
         c.range("sac.init_alpha", sac.init_alpha, 1e-6, 1e3);
+        c.range("sac.n_step", sac.n_step, 1, 1000);
+        if let Some(clip) = sac.grad_clip {
+            c.positive("sac.grad_clip", clip.into());
+        }
         for (i, ch) in sac.encoder.channels.iter().enumerate() {
             c.range(&format!("sac.encoder.channels[{i}]"), *ch, 1, 1024);
         }
@@ -148,6 +152,9 @@ impl ExperimentConfig {
             0.0,
             1.0,
         );
+        let d = &self.demos;
+        c.range("demos.episodes", d.episodes, 1, 100_000);
+        c.range("demos.fraction", d.fraction, 0.0, 0.95);
         c.0
     }
 }

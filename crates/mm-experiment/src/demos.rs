@@ -1,0 +1,253 @@
+//! The scripted oracle's demonstrations, recorded once per scene and
+//! configuration and cached as a replay store (`<out>/demos/`), for the
+//! methods that learn from them beside their own experience (`[demos]`).
+
+use std::path::{Path, PathBuf};
+
+use mm_core::{Env as _, Episode, Resumable as _, State, derive_seed};
+use mm_env::MmEnv;
+use mm_replay::{Store, StoreConfig};
+use rayon::prelude::*;
+use sha2::{Digest as _, Sha256};
+
+use crate::{ConfigError, ExperimentConfig, Result};
+
+/// Domain separator of demonstration episode seeds (disjoint from the
+/// training and evaluation seeds, which never mix it in).
+const DEMO_DOMAIN: u64 = 0x6465_6d6f_6e73_7472; // "demonstr"
+
+/// Bumped when the recording itself changes (the oracle, the episode
+/// seeds), so that an old cache is not taken for a new one.
+const RECORDING_VERSION: u32 = 1;
+
+/// The reset seed of demonstration episode `episode`.
+pub fn demo_episode_seed(episode: u64) -> u64 {
+    derive_seed(DEMO_DOMAIN, &[episode])
+}
+
+/// What a cache holds: every setting the recorded episodes depend on, as
+/// TOML (the scene, the simulator, how many episodes and the recording's
+/// version). Two configurations with the same key record the same
+/// demonstrations.
+pub fn demo_key(config: &ExperimentConfig) -> Result<String> {
+    #[derive(serde::Serialize)]
+    struct Key<'a> {
+        recording_version: u32,
+        episodes: usize,
+        failure_threshold: u32,
+        scene: &'a mm_env::SceneConfig,
+        env: &'a mm_env::EnvConfig,
+    }
+    toml::to_string(&Key {
+        recording_version: RECORDING_VERSION,
+        episodes: config.demos.episodes,
+        failure_threshold: config.eval.failure_threshold,
+        scene: &config.scene,
+        env: &config.env,
+    })
+    .map_err(|e| invalid(format!("cannot describe the demonstrations: {e}")))
+}
+
+/// The cache file of `config`'s demonstrations under `cache_dir`:
+/// `<layout>-<first 16 hex digits of the key's SHA-256>.safetensors`.
+pub fn demo_cache_path(config: &ExperimentConfig, cache_dir: &Path) -> Result<PathBuf> {
+    let key = demo_key(config)?;
+    let hash = Sha256::digest(key.as_bytes());
+    let hex: String = hash[..8].iter().map(|b| format!("{b:02x}")).collect();
+    Ok(cache_dir.join(format!("{}-{hex}.safetensors", config.scene.layout.name())))
+}
+
+fn invalid(message: String) -> ConfigError {
+    ConfigError::Invalid {
+        source_name: "demonstrations".into(),
+        key: "demos".into(),
+        message,
+    }
+}
+
+fn store_config(config: &ExperimentConfig, transitions: usize) -> StoreConfig {
+    let side = config.env.map_side;
+    StoreConfig {
+        capacity: transitions.max(1),
+        map_cells: side * side,
+        state_dim: mm_env::STATE_DIM,
+        action_dim: 2,
+        windows: None,
+    }
+}
+
+/// Records `config.demos.episodes` oracle episodes of the scene (in
+/// parallel; the result does not depend on the number of threads).
+pub fn record_demonstrations(config: &ExperimentConfig) -> Result<Vec<Episode>> {
+    let make = || {
+        MmEnv::new(
+            config.env.clone(),
+            config.scene.clone(),
+            config.eval.failure_threshold,
+        )
+        .map_err(|e| invalid(e.to_string()))
+    };
+    make()?;
+    (0..config.demos.episodes as u64)
+        .into_par_iter()
+        .map(|e| {
+            let mut env = make()?;
+            let mut episode = Episode::start(
+                env.reset(demo_episode_seed(e))
+                    .map_err(|e| invalid(e.to_string()))?,
+            );
+            loop {
+                let action = env.oracle_action();
+                let step = env.step(&action).map_err(|e| invalid(e.to_string()))?;
+                let done = step.done();
+                episode.push(action.to_vec(), step.reward, step.obs, step.info);
+                episode.terminated = step.terminated;
+                if done {
+                    return Ok(episode);
+                }
+            }
+        })
+        .collect()
+}
+
+/// The demonstrations of `config` as a replay store: read from its cache
+/// under `cache_dir` when there is one, else recorded and cached (written
+/// atomically). A cache file whose recorded key differs from `config`'s
+/// (another scene or simulator configuration, a file renamed or copied),
+/// or that cannot be read, is an error naming it; it is never reused.
+pub fn load_or_record(config: &ExperimentConfig, cache_dir: &Path) -> Result<Store> {
+    let path = demo_cache_path(config, cache_dir)?;
+    let key = demo_key(config)?;
+    let refuse = |message: String| ConfigError::Run {
+        dir: path.clone(),
+        message: format!(
+            "demonstration cache refused: {message}; delete it to record the demonstrations again"
+        ),
+    };
+    if path.exists() {
+        let (state, meta) = mm_nn::state::read(&path).map_err(|e| refuse(e.to_string()))?;
+        if meta.get("kind").map(String::as_str) != Some("mm-experiment-demos") {
+            return Err(refuse("not a demonstration cache".into()));
+        }
+        match meta.get("key") {
+            Some(k) if *k == key => {}
+            Some(k) => {
+                let differing = first_difference(k, &key);
+                return Err(refuse(format!(
+                    "it was recorded for another configuration ({differing})"
+                )));
+            }
+            None => return Err(refuse("it names no configuration".into())),
+        }
+        let transitions = state
+            .u64(&mm_core::state::key("demos", "transitions"))
+            .map_err(|e| refuse(e.to_string()))?;
+        let mut store = Store::new(store_config(config, transitions as usize))
+            .map_err(|e| refuse(e.to_string()))?;
+        store
+            .load_state("demos", &state)
+            .map_err(|e| refuse(e.to_string()))?;
+        tracing::info!(file = %path.display(), transitions, "demonstrations read from the cache");
+        return Ok(store);
+    }
+    let started = std::time::Instant::now();
+    let episodes = record_demonstrations(config)?;
+    let transitions: usize = episodes.iter().map(Episode::len).sum();
+    let mut store =
+        Store::new(store_config(config, transitions)).map_err(|e| invalid(e.to_string()))?;
+    for e in &episodes {
+        store.add(e).map_err(|e| invalid(e.to_string()))?;
+    }
+    let mut state = State::new();
+    store
+        .save_state("demos", &mut state)
+        .map_err(|e| invalid(e.to_string()))?;
+    state.put_u64(
+        mm_core::state::key("demos", "transitions"),
+        transitions as u64,
+    );
+    std::fs::create_dir_all(cache_dir).map_err(|e| ConfigError::Run {
+        dir: cache_dir.to_path_buf(),
+        message: format!("cannot create the demonstration cache folder: {e}"),
+    })?;
+    let meta = std::collections::BTreeMap::from([
+        ("kind".to_owned(), "mm-experiment-demos".to_owned()),
+        ("key".to_owned(), key),
+    ]);
+    mm_nn::state::write(&path, &state, &meta).map_err(|e| ConfigError::Run {
+        dir: path.clone(),
+        message: format!("cannot write the demonstration cache: {e}"),
+    })?;
+    let completed = episodes.iter().filter(|e| e.terminated).count();
+    tracing::info!(
+        file = %path.display(),
+        episodes = episodes.len(),
+        completed,
+        transitions,
+        seconds = started.elapsed().as_secs_f64(),
+        "demonstrations recorded and cached"
+    );
+    Ok(store)
+}
+
+/// The first line where two keys differ, as `recorded: .., now: ..`.
+fn first_difference(recorded: &str, now: &str) -> String {
+    let mut a = recorded.lines();
+    let mut b = now.lines();
+    loop {
+        match (a.next(), b.next()) {
+            (Some(x), Some(y)) if x == y => {}
+            (None, None) => return "the same settings in another order".into(),
+            (x, y) => {
+                return format!(
+                    "recorded `{}`, now `{}`",
+                    x.unwrap_or("(nothing)"),
+                    y.unwrap_or("(nothing)")
+                );
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn small() -> ExperimentConfig {
+        let mut c = ExperimentConfig::default();
+        c.demos.episodes = 2;
+        c.scene.layout = mm_env::Layout::Warehouse;
+        c
+    }
+
+    #[test]
+    fn demonstrations_are_cached_and_a_foreign_cache_is_refused() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let c = small();
+        let first = load_or_record(&c, dir.path()).expect("recorded");
+        assert!(first.len() > 0 && first.episodes() == 2);
+        let path = demo_cache_path(&c, dir.path()).expect("path");
+        assert!(path.exists());
+        let again = load_or_record(&c, dir.path()).expect("read back");
+        assert_eq!(
+            (again.len(), again.episodes()),
+            (first.len(), first.episodes())
+        );
+        // Another simulator configuration has another file...
+        let mut other = c.clone();
+        other.env.subgoal_pause = 1.0;
+        let other_path = demo_cache_path(&other, dir.path()).expect("path");
+        assert_ne!(other_path, path);
+        // ...and a cache copied under its name is refused, naming it and
+        // the differing key.
+        std::fs::copy(&path, &other_path).expect("copy");
+        let err = load_or_record(&other, dir.path())
+            .expect_err("refused")
+            .to_string();
+        assert!(err.contains(&other_path.display().to_string()), "{err}");
+        assert!(err.contains("subgoal_pause"), "{err}");
+        // A file that is not a cache is refused too.
+        std::fs::write(&other_path, b"not safetensors").expect("write");
+        assert!(load_or_record(&other, dir.path()).is_err());
+    }
+}
