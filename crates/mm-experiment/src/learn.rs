@@ -93,6 +93,8 @@ pub fn sac_agent_config(config: &ExperimentConfig) -> Result<SacAgentConfig> {
             grad_clip: s.grad_clip,
             clip_norm: s.clip_norm,
             critic_loss: s.critic_loss,
+            critic_layer_norm: s.critic_layer_norm,
+            state_input: s.state_input,
         },
         batch_size: s.batch_size,
         replay_size: s.replay_size,
@@ -100,6 +102,7 @@ pub fn sac_agent_config(config: &ExperimentConfig) -> Result<SacAgentConfig> {
         warmup_steps: s.warmup_steps,
         backend: s.backend,
         n_step: s.n_step,
+        reward_scale: s.reward_scale,
         demo_fraction: if config.demos.enabled {
             f64::from(config.demos.fraction)
         } else {

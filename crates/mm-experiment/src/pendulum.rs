@@ -31,6 +31,8 @@ pub fn pendulum_sac() -> SacAgentConfig {
             grad_clip: None,
             clip_norm: mm_nn::ClipNorm::PerTensor,
             critic_loss: mm_sac::CriticLoss::Mse,
+            critic_layer_norm: false,
+            state_input: mm_sac::StateInput::Raw,
         },
         batch_size: 256,
         replay_size: 100_000,
@@ -39,6 +41,7 @@ pub fn pendulum_sac() -> SacAgentConfig {
         backend: mm_sac::Backend::default(),
         n_step: 1,
         demo_fraction: 0.0,
+        reward_scale: 1.0,
     }
 }
 

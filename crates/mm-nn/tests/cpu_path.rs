@@ -167,7 +167,8 @@ fn map_decoder_forward_matches_burn() {
     }
 }
 
-/// Adds noise in `[-0.5, 0.5]` to every parameter.
+/// Adds noise in `[-0.5, 0.5]` to every parameter (still tracked by
+/// autodiff when it was).
 struct Perturb<'a>(&'a mut ChaCha8Rng);
 
 impl ModuleMapper for Perturb<'_> {
@@ -176,11 +177,12 @@ impl ModuleMapper for Perturb<'_> {
         param.map(|t| {
             let dims = t.shape().dims::<D>();
             let device = t.device();
+            let grad = t.is_require_grad();
             let v: Vec<f32> = to_vec(t)
                 .into_iter()
                 .map(|v| v + rng.random_range(-0.5f32..0.5))
                 .collect();
-            Tensor::from_data(TensorData::new(v, dims), &device)
+            Tensor::from_data(TensorData::new(v, dims), &device).set_require_grad(grad)
         })
     }
 }
@@ -319,14 +321,61 @@ fn adam_steps_match_burn_with(clip_norm: ClipNorm) {
     assert_eq!(params, before, "nothing changed");
 }
 
+/// An MLP with LayerNorm on its hidden layers (RLPD's critics): outputs,
+/// every parameter's gradient (scales and shifts perturbed away from 1 and
+/// 0) and the input gradient equal burn's autodiff.
 #[test]
-fn layer_norm_is_refused_with_a_clear_error() {
-    let cfg = MlpConfig {
-        layer_norm: true,
-        ..MlpConfig::new(4, &[5], 2)
-    };
-    let err = MlpLayout::new(&cfg, false, "head", &mut Layout::default()).expect_err("refused");
-    assert!(err.to_string().contains("LayerNorm"), "{err}");
+fn layer_norm_mlp_forward_and_gradients_match_burn() {
+    for activation in [Activation::Relu, Activation::Silu] {
+        let device = mm_nn::train_device();
+        let cfg = MlpConfig {
+            layer_norm: true,
+            activation,
+            ..MlpConfig::new(7, &[9, 6], 3)
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let mlp: Mlp = init_params(cfg.init(&device), &mut rng);
+        let mlp = mlp.map(&mut Perturb(&mut rng));
+        let rows = 13;
+        let x = uniform(rows * 7, &mut rng);
+        let dy = uniform(rows * 3, &mut rng);
+        let xt = tensor(&x, 7, &device).require_grad();
+        let out = mlp.forward(xt.clone());
+        let want_out = to_vec(out.clone());
+        let grads = (out * tensor(&dy, 3, &device)).sum().backward();
+        let want_dx = xt.grad(&grads).map(to_vec).expect("input gradient");
+
+        let mut layout = Layout::default();
+        let lay = MlpLayout::new(&cfg, false, "mlp", &mut layout).expect("layout");
+        let mut params = vec![0.0; layout.len];
+        mlp_from_burn(&mlp, &lay, &mut params).expect("from burn");
+        let mut tape = MlpTape::default();
+        lay.forward(&params, &x, rows, &mut tape).expect("forward");
+        assert_close("outputs", tape.output(), &want_out, 1e-5);
+        let mut g = vec![0.0; layout.len];
+        let mut dx = Vec::new();
+        lay.backward(&params, Some(&mut g), &mut tape, &dy, Some(&mut dx))
+            .expect("backward");
+        let mut want = vec![0.0; layout.len];
+        mlp_from_burn(&gradient_module(mlp.clone(), &grads), &lay, &mut want).expect("gradients");
+        assert!(
+            layout
+                .slots
+                .iter()
+                .any(|s| s.name.contains("norms.1.gamma"))
+        );
+        for slot in &layout.slots {
+            assert_close(
+                &format!("{activation:?}: gradient of {}", slot.name),
+                &g[slot.range.clone()],
+                &want[slot.range.clone()],
+                1e-4,
+            );
+        }
+        assert_close("input gradient", &dx, &want_dx, 1e-4);
+        let back = mlp_to_burn(mlp.clone(), &lay, &params);
+        assert_eq!(flat_params(&back), flat_params(&mlp), "round trip");
+    }
 }
 
 #[test]

@@ -41,6 +41,8 @@ fn agent() -> SacAgent {
                 grad_clip: None,
                 clip_norm: mm_nn::ClipNorm::PerTensor,
                 critic_loss: mm_sac::CriticLoss::Mse,
+                critic_layer_norm: false,
+                state_input: mm_sac::StateInput::Raw,
             },
             batch_size: 128,
             replay_size: 1_000,
@@ -49,6 +51,7 @@ fn agent() -> SacAgent {
             backend: Backend::Cpu,
             n_step: 1,
             demo_fraction: 0.0,
+            reward_scale: 1.0,
         },
         0,
     )

@@ -36,6 +36,8 @@ fn config(channels: [usize; 3]) -> SacConfig {
         grad_clip: None,
         clip_norm: mm_nn::ClipNorm::PerTensor,
         critic_loss: mm_sac::CriticLoss::Mse,
+        critic_layer_norm: false,
+        state_input: mm_sac::StateInput::Raw,
     }
 }
 

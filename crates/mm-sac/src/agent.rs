@@ -34,6 +34,14 @@ pub struct SacAgentConfig {
     /// 0.5).
     #[serde(default)]
     pub demo_fraction: f64,
+    /// Factor on every reward SAC learns from (Haarnoja et al. 2018's
+    /// "reward scale"; 1: the environment's rewards).
+    #[serde(default = "unit")]
+    pub reward_scale: f32,
+}
+
+fn unit() -> f32 {
+    1.0
 }
 
 fn one() -> usize {
@@ -81,6 +89,12 @@ impl SacAgent {
             return Err(Error::Config(format!(
                 "updates_per_step = {}",
                 config.updates_per_step
+            )));
+        }
+        if !(config.reward_scale.is_finite() && config.reward_scale > 0.0) {
+            return Err(Error::Config(format!(
+                "reward_scale = {} (need a positive factor)",
+                config.reward_scale
             )));
         }
         if config.n_step == 0 {
@@ -259,6 +273,10 @@ impl Agent for SacAgent {
                 demos
                     .sample_n_step(from_demos, n_step, &mut self.rng, &mut self.batch, true)
                     .map_err(Error::from)?;
+            }
+            if self.config.reward_scale != 1.0 {
+                let k = self.config.reward_scale;
+                self.batch.rewards.iter_mut().for_each(|r| *r *= k);
             }
             let r = self.sac.update(&self.batch)?;
             for (s, v) in

@@ -57,10 +57,18 @@ impl ActorNet {
 }
 
 impl CriticNet {
-    fn new(enc: &MapEncoderConfig, hidden: &[usize], action_dim: usize) -> Result<Self> {
+    fn new(
+        enc: &MapEncoderConfig,
+        hidden: &[usize],
+        action_dim: usize,
+        layer_norm: bool,
+    ) -> Result<Self> {
         let mut layout = Layout::default();
         let encoder = EncoderLayout::new(enc, "critic.encoder", &mut layout)?;
-        let head = MlpConfig::new(enc.output + action_dim, hidden, 1);
+        let head = MlpConfig {
+            layer_norm,
+            ..MlpConfig::new(enc.output + action_dim, hidden, 1)
+        };
         let q1 = MlpLayout::new(&head, false, "critic.q1", &mut layout)?;
         let q2 = MlpLayout::new(&head, false, "critic.q2", &mut layout)?;
         Ok(Self {
@@ -221,7 +229,12 @@ impl CpuSac {
         log_alpha: &LogAlpha,
     ) -> Result<Self> {
         let actor_net = ActorNet::new(&config.encoder, &config.hidden, config.action_dim)?;
-        let critic_net = CriticNet::new(&config.encoder, &config.hidden, config.action_dim)?;
+        let critic_net = CriticNet::new(
+            &config.encoder,
+            &config.hidden,
+            config.action_dim,
+            config.critic_layer_norm,
+        )?;
         let opt = OptimizerConfig {
             grad_clip: config.grad_clip,
             clip_norm: config.clip_norm,

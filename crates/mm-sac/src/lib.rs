@@ -18,4 +18,4 @@ mod sac;
 pub use agent::{SacAgent, SacAgentConfig};
 pub use error::{Error, Result};
 pub use nets::{Actor, Critic, LogAlpha};
-pub use sac::{Backend, CriticLoss, Sac, SacConfig, UpdateReport};
+pub use sac::{Backend, CriticLoss, Sac, SacConfig, StateInput, UpdateReport};

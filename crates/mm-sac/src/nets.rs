@@ -49,14 +49,19 @@ pub struct Critic {
 }
 
 impl Critic {
-    /// The critic for `encoder` features and `hidden` head widths.
+    /// The critic for `encoder` features and `hidden` head widths, with a
+    /// LayerNorm on each hidden layer of the heads when `layer_norm`.
     pub fn new(
         encoder: &MapEncoderConfig,
         hidden: &[usize],
         action_dim: usize,
+        layer_norm: bool,
         device: &Device,
     ) -> Result<Self> {
-        let head = MlpConfig::new(encoder.output + action_dim, hidden, 1);
+        let head = MlpConfig {
+            layer_norm,
+            ..MlpConfig::new(encoder.output + action_dim, hidden, 1)
+        };
         Ok(Self {
             encoder: encoder.init(device)?,
             q1: head.init(device),

@@ -56,6 +56,34 @@ impl CriticLoss {
     }
 }
 
+/// How the state vector enters the networks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum StateInput {
+    /// As the environment gives it (N^2M^2).
+    #[default]
+    Raw,
+    /// `symlog(x) = sign(x) ln(1 + |x|)` per value (Dreamer V3's squashing
+    /// of vector inputs): near-identity below 1, logarithmic beyond, so
+    /// distances of metres do not dominate values of centimetres.
+    Symlog,
+}
+
+impl StateInput {
+    /// `states` as the networks take them (borrowed when unchanged).
+    pub fn apply<'a>(self, states: &'a [f32]) -> std::borrow::Cow<'a, [f32]> {
+        match self {
+            StateInput::Raw => std::borrow::Cow::Borrowed(states),
+            StateInput::Symlog => std::borrow::Cow::Owned(
+                states
+                    .iter()
+                    .map(|&x| x.signum() * x.abs().ln_1p())
+                    .collect(),
+            ),
+        }
+    }
+}
+
 /// Sizes and hyperparameters of [`Sac`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SacConfig {
@@ -83,6 +111,13 @@ pub struct SacConfig {
     /// The critic's loss.
     #[serde(default)]
     pub critic_loss: CriticLoss,
+    /// LayerNorm on the hidden layers of the Q heads (RLPD's critics: they
+    /// keep Q from extrapolating on actions far from the data).
+    #[serde(default)]
+    pub critic_layer_norm: bool,
+    /// How the state vector enters the actor and the critic.
+    #[serde(default)]
+    pub state_input: StateInput,
 }
 
 impl SacConfig {
@@ -194,6 +229,7 @@ impl Sac {
                 &config.encoder,
                 &config.hidden,
                 config.action_dim,
+                config.critic_layer_norm,
                 &train_device,
             )?,
             &mut rng,
@@ -298,6 +334,17 @@ impl Sac {
                 });
             }
         }
+        let transformed;
+        let batch = match self.config.state_input {
+            StateInput::Raw => batch,
+            input => {
+                let mut b = batch.clone();
+                b.states = input.apply(&batch.states).into_owned();
+                b.next_states = input.apply(&batch.next_states).into_owned();
+                transformed = b;
+                &transformed
+            }
+        };
         let mut maps = std::mem::take(&mut self.maps);
         let mut next_maps = std::mem::take(&mut self.next_maps);
         batch.unpack_maps(&batch.maps, &mut maps);
@@ -513,6 +560,8 @@ impl Sac {
     /// the first half, `tanh` of it the deterministic action).
     pub fn policy_head(&mut self, maps: &[f32], states: &[f32]) -> Result<Vec<f32>> {
         let n = self.rows(maps, states)?;
+        let input = self.config.state_input.apply(states);
+        let states = &*input;
         if let Some(cpu) = self.cpu.as_mut() {
             let mut out = Vec::new();
             cpu.policy_head(maps, states, n, &mut out)?;
@@ -535,6 +584,8 @@ impl Sac {
     /// `[batch, state_dim]`, actions `[batch, action_dim]`), no gradient.
     pub fn q_values(&mut self, maps: &[f32], states: &[f32], actions: &[f32]) -> Result<Vec<f32>> {
         let n = self.rows(maps, states)?;
+        let input = self.config.state_input.apply(states);
+        let states = &*input;
         let ad = self.config.action_dim;
         if actions.len() != n * ad {
             return Err(Error::Shape {

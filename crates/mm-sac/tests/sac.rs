@@ -28,6 +28,8 @@ fn config() -> SacConfig {
         grad_clip: None,
         clip_norm: mm_nn::ClipNorm::PerTensor,
         critic_loss: mm_sac::CriticLoss::Mse,
+        critic_layer_norm: false,
+        state_input: mm_sac::StateInput::Raw,
     }
 }
 
@@ -202,6 +204,7 @@ fn agent_config() -> SacAgentConfig {
         backend: Backend::Cpu,
         n_step: 1,
         demo_fraction: 0.0,
+        reward_scale: 1.0,
     }
 }
 
@@ -249,6 +252,7 @@ fn the_agent_warms_up_then_keeps_the_replay_ratio() {
                 backend: Backend::Burn,
                 n_step: 1,
                 demo_fraction: 0.0,
+                reward_scale: 1.0,
             },
             1
         )
@@ -276,6 +280,33 @@ fn cpu_and_burn_backends_agree_with_huber_and_global_clipping() {
         ..config()
     };
     backends_agree(cfg, 30.0);
+}
+
+/// The same with LayerNorm in the Q heads (RLPD's critics) and symlog
+/// state inputs.
+#[test]
+fn cpu_and_burn_backends_agree_with_layer_norm_critics_and_symlog_states() {
+    let cfg = SacConfig {
+        critic_layer_norm: true,
+        state_input: mm_sac::StateInput::Symlog,
+        hidden: vec![16, 8],
+        ..config()
+    };
+    backends_agree(cfg, 1.0);
+}
+
+#[test]
+fn symlog_states_squash_large_values_and_keep_small_ones() {
+    let s = [0.0f32, 0.01, -0.5, 8.0, -100.0];
+    let out = mm_sac::StateInput::Symlog.apply(&s);
+    let want = [0.0f32, 0.00995, -0.405465, 2.197225, -4.61512];
+    for (a, b) in out.iter().zip(want) {
+        assert!((a - b).abs() < 1e-4, "{a} vs {b}");
+    }
+    assert!(matches!(
+        mm_sac::StateInput::Raw.apply(&s),
+        std::borrow::Cow::Borrowed(_)
+    ));
 }
 
 fn backends_agree(mut cfg: SacConfig, reward_scale: f32) {

@@ -207,6 +207,13 @@ pub struct SacConfig {
     /// Rewards summed per sampled transition before bootstrapping
     /// (N^2M^2: 1).
     pub n_step: usize,
+    /// LayerNorm on the hidden layers of the Q heads (RLPD; N^2M^2: none).
+    pub critic_layer_norm: bool,
+    /// How the state vector enters the networks: `raw` (N^2M^2) or
+    /// `symlog` (Dreamer V3's squashing of vector inputs).
+    pub state_input: mm_sac::StateInput,
+    /// Factor on every reward SAC learns from (1: N^2M^2's rewards).
+    pub reward_scale: f32,
     /// Gradient clipping norm of each optimiser (N^2M^2: 10), or none.
     pub grad_clip: Option<f32>,
     /// Which norm `grad_clip` bounds: `global` (PyTorch's
@@ -232,6 +239,9 @@ impl Default for SacConfig {
             encoder: EncoderConfig::default(),
             critic_loss: mm_sac::CriticLoss::Huber,
             n_step: 1,
+            critic_layer_norm: false,
+            state_input: mm_sac::StateInput::Raw,
+            reward_scale: 1.0,
             grad_clip: Some(10.0),
             clip_norm: mm_nn::ClipNorm::Global,
             backend: mm_sac::Backend::default(),

@@ -94,6 +94,7 @@ impl ExperimentConfig {
         c.range("sac.updates_per_step", sac.updates_per_step, 0.0, 1000.0);
         c.range("sac.init_alpha", sac.init_alpha, 1e-6, 1e3);
         c.range("sac.n_step", sac.n_step, 1, 1000);
+        c.range("sac.reward_scale", sac.reward_scale, 1e-6, 1e6);
         if let Some(clip) = sac.grad_clip {
             c.positive("sac.grad_clip", clip.into());
         }

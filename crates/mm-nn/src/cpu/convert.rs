@@ -57,8 +57,22 @@ fn linear_to(mut l: Linear, s: &LinearSlots, params: &[f32]) -> Linear {
 /// Copies `mlp`'s parameters into `out` at `layout`'s places.
 pub fn mlp_from_burn(mlp: &Mlp, layout: &MlpLayout, out: &mut [f32]) -> Result<()> {
     check("MLP layers", mlp.layers.len(), layout.layers.len())?;
+    check("MLP LayerNorms", mlp.norms.len(), layout.norms.len())?;
     for (l, s) in mlp.layers.iter().zip(&layout.layers) {
         linear_from(l, s, out)?;
+    }
+    for (n, s) in mlp.norms.iter().zip(&layout.norms) {
+        let gamma = values(&n.gamma);
+        check("LayerNorm scale", gamma.len(), s.width)?;
+        out[s.gamma.clone()].copy_from_slice(&gamma);
+        match &n.beta {
+            Some(b) => {
+                let b = values(b);
+                check("LayerNorm shift", b.len(), s.width)?;
+                out[s.beta.clone()].copy_from_slice(&b);
+            }
+            None => out[s.beta.clone()].fill(0.0),
+        }
     }
     Ok(())
 }
@@ -70,6 +84,16 @@ pub fn mlp_to_burn(mut mlp: Mlp, layout: &MlpLayout, params: &[f32]) -> Mlp {
         .into_iter()
         .zip(&layout.layers)
         .map(|(l, s)| linear_to(l, s, params))
+        .collect();
+    mlp.norms = mlp
+        .norms
+        .into_iter()
+        .zip(&layout.norms)
+        .map(|(mut n, s)| {
+            n.gamma = replace(n.gamma, params[s.gamma.clone()].to_vec());
+            n.beta = n.beta.map(|b| replace(b, params[s.beta.clone()].to_vec()));
+            n
+        })
         .collect();
     mlp
 }

@@ -4,7 +4,7 @@ use std::ops::Range;
 
 use super::gemm::matmul;
 use super::{Layout, expect_at_least, expect_len};
-use crate::{Activation, Error, MlpConfig, Result};
+use crate::{Activation, MlpConfig, Result};
 
 /// One linear layer's parameters: weight `[fan_in, fan_out]` (burn's
 /// layout, `y = x W + b`) and bias.
@@ -16,11 +16,24 @@ pub(crate) struct LinearSlots {
     pub(crate) fan_out: usize,
 }
 
+/// One LayerNorm's parameters: scale and shift over `width` features.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub(crate) struct NormSlots {
+    pub(crate) gamma: Range<usize>,
+    pub(crate) beta: Range<usize>,
+    pub(crate) width: usize,
+}
+
+/// burn's LayerNorm epsilon.
+const LN_EPSILON: f32 = 1e-5;
+
 /// Where an MLP's parameters are and how it computes: linear layers with
-/// the activation between them, and optionally after the last one too.
+/// the activation between them (after a LayerNorm of each hidden layer
+/// when the config asks for one), and optionally after the last one too.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct MlpLayout {
     pub(crate) layers: Vec<LinearSlots>,
+    pub(crate) norms: Vec<NormSlots>,
     activation: Activation,
     final_activation: bool,
 }
@@ -33,8 +46,13 @@ pub struct MlpTape {
     pub rows: usize,
     /// `inputs[i]`: layer `i`'s input; `inputs[layers]`: the output.
     inputs: Vec<Vec<f32>>,
-    /// Layer `i`'s `x W + b`.
+    /// Layer `i`'s `x W + b`, then (with LayerNorm) its normalised value
+    /// times the scale plus the shift: the activation's input.
     pre: Vec<Vec<f32>>,
+    /// With LayerNorm: layer `i`'s `(x W + b - mean) / std` per row.
+    normed: Vec<Vec<f32>>,
+    /// With LayerNorm: layer `i`'s `1 / std` per row.
+    rstd: Vec<Vec<f32>>,
     grad: Vec<f32>,
     grad_next: Vec<f32>,
 }
@@ -88,11 +106,6 @@ impl MlpLayout {
         prefix: &str,
         layout: &mut Layout,
     ) -> Result<Self> {
-        if config.layer_norm {
-            return Err(Error::Config(format!(
-                "{prefix}: the CPU path has no LayerNorm; use the burn path for this network"
-            )));
-        }
         let mut sizes = vec![config.input];
         sizes.extend(&config.hidden);
         sizes.push(config.output);
@@ -106,8 +119,24 @@ impl MlpLayout {
                 fan_out: w[1],
             })
             .collect();
+        // burn visits the norms after every linear layer.
+        let norms = if config.layer_norm {
+            config
+                .hidden
+                .iter()
+                .enumerate()
+                .map(|(i, &h)| NormSlots {
+                    gamma: layout.add(format!("{prefix}.norms.{i}.gamma"), h),
+                    beta: layout.add(format!("{prefix}.norms.{i}.beta"), h),
+                    width: h,
+                })
+                .collect()
+        } else {
+            Vec::new()
+        };
         Ok(Self {
             layers,
+            norms,
             activation: config.activation,
             final_activation,
         })
@@ -125,7 +154,9 @@ impl MlpLayout {
 
     /// End of the last parameter slot.
     pub(crate) fn params_end(&self) -> usize {
-        self.layers.iter().map(|l| l.bias.end).max().unwrap_or(0)
+        let linear = self.layers.iter().map(|l| l.bias.end).max().unwrap_or(0);
+        let norms = self.norms.iter().map(|n| n.beta.end).max().unwrap_or(0);
+        linear.max(norms)
     }
 
     fn activated(&self, i: usize) -> bool {
@@ -155,6 +186,8 @@ impl MlpLayout {
         expect_len("MLP input", tape.inputs[0].len(), rows * self.input())?;
         tape.rows = rows;
         tape.pre.resize_with(n_layers, Vec::new);
+        tape.normed.resize_with(self.norms.len(), Vec::new);
+        tape.rstd.resize_with(self.norms.len(), Vec::new);
         for (i, l) in self.layers.iter().enumerate() {
             let (before, after) = tape.inputs.split_at_mut(i + 1);
             let x = &before[i];
@@ -174,6 +207,24 @@ impl MlpLayout {
                 true,
                 true,
             );
+            if let Some(n) = self.norms.get(i) {
+                let (normed, rstd) = (&mut tape.normed[i], &mut tape.rstd[i]);
+                normed.clear();
+                rstd.clear();
+                let (gamma, beta) = (&params[n.gamma.clone()], &params[n.beta.clone()]);
+                for row in pre.chunks_exact_mut(n.width) {
+                    let mean = row.iter().sum::<f32>() / n.width as f32;
+                    let var =
+                        row.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / n.width as f32;
+                    let r = 1.0 / (var + LN_EPSILON).sqrt();
+                    rstd.push(r);
+                    for ((v, g), b) in row.iter_mut().zip(gamma).zip(beta) {
+                        let xhat = (*v - mean) * r;
+                        normed.push(xhat);
+                        *v = xhat * g + b;
+                    }
+                }
+            }
             let y = &mut after[0];
             y.clear();
             if self.activated(i) {
@@ -220,6 +271,43 @@ impl MlpLayout {
                 let a = self.activation;
                 for ((gv, &x), &y) in g.iter_mut().zip(&tape.pre[i]).zip(&tape.inputs[i + 1]) {
                     *gv *= act_grad(a, x, y);
+                }
+            }
+            if let Some(n) = self.norms.get(i) {
+                expect_len(
+                    "MLP LayerNorm passes in the tape",
+                    tape.normed.len(),
+                    self.norms.len(),
+                )?;
+                let gamma = &params[n.gamma.clone()];
+                let normed = &tape.normed[i];
+                if let Some(grads) = grads.as_deref_mut() {
+                    for (grow, xrow) in g.chunks_exact(n.width).zip(normed.chunks_exact(n.width)) {
+                        for (j, (&gv, &xh)) in grow.iter().zip(xrow).enumerate() {
+                            grads[n.gamma.start + j] += gv * xh;
+                            grads[n.beta.start + j] += gv;
+                        }
+                    }
+                }
+                // d pre = rstd (d xhat - mean(d xhat) - xhat mean(d xhat xhat)).
+                let w = n.width as f32;
+                for ((grow, xrow), &r) in g
+                    .chunks_exact_mut(n.width)
+                    .zip(normed.chunks_exact(n.width))
+                    .zip(&tape.rstd[i])
+                {
+                    let mut mean_d = 0.0;
+                    let mut mean_dx = 0.0;
+                    for ((gv, &xh), &ga) in grow.iter_mut().zip(xrow).zip(gamma) {
+                        *gv *= ga;
+                        mean_d += *gv;
+                        mean_dx += *gv * xh;
+                    }
+                    mean_d /= w;
+                    mean_dx /= w;
+                    for (gv, &xh) in grow.iter_mut().zip(xrow) {
+                        *gv = r * (*gv - mean_d - xh * mean_dx);
+                    }
                 }
             }
             if let Some(grads) = grads.as_deref_mut() {
