@@ -225,7 +225,7 @@ mod tests {
         let dir = tempfile::tempdir().expect("tempdir");
         let c = small();
         let first = load_or_record(&c, dir.path()).expect("recorded");
-        assert!(first.len() > 0 && first.episodes() == 2);
+        assert!(!first.is_empty() && first.episodes() == 2);
         let path = demo_cache_path(&c, dir.path()).expect("path");
         assert!(path.exists());
         let again = load_or_record(&c, dir.path()).expect("read back");

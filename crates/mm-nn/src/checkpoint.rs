@@ -192,6 +192,34 @@ impl Checkpoint {
         Ok(ck)
     }
 
+    /// As [`Checkpoint::read_expecting`], comparing configs as values: the
+    /// stored JSON is parsed into `C` (fields added since it was written
+    /// take their serde defaults) and must equal `config`. A checkpoint
+    /// written before a new setting existed loads when that setting has its
+    /// default; any other difference is refused as before.
+    pub fn read_expecting_config<C>(path: &Path, kind: &str, what: &str, config: &C) -> Result<Self>
+    where
+        C: serde::Serialize + serde::de::DeserializeOwned + PartialEq,
+    {
+        let ck = Self::read(path)?;
+        let bad = |why: String| Error::Checkpoint {
+            path: path.display().to_string(),
+            why,
+        };
+        if ck.meta("kind", path)? != kind {
+            return Err(bad(format!("not {what}")));
+        }
+        let theirs = ck.meta("config", path)?;
+        let ours = serde_json::to_string(config)
+            .map_err(|e| bad(format!("cannot describe this config: {e}")))?;
+        match serde_json::from_str::<C>(theirs) {
+            Ok(c) if c == *config => Ok(ck),
+            _ => Err(bad(format!(
+                "saved with another config: {theirs} (this one: {ours})"
+            ))),
+        }
+    }
+
     /// `module` with every float parameter replaced by the tensor of the same
     /// name under `prefix`. Refused, naming the tensor: a name missing from
     /// the file, a shape that differs, a tensor under `prefix` the module
@@ -280,5 +308,53 @@ impl Checkpoint {
             path: path.display().to_string(),
             why,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[derive(Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+    struct Settings {
+        width: u32,
+        #[serde(default)]
+        added_later: bool,
+    }
+
+    #[test]
+    fn a_checkpoint_from_before_a_new_setting_loads_when_it_has_its_default() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let path = dir.path().join("old.safetensors");
+        let mut ck = Checkpoint::new();
+        ck.set_meta("kind", "test");
+        // Written before `added_later` existed.
+        ck.set_meta("config", r#"{"width":4}"#);
+        ck.write(&path).expect("write");
+        let now = Settings {
+            width: 4,
+            added_later: false,
+        };
+        Checkpoint::read_expecting_config(&path, "test", "a test checkpoint", &now)
+            .expect("the default value of a new setting matches");
+        for other in [
+            Settings {
+                width: 4,
+                added_later: true,
+            },
+            Settings {
+                width: 5,
+                added_later: false,
+            },
+        ] {
+            let err = Checkpoint::read_expecting_config(&path, "test", "a test", &other)
+                .expect_err("another config is refused")
+                .to_string();
+            assert!(err.contains("saved with another config"), "{err}");
+        }
+        let err = Checkpoint::read_expecting_config(&path, "other", "another kind", &now)
+            .expect_err("another kind is refused")
+            .to_string();
+        assert!(err.contains("not another kind"), "{err}");
     }
 }

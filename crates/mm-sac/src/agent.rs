@@ -151,7 +151,7 @@ impl SacAgent {
                 mine.action_dim
             )));
         }
-        self.demos = (demos.len() > 0).then_some(demos);
+        self.demos = (!demos.is_empty()).then_some(demos);
         Ok(())
     }
 

@@ -685,12 +685,8 @@ impl Sac {
     /// naming why: a file of another kind, another config, or other tensor
     /// names or shapes. The optimisers start afresh.
     pub fn load(&mut self, path: &Path) -> Result<()> {
-        let ck = Checkpoint::read_expecting(
-            path,
-            "mm-sac",
-            "a SAC checkpoint",
-            &config_json(&self.config)?,
-        )?;
+        let ck =
+            Checkpoint::read_expecting_config(path, "mm-sac", "a SAC checkpoint", &self.config)?;
         let (actor, critic, target, log_alpha) = self.burn_modules()?;
         let (a, c, t, l) = (
             ck.load_module("actor", actor, path)?,

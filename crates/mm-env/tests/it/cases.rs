@@ -110,7 +110,7 @@ fn on_a_failure_the_arm_makes_a_bounded_best_effort_and_the_reward_is_its_gap() 
         arm_on_failure: ArmOnFailure::Hold,
         ..config.clone()
     });
-    let limits = best.robot().model.arm.limits().clone();
+    let limits = *best.robot().model.arm.limits();
     let mut failures = 0;
     let mut moved_on_failure = false;
     for i in 0..150 {
@@ -124,8 +124,9 @@ fn on_a_failure_the_arm_makes_a_bounded_best_effort_and_the_reward_is_its_gap() 
             failures += 1;
             moved_on_failure |= q != best.joints();
             // Bounded by one control period of joint motion.
-            for j in 0..6 {
-                let dq = (best.joints()[j] - q[j]).abs();
+            let now = best.joints();
+            for (j, (after, before)) in now.iter().zip(q.iter()).enumerate() {
+                let dq = (after - before).abs();
                 assert!(
                     dq <= limits.velocity[j] * f64::from(config.dt) + 1e-9,
                     "step {i}, joint {j} moved {dq}"
