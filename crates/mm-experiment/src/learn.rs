@@ -95,6 +95,7 @@ pub fn sac_agent_config(config: &ExperimentConfig) -> Result<SacAgentConfig> {
             critic_loss: s.critic_loss,
             critic_layer_norm: s.critic_layer_norm,
             state_input: s.state_input,
+            bc_alpha: config.demos.bc_alpha.filter(|_| config.demos.enabled),
         },
         batch_size: s.batch_size,
         replay_size: s.replay_size,

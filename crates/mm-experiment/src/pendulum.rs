@@ -33,6 +33,7 @@ pub fn pendulum_sac() -> SacAgentConfig {
             critic_loss: mm_sac::CriticLoss::Mse,
             critic_layer_norm: false,
             state_input: mm_sac::StateInput::Raw,
+            bc_alpha: None,
         },
         batch_size: 256,
         replay_size: 100_000,

@@ -43,6 +43,7 @@ fn agent() -> SacAgent {
                 critic_loss: mm_sac::CriticLoss::Mse,
                 critic_layer_norm: false,
                 state_input: mm_sac::StateInput::Raw,
+                bc_alpha: None,
             },
             batch_size: 128,
             replay_size: 1_000,

@@ -38,6 +38,7 @@ fn config(channels: [usize; 3]) -> SacConfig {
         critic_loss: mm_sac::CriticLoss::Mse,
         critic_layer_norm: false,
         state_input: mm_sac::StateInput::Raw,
+        bc_alpha: None,
     }
 }
 

@@ -278,7 +278,10 @@ impl Agent for SacAgent {
                 let k = self.config.reward_scale;
                 self.batch.rewards.iter_mut().for_each(|r| *r *= k);
             }
-            let r = self.sac.update(&self.batch)?;
+            let demo_rows = (batch - from_demos)..self.batch.len();
+            let r = self
+                .sac
+                .update_with_demonstrations(&self.batch, demo_rows)?;
             for (s, v) in
                 sums.iter_mut()
                     .zip([r.critic_loss, r.actor_loss, r.alpha, r.entropy, r.q_mean])

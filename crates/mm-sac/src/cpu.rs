@@ -216,6 +216,8 @@ pub(crate) struct Inputs<'a> {
     pub(crate) horizons: &'a [f32],
     pub(crate) noise_next: &'a [f32],
     pub(crate) noise_pi: &'a [f32],
+    /// Rows that are demonstrations (the behaviour-cloning term's rows).
+    pub(crate) demo_rows: std::ops::Range<usize>,
 }
 
 impl CpuSac {
@@ -422,6 +424,26 @@ impl CpuSac {
             actor_loss += w.sample.log_prob[i] * alpha - q1[i].min(q2[i]);
         }
         actor_loss /= n as f32;
+        // TD3+BC on the demonstration rows: (mean |Q| / bc_alpha) * mean
+        // (tanh(mu) - a_demo)^2, the coefficient held constant.
+        let bc = match cfg.bc_alpha {
+            Some(bc_alpha) if !x.demo_rows.is_empty() => {
+                let q_abs = (0..n).map(|i| q1[i].min(q2[i]).abs()).sum::<f32>() / n as f32;
+                let coef = q_abs / bc_alpha;
+                let head = w.actor_head.output();
+                let m = (x.demo_rows.len() * d) as f32;
+                let mut loss = 0.0f32;
+                for r in x.demo_rows.clone() {
+                    for j in 0..d {
+                        let e = head[r * 2 * d + j].tanh() - x.actions[r * d + j];
+                        loss += e * e;
+                    }
+                }
+                actor_loss += coef * loss / m;
+                Some(coef)
+            }
+            _ => None,
+        };
         if !actor_loss.is_finite() {
             return Err(mm_nn::Error::NotFinite {
                 what: format!("actor loss ({actor_loss})"),
@@ -446,6 +468,17 @@ impl CpuSac {
         }
         let dlp = vec![alpha / n as f32; n];
         squash_backward(&w.sample, x.noise_pi, &da, &dlp, d, &mut w.dhead);
+        if let Some(coef) = bc {
+            let head = w.actor_head.output();
+            let m = (x.demo_rows.len() * d) as f32;
+            for r in x.demo_rows.clone() {
+                for j in 0..d {
+                    let t = head[r * 2 * d + j].tanh();
+                    let e = t - x.actions[r * d + j];
+                    w.dhead[r * 2 * d + j] += coef * 2.0 * e * (1.0 - t * t) / m;
+                }
+            }
+        }
         w.grads.clear();
         w.grads.resize(an.layout.len, 0.0);
         an.head.backward(

@@ -118,6 +118,12 @@ pub struct SacConfig {
     /// How the state vector enters the actor and the critic.
     #[serde(default)]
     pub state_input: StateInput,
+    /// Behaviour cloning on demonstration rows, TD3+BC's way (Fujimoto and
+    /// Gu 2021): the actor's loss adds `mean|Q| / bc_alpha * mean (tanh(mu)
+    /// - a_demo)^2` over the rows [`Sac::update_with_demonstrations`] names
+    /// (TD3+BC: 2.5). `None`: no such term (SAC, RLPD).
+    #[serde(default)]
+    pub bc_alpha: Option<f32>,
 }
 
 impl SacConfig {
@@ -138,6 +144,11 @@ impl SacConfig {
         }
         if self.hidden.contains(&0) {
             return Err(Error::Config(format!("hidden widths {:?}", self.hidden)));
+        }
+        if let Some(a) = self.bc_alpha
+            && !(a.is_finite() && a > 0.0)
+        {
+            return bad("bc_alpha (must be positive)", f64::from(a));
         }
         if self.target_entropy.is_some_and(|t| !t.is_finite()) {
             return Err(Error::Config("target_entropy is not finite".into()));
@@ -307,7 +318,23 @@ impl Sac {
     /// target critic. A non-finite loss is an error naming it and the step;
     /// the networks are then those before the failed part of the update.
     pub fn update(&mut self, batch: &TransitionBatch) -> Result<UpdateReport> {
+        self.update_with_demonstrations(batch, 0..0)
+    }
+
+    /// [`Sac::update`] where the rows `demo_rows` of `batch` are
+    /// demonstrations: with [`SacConfig::bc_alpha`] set, the actor also
+    /// clones their actions. An empty range is [`Sac::update`].
+    pub fn update_with_demonstrations(
+        &mut self,
+        batch: &TransitionBatch,
+        demo_rows: std::ops::Range<usize>,
+    ) -> Result<UpdateReport> {
         let n = batch.len();
+        if demo_rows.start > demo_rows.end || demo_rows.end > n {
+            return Err(Error::Config(format!(
+                "demonstration rows {demo_rows:?} outside a batch of {n}"
+            )));
+        }
         let cfg = &self.config;
         let (ad, sd) = (cfg.action_dim, cfg.encoder.state_dim);
         let cells = cfg.encoder.map_side * cfg.encoder.map_side;
@@ -350,9 +377,9 @@ impl Sac {
         batch.unpack_maps(&batch.maps, &mut maps);
         batch.unpack_maps(&batch.next_maps, &mut next_maps);
         let report = if self.cpu.is_some() {
-            self.cpu_update(batch, &maps, &next_maps)
+            self.cpu_update(batch, &maps, &next_maps, demo_rows)
         } else {
-            self.burn_update(batch, &maps, &next_maps)
+            self.burn_update(batch, &maps, &next_maps, demo_rows)
         };
         self.maps = maps;
         self.next_maps = next_maps;
@@ -367,6 +394,7 @@ impl Sac {
         batch: &TransitionBatch,
         maps: &[f32],
         next_maps: &[f32],
+        demo_rows: std::ops::Range<usize>,
     ) -> Result<UpdateReport> {
         let n = batch.len();
         let noise_next = self.noise_values(n);
@@ -390,6 +418,7 @@ impl Sac {
                 horizons: &batch.horizons,
                 noise_next: &noise_next,
                 noise_pi: &noise_pi,
+                demo_rows,
             },
             step,
         )
@@ -400,6 +429,7 @@ impl Sac {
         batch: &TransitionBatch,
         maps: &[f32],
         next_maps: &[f32],
+        demo_rows: std::ops::Range<usize>,
     ) -> Result<UpdateReport> {
         let n = batch.len();
         let cfg = &self.config;
@@ -437,7 +467,10 @@ impl Sac {
         let y = (rew + bootstrap * soft).detach();
 
         // Critic.
-        let (q1, q2) = critic.heads(critic.encoder.forward(o_m.clone(), o_s.clone()), act);
+        let (q1, q2) = critic.heads(
+            critic.encoder.forward(o_m.clone(), o_s.clone()),
+            act.clone(),
+        );
         let q_mean = scalar(q1.clone().mean().detach());
         let critic_loss = match self.config.critic_loss {
             CriticLoss::Mse => {
@@ -469,9 +502,18 @@ impl Sac {
         // Actor, on the updated critic's features (no gradient into them).
         let features = critic.encoder.forward(o_m.clone(), o_s.clone()).detach();
         let noise = self.noise(n, &dev);
-        let pi = squashed_gaussian(actor.forward(o_m, o_s), noise);
+        let head = actor.forward(o_m, o_s);
+        let pi = squashed_gaussian(head.clone(), noise);
         let (q1, q2) = critic.heads(features, pi.action);
-        let actor_loss = (pi.log_prob.clone() * alpha_value - q1.min_pair(q2)).mean();
+        let q = q1.min_pair(q2);
+        let mut actor_loss = (pi.log_prob.clone() * alpha_value - q.clone()).mean();
+        if let (Some(bc_alpha), false) = (self.config.bc_alpha, demo_rows.is_empty()) {
+            // TD3+BC (the CPU path's comment): the coefficient is a constant.
+            let coef = scalar(q.abs().mean().detach()) / bc_alpha;
+            let mean = head.slice([demo_rows.clone(), 0..ad]).tanh();
+            let demo = act.slice([demo_rows, 0..ad]);
+            actor_loss = actor_loss + (mean - demo).powf_scalar(2.0).mean() * coef;
+        }
         let actor_loss_value = scalar(actor_loss.clone().detach());
         if !actor_loss_value.is_finite() {
             self.restore(actor, critic, log_alpha);

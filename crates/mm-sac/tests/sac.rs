@@ -30,6 +30,7 @@ fn config() -> SacConfig {
         critic_loss: mm_sac::CriticLoss::Mse,
         critic_layer_norm: false,
         state_input: mm_sac::StateInput::Raw,
+        bc_alpha: None,
     }
 }
 
@@ -282,6 +283,51 @@ fn cpu_and_burn_backends_agree_with_huber_and_global_clipping() {
     backends_agree(cfg, 30.0);
 }
 
+/// The same with TD3+BC's behaviour-cloning term on the last 8 rows.
+#[test]
+fn cpu_and_burn_backends_agree_with_behaviour_cloning() {
+    let cfg = SacConfig {
+        bc_alpha: Some(0.5),
+        hidden: vec![16, 8],
+        ..config()
+    };
+    backends_agree_with_demonstrations(cfg, 1.0, 12..20);
+}
+
+/// Behaviour cloning pulls the actor's deterministic action to the
+/// demonstrated one; without it the same updates leave it elsewhere.
+#[test]
+fn behaviour_cloning_pulls_the_actor_to_the_demonstrations() {
+    let demo = [0.7f32, -0.4];
+    let run = |bc_alpha: Option<f32>| {
+        let cfg = SacConfig {
+            bc_alpha,
+            ..config()
+        };
+        let mut sac = Sac::new(cfg, 8).expect("sac");
+        let mut b = batch(32, 3);
+        for a in b.actions.chunks_exact_mut(2) {
+            a.copy_from_slice(&demo);
+        }
+        for _ in 0..300 {
+            sac.update_with_demonstrations(&b, 0..32).expect("update");
+        }
+        let mut maps = Vec::new();
+        b.unpack_maps(&b.maps, &mut maps);
+        let head = sac
+            .policy_head(&maps[..b.map_cells], &b.states[..3])
+            .expect("head");
+        let out = [head[0].tanh(), head[1].tanh()];
+        ((out[0] - demo[0]).powi(2) + (out[1] - demo[1]).powi(2)).sqrt()
+    };
+    let (cloned, free) = (run(Some(0.05)), run(None));
+    assert!(
+        cloned < 0.1,
+        "with BC the action is {cloned} from the demonstration"
+    );
+    assert!(free > 2.0 * cloned, "without BC {free}, with {cloned}");
+}
+
 /// The same with LayerNorm in the Q heads (RLPD's critics) and symlog
 /// state inputs.
 #[test]
@@ -309,7 +355,15 @@ fn symlog_states_squash_large_values_and_keep_small_ones() {
     ));
 }
 
-fn backends_agree(mut cfg: SacConfig, reward_scale: f32) {
+fn backends_agree(cfg: SacConfig, reward_scale: f32) {
+    backends_agree_with_demonstrations(cfg, reward_scale, 0..0);
+}
+
+fn backends_agree_with_demonstrations(
+    mut cfg: SacConfig,
+    reward_scale: f32,
+    demo_rows: std::ops::Range<usize>,
+) {
     cfg.encoder.map_side = 12;
     cfg.encoder.channels = [3, 4, 2];
     let rng_batch = |seed| {
@@ -329,7 +383,12 @@ fn backends_agree(mut cfg: SacConfig, reward_scale: f32) {
     let mut burn = Sac::with_backend(cfg.clone(), 8, Backend::Burn).expect("burn");
     for step in 0..4 {
         let b = rng_batch(step);
-        let (rc, rb) = (cpu.update(&b).expect("cpu"), burn.update(&b).expect("burn"));
+        let (rc, rb) = (
+            cpu.update_with_demonstrations(&b, demo_rows.clone())
+                .expect("cpu"),
+            burn.update_with_demonstrations(&b, demo_rows.clone())
+                .expect("burn"),
+        );
         for (what, c, w) in [
             ("critic loss", rc.critic_loss, rb.critic_loss),
             ("actor loss", rc.actor_loss, rb.actor_loss),

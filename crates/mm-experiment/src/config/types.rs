@@ -51,6 +51,11 @@ pub struct DemoConfig {
     pub episodes: usize,
     /// Share of each SAC batch drawn from the demonstrations.
     pub fraction: f32,
+    /// Behaviour cloning of the demonstrations' actions, TD3+BC's way:
+    /// the actor's loss adds `mean|Q| / bc_alpha` times the mean squared
+    /// gap between its mean action and the demonstrated one (TD3+BC: 2.5).
+    /// Unset: none (RLPD).
+    pub bc_alpha: Option<f32>,
 }
 
 impl Default for DemoConfig {
@@ -59,6 +64,7 @@ impl Default for DemoConfig {
             enabled: false,
             episodes: 200,
             fraction: 0.5,
+            bc_alpha: None,
         }
     }
 }

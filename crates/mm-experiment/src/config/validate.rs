@@ -156,6 +156,9 @@ impl ExperimentConfig {
         let d = &self.demos;
         c.range("demos.episodes", d.episodes, 1, 100_000);
         c.range("demos.fraction", d.fraction, 0.0, 0.95);
+        if let Some(a) = d.bc_alpha {
+            c.positive("demos.bc_alpha", a.into());
+        }
         c.0
     }
 }
