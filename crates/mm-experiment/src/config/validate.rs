@@ -196,6 +196,7 @@ mod tests {
         check(&|c| c.planner.min_std = 0.0, "planner.min_std", "> 0");
         check(&|c| c.sac.lr_end = 1e-3, "sac.lr_end", "out of range");
         check(&|c| c.run.seeds = 0, "run.seeds", "allowed [1, 1000]");
+        check(&|c| c.demos.bc_alpha = Some(-1.0), "demos.bc_alpha", "> 0");
         check(
             &|c| c.rssm.encoder_channels[1] = 0,
             "rssm.encoder_channels[1]",
