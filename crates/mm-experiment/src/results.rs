@@ -17,6 +17,7 @@ use crate::{Result, TrainedSeed};
 /// method, its ablations, the baselines, the references); other methods
 /// follow by name.
 const METHOD_ORDER: &[&str] = &[
+    "ours-demos-bc",
     "ours-demos",
     "ours",
     "ours-no-aes",
@@ -25,6 +26,7 @@ const METHOD_ORDER: &[&str] = &[
     "ours-no-pper",
     "ours-no-mpfp-train",
     "ours-no-mpfp-eval",
+    "n2m2-demos-bc",
     "n2m2-demos",
     "n2m2",
     "dreamerv3",
