@@ -175,19 +175,23 @@ impl Checkpoint {
     /// (`what` names it in the error, e.g. "a SAC checkpoint") and `config`
     /// must equal `config` (the JSON the writer stored).
     pub fn read_expecting(path: &Path, kind: &str, what: &str, config: &str) -> Result<Self> {
-        let ck = Self::read(path)?;
-        let bad = |why: String| Error::Checkpoint {
-            path: path.display().to_string(),
-            why,
-        };
-        if ck.meta("kind", path)? != kind {
-            return Err(bad(format!("not {what}")));
-        }
+        let ck = Self::read_of_kind(path, kind, what)?;
         let theirs = ck.meta("config", path)?;
         if theirs != config {
-            return Err(bad(format!(
-                "saved with another config: {theirs} (this one: {config})"
-            )));
+            return Err(ck.error(
+                path,
+                format!("saved with another config: {theirs} (this one: {config})"),
+            ));
+        }
+        Ok(ck)
+    }
+
+    /// Reads `path` and checks its metadata `kind` (`what` names it in the
+    /// error).
+    fn read_of_kind(path: &Path, kind: &str, what: &str) -> Result<Self> {
+        let ck = Self::read(path)?;
+        if ck.meta("kind", path)? != kind {
+            return Err(ck.error(path, format!("not {what}")));
         }
         Ok(ck)
     }
@@ -201,23 +205,17 @@ impl Checkpoint {
     where
         C: serde::Serialize + serde::de::DeserializeOwned + PartialEq,
     {
-        let ck = Self::read(path)?;
-        let bad = |why: String| Error::Checkpoint {
-            path: path.display().to_string(),
-            why,
-        };
-        if ck.meta("kind", path)? != kind {
-            return Err(bad(format!("not {what}")));
-        }
+        let ck = Self::read_of_kind(path, kind, what)?;
         let theirs = ck.meta("config", path)?;
-        let ours = serde_json::to_string(config)
-            .map_err(|e| bad(format!("cannot describe this config: {e}")))?;
-        match serde_json::from_str::<C>(theirs) {
-            Ok(c) if c == *config => Ok(ck),
-            _ => Err(bad(format!(
-                "saved with another config: {theirs} (this one: {ours})"
-            ))),
+        if matches!(serde_json::from_str::<C>(theirs), Ok(c) if c == *config) {
+            return Ok(ck);
         }
+        let ours = serde_json::to_string(config)
+            .map_err(|e| ck.error(path, format!("cannot describe this config: {e}")))?;
+        Err(ck.error(
+            path,
+            format!("saved with another config: {theirs} (this one: {ours})"),
+        ))
     }
 
     /// `module` with every float parameter replaced by the tensor of the same

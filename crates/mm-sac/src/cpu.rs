@@ -425,25 +425,27 @@ impl CpuSac {
         }
         actor_loss /= n as f32;
         // TD3+BC on the demonstration rows: (mean |Q| / bc_alpha) * mean
-        // (tanh(mu) - a_demo)^2, the coefficient held constant.
-        let bc = match cfg.bc_alpha {
-            Some(bc_alpha) if !x.demo_rows.is_empty() => {
-                let q_abs = (0..n).map(|i| q1[i].min(q2[i]).abs()).sum::<f32>() / n as f32;
-                let coef = q_abs / bc_alpha;
-                let head = w.actor_head.output();
-                let m = (x.demo_rows.len() * d) as f32;
-                let mut loss = 0.0f32;
-                for r in x.demo_rows.clone() {
-                    for j in 0..d {
-                        let e = head[r * 2 * d + j].tanh() - x.actions[r * d + j];
-                        loss += e * e;
-                    }
+        // (tanh(mu) - a_demo)^2, the coefficient held constant; `dmu` is
+        // its gradient on the rows' means, added after `squash_backward`.
+        let mut dmu = Vec::new();
+        if let Some(bc_alpha) = cfg.bc_alpha
+            && !x.demo_rows.is_empty()
+        {
+            let q_abs = (0..n).map(|i| q1[i].min(q2[i]).abs()).sum::<f32>() / n as f32;
+            let coef = q_abs / bc_alpha;
+            let head = w.actor_head.output();
+            let m = (x.demo_rows.len() * d) as f32;
+            let mut loss = 0.0f32;
+            for r in x.demo_rows.clone() {
+                for j in 0..d {
+                    let t = head[r * 2 * d + j].tanh();
+                    let e = t - x.actions[r * d + j];
+                    loss += e * e;
+                    dmu.push(coef * 2.0 * e * (1.0 - t * t) / m);
                 }
-                actor_loss += coef * loss / m;
-                Some(coef)
             }
-            _ => None,
-        };
+            actor_loss += coef * loss / m;
+        }
         if !actor_loss.is_finite() {
             return Err(mm_nn::Error::NotFinite {
                 what: format!("actor loss ({actor_loss})"),
@@ -468,15 +470,9 @@ impl CpuSac {
         }
         let dlp = vec![alpha / n as f32; n];
         squash_backward(&w.sample, x.noise_pi, &da, &dlp, d, &mut w.dhead);
-        if let Some(coef) = bc {
-            let head = w.actor_head.output();
-            let m = (x.demo_rows.len() * d) as f32;
-            for r in x.demo_rows.clone() {
-                for j in 0..d {
-                    let t = head[r * 2 * d + j].tanh();
-                    let e = t - x.actions[r * d + j];
-                    w.dhead[r * 2 * d + j] += coef * 2.0 * e * (1.0 - t * t) / m;
-                }
+        for (r, g) in x.demo_rows.clone().zip(dmu.chunks_exact(d)) {
+            for (dh, g) in w.dhead[r * 2 * d..r * 2 * d + d].iter_mut().zip(g) {
+                *dh += g;
             }
         }
         w.grads.clear();
