@@ -37,6 +37,12 @@ pub struct EpisodeMetrics {
     /// Goals the task has (0 for environments without goals).
     #[serde(default)]
     pub goals: u32,
+    /// IK failures counted before the goal pursued last (the one the
+    /// episode ended on, or the last) became the pursued one: the failure
+    /// budget the episode carried into its last phase (0 while on the
+    /// first goal).
+    #[serde(default)]
+    pub ik_failures_before_goal: u32,
 }
 
 impl EpisodeMetrics {
@@ -242,6 +248,10 @@ pub struct EndTable {
     pub completed: usize,
     /// Episodes counted.
     pub episodes: usize,
+    /// Per phase, over the episodes that ended unfinished in it: the IK
+    /// failures they carried into the phase and those they made in it.
+    #[serde(default)]
+    pub ik_split: Vec<[u64; 2]>,
 }
 
 impl EndTable {
@@ -259,6 +269,7 @@ impl EndTable {
             phases.push("task".into());
         }
         let mut ended = vec![[0; 3]; phases.len()];
+        let mut ik_split = vec![[0u64; 2]; phases.len()];
         let mut completed = 0;
         for e in episodes {
             let reason = e.end_reason(criterion);
@@ -268,12 +279,26 @@ impl EndTable {
             };
             let phase = (e.goals_reached as usize).min(phases.len() - 1);
             ended[phase][col] += 1;
+            let before = e.ik_failures_before_goal.min(e.ik_failures);
+            ik_split[phase][0] += u64::from(before);
+            ik_split[phase][1] += u64::from(e.ik_failures - before);
         }
         Self {
             phases,
             ended,
             completed,
             episodes: episodes.len(),
+            ik_split,
+        }
+    }
+
+    /// Mean IK failures carried into and made in `phase`, over the episodes
+    /// that ended unfinished there (zeros without any).
+    pub fn ik_means(&self, phase: usize) -> [f64; 2] {
+        let n: usize = self.ended.get(phase).map_or(0, |r| r.iter().sum());
+        match self.ik_split.get(phase) {
+            Some(split) if n > 0 => split.map(|v| v as f64 / n as f64),
+            _ => [0.0; 2],
         }
     }
 
@@ -290,12 +315,13 @@ impl EndTable {
     pub fn to_markdown(&self) -> String {
         use std::fmt::Write as _;
         let mut out = String::from(
-            "| ends while pursuing | IK failures (%) | collisions (%) | step limit (%) | all (%) |\n|---|---|---|---|---|\n",
+            "| ends while pursuing | IK failures (%) | collisions (%) | step limit (%) | all (%) | IK failures carried in (mean) | IK failures in the phase (mean) |\n|---|---|---|---|---|---|---|\n",
         );
-        for (phase, row) in self.phases.iter().zip(&self.ended) {
+        for (i, (phase, row)) in self.phases.iter().zip(&self.ended).enumerate() {
+            let [before, during] = self.ik_means(i);
             let _ = writeln!(
                 out,
-                "| {phase} | {:.1} | {:.1} | {:.1} | {:.1} |",
+                "| {phase} | {:.1} | {:.1} | {:.1} | {:.1} | {before:.1} | {during:.1} |",
                 self.percent(row[0]),
                 self.percent(row[1]),
                 self.percent(row[2]),
@@ -304,7 +330,7 @@ impl EndTable {
         }
         let _ = writeln!(
             out,
-            "| completed | - | - | - | {:.1} |",
+            "| completed | - | - | - | {:.1} | - | - |",
             self.percent(self.completed)
         );
         out
@@ -345,6 +371,7 @@ mod tests {
             joint_speed_violations: 0,
             goals_reached: if completed { 4 } else { 1 },
             goals: 4,
+            ik_failures_before_goal: 0,
         }
     }
 
@@ -428,6 +455,7 @@ mod tests {
         door_col.goals_reached = 2;
         let mut place_limit = ep(3, 2, false);
         place_limit.goals_reached = 3;
+        place_limit.ik_failures_before_goal = 2;
         let both = ep(21, 21, false);
         assert_eq!(both.end_reason(c), EndReason::IkFailures);
         let eps = [pick_ik, door_col, place_limit, both, ep(0, 0, true)];
@@ -435,8 +463,24 @@ mod tests {
         assert_eq!(t.ended, vec![[1, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]]);
         assert_eq!((t.completed, t.episodes), (1, 5));
         let md = t.to_markdown();
-        assert!(md.contains("| pick | 20.0 | 0.0 | 0.0 | 20.0 |"), "{md}");
-        assert!(md.contains("| completed | - | - | - | 20.0 |"), "{md}");
+        assert!(
+            md.contains("| pick | 20.0 | 0.0 | 0.0 | 20.0 | 0.0 | 21.0 |"),
+            "{md}"
+        );
+        assert!(
+            md.contains("| place | 0.0 | 0.0 | 20.0 | 20.0 | 2.0 | 1.0 |"),
+            "{md}"
+        );
+        assert!(
+            md.contains("| completed | - | - | - | 20.0 | - | - |"),
+            "{md}"
+        );
+        // `place_limit` carried 2 of its 3 failures into the place; the
+        // others made all theirs in the phase they ended in.
+        assert_eq!(t.ik_means(3), [2.0, 1.0]);
+        assert_eq!(t.ik_means(2), [0.0, 3.0]);
+        assert_eq!(t.ik_means(1), [0.0, 21.0]);
+        assert_eq!(t.ik_means(9), [0.0, 0.0]);
         assert!(t.summary().ends_with("completed 20%"), "{}", t.summary());
         // Without names every episode is under one phase; none is lost.
         let t = EndTable::new::<&str>(&eps, c, &[]);

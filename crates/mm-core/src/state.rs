@@ -141,6 +141,11 @@ impl State {
         );
     }
 
+    /// Whether an array is stored under `key`.
+    pub fn contains(&self, key: &str) -> bool {
+        self.arrays.contains_key(key)
+    }
+
     /// The array under `key`.
     pub fn get(&self, key: &str) -> Result<&Array> {
         self.arrays
@@ -253,6 +258,16 @@ impl State {
             ]);
         }
         self.put(format!("{key}.counts"), Array::U64(ints));
+        // A key of its own, so that files written before it load (as 0).
+        self.put(
+            format!("{key}.carried"),
+            Array::U64(
+                metrics
+                    .iter()
+                    .map(|m| u64::from(m.ik_failures_before_goal))
+                    .collect(),
+            ),
+        );
         self.put(
             format!("{key}.return"),
             Array::F64(metrics.iter().map(|m| m.episode_return).collect()),
@@ -267,10 +282,19 @@ impl State {
         check_len(&counts_key, counts.len(), returns.len() * 7)?;
         let small =
             |v: u64| u32::try_from(v).map_err(|_| state_error(&counts_key, "count overflows"));
+        let carried_key = format!("{key}.carried");
+        let carried = if self.contains(&carried_key) {
+            let c = self.u64s(&carried_key)?;
+            check_len(&carried_key, c.len(), returns.len())?;
+            c.to_vec()
+        } else {
+            vec![0; returns.len()]
+        };
         counts
             .chunks_exact(7)
             .zip(returns)
-            .map(|(c, &r)| {
+            .zip(carried)
+            .map(|((c, &r), before)| {
                 Ok(EpisodeMetrics {
                     ik_failures: small(c[0])?,
                     base_collisions: small(c[1])?,
@@ -280,6 +304,8 @@ impl State {
                     joint_speed_violations: small(c[4])?,
                     goals_reached: small(c[5])?,
                     goals: small(c[6])?,
+                    ik_failures_before_goal: u32::try_from(before)
+                        .map_err(|_| state_error(&carried_key, "count overflows"))?,
                 })
             })
             .collect()
@@ -449,6 +475,7 @@ mod tests {
             completed: true,
             episode_return: -1.5,
             goals: 3,
+            ik_failures_before_goal: 2,
             ..EpisodeMetrics::default()
         }];
         state.put_observations("o", &obs);
@@ -459,5 +486,13 @@ mod tests {
         assert_eq!(state.infos("i").expect("infos"), infos);
         assert_eq!(state.metrics("m").expect("metrics"), metrics);
         assert_eq!(state.bools("b").expect("flags"), vec![true, false]);
+        // A file written before the carried-in count loads with 0.
+        state.arrays.remove("m.carried");
+        let old = state.metrics("m").expect("metrics of an older file");
+        assert_eq!(old[0].ik_failures_before_goal, 0);
+        assert_eq!(old[0].ik_failures, 3);
+        state.put("m.carried", Array::U64(vec![1, 2]));
+        let e = state.metrics("m").unwrap_err().to_string();
+        assert!(e.contains("m.carried"), "{e}");
     }
 }

@@ -245,6 +245,12 @@ pub struct EnvConfig {
     pub train_failure_threshold: u32,
     /// What a training episode is.
     pub train_task: TrainTask,
+    /// With `train_task = "segments"`, the share of training episodes that
+    /// are the whole chain instead of one segment (drawn per episode from
+    /// the reset seed; 0: segments only). The chain's later goals then
+    /// start where the policy's own earlier phases leave the robot, not
+    /// from the segments' drawn poses.
+    pub train_chain_share: f32,
     /// Step limit as a multiple of the EE path's nominal duration.
     pub step_limit_factor: f32,
     /// Reward weights.
@@ -272,6 +278,7 @@ impl Default for EnvConfig {
             ik_tolerance_rot: 0.05,
             train_failure_threshold: 20,
             train_task: TrainTask::Chain,
+            train_chain_share: 0.0,
             step_limit_factor: 3.0,
             reward: RewardConfig::default(),
         }
@@ -356,6 +363,7 @@ impl EnvConfig {
             1,
             100_000,
         );
+        c.range("env.train_chain_share", self.train_chain_share, 0.0, 1.0);
         c.range("env.step_limit_factor", self.step_limit_factor, 1.0, 100.0);
         let r = &self.reward;
         c.range("env.reward.collision", r.collision, 0.0, 1e6);

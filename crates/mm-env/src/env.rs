@@ -269,9 +269,22 @@ impl MmEnv {
         let scene = generate(&self.scene_config, seed, &self.robot)?;
         match self.task_kind {
             TrainTask::Chain => self.start_scene(scene),
+            TrainTask::Segments if self.chain_episode(seed) => self.start_scene(scene),
             TrainTask::Segments => self.start_segment(scene, seed),
         }
         Ok(())
+    }
+
+    /// Whether the segment-training episode of `seed` is the whole chain
+    /// (`config.train_chain_share` of them).
+    fn chain_episode(&self, seed: u64) -> bool {
+        use rand::{RngExt as _, SeedableRng as _};
+        let share = self.config.train_chain_share;
+        share > 0.0 && {
+            let mut rng =
+                rand_chacha::ChaCha8Rng::seed_from_u64(mm_core::derive_seed(seed, &[0xc4a1]));
+            rng.random::<f32>() < share
+        }
     }
 
     /// One goal of `scene`'s chain, drawn from `seed`: the robot where the
@@ -586,6 +599,7 @@ impl mm_core::Env for MmEnv {
 
         // Goals.
         let mut success = false;
+        let mut reached = false;
         let goal_index = self.plan.goal_index();
         if let Some(goal) = self.scene.goals.get(goal_index).copied() {
             let (d, a) = pose_gap(&self.achieved, &goal.pose);
@@ -594,6 +608,7 @@ impl mm_core::Env for MmEnv {
                 && gap_metric.of_angle(a) <= f64::from(c.goal_tolerance_rot)
             {
                 self.metrics.goals_reached += 1;
+                reached = true;
                 match goal.kind {
                     GoalKind::Pick => self.task.holding = true,
                     GoalKind::DoorGrasp => self.task.on_handle = true,
@@ -627,6 +642,9 @@ impl mm_core::Env for MmEnv {
         let m = &mut self.metrics;
         m.steps = self.steps;
         m.ik_failures += u32::from(!ik_ok);
+        if reached {
+            m.ik_failures_before_goal = m.ik_failures;
+        }
         m.base_collisions += u32::from(collision);
         m.joint_speed_violations += u32::from(speed_violation);
         m.episode_return += f64::from(reward);

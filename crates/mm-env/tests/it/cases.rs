@@ -171,6 +171,40 @@ fn rotation_gaps_are_n2m2s_units_by_default() {
 }
 
 #[test]
+fn a_chain_share_mixes_whole_chains_into_segment_training() {
+    let with_share = |share: f32| EnvConfig {
+        train_task: TrainTask::Segments,
+        train_chain_share: share,
+        ..EnvConfig::default()
+    };
+    let mut chain = MmEnv::new(EnvConfig::default(), SceneConfig::default(), 20).expect("valid");
+    let mut all = MmEnv::training(with_share(1.0), SceneConfig::default()).expect("valid");
+    let mut half = MmEnv::training(with_share(0.5), SceneConfig::default()).expect("valid");
+    let mut chains = 0;
+    for seed in 0..40 {
+        chain.reset(seed).expect("reset");
+        let whole = chain.scene().goals.clone();
+        assert_eq!(
+            all.reset(seed).expect("reset"),
+            chain.reset(seed).expect("reset")
+        );
+        assert_eq!(all.scene().goals, whole, "seed {seed}");
+        half.reset(seed).expect("reset");
+        if half.scene().goals == whole {
+            chains += 1;
+        } else {
+            assert_eq!(half.scene().goals.len(), 1, "seed {seed}");
+        }
+    }
+    assert!(
+        (8..=32).contains(&chains),
+        "{chains} of 40 whole chains at share 0.5"
+    );
+    let bad = with_share(1.5).validate().expect_err("out of range");
+    assert!(bad.to_string().contains("env.train_chain_share"), "{bad}");
+}
+
+#[test]
 fn segment_training_episodes_are_one_goal_of_the_chain() {
     let config = EnvConfig {
         train_task: TrainTask::Segments,
@@ -212,6 +246,47 @@ fn segment_training_episodes_are_one_goal_of_the_chain() {
     assert!(
         kinds.len() >= 3,
         "every goal of the chain is trained: {kinds:?}"
+    );
+}
+
+#[test]
+fn the_failures_carried_into_the_last_phase_are_counted() {
+    // The oracle with random bursts makes IK failures in every phase; the
+    // count carried into the last pursued goal must be what the trace
+    // shows up to the step that reached the goal before it.
+    let mut e = env();
+    e.record_trace(true);
+    let mut carried_some = false;
+    for seed in 0..12 {
+        mm_env::record_oracle_with_bursts(&mut e, seed, 100 + seed).expect("episode");
+        let m = e.episode_metrics();
+        let trace = e.trace();
+        let last_change = trace
+            .iter()
+            .enumerate()
+            .filter(|(i, t)| {
+                let before = if *i == 0 {
+                    0
+                } else {
+                    trace[i - 1].info.subgoal
+                };
+                t.info.subgoal != before
+            })
+            .map(|(i, _)| i)
+            .last();
+        let expected = last_change.map_or(0, |i| {
+            trace[..=i].iter().filter(|t| t.info.ik_failure).count() as u32
+        });
+        assert_eq!(m.ik_failures_before_goal, expected, "seed {seed}");
+        assert!(m.ik_failures_before_goal <= m.ik_failures);
+        carried_some |= expected > 0;
+        if carried_some && seed >= 2 {
+            break;
+        }
+    }
+    assert!(
+        carried_some,
+        "some episode carried failures into a later goal"
     );
 }
 
