@@ -249,7 +249,9 @@ pub struct EnvConfig {
     /// are the whole chain instead of one segment (drawn per episode from
     /// the reset seed; 0: segments only). The chain's later goals then
     /// start where the policy's own earlier phases leave the robot, not
-    /// from the segments' drawn poses.
+    /// from the segments' drawn poses. Not written when 0, so that runs
+    /// from before this key keep their configuration's hash.
+    #[serde(skip_serializing_if = "is_zero")]
     pub train_chain_share: f32,
     /// Step limit as a multiple of the EE path's nominal duration.
     pub step_limit_factor: f32,
@@ -283,6 +285,10 @@ impl Default for EnvConfig {
             reward: RewardConfig::default(),
         }
     }
+}
+
+fn is_zero(v: &f32) -> bool {
+    *v == 0.0
 }
 
 /// Collects the first out-of-range key of a section.
