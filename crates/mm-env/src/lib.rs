@@ -36,7 +36,7 @@ pub use error::{Error, Result};
 pub use geom::Rect;
 pub use motion::{Goal, GoalKind, MotionGenerator, MotionParams};
 pub use oracle::OracleState;
-pub use render::render_episode;
+pub use render::{render_episode, render_episode_rgb};
 pub use scene::{
     Scene, base_candidates, base_grid, feasible_base, footprint_rect, generate, gripper_down,
     gripper_horizontal, reachable_from,

@@ -122,6 +122,32 @@ pub fn render_episode(
     trace: &[TraceStep],
     path: &Path,
 ) -> Result<()> {
+    draw(scene, world, footprint, trace)
+        .img
+        .save(path)
+        .map_err(|e| Error::Image {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        })
+}
+
+/// The image [`render_episode`] writes, with the base's footprint after the
+/// last step of `trace` (or at the start) filled, as `(width, height,
+/// pixels)`: row-major RGB bytes, `3 * width * height` of them, north up.
+pub fn render_episode_rgb(
+    scene: &Scene,
+    world: &World,
+    footprint: (f64, f64),
+    trace: &[TraceStep],
+) -> (u32, u32, Vec<u8>) {
+    let mut cv = draw(scene, world, footprint, trace);
+    let now = trace.last().map_or(scene.start, |s| s.base);
+    cv.fill_rect(&footprint_rect(&now, footprint), Rgb([60, 60, 60]));
+    let (w, h) = cv.img.dimensions();
+    (w, h, cv.img.into_raw())
+}
+
+fn draw(scene: &Scene, world: &World, footprint: (f64, f64), trace: &[TraceStep]) -> Canvas {
     let mut cv = Canvas::new(&scene.world);
     for o in &scene.world.statics {
         cv.fill_rect(&o.rect, kind_colour(o.kind));
@@ -176,8 +202,5 @@ pub fn render_episode(
         cv.disk([p.x, p.y], 4.0, c);
     }
     cv.outline(&footprint_rect(&scene.start, footprint), Rgb([0, 0, 0]));
-    cv.img.save(path).map_err(|e| Error::Image {
-        path: path.display().to_string(),
-        message: e.to_string(),
-    })
+    cv
 }
