@@ -14,6 +14,8 @@ The simulation is the Rust crate ``mm-env``; this package is a thin layer.
     obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
 
     vec = sgmm.MobileManipulationVectorEnv("cross-room", num_envs=8)
+    policy = sgmm.SacPolicy("runs/cross-room/n2m2/seed-0/sac.safetensors")
+    action = policy(obs)
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ import gymnasium as gym
 
 from . import _sgmm
 from .env import ACTION_SPACE, SCENE_IDS, MobileManipulationEnv, observation_space
+from .policy import SacPolicy
 from .vector import MobileManipulationVectorEnv
 
 #: The state vector's parts: ``(name, start, end)`` index ranges.
@@ -37,6 +40,7 @@ __all__ = [
     "STATE_LAYOUT",
     "MobileManipulationEnv",
     "MobileManipulationVectorEnv",
+    "SacPolicy",
     "observation_space",
 ]
 

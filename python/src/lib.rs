@@ -694,6 +694,104 @@ impl VectorSimulator {
     }
 }
 
+/// A trained SAC actor from a run's `sac.safetensors`: observations in,
+/// actions out (numpy), on the CPU.
+#[pyclass(module = "sgmm._sgmm", unsendable)]
+#[derive(Debug)]
+struct SacPolicy {
+    sac: mm_sac::Sac,
+    spec: mm_core::ObsSpec,
+}
+
+#[pymethods]
+impl SacPolicy {
+    #[new]
+    #[pyo3(signature = (path, seed = 0))]
+    fn new(path: std::path::PathBuf, seed: u64) -> PyResult<Self> {
+        let sac =
+            mm_sac::Sac::from_checkpoint(&path, seed).map_err(|e| value_error(e.to_string()))?;
+        let enc = &sac.config().encoder;
+        let spec = mm_core::ObsSpec {
+            map_side: enc.map_side,
+            map_resolution: 0.1,
+            state_dim: enc.state_dim,
+        };
+        Ok(Self { sac, spec })
+    }
+
+    /// Cells per side of the maps the actor takes.
+    #[getter]
+    fn map_side(&self) -> usize {
+        self.spec.map_side
+    }
+
+    /// Length of the state vectors the actor takes.
+    #[getter]
+    fn state_dim(&self) -> usize {
+        self.spec.state_dim
+    }
+
+    /// Actions `(n, action_dim)` for maps `(n, side, side)` (0/1) and
+    /// states `(n, state_dim)`: `tanh` of the policy's mean, or samples
+    /// with `deterministic=False`.
+    #[pyo3(signature = (maps, states, deterministic = true))]
+    fn act<'py>(
+        &mut self,
+        py: Python<'py>,
+        maps: numpy::PyReadonlyArray3<'py, f32>,
+        states: PyReadonlyArray2<'py, f32>,
+        deterministic: bool,
+    ) -> PyResult<Bound<'py, PyArray2<f32>>> {
+        let (ms, ss) = (maps.shape().to_vec(), states.shape().to_vec());
+        let side = self.spec.map_side;
+        let dim = self.spec.state_dim;
+        if ms.len() != 3
+            || ms[1] != side
+            || ms[2] != side
+            || ss.len() != 2
+            || ss[1] != dim
+            || ms[0] != ss[0]
+        {
+            return Err(value_error(format!(
+                "the policy takes maps (n, {side}, {side}) and states (n, {dim}); got {ms:?} and {ss:?}"
+            )));
+        }
+        let n = ms[0];
+        let (maps, states) = (maps.as_array(), states.as_array());
+        let (maps, states) = (
+            maps.as_slice()
+                .map(<[f32]>::to_vec)
+                .unwrap_or_else(|| maps.iter().copied().collect()),
+            states
+                .as_slice()
+                .map(<[f32]>::to_vec)
+                .unwrap_or_else(|| states.iter().copied().collect()),
+        );
+        let mut batch = mm_core::ObsBatch::with_capacity(self.spec, n);
+        for i in 0..n {
+            batch
+                .push(&mm_core::Observation {
+                    map: maps[i * side * side..(i + 1) * side * side].to_vec(),
+                    state: states[i * dim..(i + 1) * dim].to_vec(),
+                })
+                .map_err(core_error)?;
+        }
+        let ad = self.sac.config().action_dim;
+        let mut out = vec![0.0; n * ad];
+        let mode = if deterministic {
+            mm_core::ActMode::Deterministic
+        } else {
+            mm_core::ActMode::Stochastic
+        };
+        let sac = &mut self.sac;
+        py.detach(|| sac.act(&batch, mode, &mut out))
+            .map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
+        Array2::from_shape_vec((n, ad), out)
+            .map(|a| a.into_pyarray(py))
+            .map_err(|e| PyRuntimeError::new_err(e.to_string()))
+    }
+}
+
 /// The names and index ranges of the state vector's parts.
 #[pyfunction]
 fn state_layout() -> Vec<(&'static str, usize, usize)> {
@@ -713,6 +811,7 @@ fn scenes() -> Vec<&'static str> {
 fn _sgmm(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Simulator>()?;
     m.add_class::<VectorSimulator>()?;
+    m.add_class::<SacPolicy>()?;
     m.add_function(wrap_pyfunction!(state_layout, m)?)?;
     m.add_function(wrap_pyfunction!(scenes, m)?)?;
     Ok(())

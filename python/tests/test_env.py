@@ -221,3 +221,24 @@ def test_overrides_reach_the_simulator():
     assert not np.array_equal(s1, s2)
     with pytest.raises(ValueError, match="episode_seed"):
         fast.reset(options={"episode": 3})
+
+
+def test_a_trained_sac_actor_loads_and_acts_as_in_rust():
+    data = pathlib.Path(__file__).parent / "data"
+    ref = json.loads((data / "sac-tiny.json").read_text())
+    policy = sgmm.SacPolicy(data / "sac-tiny.safetensors")
+    maps = np.array(ref["maps"], np.float32).reshape(-1, 30, 30)
+    states = np.array(ref["states"], np.float32)
+    actions = policy(maps, states)
+    np.testing.assert_array_equal(actions, np.array(ref["actions"], np.float32))
+    one = policy({"map": maps[0].astype(np.uint8), "state": states[0]})
+    np.testing.assert_array_equal(one, actions[0])
+    env = sgmm.MobileManipulationEnv()
+    obs, _ = env.reset(seed=REFERENCE["reset_seed"])
+    np.testing.assert_array_equal(policy(obs), actions[0])
+    with pytest.raises(ValueError, match="states"):
+        policy(maps, states[:, :40])
+    with pytest.raises(ValueError, match="reference.json: not a safetensors file"):
+        sgmm.SacPolicy(data / "reference.json")
+    with pytest.raises(ValueError, match="no-such.safetensors"):
+        sgmm.SacPolicy(data / "no-such.safetensors")

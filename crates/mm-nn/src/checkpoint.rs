@@ -188,7 +188,7 @@ impl Checkpoint {
 
     /// Reads `path` and checks its metadata `kind` (`what` names it in the
     /// error).
-    fn read_of_kind(path: &Path, kind: &str, what: &str) -> Result<Self> {
+    pub fn read_of_kind(path: &Path, kind: &str, what: &str) -> Result<Self> {
         let ck = Self::read(path)?;
         if ck.meta("kind", path)? != kind {
             return Err(ck.error(path, format!("not {what}")));

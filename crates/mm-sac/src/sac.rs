@@ -745,6 +745,25 @@ impl Sac {
         self.restore(a, c, l);
         Ok(())
     }
+
+    /// The SAC a checkpoint of [`Sac::save`] holds, built with the config
+    /// the file records (on the default backend; `seed` drives stochastic
+    /// actions): a trained policy for use outside the run that made it.
+    /// Refused, naming the file, when it is not a SAC checkpoint or its
+    /// recorded config does not parse.
+    pub fn from_checkpoint(path: &Path, seed: u64) -> Result<Self> {
+        let ck = Checkpoint::read_of_kind(path, "mm-sac", "a SAC checkpoint")?;
+        let json = ck.meta("config", path)?;
+        let config: SacConfig = serde_json::from_str(json).map_err(|e| {
+            Error::Config(format!(
+                "{}: the config it records does not parse: {e}",
+                path.display()
+            ))
+        })?;
+        let mut sac = Self::new(config, seed)?;
+        sac.load(path)?;
+        Ok(sac)
+    }
 }
 
 fn config_json(config: &SacConfig) -> Result<String> {

@@ -185,6 +185,21 @@ fn checkpoints_round_trip_and_refuse_another_config() {
         hidden: vec![24],
         ..config()
     };
+    // The file alone rebuilds the policy, with the config it records.
+    let mut alone = Sac::from_checkpoint(&path, 5).expect("from its checkpoint");
+    assert_eq!(alone.config(), &config());
+    let mut d = vec![0.0; 8];
+    alone.act(&o, ActMode::Deterministic, &mut d).expect("act");
+    assert_eq!(a, d);
+    let not_sac = dir.path().join("other.safetensors");
+    let mut ck = mm_nn::checkpoint::Checkpoint::new();
+    ck.set_meta("kind", "mm-rssm");
+    ck.write(&not_sac).expect("write");
+    let err = Sac::from_checkpoint(&not_sac, 0)
+        .err()
+        .map(|e| e.to_string())
+        .unwrap_or_default();
+    assert!(err.contains("not a SAC checkpoint"), "{err}");
     let mut w = Sac::new(wider, 1).expect("sac");
     let err = w
         .load(&path)
