@@ -261,19 +261,10 @@ fn the_failures_carried_into_the_last_phase_are_counted() {
         mm_env::record_oracle_with_bursts(&mut e, seed, 100 + seed).expect("episode");
         let m = e.episode_metrics();
         let trace = e.trace();
-        let last_change = trace
-            .iter()
-            .enumerate()
-            .filter(|(i, t)| {
-                let before = if *i == 0 {
-                    0
-                } else {
-                    trace[i - 1].info.subgoal
-                };
-                t.info.subgoal != before
-            })
-            .map(|(i, _)| i)
-            .last();
+        let last_change = (0..trace.len()).rev().find(|&i| {
+            let before = if i == 0 { 0 } else { trace[i - 1].info.subgoal };
+            trace[i].info.subgoal != before
+        });
         let expected = last_change.map_or(0, |i| {
             trace[..=i].iter().filter(|t| t.info.ik_failure).count() as u32
         });
