@@ -60,8 +60,9 @@ class MobileManipulationVectorEnv(VectorEnv):
         )
         self.scene = scene
         self.num_envs = int(num_envs)
-        probe = _sgmm.Simulator(scene, dict(overrides or {}))
-        self.single_observation_space = observation_space(probe.map_side, probe.state_dim)
+        self.single_observation_space = observation_space(
+            self._sim.map_side, self._sim.state_dim
+        )
         self.single_action_space = ACTION_SPACE
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)

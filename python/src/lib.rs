@@ -353,13 +353,7 @@ impl Simulator {
             Some(e) => self.core.reset_episode(e)?,
             None => self.core.reset(seed)?,
         };
-        let side = self.map_side();
-        let map = Array2::from_shape_vec((side, side), map_bytes(&obs.map).collect())
-            .map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
-        Ok((
-            map.into_pyarray(py),
-            Array1::from(obs.state).into_pyarray(py),
-        ))
+        self.arrays(py, obs)
     }
 
     /// One step: `(map, state, reward, terminated, truncated, info)`.
@@ -393,12 +387,10 @@ impl Simulator {
         if step.done() {
             info.set_item("episode", self.core.episode_dict(py)?)?;
         }
-        let side = self.map_side();
-        let map = Array2::from_shape_vec((side, side), map_bytes(&step.obs.map).collect())
-            .map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
+        let (map, state) = self.arrays(py, step.obs)?;
         Ok((
-            map.into_pyarray(py),
-            Array1::from(step.obs.state).into_pyarray(py),
+            map,
+            state,
             step.reward,
             step.terminated,
             step.truncated,
@@ -434,6 +426,19 @@ impl Simulator {
     /// The current episode's metrics so far (at its end: the paper's terms).
     fn episode_metrics<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         self.core.episode_dict(py)
+    }
+}
+
+impl Simulator {
+    /// `obs` as numpy arrays: the map `uint8` `(side, side)`, the state.
+    fn arrays<'py>(&self, py: Python<'py>, obs: mm_core::Observation) -> PyResult<ObsArrays<'py>> {
+        let side = self.map_side();
+        let map = Array2::from_shape_vec((side, side), map_bytes(&obs.map).collect())
+            .map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
+        Ok((
+            map.into_pyarray(py),
+            Array1::from(obs.state).into_pyarray(py),
+        ))
     }
 }
 
@@ -497,6 +502,18 @@ impl VectorSimulator {
     #[getter]
     fn num_envs(&self) -> usize {
         self.cores.len()
+    }
+
+    /// Cells per side of each environment's local map.
+    #[getter]
+    fn map_side(&self) -> usize {
+        self.side
+    }
+
+    /// Length of each environment's state vector.
+    #[getter]
+    fn state_dim(&self) -> usize {
+        self.dim
     }
 
     /// Resets every environment (environment `i` with `seed + i`, or each

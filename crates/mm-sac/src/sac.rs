@@ -729,6 +729,11 @@ impl Sac {
     pub fn load(&mut self, path: &Path) -> Result<()> {
         let ck =
             Checkpoint::read_expecting_config(path, "mm-sac", "a SAC checkpoint", &self.config)?;
+        self.load_from(&ck, path)
+    }
+
+    /// The networks of `ck` (read from `path`, its config already checked).
+    fn load_from(&mut self, ck: &Checkpoint, path: &Path) -> Result<()> {
         let (actor, critic, target, log_alpha) = self.burn_modules()?;
         let (a, c, t, l) = (
             ck.load_module("actor", actor, path)?,
@@ -761,7 +766,7 @@ impl Sac {
             ))
         })?;
         let mut sac = Self::new(config, seed)?;
-        sac.load(path)?;
+        sac.load_from(&ck, path)?;
         Ok(sac)
     }
 }
