@@ -253,6 +253,14 @@ pub struct EnvConfig {
     /// from before this key keep their configuration's hash.
     #[serde(skip_serializing_if = "is_zero")]
     pub train_chain_share: f32,
+    /// With `train_task = "segments"`, the relative weight with which each
+    /// kind of goal is drawn as a segment (all 1: uniform over the chain's
+    /// goals, as N^2M^2's task sampling). A curriculum on the chain's
+    /// hardest goal: for example `place = 3` makes half of cross-room's
+    /// segments the place. Not written when uniform, so that runs from
+    /// before this key keep their configuration's hash.
+    #[serde(skip_serializing_if = "SegmentWeights::is_uniform")]
+    pub train_segment_weights: SegmentWeights,
     /// Step limit as a multiple of the EE path's nominal duration.
     pub step_limit_factor: f32,
     /// Reward weights.
@@ -281,8 +289,53 @@ impl Default for EnvConfig {
             train_failure_threshold: 20,
             train_task: TrainTask::Chain,
             train_chain_share: 0.0,
+            train_segment_weights: SegmentWeights::default(),
             step_limit_factor: 3.0,
             reward: RewardConfig::default(),
+        }
+    }
+}
+
+/// Relative weights of the kinds of goal as training segments
+/// ([`EnvConfig::train_segment_weights`]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SegmentWeights {
+    /// Picking the object.
+    pub pick: f32,
+    /// Grasping the door handle.
+    pub door_grasp: f32,
+    /// Opening the door.
+    pub door_open: f32,
+    /// Placing the object.
+    pub place: f32,
+}
+
+impl Default for SegmentWeights {
+    fn default() -> Self {
+        Self {
+            pick: 1.0,
+            door_grasp: 1.0,
+            door_open: 1.0,
+            place: 1.0,
+        }
+    }
+}
+
+impl SegmentWeights {
+    /// All kinds weighted alike.
+    pub fn is_uniform(&self) -> bool {
+        *self == Self::default()
+    }
+
+    /// The weight of goals of `kind`.
+    pub fn of(&self, kind: crate::motion::GoalKind) -> f32 {
+        use crate::motion::GoalKind;
+        match kind {
+            GoalKind::Pick => self.pick,
+            GoalKind::DoorGrasp => self.door_grasp,
+            GoalKind::DoorOpen => self.door_open,
+            GoalKind::Place => self.place,
         }
     }
 }
@@ -370,6 +423,21 @@ impl EnvConfig {
             100_000,
         );
         c.range("env.train_chain_share", self.train_chain_share, 0.0, 1.0);
+        let w = &self.train_segment_weights;
+        for (key, v) in [
+            ("env.train_segment_weights.pick", w.pick),
+            ("env.train_segment_weights.door_grasp", w.door_grasp),
+            ("env.train_segment_weights.door_open", w.door_open),
+            ("env.train_segment_weights.place", w.place),
+        ] {
+            c.range(key, v, 0.0, f32::MAX);
+        }
+        if w.pick + w.door_grasp + w.door_open + w.place <= 0.0 {
+            c.fail(
+                "env.train_segment_weights",
+                "at least one kind of goal must have a positive weight".into(),
+            );
+        }
         c.range("env.step_limit_factor", self.step_limit_factor, 1.0, 100.0);
         let r = &self.reward;
         c.range("env.reward.collision", r.collision, 0.0, 1e6);

@@ -38,7 +38,8 @@
 //! # Training episodes
 //! [`MmEnv::training`] makes an environment for training: truncated at
 //! `env.train_failure_threshold`, and with `env.train_task = "segments"` each
-//! episode is one goal of the scene's chain ([`TrainTask`](crate::TrainTask)).
+//! episode is one goal of the scene's chain ([`TrainTask`](crate::TrainTask)),
+//! drawn by `env.train_segment_weights`.
 
 use mm_core::{ActionSpec, EnvSpec, EpisodeMetrics, ObsSpec, Observation, Step, StepInfo};
 use mm_kinematics::{BasePose, FallbackSettings, JOINTS, MobileManipulator};
@@ -296,7 +297,15 @@ impl MmEnv {
         use rand::{RngExt as _, SeedableRng as _};
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(mm_core::derive_seed(seed, &[0x5e9]));
         let n = scene.goals.len();
-        let k = if n == 0 { 0 } else { rng.random_range(0..n) };
+        let weights = self.config.train_segment_weights;
+        let k = if n == 0 {
+            0
+        } else if weights.is_uniform() {
+            rng.random_range(0..n)
+        } else {
+            weighted_index(&mut rng, scene.goals.iter().map(|g| weights.of(g.kind)))
+                .unwrap_or_else(|| rng.random_range(0..n))
+        };
         let start = (k > 0).then(|| {
             let opened = scene.goals[..k]
                 .iter()
@@ -478,6 +487,31 @@ impl MmEnv {
         debug_assert_eq!(state.len(), STATE_DIM);
         Observation { map, state }
     }
+}
+
+/// An index drawn with probability proportional to `weights` (`None` when
+/// none is positive).
+fn weighted_index(
+    rng: &mut rand_chacha::ChaCha8Rng,
+    weights: impl Iterator<Item = f32> + Clone,
+) -> Option<usize> {
+    use rand::RngExt as _;
+    let total: f32 = weights.clone().map(|w| w.max(0.0)).sum();
+    if total <= 0.0 {
+        return None;
+    }
+    let mut u = rng.random::<f32>() * total;
+    let mut last = None;
+    for (i, w) in weights.enumerate() {
+        if w > 0.0 {
+            last = Some(i);
+            if u < w {
+                return Some(i);
+            }
+            u -= w;
+        }
+    }
+    last
 }
 
 /// The base pose after driving at forward speed `v` and yaw rate `w` for `dt`

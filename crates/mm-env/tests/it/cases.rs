@@ -5,7 +5,7 @@ use std::f64::consts::FRAC_PI_2;
 use mm_core::Env;
 use mm_env::{
     ArmOnFailure, Door, EnvConfig, Goal, GoalKind, Layout, MmEnv, Obstacle, ObstacleKind, Rect,
-    RotationGap, Scene, SceneConfig, TrainTask, World, gripper_down,
+    RotationGap, Scene, SceneConfig, SegmentWeights, TrainTask, World, gripper_down,
 };
 use mm_kinematics::BasePose;
 use nalgebra::Vector3;
@@ -202,6 +202,75 @@ fn a_chain_share_mixes_whole_chains_into_segment_training() {
     );
     let bad = with_share(1.5).validate().expect_err("out of range");
     assert!(bad.to_string().contains("env.train_chain_share"), "{bad}");
+}
+
+#[test]
+fn segment_weights_draw_the_kinds_of_goal_in_proportion() {
+    let with = |w: SegmentWeights| EnvConfig {
+        train_task: TrainTask::Segments,
+        train_segment_weights: w,
+        ..EnvConfig::default()
+    };
+    let places_only = SegmentWeights {
+        pick: 0.0,
+        door_grasp: 0.0,
+        door_open: 0.0,
+        place: 1.0,
+    };
+    let mut only = MmEnv::training(with(places_only), SceneConfig::default()).expect("valid");
+    let heavy = SegmentWeights {
+        place: 5.0,
+        ..SegmentWeights::default()
+    };
+    let mut weighted = MmEnv::training(with(heavy), SceneConfig::default()).expect("valid");
+    let mut uniform =
+        MmEnv::training(with(SegmentWeights::default()), SceneConfig::default()).expect("valid");
+    let (mut places, mut uniform_places) = (0, 0);
+    for seed in 0..80 {
+        only.reset(seed).expect("reset");
+        // A place segment starts holding the object (the chain's earlier
+        // goals were reached) unless no base holds the door's open pose,
+        // in which case the episode is the chain's first goal alone.
+        let kind = only.scene().goals[0].kind;
+        assert!(
+            kind == GoalKind::Place || kind == GoalKind::Pick,
+            "seed {seed}: {kind:?}"
+        );
+        weighted.reset(seed).expect("reset");
+        places += usize::from(weighted.scene().goals[0].kind == GoalKind::Place);
+        uniform.reset(seed).expect("reset");
+        uniform_places += usize::from(uniform.scene().goals[0].kind == GoalKind::Place);
+    }
+    // Weight 5 of 8: about 50 of 80; uniform: about 20 of 80.
+    assert!((38..=62).contains(&places), "{places} of 80 place segments");
+    assert!(
+        (8..=32).contains(&uniform_places),
+        "{uniform_places} of 80 uniform"
+    );
+    // Uniform weights are the default: not written, so older configs keep
+    // their hash.
+    let text = serde_json::to_string(&EnvConfig::default()).expect("serialises");
+    assert!(!text.contains("train_segment_weights"), "{text}");
+    let zero = SegmentWeights {
+        pick: 0.0,
+        door_grasp: 0.0,
+        door_open: 0.0,
+        place: 0.0,
+    };
+    let bad = with(zero).validate().expect_err("no positive weight");
+    assert!(
+        bad.to_string().contains("env.train_segment_weights"),
+        "{bad}"
+    );
+    let negative = SegmentWeights {
+        pick: -1.0,
+        ..SegmentWeights::default()
+    };
+    let bad = with(negative).validate().expect_err("negative");
+    assert!(
+        bad.to_string().contains("env.train_segment_weights.pick"),
+        "{bad}"
+    );
 }
 
 #[test]
