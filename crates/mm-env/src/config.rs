@@ -261,6 +261,15 @@ pub struct EnvConfig {
     /// before this key keep their configuration's hash.
     #[serde(skip_serializing_if = "SegmentWeights::is_uniform")]
     pub train_segment_weights: SegmentWeights,
+    /// The EE plan's poses this many steps ahead, appended to the state
+    /// vector (9 values each, as the achieved pose; N^2M^2's `concat_plan`,
+    /// mobile-rl `scripts/modulation/envs/combined_env.py`, which appends
+    /// the plan's waypoints 5, 10 and 20, 0.125, 0.25 and 0.5 m ahead at
+    /// its 0.025 m plan resolution; `[6, 12, 25]` is that at `ee_speed`
+    /// 0.2 m/s and `dt` 0.1 s). Empty (the default): the 41-value state.
+    /// Not written when empty, so that older run folders keep their hash.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub plan_lookahead: Vec<u32>,
     /// Step limit as a multiple of the EE path's nominal duration.
     pub step_limit_factor: f32,
     /// Reward weights.
@@ -290,6 +299,7 @@ impl Default for EnvConfig {
             train_task: TrainTask::Chain,
             train_chain_share: 0.0,
             train_segment_weights: SegmentWeights::default(),
+            plan_lookahead: Vec::new(),
             step_limit_factor: 3.0,
             reward: RewardConfig::default(),
         }
@@ -337,6 +347,14 @@ impl SegmentWeights {
             GoalKind::DoorOpen => self.door_open,
             GoalKind::Place => self.place,
         }
+    }
+}
+
+impl EnvConfig {
+    /// The state vector's length: [`STATE_DIM`](crate::STATE_DIM) plus 9
+    /// values per pose of [`plan_lookahead`](Self::plan_lookahead).
+    pub fn state_dim(&self) -> usize {
+        crate::STATE_DIM + 9 * self.plan_lookahead.len()
     }
 }
 
@@ -423,6 +441,9 @@ impl EnvConfig {
             100_000,
         );
         c.range("env.train_chain_share", self.train_chain_share, 0.0, 1.0);
+        for &k in &self.plan_lookahead {
+            c.range("env.plan_lookahead", k, 1, 1000);
+        }
         let w = &self.train_segment_weights;
         for (key, v) in [
             ("env.train_segment_weights.pick", w.pick),

@@ -27,6 +27,7 @@
 //! | 26-28 | planned EE linear velocity, m/s |
 //! | 29-37 | current goal pose |
 //! | 38-40 | vector from the achieved EE position to the goal |
+//! | 41- | with `env.plan_lookahead`: the plan's pose that many steps ahead, 9 values each |
 //!
 //! # Reward
 //! `-collision * [collided] - ik_failure * [IK failed] - ee_gap * min((d /
@@ -50,7 +51,8 @@ use crate::motion::{GoalKind, MotionGenerator, MotionParams};
 use crate::scene::{Scene, base_candidates, footprint_rect, generate, reachable_from};
 use crate::{Error, Result};
 
-/// Length of the state vector.
+/// Length of the state vector without `env.plan_lookahead`'s poses
+/// ([`MmEnv::state_dim`]).
 pub const STATE_DIM: usize = 41;
 
 /// The state vector's parts (module docs): name and index range, in order.
@@ -260,6 +262,12 @@ impl MmEnv {
         &self.config
     }
 
+    /// The state vector's length: [`STATE_DIM`] plus 9 values per pose of
+    /// `env.plan_lookahead`.
+    pub fn state_dim(&self) -> usize {
+        self.config.state_dim()
+    }
+
     /// The base footprint's length and width, m (from the URDF).
     pub fn footprint(&self) -> (f64, f64) {
         let fp = self.robot.model.footprint;
@@ -440,7 +448,7 @@ impl MmEnv {
         self.scene
             .world
             .local_map(&self.base, side, f64::from(c.map_resolution), &mut map);
-        let mut state = Vec::with_capacity(STATE_DIM);
+        let mut state = Vec::with_capacity(self.state_dim());
         state.extend_from_slice(&self.prev_action);
         let lim = self.robot.model.arm.limits();
         for i in 0..JOINTS {
@@ -484,7 +492,11 @@ impl MmEnv {
         push_pose(&mut state, &goal);
         let to_goal = inv.rotation * (goal.translation.vector - self.achieved.translation.vector);
         state.extend([to_goal.x, to_goal.y, to_goal.z].map(|v| v as f32));
-        debug_assert_eq!(state.len(), STATE_DIM);
+        for &k in &c.plan_lookahead {
+            let pose = self.plan.ahead(&self.scene.goals, &self.scene.world, k);
+            push_pose(&mut state, &pose);
+        }
+        debug_assert_eq!(state.len(), self.state_dim());
         Observation { map, state }
     }
 }
@@ -555,7 +567,7 @@ impl mm_core::Env for MmEnv {
             obs: ObsSpec {
                 map_side: self.config.map_side,
                 map_resolution: self.config.map_resolution,
-                state_dim: STATE_DIM,
+                state_dim: self.state_dim(),
             },
             action: ActionSpec { dim: 2 },
         }

@@ -218,6 +218,25 @@ impl MotionGenerator {
         Isometry3::from_parts(Translation3::from(position), rotation)
     }
 
+    /// The desired pose `steps` steps ahead within the current goal (the
+    /// goal's pose once the plan would reach it), without advancing: the
+    /// plan's poses ahead that N^2M^2's `concat_plan` puts in the state.
+    pub fn ahead(&self, goals: &[Goal], world: &World, steps: u32) -> Isometry3<f64> {
+        let mut g = self.clone();
+        for _ in 0..steps {
+            if g.hold > 0 {
+                g.hold -= 1;
+                continue;
+            }
+            let (s, position, rotation, door_angle) = g.next(goals, world);
+            g.s = s;
+            g.position = position;
+            g.rotation = rotation;
+            g.door_angle = door_angle;
+        }
+        g.desired()
+    }
+
     /// Advances one step; in the door phase the door turns with the handle.
     pub fn advance(&mut self, goals: &[Goal], world: &mut World) {
         if self.hold > 0 {

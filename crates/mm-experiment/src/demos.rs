@@ -70,7 +70,7 @@ fn store_config(config: &ExperimentConfig, transitions: usize) -> StoreConfig {
     StoreConfig {
         capacity: transitions.max(1),
         map_cells: side * side,
-        state_dim: mm_env::STATE_DIM,
+        state_dim: config.env.state_dim(),
         action_dim: 2,
         windows: None,
     }

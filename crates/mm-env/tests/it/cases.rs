@@ -205,6 +205,47 @@ fn a_chain_share_mixes_whole_chains_into_segment_training() {
 }
 
 #[test]
+fn the_plan_lookahead_shows_the_poses_the_plan_will_ask_for() {
+    let config = EnvConfig {
+        plan_lookahead: vec![1, 4],
+        ..EnvConfig::default()
+    };
+    assert_eq!(config.state_dim(), mm_env::STATE_DIM + 18);
+    let mut e = MmEnv::new(config, SceneConfig::default(), 20).expect("valid");
+    assert_eq!(e.spec().obs.state_dim, mm_env::STATE_DIM + 18);
+    let next = 17..26;
+    let mut states = vec![e.reset(3).expect("reset").state];
+    // The base stands still, so the base frame is fixed and the pose 4
+    // steps ahead is the next desired pose 3 steps later.
+    for _ in 0..40 {
+        states.push(e.step(&[0.0, 0.0]).expect("step").obs.state);
+    }
+    assert_eq!(e.goal_index(), 0, "still on the first goal");
+    let mut moved = false;
+    for t in 0..states.len() {
+        let s = &states[t];
+        assert_eq!(s.len(), mm_env::STATE_DIM + 18);
+        assert_eq!(&s[41..50], &s[next.clone()], "step {t}: one step ahead");
+        if t + 3 < states.len() {
+            let later = &states[t + 3][next.clone()];
+            for (a, b) in s[50..59].iter().zip(later) {
+                assert!((a - b).abs() < 1e-5, "step {t}: {a} != {b}");
+            }
+            moved |= (s[50] - s[17]).abs() > 1e-3;
+        }
+    }
+    assert!(moved, "the plan moves within 40 steps");
+    let bad = EnvConfig {
+        plan_lookahead: vec![0],
+        ..EnvConfig::default()
+    };
+    let err = bad.validate().expect_err("0 steps ahead");
+    assert!(err.to_string().contains("env.plan_lookahead"), "{err}");
+    let text = serde_json::to_string(&EnvConfig::default()).expect("serialises");
+    assert!(!text.contains("plan_lookahead"), "{text}");
+}
+
+#[test]
 fn segment_weights_draw_the_kinds_of_goal_in_proportion() {
     let with = |w: SegmentWeights| EnvConfig {
         train_task: TrainTask::Segments,
