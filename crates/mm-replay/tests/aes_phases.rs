@@ -1,10 +1,11 @@
 //! AES on recorded cross-room episodes: the kept windows concentrate on the
 //! door, pick and place phases and on IK failures, while uniform windows
 //! follow the episodes' lengths (issue 5; the table is in
-//! `docs/RESULTS.md`). Run with `--nocapture` to see the table.
+//! `docs/notebook/results-log.md`, "AES on recorded episodes"). Run with
+//! `--nocapture` to see the table.
 #![expect(
     clippy::print_stdout,
-    reason = "the tests print the tables of docs/RESULTS.md"
+    reason = "the tests print the tables of docs/notebook/results-log.md"
 )]
 
 use mm_core::Episode;
@@ -30,8 +31,9 @@ const NEAR: f64 = 0.4;
 /// were chosen on (the first sessions': rotation gaps in radians, the arm
 /// holding its joints on a failure, no sub-goal head start). Under
 /// N^2M^2's semantics (the simulator's defaults since) the same defaults
-/// select more navigation than the episodes hold (docs/RESULTS.md, "AES on
-/// recorded episodes"): revisiting AES's scales is issue 25's.
+/// select more navigation than the episodes hold
+/// (docs/notebook/results-log.md, "AES on recorded episodes"): revisiting
+/// AES's scales is issue 25's.
 fn record(seed: u64) -> (Episode, Vec<usize>) {
     let first_semantics = EnvConfig {
         rotation_gap: mm_env::RotationGap::Angle,
@@ -209,7 +211,7 @@ fn aes_windows_concentrate_on_manipulation_and_ik_failures() {
     assert!(share_ik > 0.0, "the recorded episodes have no IK failure");
     // AES concentrates on IK failures (the criticality term) and, more
     // weakly, on picking and placing (the LOF term); it does not on door
-    // opening, a long, slow phase (docs/RESULTS.md: what limits it).
+    // opening, a long, slow phase (docs/notebook/results-log.md: what limits it).
     let pick_place = |f: &[f64; 4]| f[2] + f[3];
     assert!(
         pick_place(&aes) > 1.3 * pick_place(&share),
