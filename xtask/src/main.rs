@@ -8,6 +8,7 @@
 mod experiment;
 mod plan;
 mod render;
+mod ui;
 mod verify;
 mod verify_env;
 mod verify_kinematics;

@@ -16,7 +16,7 @@ use mm_experiment::{
     write_group, write_report,
 };
 
-use crate::experiment::{progress_bar, say};
+use crate::ui::{progress_bar, say, timing_line};
 
 /// How to execute a plan: the flags every planning command shares.
 #[derive(Debug, Clone, clap::Args)]
@@ -163,7 +163,7 @@ fn execute_logged(p: &PlannedRun, total: usize) -> Result<FinishedRun> {
         Outcome::Skipped(r) => eprintln!("{label}: already done in {} (skipped)", r.dir.display()),
         Outcome::Finished(r, trained) => {
             if let Some(t) = trained {
-                eprintln!("{}", crate::experiment::timing_line(&method, t));
+                eprintln!("{}", timing_line(&method, t));
             }
             eprintln!(
                 "{label}: done in {:.0} s, results in {}",

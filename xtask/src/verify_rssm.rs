@@ -432,7 +432,7 @@ fn record_scene(
     // The model's sizes are checked before minutes of recording.
     let model_config = budget.model_config(spec);
     model_config.validate().map_err(|e| e.to_string())?;
-    let bar = bars.add(crate::experiment::progress_bar(
+    let bar = bars.add(crate::ui::progress_bar(
         budget.episodes + TEST_EPISODES,
         &format!("{scene}: recording"),
         "episodes",
@@ -495,7 +495,7 @@ fn train_and_score(
     }
     let mut model = WorldModel::new(model_config.clone(), 0).map_err(|e| e.to_string())?;
     let mut rng = ChaCha8Rng::seed_from_u64(1);
-    let bar = bars.add(crate::experiment::progress_bar(
+    let bar = bars.add(crate::ui::progress_bar(
         steps,
         &format!("{scene} / {label}"),
         "steps",

@@ -13,7 +13,7 @@ const GOAL: f64 = -250.0;
 const SEEDS: u64 = 3;
 
 pub(crate) fn sac_pendulum_check() -> Result<(), String> {
-    let bar = crate::experiment::progress_bar(STEPS * SEEDS, "sac-pendulum", "steps");
+    let bar = crate::ui::progress_bar(STEPS * SEEDS, "sac-pendulum", "steps");
     let start = Instant::now();
     let mut finals = Vec::new();
     for seed in 0..SEEDS {
@@ -31,7 +31,7 @@ pub(crate) fn sac_pendulum_check() -> Result<(), String> {
             .iter()
             .map(|p| format!("{}:{:.0}", p.env_steps, mean_return(&p.metrics)))
             .collect();
-        crate::experiment::say(
+        crate::ui::say(
             &bar,
             format!("seed {seed} (steps:return) {}", line.join(" ")),
         );
