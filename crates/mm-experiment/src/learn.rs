@@ -7,8 +7,7 @@ use mm_core::{
     Agent, Env as _, EpisodeMetrics, Policy, Resumable, State, VecEnv as _, derive_seed,
 };
 use mm_env::{MmEnv, ParVecEnv};
-use mm_nn::{LrSchedule, MapEncoderConfig};
-use mm_sac::{SacAgent, SacAgentConfig, SacConfig as SacNetConfig};
+use mm_sac::{SacAgent, SacAgentConfig};
 
 use crate::eval::eval_episode_seed;
 use crate::ours::{OursAgent, OursSettings, Timing};
@@ -65,51 +64,17 @@ fn invalid(key: &str, message: impl std::fmt::Display) -> ConfigError {
 /// run's updates.
 pub fn sac_agent_config(config: &ExperimentConfig) -> Result<SacAgentConfig> {
     let spec = make_env(config)?.spec();
-    let s = &config.sac;
-    let updates = ((config.train.env_steps.saturating_sub(s.warmup_steps)) as f64
-        * f64::from(s.updates_per_step))
-    .ceil() as u64;
-    Ok(SacAgentConfig {
-        sac: SacNetConfig {
-            encoder: MapEncoderConfig {
-                map_side: spec.obs.map_side,
-                channels: s.encoder.channels,
-                state_dim: spec.obs.state_dim,
-                hidden: Vec::new(),
-                output: s.encoder.hidden,
-                layer_norm: false,
-            },
-            hidden: vec![s.encoder.hidden, s.encoder.hidden],
-            action_dim: spec.action.dim,
-            gamma: s.gamma,
-            tau: s.tau,
-            lr: LrSchedule {
-                start: s.lr_start,
-                end: s.lr_end,
-                steps: updates,
-            },
-            init_alpha: s.init_alpha,
-            target_entropy: None,
-            grad_clip: s.grad_clip,
-            clip_norm: s.clip_norm,
-            critic_loss: s.critic_loss,
-            critic_layer_norm: s.critic_layer_norm,
-            state_input: s.state_input,
-            bc_alpha: config.demos.bc_alpha.filter(|_| config.demos.enabled),
-        },
-        batch_size: s.batch_size,
-        replay_size: s.replay_size,
-        updates_per_step: f64::from(s.updates_per_step),
-        warmup_steps: s.warmup_steps,
-        backend: s.backend,
-        n_step: s.n_step,
-        reward_scale: s.reward_scale,
-        demo_fraction: if config.demos.enabled {
-            f64::from(config.demos.fraction)
-        } else {
-            0.0
-        },
-    })
+    let demos = if config.demos.enabled {
+        mm_sac::DemoMix {
+            fraction: f64::from(config.demos.fraction),
+            bc_alpha: config.demos.bc_alpha,
+        }
+    } else {
+        mm_sac::DemoMix::default()
+    };
+    Ok(config
+        .sac
+        .agent_config(&spec, config.train.env_steps, demos))
 }
 
 /// The file in a run's folder that a learning run resumes from: the whole

@@ -13,9 +13,11 @@ mod agent;
 mod cpu;
 mod error;
 mod nets;
+mod params;
 mod sac;
 
 pub use agent::{SacAgent, SacAgentConfig};
 pub use error::{Error, Result};
 pub use nets::{Actor, Critic, LogAlpha};
+pub use params::{DemoMix, EncoderParams, SacParams, Violation};
 pub use sac::{Backend, CriticLoss, Sac, SacConfig, StateInput, UpdateReport};

@@ -161,99 +161,11 @@ impl Default for EvalConfig {
     }
 }
 
-/// The map encoder shared by actor, critic and world model (paper, section
-/// 5.1: a 3-layer CNN with max pooling; the state vector is concatenated with
-/// the map embedding and passed through an MLP).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct EncoderConfig {
-    /// Output channels of the three 3x3 convolutions.
-    pub channels: [usize; 3],
-    /// Width of the MLP after concatenation.
-    pub hidden: usize,
-}
+/// The `[sac.encoder]` section: `mm-sac`'s type.
+pub use mm_sac::EncoderParams as EncoderConfig;
 
-impl Default for EncoderConfig {
-    fn default() -> Self {
-        Self {
-            channels: [16, 32, 32],
-            hidden: 256,
-        }
-    }
-}
-
-/// Soft actor-critic.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct SacConfig {
-    /// Minibatch size.
-    pub batch_size: usize,
-    /// Replay capacity, transitions.
-    pub replay_size: usize,
-    /// Discount factor.
-    pub gamma: f32,
-    /// Polyak factor of the target critics (N^2M^2: 0.001).
-    pub tau: f32,
-    /// Initial learning rate (paper: 1e-4), decayed linearly to `lr_end`.
-    pub lr_start: f64,
-    /// Final learning rate (paper: 1e-6).
-    pub lr_end: f64,
-    /// Gradient updates per environment step.
-    pub updates_per_step: f32,
-    /// Uniform-random environment steps before learning starts.
-    pub warmup_steps: u64,
-    /// Initial entropy temperature (tuned automatically from there towards
-    /// the target entropy `-|A|`). 1.0 as Stable-Baselines3; the
-    /// sample-efficient pixel SACs (SAC-AE, DrQ) start from 0.1.
-    pub init_alpha: f32,
-    /// Map and state encoder.
-    pub encoder: EncoderConfig,
-    /// The critic's loss: `huber` (RLlib's SAC, as N^2M^2 trains) or `mse`.
-    pub critic_loss: mm_sac::CriticLoss,
-    /// Rewards summed per sampled transition before bootstrapping
-    /// (N^2M^2: 1).
-    pub n_step: usize,
-    /// LayerNorm on the hidden layers of the Q heads (RLPD; N^2M^2: none).
-    pub critic_layer_norm: bool,
-    /// How the state vector enters the networks: `raw` (N^2M^2) or
-    /// `symlog` (Dreamer V3's squashing of vector inputs).
-    pub state_input: mm_sac::StateInput,
-    /// Factor on every reward SAC learns from (1: N^2M^2's rewards).
-    pub reward_scale: f32,
-    /// Gradient clipping norm of each optimiser (N^2M^2: 10), or none.
-    pub grad_clip: Option<f32>,
-    /// Which norm `grad_clip` bounds: `global` (PyTorch's
-    /// `clip_grad_norm_`, as RLlib clips) or `per-tensor`.
-    pub clip_norm: mm_nn::ClipNorm,
-    /// Network implementation: `cpu` (mm-nn's dedicated CPU path) or
-    /// `burn` (burn's autodiff; the route to a GPU).
-    pub backend: mm_sac::Backend,
-}
-
-impl Default for SacConfig {
-    fn default() -> Self {
-        Self {
-            batch_size: 256,
-            replay_size: 1_000_000,
-            gamma: 0.99,
-            tau: 0.001,
-            lr_start: 1e-4,
-            lr_end: 1e-6,
-            updates_per_step: 0.1,
-            warmup_steps: 10_000,
-            init_alpha: 1.0,
-            encoder: EncoderConfig::default(),
-            critic_loss: mm_sac::CriticLoss::Huber,
-            n_step: 1,
-            critic_layer_norm: false,
-            state_input: mm_sac::StateInput::Raw,
-            reward_scale: 1.0,
-            grad_clip: Some(10.0),
-            clip_norm: mm_nn::ClipNorm::Global,
-            backend: mm_sac::Backend::default(),
-        }
-    }
-}
+/// The `[sac]` section: `mm-sac`'s type, with its defaults and checks.
+pub use mm_sac::SacParams as SacConfig;
 
 /// Adaptive experience selection (paper, equations 3-6).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -79,29 +79,9 @@ impl ExperimentConfig {
         c.range("eval.failure_threshold", v.failure_threshold, 1, 100_000);
         c.range("eval.record_episodes", v.record_episodes, 0, v.episodes);
 
-        let sac = &self.sac;
-        c.range("sac.batch_size", sac.batch_size, 1, 65_536);
-        c.range(
-            "sac.replay_size",
-            sac.replay_size,
-            sac.batch_size.max(1),
-            100_000_000,
-        );
-        c.range("sac.gamma", sac.gamma, 0.0, 1.0);
-        c.range("sac.tau", sac.tau, 0.0, 1.0);
-        c.range("sac.lr_start", sac.lr_start, 1e-9, 1.0);
-        c.range("sac.lr_end", sac.lr_end, 0.0, sac.lr_start);
-        c.range("sac.updates_per_step", sac.updates_per_step, 0.0, 1000.0);
-        c.range("sac.init_alpha", sac.init_alpha, 1e-6, 1e3);
-        c.range("sac.n_step", sac.n_step, 1, 1000);
-        c.range("sac.reward_scale", sac.reward_scale, 1e-6, 1e6);
-        if let Some(clip) = sac.grad_clip {
-            c.positive("sac.grad_clip", clip.into());
+        if let Err(v) = self.sac.validate() {
+            c.fail(&v.key, v.message);
         }
-        for (i, ch) in sac.encoder.channels.iter().enumerate() {
-            c.range(&format!("sac.encoder.channels[{i}]"), *ch, 1, 1024);
-        }
-        c.range("sac.encoder.hidden", sac.encoder.hidden, 1, 8192);
 
         let a = &self.aes;
         for (k, w) in [
