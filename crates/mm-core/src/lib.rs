@@ -24,6 +24,7 @@ mod error;
 mod metrics;
 mod model;
 mod obs;
+pub mod params;
 mod pendulum;
 mod record;
 mod seed;
@@ -44,6 +45,7 @@ pub use metrics::{
 };
 pub use model::{Imagination, Planner, QFunction, WorldModel};
 pub use obs::{ObsBatch, ObsSpec, Observation};
+pub use params::{Checker, Violation};
 pub use pendulum::{PENDULUM_STEPS, Pendulum};
 pub use record::{Episode, Transition};
 pub use seed::derive_seed;

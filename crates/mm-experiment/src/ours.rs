@@ -10,9 +10,7 @@ use std::time::{Duration, Instant};
 use mm_core::{ActMode, Agent, ObsBatch, Policy, Transition, UpdateStats};
 use mm_planner::{Cem, CemConfig, HorizonSchedule};
 use mm_replay::WindowConfig;
-use mm_replay::aes::{AesConfig as StoreAes, AesWeights};
-use mm_replay::lof::LofSettings;
-use mm_rssm::{Belief, Filtered, LossScales, RssmConfig as NetConfig, WorldModel};
+use mm_rssm::{Belief, Filtered, RssmConfig as NetConfig, WorldModel};
 use mm_sac::SacAgent;
 use rand::{RngExt as _, SeedableRng as _};
 use rand_chacha::ChaCha8Rng;
@@ -28,57 +26,15 @@ pub fn rssm_net_config(
     spec: mm_core::ObsSpec,
     action_dim: usize,
 ) -> NetConfig {
-    let r = &config.rssm;
-    let mut c = NetConfig::cpu_default(spec.map_side, spec.state_dim, action_dim);
-    c.encoder.channels = r.encoder_channels;
-    c.encoder.output = r.hidden;
-    c.deter = r.deter;
-    c.stoch = r.stoch;
-    c.classes = r.classes;
-    c.hidden = r.hidden;
-    c.unimix = r.unimix;
-    c.free_bits = r.free_bits;
-    c.loss = LossScales {
-        prediction: 1.0,
-        dynamics: r.dyn_scale,
-        representation: r.rep_scale,
-        state: r.state_scale,
-    };
-    c.map_decoder = r.map_decoder;
-    c.lr = mm_nn::LrSchedule::constant(r.lr);
-    c.grad_clip = Some(r.grad_clip);
-    c
+    config
+        .rssm
+        .net_config(spec.map_side, spec.state_dim, action_dim)
 }
 
 /// The store's windows: `rssm.seq_len` transitions, chosen by AES with the
 /// `[aes]` weights and switches, or uniformly when `aes.enabled` is off.
 pub fn window_config(config: &ExperimentConfig) -> WindowConfig {
-    let a = &config.aes;
-    let base = StoreAes::default();
-    let aes = a.enabled.then_some(StoreAes {
-        weights: AesWeights {
-            w1: f64::from(a.w1),
-            w2: f64::from(a.w2),
-            w3: f64::from(a.w3),
-            p_tc: f64::from(a.p_tc),
-            informative: a.use_ies,
-            criticality: a.use_tc,
-            prediction_error: a.use_per,
-        },
-        lof: LofSettings {
-            lambda: a.lambda,
-            neighbours: a.lof_k,
-            ..base.lof
-        },
-        keep_fraction: f64::from(a.keep_fraction),
-        alpha: f64::from(a.alpha),
-        beta: f64::from(a.beta),
-        ..base
-    });
-    WindowConfig {
-        length: config.rssm.seq_len,
-        aes,
-    }
+    config.aes.window_config(config.rssm.seq_len)
 }
 
 /// CEM of `[planner]`, discounting with SAC's gamma.

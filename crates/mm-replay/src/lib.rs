@@ -24,12 +24,14 @@
 pub mod aes;
 mod error;
 pub mod lof;
+mod params;
 mod state;
 mod store;
 mod sumtree;
 mod window;
 
 pub use error::{Error, Result};
+pub use params::AesParams;
 pub use store::{NStep, Store, StoreConfig, TransitionBatch, WindowConfig, unpack_maps};
 pub use sumtree::SumTree;
 pub use window::{WindowBatch, WindowRef};

@@ -34,9 +34,11 @@ pub mod dist;
 mod error;
 mod fast;
 mod model;
+mod params;
 mod world_model;
 
 pub use config::{ImaginationMode, LossScales, MapDecoderKind, RssmConfig};
 pub use error::{Error, Result};
 pub use model::RssmNet;
+pub use params::RssmParams;
 pub use world_model::{Actions, Belief, Filtered, Imagined, Inference, TrainStats, WorldModel};

@@ -19,5 +19,5 @@ mod sac;
 pub use agent::{SacAgent, SacAgentConfig};
 pub use error::{Error, Result};
 pub use nets::{Actor, Critic, LogAlpha};
-pub use params::{DemoMix, EncoderParams, SacParams, Violation};
+pub use params::{DemoMix, EncoderParams, SacParams};
 pub use sac::{Backend, CriticLoss, Sac, SacConfig, StateInput, UpdateReport};

@@ -2,7 +2,7 @@
 //! one type with its defaults and range checks, turned into a
 //! [`SacAgentConfig`] for an environment's observation and a run's length.
 
-use mm_core::EnvSpec;
+use mm_core::{Checker, EnvSpec, Violation};
 use mm_nn::{LrSchedule, MapEncoderConfig};
 use serde::{Deserialize, Serialize};
 
@@ -114,61 +114,34 @@ pub struct DemoMix {
     pub bc_alpha: Option<f32>,
 }
 
-/// A setting out of range: its dotted key and what is wrong.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct Violation {
-    /// The key, as in the experiment file (`sac.gamma`).
-    pub key: String,
-    /// What is wrong with its value.
-    pub message: String,
-}
-
 impl SacParams {
     /// Checks every value against its allowed range (NaN fails), naming
     /// the first bad key as the experiment file spells it.
     pub fn validate(&self) -> Result<(), Violation> {
-        fn range<T: PartialOrd + std::fmt::Display + Copy>(
-            key: &str,
-            value: T,
-            lo: T,
-            hi: T,
-        ) -> Result<(), Violation> {
-            if lo <= value && value <= hi {
-                Ok(())
-            } else {
-                Err(Violation {
-                    key: key.to_owned(),
-                    message: format!("{value} is out of range: allowed [{lo}, {hi}]"),
-                })
-            }
-        }
-        range("sac.batch_size", self.batch_size, 1, 65_536)?;
-        range(
+        let mut c = Checker::new();
+        c.range("sac.batch_size", self.batch_size, 1, 65_536);
+        c.range(
             "sac.replay_size",
             self.replay_size,
             self.batch_size.max(1),
             100_000_000,
-        )?;
-        range("sac.gamma", self.gamma, 0.0, 1.0)?;
-        range("sac.tau", self.tau, 0.0, 1.0)?;
-        range("sac.lr_start", self.lr_start, 1e-9, 1.0)?;
-        range("sac.lr_end", self.lr_end, 0.0, self.lr_start)?;
-        range("sac.updates_per_step", self.updates_per_step, 0.0, 1000.0)?;
-        range("sac.init_alpha", self.init_alpha, 1e-6, 1e3)?;
-        range("sac.n_step", self.n_step, 1, 1000)?;
-        range("sac.reward_scale", self.reward_scale, 1e-6, 1e6)?;
-        if let Some(clip) = self.grad_clip
-            && !(clip.is_finite() && clip > 0.0)
-        {
-            return Err(Violation {
-                key: "sac.grad_clip".into(),
-                message: format!("{clip} is out of range: must be finite and > 0"),
-            });
+        );
+        c.range("sac.gamma", self.gamma, 0.0, 1.0);
+        c.range("sac.tau", self.tau, 0.0, 1.0);
+        c.range("sac.lr_start", self.lr_start, 1e-9, 1.0);
+        c.range("sac.lr_end", self.lr_end, 0.0, self.lr_start);
+        c.range("sac.updates_per_step", self.updates_per_step, 0.0, 1000.0);
+        c.range("sac.init_alpha", self.init_alpha, 1e-6, 1e3);
+        c.range("sac.n_step", self.n_step, 1, 1000);
+        c.range("sac.reward_scale", self.reward_scale, 1e-6, 1e6);
+        if let Some(clip) = self.grad_clip {
+            c.positive("sac.grad_clip", clip.into());
         }
         for (i, ch) in self.encoder.channels.iter().enumerate() {
-            range(&format!("sac.encoder.channels[{i}]"), *ch, 1, 1024)?;
+            c.range(&format!("sac.encoder.channels[{i}]"), *ch, 1, 1024);
         }
-        range("sac.encoder.hidden", self.encoder.hidden, 1, 8192)
+        c.range("sac.encoder.hidden", self.encoder.hidden, 1, 8192);
+        c.finish()
     }
 
     /// Updates a run of `env_steps` environment steps makes (after the

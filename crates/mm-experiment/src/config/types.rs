@@ -167,125 +167,11 @@ pub use mm_sac::EncoderParams as EncoderConfig;
 /// The `[sac]` section: `mm-sac`'s type, with its defaults and checks.
 pub use mm_sac::SacParams as SacConfig;
 
-/// Adaptive experience selection (paper, equations 3-6).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct AesConfig {
-    /// AES on; off means uniform windows ("w/o all AES").
-    pub enabled: bool,
-    /// Use the informative-experience signal p_ies (LOF).
-    pub use_ies: bool,
-    /// Use the task-criticality signal p_tc (IK failures).
-    pub use_tc: bool,
-    /// Use the prediction-error signal p_per.
-    pub use_per: bool,
-    /// Weight w1 of `max(0, LOF - 1)` (paper: 1.0).
-    pub w1: f32,
-    /// Weight w2 of task criticality (paper: 1.0).
-    pub w2: f32,
-    /// Weight w3 of prediction error (paper: 1.0).
-    pub w3: f32,
-    /// Priority P_tc of a transition with an IK failure.
-    pub p_tc: f32,
-    /// Weight lambda of the state-vector cosine term in equation 3.
-    pub lambda: f32,
-    /// Neighbours k of the local outlier factor.
-    pub lof_k: usize,
-    /// Share of an episode's candidate windows kept.
-    pub keep_fraction: f32,
-    /// Priority exponent alpha of proportional sampling.
-    pub alpha: f32,
-    /// Importance-weight exponent beta.
-    pub beta: f32,
-}
+/// The `[aes]` section: `mm-replay`'s type, with its defaults and checks.
+pub use mm_replay::AesParams as AesConfig;
 
-impl Default for AesConfig {
-    fn default() -> Self {
-        Self {
-            enabled: true,
-            use_ies: true,
-            use_tc: true,
-            use_per: true,
-            w1: 1.0,
-            w2: 1.0,
-            w3: 1.0,
-            p_tc: 5.0,
-            lambda: 200.0,
-            lof_k: 20,
-            keep_fraction: 0.25,
-            alpha: 0.6,
-            beta: 0.4,
-        }
-    }
-}
-
-/// Recurrent state-space model (Dreamer V3 structure and losses).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct RssmConfig {
-    /// Size of the deterministic state h.
-    pub deter: usize,
-    /// Number of categorical latents in z.
-    pub stoch: usize,
-    /// Classes per categorical latent.
-    pub classes: usize,
-    /// Width of hidden layers.
-    pub hidden: usize,
-    /// Windows per batch.
-    pub batch: usize,
-    /// Window length, transitions (the windows AES keeps and scores, and
-    /// uniform sampling draws).
-    pub seq_len: usize,
-    /// Learning rate.
-    pub lr: f64,
-    /// World-model updates per environment step.
-    pub updates_per_step: f32,
-    /// Weight of the dynamics loss KL[sg(post) || prior].
-    pub dyn_scale: f32,
-    /// Weight of the representation loss KL[post || sg(prior)].
-    pub rep_scale: f32,
-    /// Weight of the state vector's prediction term (Dreamer V3: 1; 50 by
-    /// default, the imagination check's weight; see
-    /// `mm_rssm::LossScales::state` and docs/PAPER-READINGS.md).
-    pub state_scale: f32,
-    /// The map decoder: `mlp` (one logit per cell from an MLP) or `conv`
-    /// (transposed convolutions, the default; see
-    /// `mm_rssm::MapDecoderKind`).
-    pub map_decoder: mm_rssm::MapDecoderKind,
-    /// Output channels of the world model's three map-encoder
-    /// convolutions (its own widths: the policy's `[sac.encoder]` ones
-    /// are too narrow for predicting maps; docs/PAPER-READINGS.md).
-    pub encoder_channels: [usize; 3],
-    /// Free bits of both KL terms, nats.
-    pub free_bits: f32,
-    /// Uniform mixture of the categorical latents.
-    pub unimix: f32,
-    /// Gradient clipping by global norm.
-    pub grad_clip: f32,
-}
-
-impl Default for RssmConfig {
-    fn default() -> Self {
-        Self {
-            deter: 256,
-            stoch: 16,
-            classes: 16,
-            hidden: 256,
-            batch: 16,
-            seq_len: 32,
-            lr: 1e-4,
-            updates_per_step: 0.02,
-            dyn_scale: 0.5,
-            rep_scale: 0.1,
-            state_scale: 50.0,
-            map_decoder: mm_rssm::MapDecoderKind::Conv,
-            encoder_channels: [16, 32, 32],
-            free_bits: 1.0,
-            unimix: 0.01,
-            grad_clip: 1000.0,
-        }
-    }
-}
+/// The `[rssm]` section: `mm-rssm`'s type, with its defaults and checks.
+pub use mm_rssm::RssmParams as RssmConfig;
 
 /// How imagined steps are taken (paper, equation 7): the world model's own
 /// switch.
@@ -322,18 +208,23 @@ pub struct PlannerConfig {
 }
 
 impl Default for PlannerConfig {
+    /// The paper's planner (L = 50, K = 10, H from 1 to 8, 8 in
+    /// evaluation) at [`mm_planner::CemConfig::default`]'s iterations and
+    /// spreads, planning at every step of training and evaluation with
+    /// equation 7's decode-and-re-encode imagination.
     fn default() -> Self {
+        let cem = mm_planner::CemConfig::default();
         Self {
             train: true,
             eval: true,
-            candidates: 50,
-            elites: 10,
-            iterations: 6,
+            candidates: cem.candidates,
+            elites: cem.elites,
+            iterations: cem.iterations,
             horizon_start: 1,
             horizon_end: 8,
             horizon_eval: 8,
-            min_std: 0.05,
-            max_std: 1.0,
+            min_std: cem.min_std,
+            max_std: cem.max_std,
             train_plan_fraction: 1.0,
             imagination: ImaginationMode::DecodeReencode,
         }

@@ -2,66 +2,14 @@
 
 use super::types::ExperimentConfig;
 
-/// The first out-of-range key: its dotted path and what is wrong.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub(crate) struct Violation {
-    pub(crate) key: String,
-    pub(crate) message: String,
-}
-
-struct Checker(Result<(), Violation>);
-
-impl Checker {
-    fn fail(&mut self, key: &str, message: String) {
-        if self.0.is_ok() {
-            self.0 = Err(Violation {
-                key: key.to_owned(),
-                message,
-            });
-        }
-    }
-
-    /// `lo <= value <= hi`, finite.
-    fn range<T: PartialOrd + std::fmt::Display + Copy>(
-        &mut self,
-        key: &str,
-        value: T,
-        lo: T,
-        hi: T,
-    ) {
-        // `!(a <= b)` rather than `a > b` so that NaN fails.
-        let bad = !(lo <= value && value <= hi);
-        if bad {
-            self.fail(
-                key,
-                format!("{value} is out of range: allowed [{lo}, {hi}]"),
-            );
-        }
-    }
-
-    /// `value > 0`, finite.
-    fn positive(&mut self, key: &str, value: f64) {
-        if !(value.is_finite() && value > 0.0) {
-            self.fail(
-                key,
-                format!("{value} is out of range: must be finite and > 0"),
-            );
-        }
-    }
-
-    /// `value >= 1`.
-    fn at_least_one(&mut self, key: &str, value: u64) {
-        if value < 1 {
-            self.fail(key, format!("{value} is out of range: must be >= 1"));
-        }
-    }
-}
+pub(crate) use mm_core::Violation;
+use mm_core::Checker;
 
 impl ExperimentConfig {
     /// Checks every value against its allowed range, and the relations between
     /// values (elites <= candidates, lr_end <= lr_start, ...).
     pub(crate) fn validate(&self) -> Result<(), Violation> {
-        let mut c = Checker(Ok(()));
+        let mut c = Checker::new();
         let (run, s, e, t, v) = (&self.run, &self.scene, &self.env, &self.train, &self.eval);
         c.range("run.seeds", run.seeds, 1, 1000);
 
@@ -79,44 +27,9 @@ impl ExperimentConfig {
         c.range("eval.failure_threshold", v.failure_threshold, 1, 100_000);
         c.range("eval.record_episodes", v.record_episodes, 0, v.episodes);
 
-        if let Err(v) = self.sac.validate() {
-            c.fail(&v.key, v.message);
-        }
-
-        let a = &self.aes;
-        for (k, w) in [
-            ("aes.w1", a.w1),
-            ("aes.w2", a.w2),
-            ("aes.w3", a.w3),
-            ("aes.p_tc", a.p_tc),
-        ] {
-            c.range(k, w, 0.0, 1e6);
-        }
-        c.range("aes.lambda", a.lambda, 0.0, 1e6);
-        c.range("aes.lof_k", a.lof_k, 1, 1000);
-        c.range("aes.keep_fraction", a.keep_fraction, 0.0, 1.0);
-        c.positive("aes.keep_fraction", a.keep_fraction.into());
-        c.range("aes.alpha", a.alpha, 0.0, 10.0);
-        c.range("aes.beta", a.beta, 0.0, 1.0);
-
-        let m = &self.rssm;
-        c.range("rssm.deter", m.deter, 1, 65_536);
-        c.range("rssm.stoch", m.stoch, 1, 1024);
-        c.range("rssm.classes", m.classes, 2, 1024);
-        c.range("rssm.hidden", m.hidden, 1, 65_536);
-        c.range("rssm.batch", m.batch, 1, 4096);
-        c.range("rssm.seq_len", m.seq_len, 2, 4096);
-        c.range("rssm.lr", m.lr, 1e-9, 1.0);
-        c.range("rssm.updates_per_step", m.updates_per_step, 0.0, 1000.0);
-        c.range("rssm.dyn_scale", m.dyn_scale, 0.0, 1e3);
-        c.range("rssm.rep_scale", m.rep_scale, 0.0, 1e3);
-        c.range("rssm.state_scale", m.state_scale, 0.0, 1e3);
-        for (i, ch) in m.encoder_channels.iter().enumerate() {
-            c.range(&format!("rssm.encoder_channels[{i}]"), *ch, 1, 1024);
-        }
-        c.range("rssm.free_bits", m.free_bits, 0.0, 1e3);
-        c.range("rssm.unimix", m.unimix, 0.0, 1.0);
-        c.positive("rssm.grad_clip", m.grad_clip.into());
+        c.merge(self.sac.validate());
+        c.merge(self.aes.validate());
+        c.merge(self.rssm.validate());
 
         let p = &self.planner;
         c.range("planner.candidates", p.candidates, 1, 100_000);
@@ -139,7 +52,7 @@ impl ExperimentConfig {
         if let Some(a) = d.bc_alpha {
             c.positive("demos.bc_alpha", a.into());
         }
-        c.0
+        c.finish()
     }
 }
 
