@@ -9,7 +9,7 @@ use mm_core::{ActMode, Env as _, ObsBatch, Policy as _};
 use mm_env::{MmEnv, render_episode};
 use mm_experiment::runs::read_record;
 use mm_experiment::{MethodKind, Selection, eval_episode_seed, resolve, sac_agent_config};
-use mm_sac::SacAgent;
+use mm_method::SacAgent;
 
 #[derive(Debug, clap::Args)]
 pub(crate) struct Args {

@@ -7,10 +7,10 @@ use mm_core::{
     Agent, Env as _, EpisodeMetrics, Policy, Resumable, State, VecEnv as _, derive_seed,
 };
 use mm_env::{MmEnv, ParVecEnv};
-use mm_sac::{SacAgent, SacAgentConfig};
+use mm_method::{OursAgent, SacAgent, Timing};
+use mm_sac::{SacAgentConfig, SacLearner};
 
 use crate::eval::eval_episode_seed;
-use crate::ours::{OursAgent, OursSettings, Timing};
 use crate::train::{
     CurvePoint, LoopState, Progress, TrainPlan, TrainingEpisode, evaluate_policy, train_resumable,
 };
@@ -118,7 +118,7 @@ impl Learner for OursAgent {
         self.save(dir)
     }
     fn observed_steps(&self) -> u64 {
-        self.sac().observed()
+        self.experience().observed()
     }
     fn set_evaluating(&mut self, on: bool) {
         OursAgent::set_evaluating(self, on);
@@ -179,13 +179,14 @@ pub struct SeedDirs<'a> {
 fn ours_agent(config: &ExperimentConfig, seed: u64) -> Result<OursAgent> {
     let agent_config = sac_agent_config(config)?;
     let spec = make_env(config)?.spec();
-    let sac = SacAgent::with_windows(agent_config, seed, Some(crate::ours::window_config(config)))
+    let sac = SacLearner::new(agent_config, seed).map_err(|e| invalid("sac", e))?;
+    let store = mm_replay::Store::new(sac.store_config(Some(crate::method::window_config(config))))
         .map_err(|e| invalid("sac", e))?;
-    let net = crate::ours::rssm_net_config(config, spec.obs, spec.action.dim);
+    let net = crate::method::rssm_net_config(config, spec.obs, spec.action.dim);
     let wm = mm_rssm::WorldModel::new(net, derive_seed(seed, &[0x4551]))
         .map_err(|e| invalid("rssm", e))?;
     let cem = mm_planner::Cem::new(
-        crate::ours::cem_config(config),
+        crate::method::cem_config(config),
         spec.action.dim,
         derive_seed(seed, &[0xce3]),
     )
@@ -193,11 +194,11 @@ fn ours_agent(config: &ExperimentConfig, seed: u64) -> Result<OursAgent> {
     let slots = config.train.num_envs.max(1).max(EVAL_ENVS);
     Ok(OursAgent::new(
         sac,
+        mm_replay::Experience::new(store),
         wm,
         cem,
-        OursSettings::from_config(config),
+        crate::method::ours_settings(config),
         slots,
-        config.planner.imagination,
         seed,
     ))
 }

@@ -9,7 +9,7 @@ mod error;
 mod eval;
 mod execute;
 mod learn;
-pub mod ours;
+pub mod method;
 mod pendulum;
 pub mod plot;
 mod record;
@@ -29,7 +29,7 @@ pub use learn::{
     RESUME_FILE, SeedDirs, SeedWall, TrainedSeed, evaluate_checkpoint, sac_agent_config,
     train_ours_seed, train_sac_seed,
 };
-pub use ours::{OursAgent, OursSettings, Timing};
+pub use mm_method::{OursAgent, OursSettings, SacAgent, Timing};
 pub use pendulum::{mean_return, pendulum_sac, sac_pendulum};
 pub use results::{
     Group, ReportFiles, TitledTable, curve_metrics, group_runs, tables, timing_csv, write_group,

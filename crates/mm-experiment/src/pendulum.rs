@@ -2,8 +2,9 @@
 //! (`cargo xtask verify sac-pendulum`).
 
 use mm_core::{EpisodeMetrics, Pendulum, SequentialVecEnv};
+use mm_method::SacAgent;
 use mm_nn::{LrSchedule, MapEncoderConfig};
-use mm_sac::{SacAgent, SacAgentConfig, SacConfig};
+use mm_sac::{SacAgentConfig, SacConfig};
 
 use crate::train::{CurvePoint, Progress, TrainPlan, eval_seed, evaluate_policy, train};
 

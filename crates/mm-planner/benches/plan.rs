@@ -12,49 +12,42 @@ use mm_core::{ObsBatch, ObsSpec, Observation, WorldModel as _};
 use mm_nn::{LrSchedule, MapEncoderConfig};
 use mm_planner::{Cem, CemConfig};
 use mm_rssm::{Filtered, ImaginationMode, MapDecoderKind, RssmConfig, WorldModel};
-use mm_sac::{Backend, SacAgent, SacAgentConfig, SacConfig};
+use mm_sac::{Backend, Sac, SacConfig};
 use rand::{RngExt as _, SeedableRng as _};
 use rand_chacha::ChaCha8Rng;
 
 const SIDE: usize = 30;
 const STATE: usize = 41;
 
-fn agent() -> SacAgent {
-    SacAgent::new(
-        SacAgentConfig {
-            sac: SacConfig {
-                encoder: MapEncoderConfig {
-                    map_side: SIDE,
-                    channels: [8, 16, 16],
-                    state_dim: STATE,
-                    hidden: Vec::new(),
-                    output: 256,
-                    layer_norm: false,
-                },
-                hidden: vec![256, 256],
-                action_dim: 2,
-                gamma: 0.99,
-                tau: 0.005,
-                lr: LrSchedule::paper(1_000),
-                init_alpha: 0.1,
-                target_entropy: None,
-                grad_clip: None,
-                clip_norm: mm_nn::ClipNorm::PerTensor,
-                critic_loss: mm_sac::CriticLoss::Mse,
-                critic_layer_norm: false,
-                state_input: mm_sac::StateInput::Raw,
-                bc_alpha: None,
+/// SAC's actor and critic at the policy's default sizes: the planner's
+/// proposals and horizon values.
+fn agent() -> Sac {
+    Sac::with_backend(
+        SacConfig {
+            encoder: MapEncoderConfig {
+                map_side: SIDE,
+                channels: [8, 16, 16],
+                state_dim: STATE,
+                hidden: Vec::new(),
+                output: 256,
+                layer_norm: false,
             },
-            batch_size: 128,
-            replay_size: 1_000,
-            updates_per_step: 0.25,
-            warmup_steps: 0,
-            backend: Backend::Cpu,
-            n_step: 1,
-            demo_fraction: 0.0,
-            reward_scale: 1.0,
+            hidden: vec![256, 256],
+            action_dim: 2,
+            gamma: 0.99,
+            tau: 0.005,
+            lr: LrSchedule::paper(1_000),
+            init_alpha: 0.1,
+            target_entropy: None,
+            grad_clip: None,
+            clip_norm: mm_nn::ClipNorm::PerTensor,
+            critic_loss: mm_sac::CriticLoss::Mse,
+            critic_layer_norm: false,
+            state_input: mm_sac::StateInput::Raw,
+            bc_alpha: None,
         },
         0,
+        Backend::Cpu,
     )
     .unwrap()
 }

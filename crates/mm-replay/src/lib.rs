@@ -23,6 +23,7 @@
 
 pub mod aes;
 mod error;
+mod experience;
 pub mod lof;
 mod params;
 mod state;
@@ -31,6 +32,7 @@ mod sumtree;
 mod window;
 
 pub use error::{Error, Result};
+pub use experience::Experience;
 pub use params::AesParams;
 pub use store::{NStep, Store, StoreConfig, TransitionBatch, WindowConfig, unpack_maps};
 pub use sumtree::SumTree;

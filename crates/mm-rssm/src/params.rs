@@ -150,7 +150,10 @@ mod tests {
         let net = p.net_config(30, 41, 2);
         let cpu = RssmConfig::cpu_default(30, 41, 2);
         assert_eq!(net.encoder, cpu.encoder);
-        assert_eq!((net.deter, net.stoch, net.classes), (cpu.deter, cpu.stoch, cpu.classes));
+        assert_eq!(
+            (net.deter, net.stoch, net.classes),
+            (cpu.deter, cpu.stoch, cpu.classes)
+        );
         assert_eq!(net.grad_clip, cpu.grad_clip);
         assert_eq!(net.loss.state, STATE_SCALE);
         assert!(net.validate().is_ok());

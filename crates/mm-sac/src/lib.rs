@@ -6,8 +6,10 @@
 //!   sharing one encoder pass; target critics), their optimisers, one
 //!   [`Sac::update`] on a [`mm_replay::TransitionBatch`], batched acting,
 //!   and the batched `Q(o, a)` / `pi(o)` a planner needs;
-//! - [`SacAgent`]: SAC with its [`mm_replay::Store`], warm-up and replay
-//!   ratio, as an `mm-core` [`Agent`](mm_core::Agent).
+//! - [`SacLearner`]: SAC's learning schedule (warm-up, replay ratio,
+//!   n-step batches, demonstrations) on the [`mm_replay::Experience`] a
+//!   method lends it; SAC holds no store (the `n2m2` agent of `mm-method`
+//!   owns one and hands it over).
 
 mod agent;
 mod cpu;
@@ -16,7 +18,7 @@ mod nets;
 mod params;
 mod sac;
 
-pub use agent::{SacAgent, SacAgentConfig};
+pub use agent::{SacAgentConfig, SacLearner};
 pub use error::{Error, Result};
 pub use nets::{Actor, Critic, LogAlpha};
 pub use params::{DemoMix, EncoderParams, SacParams};

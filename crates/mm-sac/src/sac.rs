@@ -782,6 +782,36 @@ fn normal(rng: &mut ChaCha8Rng) -> f32 {
     ((-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()) as f32
 }
 
+/// The actor as a policy (no warm-up: [`crate::SacLearner::act`] adds it),
+/// for a planner's proposals.
+impl mm_core::Policy for Sac {
+    fn act(&mut self, obs: &ObsBatch, mode: ActMode, out: &mut [f32]) -> mm_core::Result<()> {
+        Ok(Sac::act(self, obs, mode, out)?)
+    }
+}
+
+/// The critic `min(Q1, Q2)(o, a)`, for a planner's horizon value (paper
+/// equation 8).
+impl mm_core::QFunction for Sac {
+    fn q_values(
+        &mut self,
+        obs: &ObsBatch,
+        actions: &[f32],
+        out: &mut [f32],
+    ) -> mm_core::Result<()> {
+        let q = Sac::q_values(self, &obs.maps, &obs.states, actions)?;
+        if out.len() != q.len() {
+            return Err(mm_core::Error::Shape {
+                what: "Q values",
+                expected: q.len(),
+                got: out.len(),
+            });
+        }
+        out.copy_from_slice(&q);
+        Ok(())
+    }
+}
+
 impl mm_core::Resumable for Sac {
     /// The update count, the noise generator and, on [`Backend::Cpu`], the
     /// flat parameters and Adam moments of the CPU path; on

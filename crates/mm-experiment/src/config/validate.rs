@@ -2,8 +2,8 @@
 
 use super::types::ExperimentConfig;
 
-pub(crate) use mm_core::Violation;
 use mm_core::Checker;
+pub(crate) use mm_core::Violation;
 
 impl ExperimentConfig {
     /// Checks every value against its allowed range, and the relations between

@@ -1,6 +1,7 @@
 //! The paper's method (`ours`): SAC and the RSSM learn in the same process
-//! from one store (SAC's transitions, the world model's AES or uniform
-//! windows, section 4.1), and CEM model-predictive forward planning (MPFP,
+//! from one store that the agent owns (SAC's transitions, the world
+//! model's AES or uniform windows, section 4.1; each learner is lent the
+//! store for its updates), and CEM model-predictive forward planning (MPFP,
 //! section 4.2) chooses the executed action in training and in evaluation.
 //! The ablations of Table 4 are switches of the same agent.
 
@@ -8,47 +9,12 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 
 use mm_core::{ActMode, Agent, ObsBatch, Policy, Transition, UpdateStats};
-use mm_planner::{Cem, CemConfig, HorizonSchedule};
-use mm_replay::WindowConfig;
-use mm_rssm::{Belief, Filtered, RssmConfig as NetConfig, WorldModel};
-use mm_sac::SacAgent;
+use mm_planner::{Cem, HorizonSchedule};
+use mm_replay::Experience;
+use mm_rssm::{Belief, Filtered, WorldModel};
+use mm_sac::SacLearner;
 use rand::{RngExt as _, SeedableRng as _};
 use rand_chacha::ChaCha8Rng;
-
-use crate::ExperimentConfig;
-
-/// The world model of a resolved config: `[rssm]` sizes and losses, the
-/// policy's map-encoder design (paper section 5.1) at the world model's
-/// own widths (`rssm.encoder_channels`) with an `rssm.hidden`-wide
-/// embedding.
-pub fn rssm_net_config(
-    config: &ExperimentConfig,
-    spec: mm_core::ObsSpec,
-    action_dim: usize,
-) -> NetConfig {
-    config
-        .rssm
-        .net_config(spec.map_side, spec.state_dim, action_dim)
-}
-
-/// The store's windows: `rssm.seq_len` transitions, chosen by AES with the
-/// `[aes]` weights and switches, or uniformly when `aes.enabled` is off.
-pub fn window_config(config: &ExperimentConfig) -> WindowConfig {
-    config.aes.window_config(config.rssm.seq_len)
-}
-
-/// CEM of `[planner]`, discounting with SAC's gamma.
-pub fn cem_config(config: &ExperimentConfig) -> CemConfig {
-    let p = &config.planner;
-    CemConfig {
-        candidates: p.candidates,
-        elites: p.elites,
-        iterations: p.iterations,
-        min_std: p.min_std,
-        max_std: p.max_std,
-        gamma: config.sac.gamma,
-    }
-}
 
 /// When the agent plans and how the world model keeps pace.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -69,27 +35,9 @@ pub struct OursSettings {
     pub rssm_updates_per_step: f64,
     /// Environment steps before any learning (SAC's warm-up).
     pub warmup_steps: u64,
-}
-
-impl OursSettings {
-    /// The settings of a resolved config.
-    pub fn from_config(config: &ExperimentConfig) -> Self {
-        let p = &config.planner;
-        Self {
-            plan_train: p.train,
-            plan_eval: p.eval,
-            train_plan_fraction: p.train_plan_fraction,
-            schedule: HorizonSchedule {
-                start: p.horizon_start,
-                end: p.horizon_end,
-                steps: config.train.env_steps,
-            },
-            horizon_eval: p.horizon_eval,
-            rssm_batch: config.rssm.batch,
-            rssm_updates_per_step: f64::from(config.rssm.updates_per_step),
-            warmup_steps: config.sac.warmup_steps,
-        }
-    }
+    /// How imagined steps get their latent (paper equation 7's decode and
+    /// re-encode, or Dreamer's prior).
+    pub imagination: mm_rssm::ImaginationMode,
 }
 
 /// Where the time of a run went (wall clock, since the agent was made).
@@ -123,7 +71,12 @@ struct Stream {
 /// filters as they were ([`OursAgent::set_evaluating`]).
 #[derive(Debug)]
 pub struct OursAgent {
-    sac: SacAgent,
+    /// The one store, with the episodes in progress.
+    experience: Experience,
+    sac: SacLearner,
+    /// SAC's warm-up actions and batches (the generator the N^2M^2 agent
+    /// draws them from, for the same seed).
+    sac_rng: ChaCha8Rng,
     wm: Filtered,
     cem: Cem,
     settings: OursSettings,
@@ -144,23 +97,25 @@ impl OursAgent {
     /// The agent for `slots` environment slots (the larger of the training
     /// and evaluation vectors), every random choice derived from `seed`.
     pub fn new(
-        sac: SacAgent,
+        sac: SacLearner,
+        experience: Experience,
         world_model: WorldModel,
         cem: Cem,
         settings: OursSettings,
         slots: usize,
-        imagination: mm_rssm::ImaginationMode,
         seed: u64,
     ) -> Self {
         let action_dim = world_model.config().action_dim;
-        let wm = Filtered::new(world_model, slots, imagination);
+        let wm = Filtered::new(world_model, slots, settings.imagination);
         let stash = Stream {
             belief: wm.belief.clone(),
             starting: wm.starting.clone(),
             prev: vec![0.0; slots * action_dim],
         };
         Self {
+            experience,
             sac,
+            sac_rng: ChaCha8Rng::seed_from_u64(mm_core::derive_seed(seed, &[2])),
             wm,
             cem,
             settings,
@@ -176,15 +131,20 @@ impl OursAgent {
         }
     }
 
-    /// SAC (actor, critics and the shared store).
-    pub fn sac(&self) -> &SacAgent {
+    /// SAC (actor and critics).
+    pub fn sac(&self) -> &SacLearner {
         &self.sac
     }
 
-    /// Demonstrations for SAC's batches ([`SacAgent::set_demonstrations`];
+    /// The store both learners sample from, with the episodes in progress.
+    pub fn experience(&self) -> &Experience {
+        &self.experience
+    }
+
+    /// Demonstrations for SAC's batches ([`Experience::set_demonstrations`];
     /// the world model trains on the agent's own windows only).
     pub fn set_demonstrations(&mut self, demos: mm_replay::Store) -> mm_core::Result<()> {
-        self.sac
+        self.experience
             .set_demonstrations(demos)
             .map_err(mm_core::Error::other)
     }
@@ -292,7 +252,7 @@ impl Policy for OursAgent {
         let plan = model_ready
             && self.phase_plans()
             && (self.evaluating
-                || (self.sac.observed() >= self.settings.warmup_steps
+                || (self.experience.observed() >= self.settings.warmup_steps
                     && self.plan_rng.random::<f32>() < self.settings.train_plan_fraction));
         if model_ready && self.phase_plans() {
             let t = Instant::now();
@@ -315,7 +275,7 @@ impl Policy for OursAgent {
                 self.cem
                     .plan_env(
                         &mut self.wm,
-                        &mut self.sac,
+                        self.sac.sac_mut(),
                         s,
                         horizon,
                         &mut out[i * ad..(i + 1) * ad],
@@ -330,7 +290,10 @@ impl Policy for OursAgent {
                 self.timing.planning_train += spent;
             }
         } else {
-            self.sac.act(obs, mode, out)?;
+            let observed = self.experience.observed();
+            self.sac
+                .act(obs, mode, observed, &mut self.sac_rng, out)
+                .map_err(mm_core::Error::other)?;
         }
         for (i, &s) in slots.iter().enumerate() {
             self.prev[s * ad..(s + 1) * ad].copy_from_slice(&out[i * ad..(i + 1) * ad]);
@@ -351,22 +314,31 @@ impl Policy for OursAgent {
 
 impl Agent for OursAgent {
     fn observe(&mut self, transitions: &[Transition]) -> mm_core::Result<()> {
-        self.sac.observe(transitions)
+        self.experience
+            .observe(transitions)
+            .map_err(mm_core::Error::other)
     }
 
     fn update(&mut self, env_steps: u64) -> mm_core::Result<UpdateStats> {
         self.env_steps = env_steps;
-        let mut stats = self.sac.update(env_steps)?;
+        let mut stats = self
+            .sac
+            .update(&self.experience, env_steps, &mut self.sac_rng)
+            .map_err(mm_core::Error::other)?;
         let past = env_steps.saturating_sub(self.settings.warmup_steps);
         let due = (past as f64 * self.settings.rssm_updates_per_step).floor() as u64;
         let t = Instant::now();
         let (mut done, mut loss, mut map, mut kl) = (0u32, 0.0f64, 0.0f64, 0.0f64);
-        while self.wm.model.steps() < due && !self.sac.store().is_empty() {
-            let s = {
-                let (wm, sac, rng) = (&mut self.wm.model, &mut self.sac, &mut self.window_rng);
-                wm.train_on(sac.store_mut(), self.settings.rssm_batch, rng)
-                    .map_err(mm_core::Error::other)?
-            };
+        while self.wm.model.steps() < due && !self.experience.store().is_empty() {
+            let s = self
+                .wm
+                .model
+                .train_on(
+                    self.experience.store_mut(),
+                    self.settings.rssm_batch,
+                    &mut self.window_rng,
+                )
+                .map_err(mm_core::Error::other)?;
             loss += f64::from(s.loss);
             map += f64::from(s.map);
             kl += f64::from(s.kl);
@@ -391,14 +363,19 @@ fn nanos(d: Duration) -> u64 {
     u64::try_from(d.as_nanos()).unwrap_or(u64::MAX)
 }
 
-/// Everything the agent carries between steps: SAC with its store, the
+/// Everything the agent carries between steps: SAC, the store, the
 /// world model, the planner's generator, both streams' beliefs and last
 /// actions, the counters and generators of this agent, and the time spent
 /// so far.
 impl mm_core::Resumable for OursAgent {
     fn save_state(&self, prefix: &str, state: &mut mm_core::State) -> mm_core::Result<()> {
         use mm_core::state::{Array, key};
-        self.sac.save_state(&key(prefix, "sac"), state)?;
+        // The keys of the N^2M^2 agent under "sac" (its networks, its store,
+        // its generator), so that the two agents' states read alike.
+        let sac = key(prefix, "sac");
+        self.sac.save_state(&key(&sac, "sac"), state)?;
+        self.experience.save_state(&sac, state)?;
+        state.put_rng(&key(&sac, "rng"), &self.sac_rng);
         self.wm.model.save_state(&key(prefix, "wm"), state)?;
         self.cem.save_state(&key(prefix, "cem"), state)?;
         self.wm.belief.save_state(&key(prefix, "belief"), state);
@@ -433,7 +410,10 @@ impl mm_core::Resumable for OursAgent {
 
     fn load_state(&mut self, prefix: &str, state: &mm_core::State) -> mm_core::Result<()> {
         use mm_core::state::{check_len, key};
-        self.sac.load_state(&key(prefix, "sac"), state)?;
+        let sac = key(prefix, "sac");
+        self.sac.load_state(&key(&sac, "sac"), state)?;
+        self.experience.load_state(&sac, state)?;
+        self.sac_rng = state.rng(&key(&sac, "rng"))?;
         self.wm.model.load_state(&key(prefix, "wm"), state)?;
         self.cem.load_state(&key(prefix, "cem"), state)?;
         self.wm.belief.load_state(&key(prefix, "belief"), state)?;

@@ -1,0 +1,21 @@
+//! The methods of the paper's tables as `mm-core` agents, usable without
+//! the experiment platform (no configuration files, plots, run folders or
+//! logs here):
+//!
+//! - [`SacAgent`]: N^2M^2's learner, SAC with the store it owns
+//!   (episodes enter the store when they end; SAC samples from it);
+//! - [`OursAgent`]: the paper's method, SAC and an RSSM world model
+//!   learning from one store (AES or uniform windows for the model),
+//!   CEM model-predictive forward planning through the model in training
+//!   and in evaluation; the ablations of Table 4 are its switches
+//!   ([`OursSettings`], the store's [`mm_replay::WindowConfig`]).
+//!
+//! Each agent owns its [`mm_replay::Experience`] and lends it to its
+//! learners: data flows env -> loop -> method -> store -> learners ->
+//! planner.
+
+mod ours;
+mod sac_agent;
+
+pub use ours::{OursAgent, OursSettings, Timing};
+pub use sac_agent::SacAgent;
