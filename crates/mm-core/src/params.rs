@@ -56,9 +56,10 @@ impl Checker {
         }
     }
 
-    /// `value > 0` and finite.
-    pub fn positive(&mut self, key: &str, value: f64) {
-        if !(value.is_finite() && value > 0.0) {
+    /// `value > 0` and finite (the message shows `value` as given).
+    pub fn positive<T: Into<f64> + std::fmt::Display + Copy>(&mut self, key: &str, value: T) {
+        let v: f64 = value.into();
+        if !(v.is_finite() && v > 0.0) {
             self.fail(
                 key,
                 format!("{value} is out of range: must be finite and > 0"),

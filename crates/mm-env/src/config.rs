@@ -1,6 +1,7 @@
 //! Configuration of the simulator: the `[scene]` and `[env]` sections of a
 //! run's TOML.
 
+use mm_core::Checker;
 use serde::{Deserialize, Serialize};
 
 use crate::{Error, Result};
@@ -362,60 +363,30 @@ fn is_zero(v: &f32) -> bool {
     *v == 0.0
 }
 
-/// Collects the first out-of-range key of a section.
-struct Checker(Result<()>);
-
-impl Checker {
-    fn fail(&mut self, key: &str, message: String) {
-        if self.0.is_ok() {
-            self.0 = Err(Error::Config {
-                key: key.to_owned(),
-                message,
-            });
-        }
-    }
-
-    fn range<T: PartialOrd + std::fmt::Display + Copy>(
-        &mut self,
-        key: &str,
-        value: T,
-        lo: T,
-        hi: T,
-    ) {
-        if !(lo <= value && value <= hi) {
-            self.fail(
-                key,
-                format!("{value} is out of range: allowed [{lo}, {hi}]"),
-            );
-        }
-    }
-
-    fn positive(&mut self, key: &str, value: f32) {
-        if !(value.is_finite() && value > 0.0) {
-            self.fail(
-                key,
-                format!("{value} is out of range: must be finite and > 0"),
-            );
-        }
-    }
+/// A checker's first violation as this crate's error.
+fn config_error(checked: std::result::Result<(), mm_core::Violation>) -> Result<()> {
+    checked.map_err(|v| Error::Config {
+        key: v.key,
+        message: v.message,
+    })
 }
 
 impl SceneConfig {
     /// Checks every value against its range; the error names the key.
     pub fn validate(&self) -> Result<()> {
-        let mut c = Checker(Ok(()));
+        let mut c = Checker::new();
         c.range("scene.obstacles", self.obstacles, 0, 40);
         c.range("scene.dynamic_obstacles", self.dynamic_obstacles, 0, 20);
         c.range("scene.dynamic_speed", self.dynamic_speed, 0.0, 2.0);
         c.range("scene.max_attempts", self.max_attempts, 1, 100_000);
-        c.0
+        config_error(c.finish())
     }
 }
 
 impl EnvConfig {
     /// Checks every value against its range; the error names the key.
     pub fn validate(&self) -> Result<()> {
-        let mut c = Checker(Ok(()));
+        let mut c = Checker::new();
         c.range("env.map_side", self.map_side, 4, 256);
         c.range("env.map_resolution", self.map_resolution, 0.01, 1.0);
         c.range("env.global_resolution", self.global_resolution, 0.01, 0.5);
@@ -470,6 +441,6 @@ impl EnvConfig {
         c.positive("env.reward.pos_scale", r.pos_scale);
         c.positive("env.reward.rot_scale", r.rot_scale);
         c.range("env.reward.action_change", r.action_change, 0.0, 1e6);
-        c.0
+        config_error(c.finish())
     }
 }

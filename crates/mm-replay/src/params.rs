@@ -84,7 +84,7 @@ impl AesParams {
         c.range("aes.lambda", self.lambda, 0.0, 1e6);
         c.range("aes.lof_k", self.lof_k, 1, 1000);
         c.range("aes.keep_fraction", self.keep_fraction, 0.0, 1.0);
-        c.positive("aes.keep_fraction", self.keep_fraction.into());
+        c.positive("aes.keep_fraction", f64::from(self.keep_fraction));
         c.range("aes.alpha", self.alpha, 0.0, 10.0);
         c.range("aes.beta", self.beta, 0.0, 1.0);
         c.finish()

@@ -108,7 +108,7 @@ impl RssmParams {
         }
         c.range("rssm.free_bits", self.free_bits, 0.0, 1e3);
         c.range("rssm.unimix", self.unimix, 0.0, 1.0);
-        c.positive("rssm.grad_clip", self.grad_clip.into());
+        c.positive("rssm.grad_clip", f64::from(self.grad_clip));
         c.finish()
     }
 

@@ -135,7 +135,7 @@ impl SacParams {
         c.range("sac.n_step", self.n_step, 1, 1000);
         c.range("sac.reward_scale", self.reward_scale, 1e-6, 1e6);
         if let Some(clip) = self.grad_clip {
-            c.positive("sac.grad_clip", clip.into());
+            c.positive("sac.grad_clip", f64::from(clip));
         }
         for (i, ch) in self.encoder.channels.iter().enumerate() {
             c.range(&format!("sac.encoder.channels[{i}]"), *ch, 1, 1024);

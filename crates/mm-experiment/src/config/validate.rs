@@ -38,7 +38,7 @@ impl ExperimentConfig {
         c.range("planner.horizon_start", p.horizon_start, 1, 1000);
         c.range("planner.horizon_end", p.horizon_end, p.horizon_start, 1000);
         c.range("planner.horizon_eval", p.horizon_eval, 1, 1000);
-        c.positive("planner.min_std", p.min_std.into());
+        c.positive("planner.min_std", f64::from(p.min_std));
         c.range("planner.max_std", p.max_std, p.min_std, 100.0);
         c.range(
             "planner.train_plan_fraction",
@@ -50,7 +50,7 @@ impl ExperimentConfig {
         c.range("demos.episodes", d.episodes, 1, 100_000);
         c.range("demos.fraction", d.fraction, 0.0, 0.95);
         if let Some(a) = d.bc_alpha {
-            c.positive("demos.bc_alpha", a.into());
+            c.positive("demos.bc_alpha", f64::from(a));
         }
         c.finish()
     }
