@@ -70,6 +70,67 @@ pub trait Env: Send {
 
     /// Metrics of the current (or just finished) episode.
     fn episode_metrics(&self) -> EpisodeMetrics;
+
+    /// Makes every following [`Env::step`] repeat its action `repeat`
+    /// times (frame skip, as N^2M^2's `TaskSettableEnvSkip`, mobile-rl
+    /// `scripts/modulation/utils.py`): the step's reward is
+    /// `sum_t discount^t r_t` over the repeats, the episode may end on any
+    /// of them, and the step's flags are those of any repeat. An
+    /// environment that cannot repeat refuses anything but 1 (the default).
+    fn set_action_repeat(&mut self, repeat: u32, discount: f32) -> Result<()> {
+        let _ = discount;
+        refuse_repeat(repeat)
+    }
+
+    /// The current action repeat ([`Env::set_action_repeat`]).
+    fn action_repeat(&self) -> u32 {
+        1
+    }
+}
+
+/// The error of an environment without action repeat asked for `repeat`.
+fn refuse_repeat(repeat: u32) -> Result<()> {
+    if repeat == 1 {
+        Ok(())
+    } else {
+        Err(crate::Error::OutOfRange {
+            what: "action repeat",
+            value: repeat.to_string(),
+            allowed: "1 (this environment does not repeat actions)",
+        })
+    }
+}
+
+/// Combines the steps of one action repeated: `step` is called until it
+/// has run `repeat` times or the episode ends; the reward is
+/// `sum_t discount^t r_t`, the flags are set when any repeat set them
+/// (the goal index is the last one), the observation is the last.
+/// For environments implementing [`Env::set_action_repeat`].
+pub fn repeat_step(
+    repeat: u32,
+    discount: f32,
+    mut step: impl FnMut() -> Result<Step>,
+) -> Result<Step> {
+    let mut out = step()?;
+    let mut weight = 1.0f32;
+    for _ in 1..repeat {
+        if out.done() {
+            break;
+        }
+        let next = step()?;
+        weight *= discount;
+        out.reward += weight * next.reward;
+        out.obs = next.obs;
+        out.terminated = next.terminated;
+        out.truncated = next.truncated;
+        let (a, b) = (&mut out.info, next.info);
+        a.ik_failure |= b.ik_failure;
+        a.collision |= b.collision;
+        a.success |= b.success;
+        a.joint_speed_violation |= b.joint_speed_violation;
+        a.subgoal = b.subgoal;
+    }
+    Ok(out)
 }
 
 impl<E: Env + ?Sized> Env for Box<E> {
@@ -84,6 +145,12 @@ impl<E: Env + ?Sized> Env for Box<E> {
     }
     fn episode_metrics(&self) -> EpisodeMetrics {
         (**self).episode_metrics()
+    }
+    fn set_action_repeat(&mut self, repeat: u32, discount: f32) -> Result<()> {
+        (**self).set_action_repeat(repeat, discount)
+    }
+    fn action_repeat(&self) -> u32 {
+        (**self).action_repeat()
     }
 }
 
@@ -126,6 +193,14 @@ pub trait VecEnv {
     /// Steps every environment with its action (`actions` is `[num_envs, dim]`
     /// row-major), resetting those whose episode ends.
     fn step(&mut self, actions: &[f32]) -> Result<VecStep>;
+
+    /// [`Env::set_action_repeat`] on every environment (a frame-skip
+    /// curriculum calls it between steps). Vectors of environments that
+    /// cannot repeat refuse anything but 1 (the default).
+    fn set_action_repeat(&mut self, repeat: u32, discount: f32) -> Result<()> {
+        let _ = discount;
+        refuse_repeat(repeat)
+    }
 }
 
 /// The outcome of stepping one environment of a vector with auto-reset.
@@ -264,6 +339,12 @@ impl<E: Env> VecEnv for SequentialVecEnv<E> {
         }
         collect_vec_step(spec, steps)
     }
+
+    fn set_action_repeat(&mut self, repeat: u32, discount: f32) -> Result<()> {
+        self.envs
+            .iter_mut()
+            .try_for_each(|e| e.set_action_repeat(repeat, discount))
+    }
 }
 
 #[cfg(test)]
@@ -292,5 +373,58 @@ mod tests {
         assert_eq!(finished, 6);
         assert!(vec.step(&[1.0, 1.0]).is_err(), "wrong action count");
         assert!(vec.step(&[1.0, f32::NAN, 1.0]).is_err(), "NaN action");
+        assert!(vec.set_action_repeat(1, 0.9).is_ok());
+        let err = vec
+            .set_action_repeat(3, 0.9)
+            .expect_err("LineEnv cannot repeat");
+        assert!(err.to_string().contains("action repeat"), "{err}");
+    }
+
+    fn step_of(reward: f32, done: bool, ik: bool, subgoal: usize) -> Step {
+        Step {
+            obs: Observation {
+                map: vec![],
+                state: vec![reward],
+            },
+            reward,
+            terminated: false,
+            truncated: done,
+            info: StepInfo {
+                ik_failure: ik,
+                subgoal,
+                ..StepInfo::default()
+            },
+        }
+    }
+
+    #[test]
+    fn repeat_step_discounts_rewards_ors_flags_and_stops_at_the_end() {
+        let script = [
+            step_of(1.0, false, false, 0),
+            step_of(2.0, false, true, 1),
+            step_of(4.0, false, false, 1),
+        ];
+        let mut calls = 0;
+        let s = repeat_step(3, 0.5, || {
+            calls += 1;
+            Ok(script[calls - 1].clone())
+        })
+        .expect("step");
+        assert_eq!(calls, 3);
+        assert_eq!(s.reward, 1.0 + 0.5 * 2.0 + 0.25 * 4.0);
+        assert!(s.info.ik_failure, "a failure in any repeat is the step's");
+        assert_eq!(s.info.subgoal, 1);
+        assert_eq!(s.obs.state, vec![4.0], "the last observation");
+
+        let ends = [step_of(1.0, false, false, 0), step_of(3.0, true, false, 0)];
+        let mut calls = 0;
+        let s = repeat_step(8, 0.5, || {
+            calls += 1;
+            Ok(ends[calls - 1].clone())
+        })
+        .expect("step");
+        assert_eq!(calls, 2, "no step past the episode's end");
+        assert!(s.truncated);
+        assert_eq!(s.reward, 2.5);
     }
 }

@@ -36,7 +36,7 @@ pub use action::{ActionSpec, check_action};
 pub use agent::{ActMode, Agent, Policy, UpdateStats};
 pub use env::{
     AutoResetStep, Env, EnvSpec, SequentialVecEnv, Step, StepInfo, VecEnv, VecStep,
-    collect_vec_step, episode_seed, step_with_auto_reset,
+    collect_vec_step, episode_seed, repeat_step, step_with_auto_reset,
 };
 pub use error::{Error, Result};
 pub use metrics::{

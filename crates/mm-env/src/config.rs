@@ -275,6 +275,65 @@ pub struct EnvConfig {
     pub step_limit_factor: f32,
     /// Reward weights.
     pub reward: RewardConfig,
+    /// Frame skip in training (off by default). Not written when off, so
+    /// that older run folders keep their hash.
+    #[serde(skip_serializing_if = "FrameSkip::is_off")]
+    pub frame_skip: FrameSkip,
+}
+
+/// Frame skip in training, as N^2M^2's Tiago configuration (mobile-rl
+/// `scripts/model_checkpoints/tiago/config.yaml`: `frame_skip: 8`,
+/// `frame_skip_curriculum: 1000000`, `frame_skip_observe: true`;
+/// `frame_skip_curriculum_fn` and `TaskSettableEnvSkip` in
+/// `scripts/modulation/utils.py`): each of the policy's actions is held for
+/// `max - floor(min(t / anneal_steps, 1) (max - 1))` control periods at
+/// training step `t` (8 down to 1), rewards summed with the agent's
+/// discount; evaluation always repeats once.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FrameSkip {
+    /// Control periods per action at the start of training (1: off).
+    pub max: u32,
+    /// Training steps over which the repeat anneals to 1 (0: held at `max`).
+    pub anneal_steps: u64,
+    /// Whether the repeat, divided by 10, is appended to the state vector
+    /// (in evaluation too, where it is 1) when frame skip is on.
+    pub observe: bool,
+}
+
+impl Default for FrameSkip {
+    fn default() -> Self {
+        Self {
+            max: 1,
+            anneal_steps: 0,
+            observe: true,
+        }
+    }
+}
+
+impl FrameSkip {
+    /// Whether training repeats no action (`max` 1).
+    pub fn is_off(&self) -> bool {
+        self.max <= 1
+    }
+
+    /// Whether the state vector carries the repeat.
+    pub fn observed(&self) -> bool {
+        !self.is_off() && self.observe
+    }
+
+    /// The repeat at training step `step` (N^2M^2's
+    /// `frame_skip_curriculum_fn`).
+    pub fn at(&self, step: u64) -> u32 {
+        if self.is_off() {
+            return 1;
+        }
+        if self.anneal_steps == 0 {
+            return self.max;
+        }
+        let done = (step as f64 / self.anneal_steps as f64).min(1.0);
+        self.max - (done * f64::from(self.max - 1)) as u32
+    }
 }
 
 impl Default for EnvConfig {
@@ -303,6 +362,7 @@ impl Default for EnvConfig {
             plan_lookahead: Vec::new(),
             step_limit_factor: 3.0,
             reward: RewardConfig::default(),
+            frame_skip: FrameSkip::default(),
         }
     }
 }
@@ -353,9 +413,10 @@ impl SegmentWeights {
 
 impl EnvConfig {
     /// The state vector's length: [`STATE_DIM`](crate::STATE_DIM) plus 9
-    /// values per pose of [`plan_lookahead`](Self::plan_lookahead).
+    /// values per pose of [`plan_lookahead`](Self::plan_lookahead), plus
+    /// the action repeat when [`frame_skip`](Self::frame_skip) observes it.
     pub fn state_dim(&self) -> usize {
-        crate::STATE_DIM + 9 * self.plan_lookahead.len()
+        crate::STATE_DIM + 9 * self.plan_lookahead.len() + usize::from(self.frame_skip.observed())
     }
 }
 
@@ -431,6 +492,7 @@ impl EnvConfig {
             );
         }
         c.range("env.step_limit_factor", self.step_limit_factor, 1.0, 100.0);
+        c.range("env.frame_skip.max", self.frame_skip.max, 1, 100);
         let r = &self.reward;
         c.range("env.reward.collision", r.collision, 0.0, 1e6);
         c.range("env.reward.ik_failure", r.ik_failure, 0.0, 1e6);

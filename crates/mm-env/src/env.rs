@@ -128,6 +128,10 @@ pub struct MmEnv {
     done: bool,
     trace: Option<Vec<TraceStep>>,
     pub(crate) oracle: crate::oracle::OracleState,
+    /// Control periods each action is held ([`mm_core::Env::set_action_repeat`]).
+    repeat: u32,
+    /// The discount of the repeats' rewards.
+    repeat_discount: f32,
 }
 
 impl MmEnv {
@@ -179,6 +183,8 @@ impl MmEnv {
             done: true,
             trace: None,
             oracle: crate::oracle::OracleState::default(),
+            repeat: 1,
+            repeat_discount: 1.0,
         };
         env.reset_with(0)?;
         env.done = true;
@@ -496,6 +502,9 @@ impl MmEnv {
             let pose = self.plan.ahead(&self.scene.goals, &self.scene.world, k);
             push_pose(&mut state, &pose);
         }
+        if c.frame_skip.observed() {
+            state.push(self.repeat as f32 / 10.0);
+        }
         debug_assert_eq!(state.len(), self.state_dim());
         Observation { map, state }
     }
@@ -583,6 +592,43 @@ impl mm_core::Env for MmEnv {
             return Err(mm_core::Error::EpisodeOver);
         }
         self.spec().action.check(action)?;
+        let (repeat, discount) = (self.repeat, self.repeat_discount);
+        mm_core::repeat_step(repeat, discount, || self.control_period(action))
+    }
+
+    fn episode_metrics(&self) -> EpisodeMetrics {
+        self.metrics
+    }
+
+    /// Repeats are any number from 1 to 100, `discount` in `(0, 1]`.
+    fn set_action_repeat(&mut self, repeat: u32, discount: f32) -> mm_core::Result<()> {
+        if !(1..=100).contains(&repeat) {
+            return Err(mm_core::Error::OutOfRange {
+                what: "action repeat",
+                value: repeat.to_string(),
+                allowed: "1 to 100",
+            });
+        }
+        if !(discount > 0.0 && discount <= 1.0) {
+            return Err(mm_core::Error::OutOfRange {
+                what: "action repeat's discount",
+                value: discount.to_string(),
+                allowed: "(0, 1]",
+            });
+        }
+        self.repeat = repeat;
+        self.repeat_discount = discount;
+        Ok(())
+    }
+
+    fn action_repeat(&self) -> u32 {
+        self.repeat
+    }
+}
+
+impl MmEnv {
+    /// One control period of `action` (checked by the caller).
+    fn control_period(&mut self, action: &[f32]) -> mm_core::Result<Step> {
         let c = self.config.clone();
         let dt = f64::from(c.dt);
         let fp = self.footprint();
@@ -724,10 +770,6 @@ impl mm_core::Env for MmEnv {
             truncated,
             info,
         })
-    }
-
-    fn episode_metrics(&self) -> EpisodeMetrics {
-        self.metrics
     }
 }
 

@@ -24,6 +24,10 @@ pub struct ParVecEnv<E> {
     actions: Vec<Vec<f32>>,
     /// The latest observation of each environment.
     last: Vec<Option<Observation>>,
+    /// The action repeat of each step of `actions` ([`Env::set_action_repeat`]).
+    repeats: Vec<Vec<u32>>,
+    /// The repeat and discount the environments step with now.
+    repeat: (u32, f32),
 }
 
 impl<E: Env> ParVecEnv<E> {
@@ -46,6 +50,8 @@ impl<E: Env> ParVecEnv<E> {
         Ok(Self {
             actions: vec![Vec::new(); envs.len()],
             last: vec![None; envs.len()],
+            repeats: vec![Vec::new(); envs.len()],
+            repeat: (1, 1.0),
             envs,
             episodes,
             seed,
@@ -88,6 +94,7 @@ impl<E: Env> VecEnv for ParVecEnv<E> {
             let o = o?;
             batch.push(&o)?;
             self.actions[i].clear();
+            self.repeats[i].clear();
             self.last[i] = Some(o);
         }
         Ok(batch)
@@ -118,13 +125,23 @@ impl<E: Env> VecEnv for ParVecEnv<E> {
         for (i, s) in steps.iter().enumerate() {
             if let Some(first) = &s.reset_obs {
                 self.actions[i].clear();
+                self.repeats[i].clear();
                 self.last[i] = Some(first.clone());
             } else {
                 self.actions[i].extend_from_slice(&actions[i * dim..(i + 1) * dim]);
+                self.repeats[i].push(self.repeat.0);
                 self.last[i] = Some(s.step.obs.clone());
             }
         }
         collect_vec_step(spec, steps)
+    }
+
+    fn set_action_repeat(&mut self, repeat: u32, discount: f32) -> Result<()> {
+        for env in &mut self.envs {
+            env.set_action_repeat(repeat, discount)?;
+        }
+        self.repeat = (repeat, discount);
+        Ok(())
     }
 }
 
@@ -138,7 +155,9 @@ fn replay_error(key: String, why: String) -> mm_core::Error {
 /// environment's state is a function of its seed and actions), then checks
 /// that it arrives at the saved observation: a different one, or an
 /// episode that ends during the replay, is an error (an environment that is
-/// not deterministic, or another scene or config).
+/// not deterministic, or another scene or config). With frame skip, each
+/// step's action repeat is saved and replayed too (not written when every
+/// repeat is 1, so that older files load unchanged).
 impl<E: Env> Resumable for ParVecEnv<E> {
     fn save_state(&self, prefix: &str, state: &mut State) -> Result<()> {
         state.put_u64(key(prefix, "seed"), self.seed);
@@ -149,6 +168,15 @@ impl<E: Env> Resumable for ParVecEnv<E> {
         let last: Option<Vec<Observation>> = self.last.iter().cloned().collect();
         if let Some(last) = last {
             state.put_observations(&key(prefix, "last"), &last);
+        }
+        let repeated = self.repeat.0 != 1 || self.repeats.iter().flatten().any(|&r| r != 1);
+        if repeated {
+            state.put_u64(key(prefix, "repeat"), u64::from(self.repeat.0));
+            state.put(key(prefix, "discount"), Array::F32(vec![self.repeat.1]));
+            for (i, r) in self.repeats.iter().enumerate() {
+                let r = r.iter().map(|&r| u64::from(r)).collect();
+                state.put(key(prefix, &format!("repeats.{i}")), Array::U64(r));
+            }
         }
         Ok(())
     }
@@ -171,15 +199,39 @@ impl<E: Env> Resumable for ParVecEnv<E> {
         let saved = state.observations(&last_key)?;
         mm_core::state::check_len(&last_key, saved.len(), self.envs.len())?;
         let dim = self.spec().action.dim;
+        let (repeat, repeats) = if state.contains(&key(prefix, "repeat")) {
+            let to_u32 = |k: &str, v: u64| {
+                u32::try_from(v)
+                    .map_err(|_| replay_error(k.into(), format!("repeat {v} too large")))
+            };
+            let repeat_key = key(prefix, "repeat");
+            let repeat = to_u32(&repeat_key, state.u64(&repeat_key)?)?;
+            let discount_key = key(prefix, "discount");
+            let discount = state.f32s_len(&discount_key, 1)?[0];
+            let repeats = (0..self.envs.len())
+                .map(|i| {
+                    let k = key(prefix, &format!("repeats.{i}"));
+                    let r = state.u64s(&k)?;
+                    mm_core::state::check_len(&k, r.len(), actions[i].len() / dim)?;
+                    r.iter().map(|&v| to_u32(&k, v)).collect::<Result<Vec<_>>>()
+                })
+                .collect::<Result<Vec<_>>>()?;
+            ((repeat, discount), repeats)
+        } else {
+            let repeats = actions.iter().map(|a| vec![1; a.len() / dim]).collect();
+            ((1, 1.0), repeats)
+        };
         let seed = self.seed;
         let replayed: Vec<Result<Observation>> = self.pool.install(|| {
             self.envs
                 .par_iter_mut()
                 .enumerate()
                 .map(|(i, env)| {
+                    env.set_action_repeat(repeats[i].first().copied().unwrap_or(repeat.0), repeat.1)?;
                     let mut obs = env.reset(episode_seed(seed, i, episodes[i]))?;
                     let n = actions[i].len() / dim;
                     for (t, a) in actions[i].chunks_exact(dim).enumerate() {
+                        env.set_action_repeat(repeats[i][t], repeat.1)?;
                         let step = env.step(a)?;
                         if step.done() {
                             return Err(replay_error(
@@ -192,6 +244,7 @@ impl<E: Env> Resumable for ParVecEnv<E> {
                         }
                         obs = step.obs;
                     }
+                    env.set_action_repeat(repeat.0, repeat.1)?;
                     Ok(obs)
                 })
                 .collect()
@@ -210,6 +263,8 @@ impl<E: Env> Resumable for ParVecEnv<E> {
         }
         self.episodes = episodes;
         self.actions = actions;
+        self.repeats = repeats;
+        self.repeat = repeat;
         Ok(())
     }
 }

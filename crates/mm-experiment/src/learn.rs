@@ -402,6 +402,10 @@ fn run_seed<A: Learner>(
         TrainPlan {
             env_steps: config.train.env_steps,
             eval_every: config.train.eval_every,
+            action_repeat: crate::train::ActionRepeat {
+                schedule: config.env.frame_skip,
+                discount: config.sac.gamma,
+            },
         },
         from,
         |agent| {

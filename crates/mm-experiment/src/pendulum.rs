@@ -69,6 +69,7 @@ pub fn sac_pendulum(
         TrainPlan {
             env_steps,
             eval_every,
+            ..TrainPlan::default()
         },
         |agent| evaluate_policy(agent, &mut eval_envs, &seeds),
         progress,

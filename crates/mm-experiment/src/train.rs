@@ -116,12 +116,34 @@ pub struct CurvePoint {
 }
 
 /// How long to train and how often to evaluate.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct TrainPlan {
     /// Environment steps in total (over all environments).
     pub env_steps: u64,
     /// Evaluate every this many environment steps (and at the end).
     pub eval_every: u64,
+    /// How many control periods each action is held, over training
+    /// (frame skip; off by default). Steps count the policy's actions.
+    pub action_repeat: ActionRepeat,
+}
+
+/// A frame-skip curriculum ([`mm_env::FrameSkip`]) and the discount of the
+/// repeats' rewards (the agent's own, as N^2M^2's `TaskSettableEnvSkip`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ActionRepeat {
+    /// The repeat at each training step.
+    pub schedule: mm_env::FrameSkip,
+    /// `sum_t discount^t r_t` over a step's repeats.
+    pub discount: f32,
+}
+
+impl Default for ActionRepeat {
+    fn default() -> Self {
+        Self {
+            schedule: mm_env::FrameSkip::default(),
+            discount: 1.0,
+        }
+    }
 }
 
 /// One training episode that ended.
@@ -308,7 +330,14 @@ where
     };
     let mut actions = vec![0.0; n * spec.action.dim];
     let mut transitions = Vec::with_capacity(n);
+    let mut repeat = None;
     while ls.env_steps < plan.env_steps {
+        let r = &plan.action_repeat;
+        let now = r.schedule.at(ls.env_steps);
+        if repeat != Some(now) && !r.schedule.is_off() {
+            env.set_action_repeat(now, r.discount)?;
+            repeat = Some(now);
+        }
         agent.act(&ls.obs, ActMode::Stochastic, &mut actions)?;
         let vs = env.step(&actions)?;
         transitions.clear();

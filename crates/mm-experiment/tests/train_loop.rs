@@ -60,6 +60,7 @@ fn train_keeps_the_budget_and_evaluates_on_schedule() {
         TrainPlan {
             env_steps: 1_000,
             eval_every: 400,
+            ..TrainPlan::default()
         },
         |a| {
             evals += 1;
@@ -123,6 +124,7 @@ fn an_update_error_stops_training_and_is_reported() {
         TrainPlan {
             env_steps: 2_000,
             eval_every: 500,
+            ..TrainPlan::default()
         },
         |_| {
             evals += 1;

@@ -89,3 +89,74 @@ fn vec_env_is_identical_with_one_and_two_threads() {
     assert_eq!(f1, f2);
     assert!(one == two, "results depend on the thread count");
 }
+
+/// With frame skip: one step of repeat k is k control periods with the
+/// reward discounted, the state vector carries k / 10, and a vector saved
+/// mid-episode after the repeat changed restores onto the same bits.
+#[test]
+fn frame_skip_repeats_observes_and_resumes_identically() {
+    use mm_core::{Resumable as _, State};
+    let config = EnvConfig {
+        frame_skip: mm_env::FrameSkip {
+            max: 4,
+            anneal_steps: 100,
+            observe: true,
+        },
+        ..EnvConfig::default()
+    };
+    assert_eq!(config.frame_skip.at(0), 4);
+    assert_eq!(config.frame_skip.at(50), 3, "4 - floor(0.5 * 3)");
+    assert_eq!(config.frame_skip.at(1_000), 1);
+    let plain = MmEnv::new(EnvConfig::default(), scene(Layout::CrossRoom), 20).expect("env");
+    let mut skipping = MmEnv::new(config.clone(), scene(Layout::CrossRoom), 20).expect("env");
+    assert_eq!(
+        skipping.spec().obs.state_dim,
+        plain.spec().obs.state_dim + 1
+    );
+    let mut plain = plain;
+    let first = skipping.reset(3).expect("reset");
+    plain.reset(3).expect("reset");
+    assert_eq!(first.state.last(), Some(&0.1), "repeat 1 observed as 0.1");
+    skipping.set_action_repeat(3, 0.5).expect("repeat 3");
+    let a = [0.3, -0.2];
+    let s = skipping.step(&a).expect("step");
+    let r: Vec<f32> = (0..3)
+        .map(|_| plain.step(&a).expect("step").reward)
+        .collect();
+    assert_eq!(s.reward, r[0] + 0.5 * r[1] + 0.25 * r[2]);
+    assert_eq!(s.obs.state.last(), Some(&0.3));
+    assert_eq!(
+        skipping.episode_metrics().steps,
+        3,
+        "metrics count control periods"
+    );
+    assert!(skipping.set_action_repeat(0, 0.5).is_err());
+    assert!(skipping.set_action_repeat(2, 1.5).is_err());
+
+    let make = || {
+        let envs = (0..2)
+            .map(|_| MmEnv::training(config.clone(), scene(Layout::CrossRoom)).expect("env"))
+            .collect();
+        ParVecEnv::new(envs, 5, 1).expect("vector")
+    };
+    let mut v = make();
+    v.reset().expect("reset");
+    for t in 0..40 {
+        v.set_action_repeat(if t < 20 { 4 } else { 2 }, 0.99)
+            .expect("repeat");
+        let a = actions(t);
+        v.step(&[a[0], a[1], a[1], a[0]]).expect("step");
+    }
+    let mut state = State::new();
+    v.save_state("envs", &mut state).expect("saved");
+    let mut w = make();
+    w.load_state("envs", &state).expect("restored");
+    for t in 40..80 {
+        let a = actions(t);
+        let (x, y) = (
+            v.step(&[a[0], a[1], a[1], a[0]]).expect("step"),
+            w.step(&[a[0], a[1], a[1], a[0]]).expect("step"),
+        );
+        assert_eq!(x, y, "step {t}");
+    }
+}
