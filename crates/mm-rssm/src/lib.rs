@@ -24,7 +24,9 @@
 //! - [`Inference`]: filtering and imagination run on a flat-buffer copy of
 //!   the networks with `mm-nn`'s CPU kernels by default (`Inference::Cpu`,
 //!   tested equal to burn's outputs); `Inference::Burn` keeps burn's path
-//!   (the route to a GPU backend). Training is burn's either way.
+//!   (the route to a GPU backend). Training is burn's either way. The
+//!   filtering step and the imagination loop are written once over the
+//!   two (`rollout.rs`).
 //!
 //! Which of Dreamer V3's versions the choices follow is in
 //! `docs/PAPER-READINGS.md` ("World model").
@@ -35,6 +37,7 @@ mod error;
 mod fast;
 mod model;
 mod params;
+mod rollout;
 mod world_model;
 
 pub use config::{ImaginationMode, LossScales, MapDecoderKind, RssmConfig};

@@ -3,19 +3,20 @@
 use std::path::Path;
 
 use burn::module::Module as _;
-use burn::tensor::activation::{log_softmax, sigmoid, softmax, softplus};
+use burn::tensor::activation::{log_softmax, softplus};
 use burn::tensor::{Device, Tensor, TensorData};
-use mm_core::{Imagination, ObsBatch, ObsSpec};
+use mm_core::{Imagination, ObsBatch};
 use mm_nn::checkpoint::Checkpoint;
-use mm_nn::{Optimizer, OptimizerConfig, TwoHot, init_params, symexp, symlog};
+use mm_nn::{Optimizer, OptimizerConfig, TwoHot, init_params, symlog};
 use mm_replay::{Store, WindowBatch};
 use rand::SeedableRng as _;
 use rand_chacha::ChaCha8Rng;
 
-use crate::dist::{kl_losses, sample_one_hot, straight_through, unimix_probs};
+use crate::dist::{kl_losses, straight_through, unimix_probs};
 use crate::error::check_len;
 use crate::fast::{FastNet, Scratch};
 use crate::model::RssmNet;
+use crate::rollout::{self, BurnKernels, CpuKernels, cat_rows, decoded_spec};
 use crate::{Error, ImaginationMode, Result, RssmConfig};
 
 /// Losses of one training step (means over the real transitions).
@@ -141,15 +142,6 @@ pub enum Inference {
     Burn,
 }
 
-/// `[h, z]` rows.
-fn cat_rows(h: &[f32], d: usize, z: &[f32], sf: usize, rows: usize, out: &mut Vec<f32>) {
-    out.clear();
-    for r in 0..rows {
-        out.extend_from_slice(&h[r * d..(r + 1) * d]);
-        out.extend_from_slice(&z[r * sf..(r + 1) * sf]);
-    }
-}
-
 fn tensor2(values: Vec<f32>, rows: usize, cols: usize, device: &Device) -> Tensor<2> {
     Tensor::from_data(TensorData::new(values, [rows, cols]), device)
 }
@@ -220,6 +212,21 @@ impl WorldModel {
             self.fast = Some(FastNet::from_burn(self.net(), &self.config, &self.twohot)?);
         }
         Ok(())
+    }
+
+    /// The CPU path's kernels and the sampling generator (after
+    /// [`Self::ensure_fast`]).
+    fn cpu_kernels(&mut self) -> Result<(CpuKernels<'_>, &mut ChaCha8Rng)> {
+        let Some(fast) = &self.fast else {
+            return Err(Error::Config("the CPU inference copy is not built".into()));
+        };
+        let kernels = CpuKernels {
+            fast,
+            scratch: &mut self.scratch,
+            spec: decoded_spec(&self.config),
+            embed: Vec::new(),
+        };
+        Ok((kernels, &mut self.rng))
     }
 
     fn net(&self) -> &RssmNet {
@@ -488,38 +495,24 @@ impl WorldModel {
         check_len("observe: first flags", n, first.len())?;
         check_len("observe: belief h", n * d, belief.deter.len())?;
         check_len("observe: belief z", n * sf, belief.stoch.len())?;
-        if self.inference == Inference::Cpu {
-            return self.observe_cpu(belief, obs, prev_actions, first);
-        }
-        let dev = self.device.clone();
-        let (s, k, unimix) = (self.config.stoch, self.config.classes, self.config.unimix);
-        let (cells, sd) = (self.config.map_cells(), self.config.encoder.state_dim);
-        let mut deter = belief.deter.clone();
-        for (i, &f) in first.iter().enumerate() {
-            if f {
-                deter[i * d..(i + 1) * d].fill(0.0);
+        let c = self.config.clone();
+        match self.inference {
+            Inference::Cpu => {
+                self.ensure_fast()?;
+                let (mut k, rng) = self.cpu_kernels()?;
+                rollout::filter(&mut k, &c, rng, belief, obs, prev_actions, first)
+            }
+            Inference::Burn => {
+                let net = self.infer().clone();
+                let mut k = BurnKernels {
+                    net: &net,
+                    config: &c,
+                    twohot: &self.twohot,
+                    device: self.device.clone(),
+                };
+                rollout::filter(&mut k, &c, &mut self.rng, belief, obs, prev_actions, first)
             }
         }
-        let net = self.infer().clone();
-        let h0 = tensor2(deter, n, d, &dev);
-        let stepped = net.step(
-            h0.clone(),
-            tensor2(belief.stoch.clone(), n, sf, &dev),
-            tensor2(prev_actions.to_vec(), n, ad, &dev),
-        );
-        // Rows starting an episode keep h = 0.
-        let keep: Vec<f32> = first.iter().map(|&f| f32::from(u8::from(!f))).collect();
-        let keep = tensor2(keep, n, 1, &dev);
-        let h = stepped * keep.clone() + h0 * (keep.neg() + 1.0);
-        let e = net.embed(
-            tensor2(obs.maps.clone(), n, cells, &dev),
-            tensor2(obs.states.clone(), n, sd, &dev),
-        );
-        let post = unimix_probs(net.post_logits(h.clone(), e).reshape([n, s, k]), unimix);
-        let z = sample_one_hot(&to_vec(post), k, &mut self.rng);
-        belief.deter = to_vec(h);
-        belief.stoch = z;
-        Ok(())
     }
 
     /// The observations the model decodes from `belief` (occupancy
@@ -555,12 +548,12 @@ impl WorldModel {
         start: &Belief,
         horizon: usize,
         mode: ImaginationMode,
-        mut actions: Actions<'_>,
+        actions: Actions<'_>,
         keep_steps: bool,
     ) -> Result<Imagined> {
         let c = self.config.clone();
         let n = start.len;
-        let (d, sf, ad, s, k) = (c.deter, c.stoch_flat(), c.action_dim, c.stoch, c.classes);
+        let (d, sf, ad) = (c.deter, c.stoch_flat(), c.action_dim);
         if horizon == 0 {
             return Err(Error::Config(
                 "imagination horizon must be at least 1".into(),
@@ -571,257 +564,32 @@ impl WorldModel {
         if let Actions::Given(a) = &actions {
             check_len("imagine: action sequences", n * horizon * ad, a.len())?;
         }
-        if self.inference == Inference::Cpu {
-            return self.imagine_cpu(start, horizon, mode, actions, keep_steps);
-        }
-        let dev = self.device.clone();
-        let net = self.infer().clone();
-        let spec = decoded_spec(&c);
-        let mut h = tensor2(start.deter.clone(), n, d, &dev);
-        let mut z = tensor2(start.stoch.clone(), n, sf, &dev);
-        let mut out = Imagined {
-            imagination: Imagination {
-                batch: n,
-                horizon,
-                rewards: vec![0.0; n * horizon],
-                continues: vec![0.0; n * horizon],
-                final_obs: ObsBatch::with_capacity(spec, 0),
-                actions: vec![0.0; n * horizon * ad],
-            },
-            steps: Vec::new(),
-            belief: start.clone(),
-        };
-        let decode = |net: &RssmNet, feat: Tensor<2>| -> Result<ObsBatch> {
-            let maps = to_vec(sigmoid(net.map_logits(feat.clone())));
-            let states = to_vec(symexp(net.state_dec.forward(feat)));
-            ObsBatch::from_parts(spec, maps, states).map_err(|e| Error::BadInput(e.to_string()))
-        };
-        let mut step_actions = vec![0.0f32; n * ad];
-        let mut obs_now: Option<ObsBatch> = None;
-        for step in 0..horizon {
-            match &mut actions {
-                Actions::Given(a) => {
-                    for r in 0..n {
-                        let src = &a[(r * horizon + step) * ad..(r * horizon + step + 1) * ad];
-                        step_actions[r * ad..(r + 1) * ad].copy_from_slice(src);
-                    }
-                }
-                Actions::Policy(policy) => {
-                    let obs = match obs_now.take() {
-                        Some(o) => o,
-                        None => decode(&net, Tensor::cat(vec![h.clone(), z.clone()], 1))?,
-                    };
-                    policy(&obs, &mut step_actions)?;
-                    check_len("imagine: policy actions", n * ad, step_actions.len())?;
-                }
+        match self.inference {
+            Inference::Cpu => {
+                self.ensure_fast()?;
+                let (mut k, rng) = self.cpu_kernels()?;
+                rollout::imagine(&mut k, &c, rng, start, horizon, mode, actions, keep_steps)
             }
-            for r in 0..n {
-                out.imagination.actions[(r * horizon + step) * ad..(r * horizon + step + 1) * ad]
-                    .copy_from_slice(&step_actions[r * ad..(r + 1) * ad]);
-            }
-            h = net.step(h, z, tensor2(step_actions.clone(), n, ad, &dev));
-            let prior = unimix_probs(net.prior_logits(h.clone()).reshape([n, s, k]), c.unimix);
-            let z_prior = tensor2(
-                sample_one_hot(&to_vec(prior), k, &mut self.rng),
-                n,
-                sf,
-                &dev,
-            );
-            let last = step + 1 == horizon;
-            let wants_obs = keep_steps || last || matches!(actions, Actions::Policy(_));
-            let obs = match mode {
-                ImaginationMode::Latent => {
-                    z = z_prior;
-                    None
-                }
-                ImaginationMode::DecodeReencode => {
-                    // Equation 7: o_hat from (h, z_prior), z_hat = q(h, e(o_hat)).
-                    let o_hat = decode(&net, Tensor::cat(vec![h.clone(), z_prior], 1))?;
-                    let e = net.embed(
-                        tensor2(o_hat.maps.clone(), n, c.map_cells(), &dev),
-                        tensor2(o_hat.states.clone(), n, c.encoder.state_dim, &dev),
-                    );
-                    let post =
-                        unimix_probs(net.post_logits(h.clone(), e).reshape([n, s, k]), c.unimix);
-                    z = tensor2(sample_one_hot(&to_vec(post), k, &mut self.rng), n, sf, &dev);
-                    Some(o_hat)
-                }
-            };
-            let feat = Tensor::cat(vec![h.clone(), z.clone()], 1);
-            let reward_probs = softmax(net.reward_dec.forward(feat.clone()), 1);
-            let reward = to_vec(self.twohot.decode(reward_probs));
-            let cont = to_vec(sigmoid(net.cont_dec.forward(feat.clone())));
-            for r in 0..n {
-                out.imagination.rewards[r * horizon + step] = reward[r];
-                out.imagination.continues[r * horizon + step] = cont[r];
-            }
-            if wants_obs {
-                let obs = match obs {
-                    Some(o) => o,
-                    None => decode(&net, feat)?,
+            Inference::Burn => {
+                let net = self.infer().clone();
+                let mut k = BurnKernels {
+                    net: &net,
+                    config: &c,
+                    twohot: &self.twohot,
+                    device: self.device.clone(),
                 };
-                if keep_steps {
-                    out.steps.push(obs.clone());
-                }
-                if last {
-                    out.imagination.final_obs = obs.clone();
-                }
-                obs_now = Some(obs);
+                rollout::imagine(
+                    &mut k,
+                    &c,
+                    &mut self.rng,
+                    start,
+                    horizon,
+                    mode,
+                    actions,
+                    keep_steps,
+                )
             }
         }
-        out.belief = Belief {
-            len: n,
-            deter: to_vec(h),
-            stoch: to_vec(z),
-        };
-        Ok(out)
-    }
-
-    /// [`WorldModel::observe`] on the CPU path (shapes already checked).
-    fn observe_cpu(
-        &mut self,
-        belief: &mut Belief,
-        obs: &ObsBatch,
-        prev_actions: &[f32],
-        first: &[bool],
-    ) -> Result<()> {
-        self.ensure_fast()?;
-        let (d, k) = (self.config.deter, self.config.classes);
-        let n = belief.len;
-        let Some(fast) = &self.fast else {
-            unreachable!("just built")
-        };
-        let s = &mut self.scratch;
-        let mut h = belief.deter.clone();
-        // Rows are independent through the step; rows starting an episode
-        // are set to h = 0 after it.
-        fast.step(&mut h, &belief.stoch, prev_actions, n, s);
-        for (i, &f) in first.iter().enumerate() {
-            if f {
-                h[i * d..(i + 1) * d].fill(0.0);
-            }
-        }
-        let (mut e, mut probs) = (Vec::new(), Vec::new());
-        fast.embed(&obs.maps, &obs.states, n, &mut e, s)?;
-        fast.post_probs(&h, &e, n, &mut probs, s);
-        belief.stoch = sample_one_hot(&probs, k, &mut self.rng);
-        belief.deter = h;
-        Ok(())
-    }
-
-    /// [`WorldModel::imagine`] on the CPU path (shapes already checked):
-    /// the same steps and the same random draws as the burn path.
-    fn imagine_cpu(
-        &mut self,
-        start: &Belief,
-        horizon: usize,
-        mode: ImaginationMode,
-        mut actions: Actions<'_>,
-        keep_steps: bool,
-    ) -> Result<Imagined> {
-        self.ensure_fast()?;
-        let c = &self.config;
-        let n = start.len;
-        let (d, sf, ad, k) = (c.deter, c.stoch_flat(), c.action_dim, c.classes);
-        let spec = decoded_spec(c);
-        let Some(fast) = &self.fast else {
-            unreachable!("just built")
-        };
-        let s = &mut self.scratch;
-        let rng = &mut self.rng;
-        let mut h = start.deter.clone();
-        let mut z = start.stoch.clone();
-        let mut out = Imagined {
-            imagination: Imagination {
-                batch: n,
-                horizon,
-                rewards: vec![0.0; n * horizon],
-                continues: vec![0.0; n * horizon],
-                final_obs: ObsBatch::with_capacity(spec, 0),
-                actions: vec![0.0; n * horizon * ad],
-            },
-            steps: Vec::new(),
-            belief: start.clone(),
-        };
-        let decode = |feat: &[f32], s: &mut Scratch| -> Result<ObsBatch> {
-            let (mut maps, mut states) = (Vec::new(), Vec::new());
-            fast.decode(feat, n, &mut maps, &mut states, s)?;
-            ObsBatch::from_parts(spec, maps, states).map_err(|e| Error::BadInput(e.to_string()))
-        };
-        let (mut feat, mut probs, mut e) = (Vec::new(), Vec::new(), Vec::new());
-        let (mut rewards, mut conts) = (Vec::new(), Vec::new());
-        let mut step_actions = vec![0.0f32; n * ad];
-        let mut obs_now: Option<ObsBatch> = None;
-        for step in 0..horizon {
-            match &mut actions {
-                Actions::Given(a) => {
-                    for r in 0..n {
-                        let src = &a[(r * horizon + step) * ad..(r * horizon + step + 1) * ad];
-                        step_actions[r * ad..(r + 1) * ad].copy_from_slice(src);
-                    }
-                }
-                Actions::Policy(policy) => {
-                    let obs = match obs_now.take() {
-                        Some(o) => o,
-                        None => {
-                            cat_rows(&h, d, &z, sf, n, &mut feat);
-                            decode(&feat, s)?
-                        }
-                    };
-                    policy(&obs, &mut step_actions)?;
-                    check_len("imagine: policy actions", n * ad, step_actions.len())?;
-                }
-            }
-            for r in 0..n {
-                out.imagination.actions[(r * horizon + step) * ad..(r * horizon + step + 1) * ad]
-                    .copy_from_slice(&step_actions[r * ad..(r + 1) * ad]);
-            }
-            fast.step(&mut h, &z, &step_actions, n, s);
-            fast.prior_probs(&h, n, &mut probs, s);
-            let z_prior = sample_one_hot(&probs, k, rng);
-            let last = step + 1 == horizon;
-            let wants_obs = keep_steps || last || matches!(actions, Actions::Policy(_));
-            let obs = match mode {
-                ImaginationMode::Latent => {
-                    z = z_prior;
-                    None
-                }
-                ImaginationMode::DecodeReencode => {
-                    // Equation 7: o_hat from (h, z_prior), z_hat = q(h, e(o_hat)).
-                    cat_rows(&h, d, &z_prior, sf, n, &mut feat);
-                    let o_hat = decode(&feat, s)?;
-                    fast.embed(&o_hat.maps, &o_hat.states, n, &mut e, s)?;
-                    fast.post_probs(&h, &e, n, &mut probs, s);
-                    z = sample_one_hot(&probs, k, rng);
-                    Some(o_hat)
-                }
-            };
-            cat_rows(&h, d, &z, sf, n, &mut feat);
-            fast.reward_cont(&feat, n, &mut rewards, &mut conts, s);
-            for r in 0..n {
-                out.imagination.rewards[r * horizon + step] = rewards[r];
-                out.imagination.continues[r * horizon + step] = conts[r];
-            }
-            if wants_obs {
-                let obs = match obs {
-                    Some(o) => o,
-                    None => decode(&feat, s)?,
-                };
-                if keep_steps {
-                    out.steps.push(obs.clone());
-                }
-                if last {
-                    out.imagination.final_obs = obs.clone();
-                }
-                obs_now = Some(obs);
-            }
-        }
-        out.belief = Belief {
-            len: n,
-            deter: h,
-            stoch: z,
-        };
-        Ok(out)
     }
 
     /// Writes the networks with the config and the step count as metadata
@@ -1051,15 +819,5 @@ impl Belief {
         )?;
         state.copy_f32s(&format!("{key}.deter"), &mut self.deter)?;
         state.copy_f32s(&format!("{key}.stoch"), &mut self.stoch)
-    }
-}
-
-/// The layout of decoded observations: the model's map side and state
-/// width; no resolution (a decoded map is in the robot's frame, in cells).
-fn decoded_spec(c: &RssmConfig) -> ObsSpec {
-    ObsSpec {
-        map_side: c.encoder.map_side,
-        map_resolution: 0.0,
-        state_dim: c.encoder.state_dim,
     }
 }

@@ -169,8 +169,8 @@ impl SacConfig {
 #[derive(Debug)]
 pub struct Sac {
     config: SacConfig,
-    backend: Backend,
-    cpu: Option<Box<CpuSac>>,
+    /// The one switch between the two implementations.
+    engine: Engine,
     maps: Vec<f32>,
     next_maps: Vec<f32>,
     train_device: Device,
@@ -202,6 +202,17 @@ pub struct UpdateReport {
     pub entropy: f32,
     /// Mean `Q1` on the batch.
     pub q_mean: f32,
+}
+
+/// Which implementation does the work, with what it needs: with
+/// [`Engine::Cpu`] the CPU path owns the parameters and Adam moments while
+/// learning and the burn modules are the checkpoints' templates (written
+/// when saved); with [`Engine::Burn`] the modules and burn's optimisers are
+/// the live state.
+#[derive(Debug)]
+enum Engine {
+    Burn,
+    Cpu(Box<CpuSac>),
 }
 
 fn tensor2(values: &[f32], cols: usize, device: &Device) -> Tensor<2> {
@@ -247,11 +258,11 @@ impl Sac {
         );
         let target = critic.clone().no_grad();
         let log_alpha = LogAlpha::new(config.init_alpha, &train_device);
-        let cpu = match backend {
-            Backend::Cpu => Some(Box::new(CpuSac::new(
+        let engine = match backend {
+            Backend::Cpu => Engine::Cpu(Box::new(CpuSac::new(
                 &config, &actor, &critic, &target, &log_alpha,
             )?)),
-            Backend::Burn => None,
+            Backend::Burn => Engine::Burn,
         };
         let optim = || {
             Optimizer::new(OptimizerConfig {
@@ -263,8 +274,7 @@ impl Sac {
         Ok(Self {
             target_entropy: config.target_entropy.unwrap_or(-(config.action_dim as f32)),
             log_alpha: Some(log_alpha),
-            backend,
-            cpu,
+            engine,
             maps: Vec::new(),
             next_maps: Vec::new(),
             actor: Some(actor),
@@ -293,15 +303,18 @@ impl Sac {
 
     /// The backend running the networks.
     pub fn backend(&self) -> Backend {
-        self.backend
+        match self.engine {
+            Engine::Burn => Backend::Burn,
+            Engine::Cpu(_) => Backend::Cpu,
+        }
     }
 
     /// The current entropy temperature.
     pub fn alpha(&self) -> f32 {
-        if let Some(cpu) = &self.cpu {
-            return cpu.log_alpha.exp();
+        match &self.engine {
+            Engine::Cpu(cpu) => cpu.log_alpha.exp(),
+            Engine::Burn => self.log_alpha.as_ref().map_or(0.0, |a| scalar(a.alpha())),
         }
-        self.log_alpha.as_ref().map_or(0.0, |a| scalar(a.alpha()))
     }
 
     fn noise_values(&mut self, rows: usize) -> Vec<f32> {
@@ -376,10 +389,9 @@ impl Sac {
         let mut next_maps = std::mem::take(&mut self.next_maps);
         batch.unpack_maps(&batch.maps, &mut maps);
         batch.unpack_maps(&batch.next_maps, &mut next_maps);
-        let report = if self.cpu.is_some() {
-            self.cpu_update(batch, &maps, &next_maps, demo_rows)
-        } else {
-            self.burn_update(batch, &maps, &next_maps, demo_rows)
+        let report = match self.engine {
+            Engine::Cpu(_) => self.cpu_update(batch, &maps, &next_maps, demo_rows),
+            Engine::Burn => self.burn_update(batch, &maps, &next_maps, demo_rows),
         };
         self.maps = maps;
         self.next_maps = next_maps;
@@ -401,7 +413,7 @@ impl Sac {
         let noise_pi = self.noise_values(n);
         let step = self.updates;
         let target_entropy = self.target_entropy;
-        let Some(cpu) = self.cpu.as_mut() else {
+        let Engine::Cpu(cpu) = &mut self.engine else {
             return Err(Error::Config("no CPU learner".into()));
         };
         cpu.update(
@@ -604,7 +616,7 @@ impl Sac {
         let n = self.rows(maps, states)?;
         let input = self.config.state_input.apply(states);
         let states = &*input;
-        if let Some(cpu) = self.cpu.as_mut() {
+        if let Engine::Cpu(cpu) = &mut self.engine {
             let mut out = Vec::new();
             cpu.policy_head(maps, states, n, &mut out)?;
             return Ok(out);
@@ -636,7 +648,7 @@ impl Sac {
                 got: actions.len(),
             });
         }
-        if let Some(cpu) = self.cpu.as_mut() {
+        if let Engine::Cpu(cpu) = &mut self.engine {
             let mut out = Vec::new();
             cpu.q_min(maps, states, actions, n, ad, &mut out)?;
             return Ok(out);
@@ -692,7 +704,7 @@ impl Sac {
         else {
             return Err(Error::Config("SAC is in a failed state".into()));
         };
-        let Some(cpu) = &self.cpu else {
+        let Engine::Cpu(cpu) = &self.engine else {
             return Ok((
                 actor.clone(),
                 critic.clone(),
@@ -742,8 +754,8 @@ impl Sac {
             ck.load_module("log_alpha", log_alpha, path)?,
         );
         let updates = ck.meta("updates", path)?.parse().unwrap_or(0);
-        if self.cpu.is_some() {
-            self.cpu = Some(Box::new(CpuSac::new(&self.config, &a, &c, &t, &l)?));
+        if let Engine::Cpu(cpu) = &mut self.engine {
+            **cpu = CpuSac::new(&self.config, &a, &c, &t, &l)?;
         }
         self.target = t;
         self.updates = updates;
@@ -820,7 +832,7 @@ impl mm_core::Resumable for Sac {
         use mm_core::state::key;
         state.put_rng(&key(prefix, "rng"), &self.rng);
         state.put_u64(key(prefix, "updates"), self.updates);
-        if let Some(cpu) = &self.cpu {
+        if let Engine::Cpu(cpu) = &self.engine {
             cpu.save_state(&key(prefix, "cpu"), state);
             return Ok(());
         }
@@ -849,7 +861,7 @@ impl mm_core::Resumable for Sac {
         use mm_nn::state::load_module;
         self.rng = state.rng(&key(prefix, "rng"))?;
         self.updates = state.u64(&key(prefix, "updates"))?;
-        if let Some(cpu) = &mut self.cpu {
+        if let Engine::Cpu(cpu) = &mut self.engine {
             return cpu.load_state(&key(prefix, "cpu"), state);
         }
         let (Some(actor), Some(critic), Some(log_alpha)) =
