@@ -13,7 +13,6 @@ mod verify;
 mod verify_env;
 mod verify_kinematics;
 mod verify_planner;
-mod verify_rssm;
 mod verify_sac;
 
 use std::path::PathBuf;

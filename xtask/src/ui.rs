@@ -83,3 +83,42 @@ pub(crate) fn timing_line(method: &str, t: &TrainedSeed) -> String {
     }
     line
 }
+
+/// The imagination check's progress on the console: one bar per recording
+/// and training run, text printed above them.
+pub(crate) struct Bars(indicatif::MultiProgress);
+
+impl Bars {
+    pub(crate) fn new() -> Self {
+        Self(indicatif::MultiProgress::new())
+    }
+}
+
+impl mm_experiment::imagination_check::Progress for Bars {
+    fn bar(
+        &self,
+        total: u64,
+        label: &str,
+        unit: &str,
+    ) -> Box<dyn mm_experiment::imagination_check::Bar> {
+        Box::new(Bar(self.0.add(progress_bar(total, label, unit))))
+    }
+    fn print(&self, text: &str) {
+        self.0.suspend(|| println!("{}", text.trim_end()));
+    }
+}
+
+/// One bar of [`Bars`].
+struct Bar(ProgressBar);
+
+impl mm_experiment::imagination_check::Bar for Bar {
+    fn inc(&self, n: u64) {
+        self.0.inc(n);
+    }
+    fn set_message(&self, message: String) {
+        self.0.set_message(message);
+    }
+    fn finish(&self) {
+        self.0.finish_and_clear();
+    }
+}

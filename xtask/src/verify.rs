@@ -21,10 +21,10 @@ pub(crate) struct Args {
     #[arg(long, default_value_os_t = crate::default_configs_dir())]
     configs: PathBuf,
     /// rssm-imagination: world-model training steps per configuration.
-    #[arg(long, default_value_t = crate::verify_rssm::TRAIN_STEPS)]
+    #[arg(long, default_value_t = mm_experiment::imagination_check::TRAIN_STEPS)]
     wm_steps: u64,
     /// rssm-imagination: recorded training episodes per scene.
-    #[arg(long, default_value_t = crate::verify_rssm::TRAIN_EPISODES)]
+    #[arg(long, default_value_t = mm_experiment::imagination_check::TRAIN_EPISODES)]
     wm_episodes: u64,
     /// rssm-imagination: only these scenes (default cross-room and
     /// dynamic-scene; comma-separated).
@@ -36,7 +36,7 @@ pub(crate) struct Args {
     wm_windows: Vec<String>,
     /// rssm-imagination: weight of the state vector's prediction loss
     /// (Dreamer V3: 1).
-    #[arg(long, default_value_t = crate::verify_rssm::STATE_SCALE)]
+    #[arg(long, default_value_t = mm_experiment::imagination_check::STATE_SCALE)]
     wm_state_scale: f32,
     /// rssm-imagination: the map decoder, `mlp` or `conv` (transposed
     /// convolutions).
@@ -45,15 +45,15 @@ pub(crate) struct Args {
     /// rssm-imagination: imagined rollouts per start, each with its own
     /// latent samples; the prediction scored is their mean (1: a single
     /// sampled rollout).
-    #[arg(long, default_value_t = crate::verify_rssm::SAMPLES)]
+    #[arg(long, default_value_t = mm_experiment::imagination_check::SAMPLES)]
     wm_samples: usize,
     /// rssm-imagination: output channels of the map encoder's three
     /// convolutions (comma-separated).
-    #[arg(long, value_delimiter = ',', default_values_t = crate::verify_rssm::ENCODER_CHANNELS)]
+    #[arg(long, value_delimiter = ',', default_values_t = mm_experiment::imagination_check::ENCODER_CHANNELS)]
     wm_encoder_channels: Vec<usize>,
     /// rssm-imagination: categorical latents of the stochastic state (16
     /// classes each).
-    #[arg(long, default_value_t = crate::verify_rssm::STOCH)]
+    #[arg(long, default_value_t = mm_experiment::imagination_check::STOCH)]
     wm_stoch: usize,
 }
 
@@ -108,11 +108,13 @@ const CHECKS: &[Check] = &[
         name: "rssm-imagination",
         about: "world model on recorded episodes (AES and uniform windows, cross-room and dynamic-scene): 8-step open-loop imagination beats copying the last map and state",
         run: |args| {
-            crate::verify_rssm::rssm_imagination(
+            use mm_experiment::imagination_check as check;
+            let reports = check::rssm_imagination(
                 &args.configs,
-                crate::verify_rssm::Budget {
+                check::Budget {
                     steps: args.wm_steps,
                     episodes: args.wm_episodes,
+                    test_episodes: check::TEST_EPISODES,
                     scenes: args.wm_scenes.clone(),
                     windows: args.wm_windows.clone(),
                     state_scale: args.wm_state_scale,
@@ -124,7 +126,18 @@ const CHECKS: &[Check] = &[
                         "--wm-encoder-channels takes three widths".to_owned()
                     })?,
                 },
-            )
+                &crate::ui::Bars::new(),
+            )?;
+            let failures: Vec<String> = reports
+                .iter()
+                .filter(|r| !r.passed)
+                .map(check::failure)
+                .collect();
+            if failures.is_empty() {
+                Ok(())
+            } else {
+                Err(failures.join("; "))
+            }
         },
     },
     Check {

@@ -8,6 +8,7 @@ pub mod demos;
 mod error;
 mod eval;
 mod execute;
+pub mod imagination_check;
 mod learn;
 pub mod method;
 mod pendulum;

@@ -22,6 +22,8 @@ use crate::{Error, ImaginationMode, Result, RssmConfig};
 /// buffers (`h` `[rows, deter]`, `z` `[rows, stoch * classes]`, features
 /// `[rows, deter + stoch * classes]`).
 pub(crate) trait Kernels {
+    /// The model's sizes.
+    fn config(&self) -> &RssmConfig;
     /// `h <- f(h, z, a)`.
     fn step(&mut self, h: &mut Vec<f32>, z: &[f32], actions: &[f32], rows: usize) -> Result<()>;
     /// The prior `p(z | h)` with unimix, `[rows, stoch * classes]`.
@@ -71,14 +73,13 @@ pub(crate) fn decoded_spec(c: &RssmConfig) -> ObsSpec {
 /// (shapes already checked).
 pub(crate) fn filter(
     k: &mut impl Kernels,
-    config: &RssmConfig,
     rng: &mut ChaCha8Rng,
     belief: &mut Belief,
     obs: &ObsBatch,
     prev_actions: &[f32],
     first: &[bool],
 ) -> Result<()> {
-    let d = config.deter;
+    let (d, classes) = (k.config().deter, k.config().classes);
     let n = belief.len;
     let mut h = belief.deter.clone();
     // Rows are independent through the step; rows starting an episode are
@@ -91,7 +92,7 @@ pub(crate) fn filter(
     }
     let mut probs = Vec::new();
     k.post_probs(&h, obs, n, &mut probs)?;
-    belief.stoch = sample_one_hot(&probs, config.classes, rng);
+    belief.stoch = sample_one_hot(&probs, classes, rng);
     belief.deter = h;
     Ok(())
 }
@@ -102,7 +103,6 @@ pub(crate) fn filter(
 /// `o_hat` decoded from `(h, z_prior)` and `z` from the posterior of it.
 pub(crate) fn imagine(
     k: &mut impl Kernels,
-    config: &RssmConfig,
     rng: &mut ChaCha8Rng,
     start: &Belief,
     horizon: usize,
@@ -110,7 +110,7 @@ pub(crate) fn imagine(
     mut actions: Actions<'_>,
     keep_steps: bool,
 ) -> Result<Imagined> {
-    let c = config;
+    let c = k.config();
     let n = start.len;
     let (d, sf, ad, classes) = (c.deter, c.stoch_flat(), c.action_dim, c.classes);
     let spec = decoded_spec(c);
@@ -204,6 +204,7 @@ pub(crate) fn imagine(
 
 /// [`Kernels`] on `mm-nn`'s CPU path (the default inference).
 pub(crate) struct CpuKernels<'a> {
+    pub(crate) config: &'a RssmConfig,
     pub(crate) fast: &'a FastNet,
     pub(crate) scratch: &'a mut Scratch,
     pub(crate) spec: ObsSpec,
@@ -215,6 +216,10 @@ fn obs_batch(spec: ObsSpec, maps: Vec<f32>, states: Vec<f32>) -> Result<ObsBatch
 }
 
 impl Kernels for CpuKernels<'_> {
+    fn config(&self) -> &RssmConfig {
+        self.config
+    }
+
     fn step(&mut self, h: &mut Vec<f32>, z: &[f32], actions: &[f32], rows: usize) -> Result<()> {
         self.fast.step(h, z, actions, rows, self.scratch);
         Ok(())
@@ -291,6 +296,10 @@ impl BurnKernels<'_> {
 }
 
 impl Kernels for BurnKernels<'_> {
+    fn config(&self) -> &RssmConfig {
+        self.config
+    }
+
     fn step(&mut self, h: &mut Vec<f32>, z: &[f32], actions: &[f32], rows: usize) -> Result<()> {
         let c = self.config;
         let dev = &self.device;

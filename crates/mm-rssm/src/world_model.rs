@@ -221,6 +221,7 @@ impl WorldModel {
             return Err(Error::Config("the CPU inference copy is not built".into()));
         };
         let kernels = CpuKernels {
+            config: &self.config,
             fast,
             scratch: &mut self.scratch,
             spec: decoded_spec(&self.config),
@@ -500,7 +501,7 @@ impl WorldModel {
             Inference::Cpu => {
                 self.ensure_fast()?;
                 let (mut k, rng) = self.cpu_kernels()?;
-                rollout::filter(&mut k, &c, rng, belief, obs, prev_actions, first)
+                rollout::filter(&mut k, rng, belief, obs, prev_actions, first)
             }
             Inference::Burn => {
                 let net = self.infer().clone();
@@ -510,7 +511,7 @@ impl WorldModel {
                     twohot: &self.twohot,
                     device: self.device.clone(),
                 };
-                rollout::filter(&mut k, &c, &mut self.rng, belief, obs, prev_actions, first)
+                rollout::filter(&mut k, &mut self.rng, belief, obs, prev_actions, first)
             }
         }
     }
@@ -568,7 +569,7 @@ impl WorldModel {
             Inference::Cpu => {
                 self.ensure_fast()?;
                 let (mut k, rng) = self.cpu_kernels()?;
-                rollout::imagine(&mut k, &c, rng, start, horizon, mode, actions, keep_steps)
+                rollout::imagine(&mut k, rng, start, horizon, mode, actions, keep_steps)
             }
             Inference::Burn => {
                 let net = self.infer().clone();
@@ -580,7 +581,6 @@ impl WorldModel {
                 };
                 rollout::imagine(
                     &mut k,
-                    &c,
                     &mut self.rng,
                     start,
                     horizon,

@@ -1,15 +1,18 @@
-//! `cargo xtask verify rssm-imagination`: the world model, trained on
-//! recorded simulator episodes with AES or uniform windows, imagines 8 steps
-//! open loop (given the true actions) on held-out episodes better than
-//! copying the last observed map and state.
+//! The world model's imagination check (`cargo xtask verify
+//! rssm-imagination`): the world model, trained on recorded simulator
+//! episodes with AES or uniform windows, imagines 8 steps open loop (given
+//! the true actions) on held-out episodes better than copying the last
+//! observed map and state. [`rssm_imagination`] records, trains and scores
+//! and returns one [`ConfigReport`] per configuration; the caller shows
+//! progress through [`Progress`] and decides what a failure means.
 
 use std::path::Path;
 use std::time::Instant;
 
-use indicatif::MultiProgress;
 use mm_core::{Env as _, Episode, ObsBatch};
 use mm_env::MmEnv;
-use mm_experiment::{Selection, resolve};
+
+use crate::{Selection, resolve};
 use mm_replay::aes::AesConfig;
 use mm_replay::{Store, StoreConfig, WindowConfig};
 use mm_rssm::{Actions, Belief, ImaginationMode, MapDecoderKind, RssmConfig, WorldModel};
@@ -18,33 +21,37 @@ use rand_chacha::ChaCha8Rng;
 
 /// Training episodes per scene by default (seeds 1000..), held-out ones
 /// (2000..).
-pub(crate) const TRAIN_EPISODES: u64 = 768;
-const TEST_EPISODES: u64 = 6;
+pub const TRAIN_EPISODES: u64 = 768;
+/// Held-out episodes per scene by default.
+pub const TEST_EPISODES: u64 = 6;
 /// World-model training steps (batch 16 x 32) per scene and window kind by
 /// default.
-pub(crate) const TRAIN_STEPS: u64 = 4_800;
+pub const TRAIN_STEPS: u64 = 4_800;
 /// The state vector's prediction-loss weight by default (Dreamer V3: 1;
 /// docs/PAPER-READINGS.md).
-pub(crate) const STATE_SCALE: f32 = 50.0;
+pub const STATE_SCALE: f32 = 50.0;
 /// The map encoder's widths by default (`RssmConfig::cpu_default`'s).
-pub(crate) const ENCODER_CHANNELS: [usize; 3] = [16, 32, 32];
+pub const ENCODER_CHANNELS: [usize; 3] = [16, 32, 32];
 /// Categorical latents by default (`RssmConfig::cpu_default`'s).
-pub(crate) const STOCH: usize = 16;
+pub const STOCH: usize = 16;
 /// Imagined rollouts per start by default. A rollout draws its latents
 /// from the prior, so one rollout is one sample of the model's prediction;
 /// the mean over rollouts is the predictive distribution the cross-entropy
 /// and the thresholded accuracy score (docs/PAPER-READINGS.md).
-pub(crate) const SAMPLES: usize = 8;
+pub const SAMPLES: usize = 8;
 const SCENES: [&str; 2] = ["cross-room", "dynamic-scene"];
 const WINDOWS: [&str; 2] = ["aes", "uniform"];
 
 /// The check's budget and which of its four configurations to run.
 #[derive(Debug, Clone)]
-pub(crate) struct Budget {
+pub struct Budget {
     /// World-model training steps per configuration.
     pub steps: u64,
     /// Recorded training episodes per scene.
     pub episodes: u64,
+    /// Recorded held-out episodes per scene (scored, and as many training
+    /// episodes scored beside them).
+    pub test_episodes: u64,
     /// Scenes (default: cross-room and dynamic-scene).
     pub scenes: Vec<String>,
     /// Window kinds, `aes` and/or `uniform` (default: both).
@@ -64,7 +71,7 @@ pub(crate) struct Budget {
 impl Budget {
     /// Fills the defaults and refuses unknown window kinds and an empty
     /// budget (an unknown scene is refused when its config is resolved).
-    pub(crate) fn resolved(mut self) -> Result<Self, String> {
+    pub fn resolved(mut self) -> Result<Self, String> {
         if self.scenes.is_empty() {
             self.scenes = SCENES.map(str::to_owned).to_vec();
         }
@@ -85,8 +92,11 @@ impl Budget {
                 "the world-model check needs at least one imagined rollout per start".into(),
             );
         }
-        if self.steps == 0 || self.episodes == 0 {
-            return Err("the world-model check needs at least one step and one episode".into());
+        if self.steps == 0 || self.episodes == 0 || self.test_episodes == 0 {
+            return Err(
+                "the world-model check needs at least one step, one training and one held-out episode"
+                    .into(),
+            );
         }
         Ok(self)
     }
@@ -304,6 +314,53 @@ fn evaluate(
     })
 }
 
+/// Where the check shows its progress: a bar per recording and per
+/// training run (each on its own thread), and lines of text.
+pub trait Progress: Sync {
+    /// A bar of `total` `unit`s labelled `label`.
+    fn bar(&self, total: u64, label: &str, unit: &str) -> Box<dyn Bar>;
+    /// A line (or lines) of text above the bars.
+    fn print(&self, text: &str);
+}
+
+/// One progress bar of [`Progress`].
+pub trait Bar: Send {
+    /// Advances by `n`.
+    fn inc(&self, n: u64);
+    /// The text beside the bar.
+    fn set_message(&self, message: String);
+    /// Done: the bar goes away.
+    fn finish(&self);
+}
+
+/// [`Progress`] that shows nothing.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Quiet;
+
+impl Progress for Quiet {
+    fn bar(&self, _: u64, _: &str, _: &str) -> Box<dyn Bar> {
+        Box::new(Quiet)
+    }
+    fn print(&self, _: &str) {}
+}
+
+impl Bar for Quiet {
+    fn inc(&self, _: u64) {}
+    fn set_message(&self, _: String) {}
+    fn finish(&self) {}
+}
+
+/// One configuration's result (scene and window kind).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ConfigReport {
+    /// `<scene> / <window kind>`.
+    pub name: String,
+    /// The tables, as Markdown.
+    pub text: String,
+    /// Whether the model beat the copy on every measure at the last step.
+    pub passed: bool,
+}
+
 /// What [`evaluate`] measures.
 struct Evaluation {
     /// The decoded posterior of the last filtered observation.
@@ -314,29 +371,37 @@ struct Evaluation {
     single: Vec<Scores>,
 }
 
-pub(crate) fn rssm_imagination(configs: &Path, budget: Budget) -> Result<(), String> {
+/// Records, trains and scores every configuration of `budget` (scenes
+/// from the configs under `configs`), the reports in the order of the
+/// configurations. An error is a configuration that could not run (a bad
+/// budget or config, a failed training step), not one that did not pass.
+pub fn rssm_imagination(
+    configs: &Path,
+    budget: Budget,
+    bars: &dyn Progress,
+) -> Result<Vec<ConfigReport>, String> {
     let budget = budget.resolved()?;
     let (steps, episodes) = (budget.steps, budget.episodes);
     let started = Instant::now();
-    println!(
-        "World model (deterministic 256, stochastic {} x 16, hidden 256, encoder {:?}, {:?} map decoder), {steps} steps of 16 x 32 windows at learning rate {LR} (state loss weight {}) on {episodes} recorded episodes per scene; open-loop {HORIZON}-step imagination (latent, true actions; the mean of {} sampled rollouts) from every {START_EVERY}th step of {TEST_EPISODES} held-out episodes, each after {CONTEXT} filtered observations.",
+    bars.print(&format!(
+        "World model (deterministic 256, stochastic {} x 16, hidden 256, encoder {:?}, {:?} map decoder), {steps} steps of 16 x 32 windows at learning rate {LR} (state loss weight {}) on {episodes} recorded episodes per scene; open-loop {HORIZON}-step imagination (latent, true actions; the mean of {} sampled rollouts) from every {START_EVERY}th step of {} held-out episodes, each after {CONTEXT} filtered observations.",
         budget.stoch,
         budget.encoder_channels,
         budget.map_decoder,
         budget.state_scale,
-        budget.samples
-    );
+        budget.samples,
+        budget.test_episodes
+    ));
     // Each scene is recorded once, in its own thread; then every
     // configuration trains in its own thread (the model is single-threaded
     // on the CPU backend, so the configurations share the cores). Each
     // configuration is seeded on its own, so its figures do not depend on
     // what runs beside it, and its report is printed as soon as it ends.
-    let bars = MultiProgress::new();
     let recorded: Vec<Recorded> = std::thread::scope(|s| {
         let handles: Vec<_> = budget
             .scenes
             .iter()
-            .map(|scene| s.spawn(|| record_scene(configs, scene, &budget, &bars)))
+            .map(|scene| s.spawn(|| record_scene(configs, scene, &budget, bars)))
             .collect();
         handles
             .into_iter()
@@ -347,14 +412,14 @@ pub(crate) fn rssm_imagination(configs: &Path, budget: Budget) -> Result<(), Str
             .collect::<Result<_, String>>()
     })?;
     let (sender, receiver) = std::sync::mpsc::channel();
-    let mut failures: Vec<(usize, String)> = std::thread::scope(|s| {
+    let mut results = std::thread::scope(|s| {
         let mut index = 0;
         for r in &recorded {
             for (label, aes) in [("AES", Some(AesConfig::default())), ("uniform", None)] {
                 if !budget.windows.iter().any(|w| w.eq_ignore_ascii_case(label)) {
                     continue;
                 }
-                let (sender, budget, bars) = (sender.clone(), &budget, &bars);
+                let (sender, budget) = (sender.clone(), &budget);
                 s.spawn(move || {
                     let result = train_and_score(r, label, aes, budget, bars);
                     // The receiver outlives every sender.
@@ -364,34 +429,42 @@ pub(crate) fn rssm_imagination(configs: &Path, budget: Budget) -> Result<(), Str
             }
         }
         drop(sender);
-        let mut failures = Vec::new();
+        let mut results = Vec::new();
         for (index, name, result) in receiver {
-            match result {
-                Ok((report, passed)) => {
-                    bars.suspend(|| print!("{report}"));
-                    if !passed {
-                        failures.push((
-                            index,
-                            format!(
-                                "{name}: at step {HORIZON} the model does not beat the copy on every measure"
-                            ),
-                        ));
-                    }
-                }
-                Err(e) => failures.push((index, e)),
+            if let Ok((text, _)) = &result {
+                bars.print(text);
             }
+            results.push((index, name, result));
         }
-        failures
+        results
     });
-    println!("\n{:.0} s in all", started.elapsed().as_secs_f64());
+    bars.print(&format!(
+        "\n{:.0} s in all",
+        started.elapsed().as_secs_f64()
+    ));
     // In the order of the configurations, not of their ends.
-    failures.sort_by_key(|(index, _)| *index);
-    if failures.is_empty() {
-        Ok(())
-    } else {
-        let failures: Vec<String> = failures.into_iter().map(|(_, f)| f).collect();
-        Err(failures.join("; "))
+    results.sort_by_key(|(index, _, _)| *index);
+    let mut reports = Vec::new();
+    let mut errors = Vec::new();
+    for (_, name, result) in results {
+        match result {
+            Ok((text, passed)) => reports.push(ConfigReport { name, text, passed }),
+            Err(e) => errors.push(e),
+        }
     }
+    if errors.is_empty() {
+        Ok(reports)
+    } else {
+        Err(errors.join("; "))
+    }
+}
+
+/// The failure of a report that did not pass, for a check's verdict.
+pub fn failure(report: &ConfigReport) -> String {
+    format!(
+        "{}: at step {HORIZON} the model does not beat the copy on every measure",
+        report.name
+    )
 }
 
 /// Appends one formatted line to a report.
@@ -416,7 +489,7 @@ fn record_scene(
     configs: &Path,
     scene: &str,
     budget: &Budget,
-    bars: &MultiProgress,
+    bars: &dyn Progress,
 ) -> Result<Recorded, String> {
     let selection = Selection {
         scene: scene.to_owned(),
@@ -432,11 +505,11 @@ fn record_scene(
     // The model's sizes are checked before minutes of recording.
     let model_config = budget.model_config(spec);
     model_config.validate().map_err(|e| e.to_string())?;
-    let bar = bars.add(crate::ui::progress_bar(
-        budget.episodes + TEST_EPISODES,
+    let bar = bars.bar(
+        budget.episodes + budget.test_episodes,
         &format!("{scene}: recording"),
         "episodes",
-    ));
+    );
     let mut one = |seed| {
         bar.inc(1);
         record(&mut env, seed)
@@ -444,17 +517,15 @@ fn record_scene(
     let train: Vec<Episode> = (0..budget.episodes)
         .map(|i| one(1000 + i))
         .collect::<Result<_, _>>()?;
-    let test: Vec<Episode> = (0..TEST_EPISODES)
+    let test: Vec<Episode> = (0..budget.test_episodes)
         .map(|i| one(2000 + i))
         .collect::<Result<_, _>>()?;
-    bar.finish_and_clear();
+    bar.finish();
     let transitions: usize = train.iter().map(Episode::len).sum();
-    bars.suspend(|| {
-        println!(
-            "\n## {scene}: {transitions} training transitions, {} held out",
-            test.iter().map(Episode::len).sum::<usize>()
-        );
-    });
+    bars.print(&format!(
+        "\n## {scene}: {transitions} training transitions, {} held out",
+        test.iter().map(Episode::len).sum::<usize>()
+    ));
     Ok(Recorded {
         scene: scene.to_owned(),
         spec,
@@ -471,7 +542,7 @@ fn train_and_score(
     label: &str,
     aes: Option<AesConfig>,
     budget: &Budget,
-    bars: &MultiProgress,
+    bars: &dyn Progress,
 ) -> Result<(String, bool), String> {
     let Recorded {
         scene,
@@ -495,11 +566,7 @@ fn train_and_score(
     }
     let mut model = WorldModel::new(model_config.clone(), 0).map_err(|e| e.to_string())?;
     let mut rng = ChaCha8Rng::seed_from_u64(1);
-    let bar = bars.add(crate::ui::progress_bar(
-        steps,
-        &format!("{scene} / {label}"),
-        "steps",
-    ));
+    let bar = bars.bar(steps, &format!("{scene} / {label}"), "steps");
     let t = Instant::now();
     let mut last = None;
     for step in 0..steps {
@@ -515,7 +582,7 @@ fn train_and_score(
         }
         last = Some(stats);
     }
-    bar.finish_and_clear();
+    bar.finish();
     let train_s = t.elapsed().as_secs_f64();
     let Evaluation {
         recon,
@@ -589,7 +656,7 @@ fn train_and_score(
     }
     // The same on episodes it trained on: a gap to the held-out
     // figures is overfitting, not a model that cannot fit.
-    let seen = &train[..train.len().min(TEST_EPISODES as usize)];
+    let seen = &train[..train.len().min(budget.test_episodes as usize)];
     let Evaluation {
         recon: seen_recon,
         scores: seen_scores,
@@ -619,8 +686,92 @@ fn train_and_score(
 }
 
 #[cfg(test)]
+#[expect(clippy::unwrap_used, reason = "tests")]
 mod tests {
     use super::*;
+
+    fn budget() -> Budget {
+        Budget {
+            steps: 2,
+            episodes: 2,
+            test_episodes: 1,
+            scenes: vec!["cross-room".into()],
+            windows: vec!["uniform".into()],
+            state_scale: STATE_SCALE,
+            map_decoder: MapDecoderKind::default(),
+            samples: 1,
+            encoder_channels: [4, 4, 4],
+            stoch: 4,
+        }
+    }
+
+    #[test]
+    fn bad_budgets_are_refused_naming_what_is_wrong() {
+        let e = Budget {
+            windows: vec!["lof".into()],
+            ..budget()
+        }
+        .resolved()
+        .unwrap_err();
+        assert!(e.contains("unknown window kind `lof`"), "{e}");
+        let e = Budget {
+            samples: 0,
+            ..budget()
+        }
+        .resolved()
+        .unwrap_err();
+        assert!(e.contains("at least one imagined rollout"), "{e}");
+        let e = Budget {
+            steps: 0,
+            ..budget()
+        }
+        .resolved()
+        .unwrap_err();
+        assert!(e.contains("at least one step"), "{e}");
+        let e = Budget {
+            state_scale: f32::NAN,
+            ..budget()
+        }
+        .resolved()
+        .unwrap_err();
+        assert!(e.contains("state loss weight"), "{e}");
+        let all = Budget {
+            scenes: vec![],
+            windows: vec![],
+            ..budget()
+        }
+        .resolved()
+        .expect("defaults");
+        assert_eq!(all.scenes, SCENES.map(str::to_owned).to_vec());
+        assert_eq!(all.windows, WINDOWS.map(str::to_owned).to_vec());
+    }
+
+    /// The whole pipeline on a budget of two episodes and two training
+    /// steps: one report per configuration, with the tables of every
+    /// horizon step (whether so small a model passes is not asserted).
+    #[test]
+    fn a_tiny_budget_records_trains_and_reports() {
+        let configs = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs");
+        let reports = rssm_imagination(&configs, budget(), &Quiet).expect("the check runs");
+        assert_eq!(reports.len(), 1);
+        let r = &reports[0];
+        assert_eq!(r.name, "cross-room / uniform");
+        assert!(r.text.contains("| 0 (reconstruction) |"), "{}", r.text);
+        assert!(r.text.contains(&format!("\n| {HORIZON} | ")), "{}", r.text);
+        if !r.passed {
+            assert!(failure(r).contains("does not beat the copy"));
+        }
+        let e = rssm_imagination(
+            &configs,
+            Budget {
+                scenes: vec!["moon-base".into()],
+                ..budget()
+            },
+            &Quiet,
+        )
+        .unwrap_err();
+        assert!(e.contains("moon-base"), "{e}");
+    }
 
     /// The check's size flags default to the crate's CPU-sized model: the
     /// consts exist only because clap's defaults need them.
