@@ -197,10 +197,7 @@ fn execute_children(plan_path: &Path, plan: &Plan, which: &[usize], jobs: usize)
             let p = &plan.runs[i];
             let dir = p.dir();
             // A finished run needs no child (and its log stays as it is).
-            if matches!(
-                mm_experiment::runs::run_state(&dir, &p.config_hash),
-                Ok(mm_experiment::runs::RunState::Done(_))
-            ) {
+            if p.is_done() {
                 bar.inc(1);
                 say(&bar, format!("{}: already done (skipped)", p.run.label()));
                 continue;
@@ -294,14 +291,8 @@ pub(crate) fn run_plan(
         }
         return Ok(Some(done));
     }
-    // Training runs first, then the transfer runs that read their
-    // checkpoints.
-    let (train, transfer): (Vec<usize>, Vec<usize>) =
-        (0..plan.runs.len()).partition(|&i| plan.runs[i].run.from.is_none());
-    for wave in [train, transfer] {
-        if !wave.is_empty() {
-            execute_children(plan_path, plan, &wave, exec.jobs)?;
-        }
+    for wave in plan.waves() {
+        execute_children(plan_path, plan, &wave, exec.jobs)?;
     }
     let done = plan
         .runs

@@ -496,6 +496,16 @@ impl PlannedRun {
         self.run.dir(&self.out)
     }
 
+    /// Whether the run's folder is marked done with the planned
+    /// configuration (nothing to execute; an unreadable folder is not done,
+    /// so executing it reports why).
+    pub fn is_done(&self) -> bool {
+        matches!(
+            run_state(&self.dir(), &self.config_hash),
+            Ok(RunState::Done(_))
+        )
+    }
+
     /// Resolves the run again and checks that its configuration still has
     /// the planned hash (the config files may have changed since).
     pub fn resolve_checked(&self) -> Result<ResolvedConfig> {
@@ -544,6 +554,18 @@ impl Plan {
             })
             .collect::<Result<Vec<_>>>()?;
         Ok(Self { runs })
+    }
+
+    /// The order a plan executes in when its runs go in parallel: the
+    /// training runs, then the transfer runs that read their checkpoints
+    /// (indices into `runs`, in plan order).
+    pub fn waves(&self) -> Vec<Vec<usize>> {
+        let (train, transfer): (Vec<usize>, Vec<usize>) =
+            (0..self.runs.len()).partition(|&i| self.runs[i].run.from.is_none());
+        [train, transfer]
+            .into_iter()
+            .filter(|w| !w.is_empty())
+            .collect()
     }
 
     /// The planned run at `index`, or an error naming the plan's size.
@@ -682,6 +704,32 @@ mod tests {
         changed.overrides.push("sac.batch_size=16".into());
         let c = changed.resolve(&configs()).expect("resolve");
         assert_ne!(config_hash(&a), config_hash(&c));
+    }
+
+    #[test]
+    fn transfers_run_after_the_training_runs_and_fresh_runs_are_not_done() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let transfer = RunSpec {
+            scene: "home-scene".into(),
+            from: Some("cross-room".into()),
+            ..spec("n2m2", 0)
+        };
+        let plan = Plan::new(
+            &configs(),
+            dir.path(),
+            vec![
+                transfer.clone(),
+                spec("n2m2", 0),
+                transfer,
+                spec("oracle", 1),
+            ],
+        )
+        .expect("plan");
+        assert_eq!(plan.waves(), vec![vec![1, 3], vec![0, 2]]);
+        assert!(plan.runs.iter().all(|p| !p.is_done()));
+        let only_training =
+            Plan::new(&configs(), dir.path(), vec![spec("oracle", 0)]).expect("plan");
+        assert_eq!(only_training.waves(), vec![vec![0]]);
     }
 
     #[test]
