@@ -72,7 +72,7 @@ pub(crate) fn decoded_spec(c: &RssmConfig) -> ObsSpec {
 /// then `z ~ q(z | h, e(o))`; rows with `first` set start afresh (`h = 0`)
 /// (shapes already checked).
 pub(crate) fn filter(
-    k: &mut impl Kernels,
+    k: &mut (impl Kernels + ?Sized),
     rng: &mut ChaCha8Rng,
     belief: &mut Belief,
     obs: &ObsBatch,
@@ -102,7 +102,7 @@ pub(crate) fn filter(
 /// `z` from the prior, in decode-and-re-encode mode (paper equation 7)
 /// `o_hat` decoded from `(h, z_prior)` and `z` from the posterior of it.
 pub(crate) fn imagine(
-    k: &mut impl Kernels,
+    k: &mut (impl Kernels + ?Sized),
     rng: &mut ChaCha8Rng,
     start: &Belief,
     horizon: usize,

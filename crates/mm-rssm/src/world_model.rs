@@ -16,7 +16,7 @@ use crate::dist::{kl_losses, straight_through, unimix_probs};
 use crate::error::check_len;
 use crate::fast::{FastNet, Scratch};
 use crate::model::RssmNet;
-use crate::rollout::{self, BurnKernels, CpuKernels, cat_rows, decoded_spec};
+use crate::rollout::{self, BurnKernels, CpuKernels, Kernels, cat_rows, decoded_spec};
 use crate::{Error, ImaginationMode, Result, RssmConfig};
 
 /// Losses of one training step (means over the real transitions).
@@ -214,20 +214,38 @@ impl WorldModel {
         Ok(())
     }
 
-    /// The CPU path's kernels and the sampling generator (after
-    /// [`Self::ensure_fast`]).
-    fn cpu_kernels(&mut self) -> Result<(CpuKernels<'_>, &mut ChaCha8Rng)> {
-        let Some(fast) = &self.fast else {
-            return Err(Error::Config("the CPU inference copy is not built".into()));
-        };
-        let kernels = CpuKernels {
-            config: &self.config,
-            fast,
-            scratch: &mut self.scratch,
-            spec: decoded_spec(&self.config),
-            embed: Vec::new(),
-        };
-        Ok((kernels, &mut self.rng))
+    /// Runs `f` on the kernels of the inference path in use and the
+    /// sampling generator.
+    fn with_kernels<T>(
+        &mut self,
+        f: impl FnOnce(&mut dyn Kernels, &mut ChaCha8Rng) -> Result<T>,
+    ) -> Result<T> {
+        match self.inference {
+            Inference::Cpu => {
+                self.ensure_fast()?;
+                let Some(fast) = &self.fast else {
+                    return Err(Error::Config("the CPU inference copy is not built".into()));
+                };
+                let mut k = CpuKernels {
+                    config: &self.config,
+                    fast,
+                    scratch: &mut self.scratch,
+                    spec: decoded_spec(&self.config),
+                    embed: Vec::new(),
+                };
+                f(&mut k, &mut self.rng)
+            }
+            Inference::Burn => {
+                let net = self.infer().clone();
+                let mut k = BurnKernels {
+                    net: &net,
+                    config: &self.config,
+                    twohot: &self.twohot,
+                    device: self.device.clone(),
+                };
+                f(&mut k, &mut self.rng)
+            }
+        }
     }
 
     fn net(&self) -> &RssmNet {
@@ -496,24 +514,7 @@ impl WorldModel {
         check_len("observe: first flags", n, first.len())?;
         check_len("observe: belief h", n * d, belief.deter.len())?;
         check_len("observe: belief z", n * sf, belief.stoch.len())?;
-        let c = self.config.clone();
-        match self.inference {
-            Inference::Cpu => {
-                self.ensure_fast()?;
-                let (mut k, rng) = self.cpu_kernels()?;
-                rollout::filter(&mut k, rng, belief, obs, prev_actions, first)
-            }
-            Inference::Burn => {
-                let net = self.infer().clone();
-                let mut k = BurnKernels {
-                    net: &net,
-                    config: &c,
-                    twohot: &self.twohot,
-                    device: self.device.clone(),
-                };
-                rollout::filter(&mut k, &mut self.rng, belief, obs, prev_actions, first)
-            }
-        }
+        self.with_kernels(|k, rng| rollout::filter(k, rng, belief, obs, prev_actions, first))
     }
 
     /// The observations the model decodes from `belief` (occupancy
@@ -565,31 +566,9 @@ impl WorldModel {
         if let Actions::Given(a) = &actions {
             check_len("imagine: action sequences", n * horizon * ad, a.len())?;
         }
-        match self.inference {
-            Inference::Cpu => {
-                self.ensure_fast()?;
-                let (mut k, rng) = self.cpu_kernels()?;
-                rollout::imagine(&mut k, rng, start, horizon, mode, actions, keep_steps)
-            }
-            Inference::Burn => {
-                let net = self.infer().clone();
-                let mut k = BurnKernels {
-                    net: &net,
-                    config: &c,
-                    twohot: &self.twohot,
-                    device: self.device.clone(),
-                };
-                rollout::imagine(
-                    &mut k,
-                    &mut self.rng,
-                    start,
-                    horizon,
-                    mode,
-                    actions,
-                    keep_steps,
-                )
-            }
-        }
+        self.with_kernels(|k, rng| {
+            rollout::imagine(k, rng, start, horizon, mode, actions, keep_steps)
+        })
     }
 
     /// Writes the networks with the config and the step count as metadata
