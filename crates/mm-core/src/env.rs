@@ -81,11 +81,6 @@ pub trait Env: Send {
         let _ = discount;
         refuse_repeat(repeat)
     }
-
-    /// The current action repeat ([`Env::set_action_repeat`]).
-    fn action_repeat(&self) -> u32 {
-        1
-    }
 }
 
 /// The error of an environment without action repeat asked for `repeat`.
@@ -148,9 +143,6 @@ impl<E: Env + ?Sized> Env for Box<E> {
     }
     fn set_action_repeat(&mut self, repeat: u32, discount: f32) -> Result<()> {
         (**self).set_action_repeat(repeat, discount)
-    }
-    fn action_repeat(&self) -> u32 {
-        (**self).action_repeat()
     }
 }
 

@@ -620,10 +620,6 @@ impl mm_core::Env for MmEnv {
         self.repeat_discount = discount;
         Ok(())
     }
-
-    fn action_repeat(&self) -> u32 {
-        self.repeat
-    }
 }
 
 impl MmEnv {

@@ -6,7 +6,7 @@
 //! float rounding (`tests/rssm.rs`, `cpu_inference_equals_burn`).
 
 use burn::tensor::activation::{sigmoid, softmax};
-use burn::tensor::{Device, Tensor, TensorData};
+use burn::tensor::{Device, Tensor};
 use mm_core::{Imagination, ObsBatch, ObsSpec};
 use mm_nn::{TwoHot, symexp};
 use rand_chacha::ChaCha8Rng;
@@ -15,7 +15,7 @@ use crate::dist::{sample_one_hot, unimix_probs};
 use crate::error::check_len;
 use crate::fast::{FastNet, Scratch};
 use crate::model::RssmNet;
-use crate::world_model::{Actions, Belief, Imagined};
+use crate::world_model::{Actions, Belief, Imagined, to_vec};
 use crate::{Error, ImaginationMode, Result, RssmConfig};
 
 /// What one filtering or imagination step computes, on rows of flat
@@ -204,11 +204,24 @@ pub(crate) fn imagine(
 
 /// [`Kernels`] on `mm-nn`'s CPU path (the default inference).
 pub(crate) struct CpuKernels<'a> {
-    pub(crate) config: &'a RssmConfig,
-    pub(crate) fast: &'a FastNet,
-    pub(crate) scratch: &'a mut Scratch,
-    pub(crate) spec: ObsSpec,
-    pub(crate) embed: Vec<f32>,
+    config: &'a RssmConfig,
+    fast: &'a FastNet,
+    scratch: &'a mut Scratch,
+    spec: ObsSpec,
+    embed: Vec<f32>,
+}
+
+impl<'a> CpuKernels<'a> {
+    /// The kernels of `fast`, the flat copy of a model of `config`.
+    pub(crate) fn new(config: &'a RssmConfig, fast: &'a FastNet, scratch: &'a mut Scratch) -> Self {
+        Self {
+            config,
+            fast,
+            scratch,
+            spec: decoded_spec(config),
+            embed: Vec::new(),
+        }
+    }
 }
 
 fn obs_batch(spec: ObsSpec, maps: Vec<f32>, states: Vec<f32>) -> Result<ObsBatch> {
@@ -277,12 +290,9 @@ pub(crate) struct BurnKernels<'a> {
     pub(crate) device: Device,
 }
 
+/// A borrowed buffer as a `[rows, cols]` tensor (an exact copy).
 fn tensor2(values: &[f32], rows: usize, cols: usize, device: &Device) -> Tensor<2> {
-    Tensor::from_data(TensorData::new(values.to_vec(), [rows, cols]), device)
-}
-
-fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-    t.into_data().try_to_vec::<f32>().unwrap_or_default()
+    crate::world_model::tensor2(values.to_vec(), rows, cols, device)
 }
 
 impl BurnKernels<'_> {

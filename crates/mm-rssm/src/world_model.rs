@@ -16,7 +16,7 @@ use crate::dist::{kl_losses, straight_through, unimix_probs};
 use crate::error::check_len;
 use crate::fast::{FastNet, Scratch};
 use crate::model::RssmNet;
-use crate::rollout::{self, BurnKernels, CpuKernels, Kernels, cat_rows, decoded_spec};
+use crate::rollout::{self, BurnKernels, CpuKernels, Kernels, cat_rows};
 use crate::{Error, ImaginationMode, Result, RssmConfig};
 
 /// Losses of one training step (means over the real transitions).
@@ -142,11 +142,16 @@ pub enum Inference {
     Burn,
 }
 
-fn tensor2(values: Vec<f32>, rows: usize, cols: usize, device: &Device) -> Tensor<2> {
+/// The error of a CPU inference copy missing after it was built.
+fn not_built() -> Error {
+    Error::Config("the CPU inference copy is not built".into())
+}
+
+pub(crate) fn tensor2(values: Vec<f32>, rows: usize, cols: usize, device: &Device) -> Tensor<2> {
     Tensor::from_data(TensorData::new(values, [rows, cols]), device)
 }
 
-fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+pub(crate) fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
     t.into_data().try_to_vec::<f32>().unwrap_or_default()
 }
 
@@ -224,15 +229,9 @@ impl WorldModel {
             Inference::Cpu => {
                 self.ensure_fast()?;
                 let Some(fast) = &self.fast else {
-                    return Err(Error::Config("the CPU inference copy is not built".into()));
+                    return Err(not_built());
                 };
-                let mut k = CpuKernels {
-                    config: &self.config,
-                    fast,
-                    scratch: &mut self.scratch,
-                    spec: decoded_spec(&self.config),
-                    embed: Vec::new(),
-                };
+                let mut k = CpuKernels::new(&self.config, fast, &mut self.scratch);
                 f(&mut k, &mut self.rng)
             }
             Inference::Burn => {
@@ -528,16 +527,13 @@ impl WorldModel {
         let (d, sf) = (c.deter, c.stoch_flat());
         check_len("decode: h", n * d, belief.deter.len())?;
         check_len("decode: z", n * sf, belief.stoch.len())?;
-        let spec = decoded_spec(c);
-        self.ensure_fast()?;
-        let Some(fast) = &self.fast else {
-            unreachable!("just built")
-        };
         let mut feat = Vec::new();
         cat_rows(&belief.deter, d, &belief.stoch, sf, n, &mut feat);
-        let (mut maps, mut states) = (Vec::new(), Vec::new());
-        fast.decode(&feat, n, &mut maps, &mut states, &mut self.scratch)?;
-        ObsBatch::from_parts(spec, maps, states).map_err(|e| Error::BadInput(e.to_string()))
+        self.ensure_fast()?;
+        let Some(fast) = &self.fast else {
+            return Err(not_built());
+        };
+        CpuKernels::new(&self.config, fast, &mut self.scratch).decode(&feat, n)
     }
 
     /// Imagines `horizon` steps from `start` (one row per candidate; see
