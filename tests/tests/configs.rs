@@ -18,7 +18,7 @@ fn every_shipped_combination_resolves() {
         scenes,
         ["cross-room", "dynamic-scene", "home-scene", "warehouse"]
     );
-    assert_eq!(profiles, ["long", "paper", "quick", "smoke"]);
+    assert_eq!(profiles, ["default", "paper", "quick", "smoke"]);
     for scene in &scenes {
         for method in &methods {
             for profile in &profiles {

@@ -27,8 +27,8 @@ pub(crate) const TRANSFER_METHODS: &[&str] = &["ours", "n2m2"];
 /// Flags every planning command shares.
 #[derive(Debug, clap::Args)]
 pub(crate) struct Common {
-    /// Budget profile: a file stem of configs/profiles/ (smoke, quick, paper).
-    #[arg(long, default_value = "quick")]
+    /// Budget profile: a file stem of configs/profiles/ (default, quick, smoke, paper).
+    #[arg(long, default_value = "default")]
     profile: String,
     /// Number of seeds (overrides the profile's run.seeds).
     #[arg(long)]

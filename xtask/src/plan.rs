@@ -9,22 +9,23 @@ use std::process::{Command, ExitCode, Stdio};
 
 use anyhow::{Context as _, Result, bail};
 use mm_core::TcrCriterion;
-use mm_experiment::runs::scheduler_index;
+use mm_experiment::runs::{RunProgress, read_progress, scheduler_index, write_progress};
 use mm_experiment::train::Progress;
 use mm_experiment::{
     FinishedRun, Outcome, Plan, PlannedRun, curve_metrics, execute, group_runs, tables,
     write_group, write_report,
 };
 
-use crate::ui::{progress_bar, say, timing_line};
+use crate::ui::{Bars, progress_bar, say, timing_line};
 
 /// How to execute a plan: the flags every planning command shares.
 #[derive(Debug, Clone, clap::Args)]
 pub(crate) struct ExecArgs {
     /// Runs at a time, each a child process (`xtask run --plan ...`) with
-    /// its output in `<run folder>/run.log`; 1 runs them in this process.
-    #[arg(long, default_value_t = 1)]
-    pub jobs: usize,
+    /// its output in `<run folder>/run.log` and a bar here, the cores shared
+    /// between them; 1 runs them in this process. Default: one per core.
+    #[arg(long)]
+    pub jobs: Option<usize>,
     /// Execute only run I of the plan (0-based), then stop.
     #[arg(long)]
     pub index: Option<usize>,
@@ -86,21 +87,36 @@ fn execute_logged(p: &PlannedRun, total: usize) -> Result<FinishedRun> {
     let criterion = TcrCriterion {
         failure_threshold: c.eval.failure_threshold,
     };
-    let trained = matches!(
-        c.method.kind,
-        mm_experiment::MethodKind::N2m2 | mm_experiment::MethodKind::Ours
-    ) && p.run.from.is_none();
-    let (len, unit) = if trained {
-        (c.train.env_steps, "steps")
-    } else {
-        (c.eval.episodes as u64, "episodes")
-    };
+    let (len, unit) = run_length(p, c);
     let bar = progress_bar(len, &label, unit);
     let mut last = 0u64;
     let mut latest_tcr: Option<f64> = None;
     let method = p.run.method.clone();
     let seed = p.run.seed;
     let goal_names = c.scene.layout.goal_names();
+    // The progress file a watcher reads (`--jobs N` draws a bar from it).
+    let dir = p.dir();
+    let written = std::sync::Mutex::new(None::<std::time::Instant>);
+    let publish = |bar: &indicatif::ProgressBar, force: bool| {
+        {
+            let mut last = written
+                .lock()
+                .unwrap_or_else(std::sync::PoisonError::into_inner);
+            if !force && last.is_some_and(|t| t.elapsed().as_millis() < 1_000) {
+                return;
+            }
+            *last = Some(std::time::Instant::now());
+        }
+        let progress = RunProgress {
+            position: bar.position(),
+            total: len,
+            unit: unit.to_owned(),
+            message: bar.message(),
+        };
+        if let Err(e) = write_progress(&dir, &progress) {
+            tracing::warn!(error = %e, "cannot write the progress file");
+        }
+    };
     let outcome = execute(
         p,
         git_rev(),
@@ -114,6 +130,7 @@ fn execute_logged(p: &PlannedRun, total: usize) -> Result<FinishedRun> {
                 last = *env_steps;
                 let tcr = latest_tcr.map_or_else(|| "-".to_owned(), |t| format!("{t:.0}%"));
                 bar.set_message(format!("{episodes} episodes, latest TCR {tcr}"));
+                publish(&bar, false);
             }
             Progress::Resumed {
                 env_steps,
@@ -153,9 +170,17 @@ fn execute_logged(p: &PlannedRun, total: usize) -> Result<FinishedRun> {
                     ),
                 );
                 say(&bar, format!("  episodes end: {}", ends.summary()));
+                bar.set_message(format!(
+                    "{} episodes, latest TCR {:.0}%",
+                    point.episodes, m[0].1
+                ));
+                publish(&bar, true);
             }
         },
-        &|| bar.inc(1),
+        &|| {
+            bar.inc(1);
+            publish(&bar, false);
+        },
     );
     bar.finish_and_clear();
     let outcome = outcome.with_context(|| p.run.label())?;
@@ -179,6 +204,20 @@ fn execute_logged(p: &PlannedRun, total: usize) -> Result<FinishedRun> {
     Ok(outcome.run().clone())
 }
 
+/// What a run's progress counts: environment steps for a run that
+/// trains, evaluation episodes for one that only evaluates.
+fn run_length(p: &PlannedRun, c: &mm_experiment::ExperimentConfig) -> (u64, &'static str) {
+    let trained = matches!(
+        c.method.kind,
+        mm_experiment::MethodKind::N2m2 | mm_experiment::MethodKind::Ours
+    ) && p.run.from.is_none();
+    if trained {
+        (c.train.env_steps, "steps")
+    } else {
+        (c.eval.episodes as u64, "episodes")
+    }
+}
+
 /// Executes the runs `which` of a plan as child processes, `jobs` at a
 /// time; each child's output goes to `<run folder>/run.log`. Fails, after
 /// every child has ended, naming the runs that failed and their logs.
@@ -187,10 +226,19 @@ fn execute_children(plan_path: &Path, plan: &Plan, which: &[usize], jobs: usize)
     // Share the cores between the children.
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let threads = (cores / jobs).max(1).to_string();
+    // The checks that must touch nothing, for every run before any child
+    // starts: a changed config, a folder of another configuration.
+    for &i in which {
+        let p = &plan.runs[i];
+        p.resolve_checked().with_context(|| p.run.label())?;
+        mm_experiment::runs::run_state(&p.dir(), &p.config_hash).with_context(|| p.run.label())?;
+    }
     let mut pending: std::collections::VecDeque<usize> = which.iter().copied().collect();
-    let mut running: Vec<(usize, std::process::Child)> = Vec::new();
+    // (plan index, child, its bar drawn from the child's progress file)
+    let mut running: Vec<(usize, std::process::Child, indicatif::ProgressBar)> = Vec::new();
     let mut failed: Vec<String> = Vec::new();
-    let bar = progress_bar(which.len() as u64, "runs", "runs");
+    let bars = Bars::new();
+    let bar = bars.add(progress_bar(which.len() as u64, "runs", "runs"));
     while !pending.is_empty() || !running.is_empty() {
         while running.len() < jobs {
             let Some(i) = pending.pop_front() else { break };
@@ -202,6 +250,8 @@ fn execute_children(plan_path: &Path, plan: &Plan, which: &[usize], jobs: usize)
                 say(&bar, format!("{}: already done (skipped)", p.run.label()));
                 continue;
             }
+            let r = p.resolve_checked().with_context(|| p.run.label())?;
+            let (len, unit) = run_length(p, &r.config);
             let log = open_run_log(&dir)?;
             let child = Command::new(&exe)
                 .args(["run", "--plan"])
@@ -220,17 +270,38 @@ fn execute_children(plan_path: &Path, plan: &Plan, which: &[usize], jobs: usize)
                     dir.join("run.log").display()
                 ),
             );
-            running.push((i, child));
+            let label = format!("[{}/{}] {}", i + 1, plan.runs.len(), p.run.label());
+            running.push((i, child, bars.add(progress_bar(len, &label, unit))));
         }
         std::thread::sleep(std::time::Duration::from_millis(200));
         let mut k = 0;
         while k < running.len() {
+            let i = running[k].0;
+            let p = &plan.runs[i];
+            if let Some(progress) = read_progress(&p.dir()) {
+                let child_bar = &running[k].2;
+                child_bar.set_position(progress.position);
+                child_bar.set_message(progress.message);
+            }
             if let Some(status) = running[k].1.try_wait()? {
-                let (i, _) = running.swap_remove(k);
-                let p = &plan.runs[i];
+                let (_, _, child_bar) = running.swap_remove(k);
+                child_bar.finish_and_clear();
+                bars.remove(&child_bar);
                 bar.inc(1);
                 if status.success() {
-                    say(&bar, format!("finished {}", p.run.label()));
+                    let wall = mm_experiment::runs::read_record(&p.dir())
+                        .ok()
+                        .flatten()
+                        .and_then(|r| r.wall_s)
+                        .map_or_else(String::new, |w| format!(" in {w:.0} s"));
+                    say(
+                        &bar,
+                        format!(
+                            "finished {}{wall} (its log: {})",
+                            p.run.label(),
+                            p.dir().join("run.log").display()
+                        ),
+                    );
                 } else {
                     let log = p.dir().join("run.log");
                     say(
@@ -281,10 +352,15 @@ pub(crate) fn run_plan(
         execute_one(p, plan.runs.len())?;
         return Ok(None);
     }
-    if exec.jobs == 0 {
-        bail!("--jobs must be at least 1");
-    }
-    if exec.jobs == 1 {
+    let jobs = match exec.jobs {
+        Some(0) => bail!("--jobs must be at least 1"),
+        Some(n) => n,
+        None => std::thread::available_parallelism().map_or(1, |n| n.get()),
+    };
+    // Never more children than runs left to execute.
+    let todo = plan.runs.iter().filter(|p| !p.is_done()).count();
+    let jobs = jobs.min(todo.max(1));
+    if jobs == 1 {
         let mut done = Vec::with_capacity(plan.runs.len());
         for p in &plan.runs {
             done.push(execute_one(p, plan.runs.len())?);
@@ -292,7 +368,7 @@ pub(crate) fn run_plan(
         return Ok(Some(done));
     }
     for wave in plan.waves() {
-        execute_children(plan_path, plan, &wave, exec.jobs)?;
+        execute_children(plan_path, plan, &wave, jobs)?;
     }
     let done = plan
         .runs

@@ -30,7 +30,7 @@ pub(crate) struct Args {
     #[arg(long)]
     checkpoint: Option<PathBuf>,
     /// Profile the checkpoint was trained with (its network sizes).
-    #[arg(long, default_value = "quick")]
+    #[arg(long, default_value = "default")]
     profile: String,
     /// Seed of the run (its evaluation episodes are derived from it).
     #[arg(long, default_value_t = 0)]

@@ -84,13 +84,31 @@ pub(crate) fn timing_line(method: &str, t: &TrainedSeed) -> String {
     line
 }
 
-/// The imagination check's progress on the console: one bar per recording
-/// and training run, text printed above them.
+/// Several progress bars drawn together on a terminal (the imagination
+/// check's recordings and trainings, `--jobs N`'s children), text printed
+/// above them. Off a terminal each bar stays its own log lines.
 pub(crate) struct Bars(indicatif::MultiProgress);
 
 impl Bars {
     pub(crate) fn new() -> Self {
         Self(indicatif::MultiProgress::new())
+    }
+
+    /// Draws `bar` with the others (a hidden one stays hidden: adding it
+    /// would give it the group's terminal target).
+    pub(crate) fn add(&self, bar: ProgressBar) -> ProgressBar {
+        if bar.is_hidden() {
+            bar
+        } else {
+            self.0.add(bar)
+        }
+    }
+
+    /// Stops drawing `bar`.
+    pub(crate) fn remove(&self, bar: &ProgressBar) {
+        if !bar.is_hidden() {
+            self.0.remove(bar);
+        }
     }
 }
 
@@ -101,7 +119,7 @@ impl mm_experiment::imagination_check::Progress for Bars {
         label: &str,
         unit: &str,
     ) -> Box<dyn mm_experiment::imagination_check::Bar> {
-        Box::new(Bar(self.0.add(progress_bar(total, label, unit))))
+        Box::new(Bar(self.add(progress_bar(total, label, unit))))
     }
     fn print(&self, text: &str) {
         self.0.suspend(|| println!("{}", text.trim_end()));

@@ -16,7 +16,7 @@ pub struct EnvSpec {
 }
 
 /// Per-step flags: what the paper's metrics and AES's task criticality count.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct StepInfo {
     /// The arm's IK had no acceptable solution for the desired EE pose.
     pub ik_failure: bool,
@@ -28,6 +28,30 @@ pub struct StepInfo {
     pub success: bool,
     /// Joint motion on this step exceeded the arm's velocity limit.
     pub joint_speed_violation: bool,
+    /// Control periods the step covered: 1, or the periods an action was
+    /// held for under [`Env::set_action_repeat`] (fewer when the episode
+    /// ended inside them). A learner bootstraps past the step with
+    /// `gamma^periods`, as the step's reward is `sum_t gamma^t r_t` over
+    /// them (N^2M^2's `custom_sac.py`).
+    #[serde(default = "one_period")]
+    pub periods: u32,
+}
+
+fn one_period() -> u32 {
+    1
+}
+
+impl Default for StepInfo {
+    fn default() -> Self {
+        Self {
+            ik_failure: false,
+            collision: false,
+            subgoal: 0,
+            success: false,
+            joint_speed_violation: false,
+            periods: 1,
+        }
+    }
 }
 
 /// The outcome of one [`Env::step`].
@@ -99,7 +123,8 @@ fn refuse_repeat(repeat: u32) -> Result<()> {
 /// Combines the steps of one action repeated: `step` is called until it
 /// has run `repeat` times or the episode ends; the reward is
 /// `sum_t discount^t r_t`, the flags are set when any repeat set them
-/// (the goal index is the last one), the observation is the last.
+/// (the goal index is the last one), the observation is the last, and
+/// `info.periods` counts the periods run.
 /// For environments implementing [`Env::set_action_repeat`].
 pub fn repeat_step(
     repeat: u32,
@@ -124,6 +149,7 @@ pub fn repeat_step(
         a.success |= b.success;
         a.joint_speed_violation |= b.joint_speed_violation;
         a.subgoal = b.subgoal;
+        a.periods += b.periods;
     }
     Ok(out)
 }
@@ -407,6 +433,7 @@ mod tests {
         assert!(s.info.ik_failure, "a failure in any repeat is the step's");
         assert_eq!(s.info.subgoal, 1);
         assert_eq!(s.obs.state, vec![4.0], "the last observation");
+        assert_eq!(s.info.periods, 3);
 
         let ends = [step_of(1.0, false, false, 0), step_of(3.0, true, false, 0)];
         let mut calls = 0;
@@ -416,6 +443,7 @@ mod tests {
         })
         .expect("step");
         assert_eq!(calls, 2, "no step past the episode's end");
+        assert_eq!(s.info.periods, 2, "the periods that ran");
         assert!(s.truncated);
         assert_eq!(s.reward, 2.5);
     }

@@ -372,6 +372,14 @@ impl State {
             ]);
         }
         self.put(key, Array::U64(v));
+        // The control periods only where an action was held (frame skip),
+        // so files without them read as one period per step.
+        if infos.iter().any(|i| i.periods != 1) {
+            self.put(
+                format!("{key}.periods"),
+                Array::U64(infos.iter().map(|i| u64::from(i.periods)).collect()),
+            );
+        }
     }
 
     /// The flags [`State::put_infos`] stored under `key`.
@@ -380,8 +388,31 @@ impl State {
         if v.len() % 5 != 0 {
             return Err(state_error(key, "per-step flags come in fives"));
         }
+        let periods_key = format!("{key}.periods");
+        let periods = if self.contains(&periods_key) {
+            let p = self.u64s(&periods_key)?;
+            if p.len() != v.len() / 5 {
+                return Err(state_error(
+                    &periods_key,
+                    "one control-period count per step",
+                ));
+            }
+            Some(p)
+        } else {
+            None
+        };
         v.chunks_exact(5)
-            .map(|c| {
+            .enumerate()
+            .map(|(t, c)| {
+                let periods = match periods {
+                    Some(p) => u32::try_from(p[t])
+                        .ok()
+                        .filter(|&n| n >= 1)
+                        .ok_or_else(|| {
+                            state_error(&periods_key, "a step covers 1 or more periods")
+                        })?,
+                    None => 1,
+                };
                 Ok(StepInfo {
                     ik_failure: c[0] != 0,
                     collision: c[1] != 0,
@@ -389,6 +420,7 @@ impl State {
                         .map_err(|_| state_error(key, "goal index overflows"))?,
                     success: c[3] != 0,
                     joint_speed_violation: c[4] != 0,
+                    periods,
                 })
             })
             .collect()
@@ -494,5 +526,20 @@ mod tests {
         state.put("m.carried", Array::U64(vec![1, 2]));
         let e = state.metrics("m").unwrap_err().to_string();
         assert!(e.contains("m.carried"), "{e}");
+
+        // Held actions' periods round-trip; one period per step writes no key.
+        assert!(!state.contains("i.periods"));
+        let held = vec![
+            StepInfo {
+                periods: 8,
+                ..StepInfo::default()
+            },
+            StepInfo::default(),
+        ];
+        state.put_infos("h", &held);
+        assert_eq!(state.infos("h").expect("held"), held);
+        state.put("h.periods", Array::U64(vec![8, 0]));
+        let e = state.infos("h").unwrap_err().to_string();
+        assert!(e.contains("h.periods"), "{e}");
     }
 }

@@ -288,12 +288,19 @@ pub struct EnvConfig {
 /// `scripts/modulation/utils.py`): each of the policy's actions is held for
 /// `max - floor(min(t / anneal_steps, 1) (max - 1))` control periods at
 /// training step `t` (8 down to 1), rewards summed with the agent's
-/// discount; evaluation always repeats once.
+/// discount; evaluation always repeats once. With `min` above 1 the
+/// repeat stops there (N^2M^2's range form `frame_skip: [min, max]`
+/// anneals to its lower end, drawing each step's repeat from the range;
+/// here the repeat is the range's top, without the draw).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct FrameSkip {
     /// Control periods per action at the start of training (1: off).
     pub max: u32,
+    /// The repeat the anneal stops at (1: N^2M^2's scalar form). Not
+    /// written when 1, so that older run folders keep their hash.
+    #[serde(skip_serializing_if = "is_one")]
+    pub min: u32,
     /// Training steps over which the repeat anneals to 1 (0: held at `max`).
     pub anneal_steps: u64,
     /// Whether the repeat, divided by 10, is appended to the state vector
@@ -305,6 +312,7 @@ impl Default for FrameSkip {
     fn default() -> Self {
         Self {
             max: 1,
+            min: 1,
             anneal_steps: 0,
             observe: true,
         }
@@ -332,8 +340,12 @@ impl FrameSkip {
             return self.max;
         }
         let done = (step as f64 / self.anneal_steps as f64).min(1.0);
-        self.max - (done * f64::from(self.max - 1)) as u32
+        (self.max - (done * f64::from(self.max - 1)) as u32).max(self.min)
     }
+}
+
+fn is_one(v: &u32) -> bool {
+    *v == 1
 }
 
 impl Default for EnvConfig {
@@ -493,6 +505,12 @@ impl EnvConfig {
         }
         c.range("env.step_limit_factor", self.step_limit_factor, 1.0, 100.0);
         c.range("env.frame_skip.max", self.frame_skip.max, 1, 100);
+        c.range(
+            "env.frame_skip.min",
+            self.frame_skip.min,
+            1,
+            self.frame_skip.max.max(1),
+        );
         let r = &self.reward;
         c.range("env.reward.collision", r.collision, 0.0, 1e6);
         c.range("env.reward.ik_failure", r.ik_failure, 0.0, 1e6);

@@ -749,6 +749,7 @@ impl MmEnv {
             subgoal: self.plan.goal_index(),
             success,
             joint_speed_violation: speed_violation,
+            periods: 1,
         };
         if let Some(t) = &mut self.trace {
             t.push(TraceStep {

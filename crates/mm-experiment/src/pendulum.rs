@@ -42,6 +42,7 @@ pub fn pendulum_sac() -> SacAgentConfig {
         warmup_steps: 1_000,
         backend: mm_sac::Backend::default(),
         n_step: 1,
+        discount_periods: true,
         demo_fraction: 0.0,
         reward_scale: 1.0,
     }

@@ -172,6 +172,42 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     std::fs::rename(&tmp, path).map_err(io)
 }
 
+/// A running run's progress, `<run folder>/progress.json`: written by the
+/// process executing the run (at most about once a second), read by
+/// whoever watches it (`experiment --jobs N` draws a bar per child from
+/// it; on a cluster, `cat` it). Not written for a run that is skipped.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunProgress {
+    /// Units done so far (environment steps, or evaluation episodes for a
+    /// run that only evaluates).
+    pub position: u64,
+    /// Units in the whole run.
+    pub total: u64,
+    /// What the units are ("steps" or "episodes").
+    pub unit: String,
+    /// A short status line (episodes so far, the latest TCR).
+    pub message: String,
+}
+
+/// The name of the progress file in a run folder.
+pub const PROGRESS_FILE: &str = "progress.json";
+
+/// Writes `progress` to `dir`'s progress file, atomically.
+pub fn write_progress(dir: &Path, progress: &RunProgress) -> Result<()> {
+    let bytes = serde_json::to_vec(progress).map_err(|e| ConfigError::Run {
+        dir: dir.to_owned(),
+        message: format!("cannot encode the progress: {e}"),
+    })?;
+    write_atomic(&dir.join(PROGRESS_FILE), &bytes)
+}
+
+/// Reads `dir`'s progress file: `None` when there is none yet or it does
+/// not parse (a watcher then shows nothing new; the run is not affected).
+pub fn read_progress(dir: &Path) -> Option<RunProgress> {
+    let text = std::fs::read_to_string(dir.join(PROGRESS_FILE)).ok()?;
+    serde_json::from_str(&text).ok()
+}
+
 /// What a run folder holds, before a planned run executes in it.
 #[derive(Debug, Clone, PartialEq)]
 pub enum RunState {
@@ -653,6 +689,22 @@ mod tests {
 
     fn configs() -> PathBuf {
         Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs")
+    }
+
+    #[test]
+    fn progress_round_trips_and_a_broken_file_reads_as_none() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        assert_eq!(read_progress(dir.path()), None);
+        let p = RunProgress {
+            position: 1_250,
+            total: 250_000,
+            unit: "steps".into(),
+            message: "12 episodes, latest TCR -".into(),
+        };
+        write_progress(dir.path(), &p).expect("write");
+        assert_eq!(read_progress(dir.path()), Some(p));
+        std::fs::write(dir.path().join(PROGRESS_FILE), "{\"position\": 3").expect("write");
+        assert_eq!(read_progress(dir.path()), None);
     }
 
     fn spec(method: &str, seed: u64) -> RunSpec {

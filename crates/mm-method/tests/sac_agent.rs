@@ -21,6 +21,7 @@ fn agent_config() -> SacAgentConfig {
         warmup_steps: 20,
         backend: Backend::Cpu,
         n_step: 1,
+        discount_periods: true,
         demo_fraction: 0.0,
         reward_scale: 1.0,
     }
@@ -69,6 +70,7 @@ fn the_agent_warms_up_then_keeps_the_replay_ratio() {
                 warmup_steps: 0,
                 backend: Backend::Burn,
                 n_step: 1,
+                discount_periods: true,
                 demo_fraction: 0.0,
                 reward_scale: 1.0,
             },

@@ -87,6 +87,18 @@ impl Resumable for Store {
                 .flat_map(|e| e.ik_failures.iter().copied())
                 .collect::<Vec<_>>(),
         );
+        // Held actions' periods only when some step held one, so stores
+        // without frame skip write (and read back) what they always did.
+        if eps.iter().any(|e| e.periods.iter().any(|&p| p != 1)) {
+            state.put(
+                k("episodes.periods"),
+                Array::U64(
+                    eps.iter()
+                        .flat_map(|e| e.periods.iter().map(|&p| u64::from(p)))
+                        .collect(),
+                ),
+            );
+        }
         state.put_bools(
             k("episodes.aes"),
             &eps.iter().map(|e| e.aes.is_some()).collect::<Vec<_>>(),
@@ -154,6 +166,13 @@ impl Resumable for Store {
         let mut rewards = Cursor::new(k("episodes.rewards"), state.f32s(&k("episodes.rewards"))?);
         let ik_all = state.bools(&k("episodes.ik_failures"))?;
         let mut ik = Cursor::new(k("episodes.ik_failures"), &ik_all);
+        let periods_key = k("episodes.periods");
+        let periods_all: Option<&[u64]> = if state.contains(&periods_key) {
+            Some(state.u64s(&periods_key)?)
+        } else {
+            None
+        };
+        let mut periods = periods_all.map(|p| Cursor::new(periods_key.clone(), p));
         let mut lof = Cursor::new(k("aes.lof"), state.f32s(&k("aes.lof"))?);
         let mut errors = Cursor::new(k("aes.errors"), state.f64s(&k("aes.errors"))?);
         let mut counts = Cursor::new(k("aes.windows.count"), state.u64s(&k("aes.windows.count"))?);
@@ -183,8 +202,24 @@ impl Resumable for Store {
             } else {
                 None
             };
+            let step_periods = match &mut periods {
+                Some(c) => c
+                    .take(len)?
+                    .iter()
+                    .map(|&p| {
+                        u32::try_from(p).ok().filter(|&p| p >= 1).ok_or_else(|| {
+                            bad(
+                                &periods_key,
+                                format!("a step covers 1 or more control periods, got {p}"),
+                            )
+                        })
+                    })
+                    .collect::<Result<Vec<_>>>()?,
+                None => vec![1; len],
+            };
             episodes.push_back(Stored {
                 len,
+                periods: step_periods,
                 maps: maps.take((len + 1) * words)?.to_vec(),
                 states: states.take((len + 1) * dim)?.to_vec(),
                 actions: actions.take(len * adim)?.to_vec(),
@@ -200,6 +235,9 @@ impl Resumable for Store {
         actions.finish()?;
         rewards.finish()?;
         ik.finish()?;
+        if let Some(c) = periods {
+            c.finish()?;
+        }
         lof.finish()?;
         errors.finish()?;
         counts.finish()?;

@@ -50,6 +50,9 @@ pub(crate) struct Stored {
     pub(crate) actions: Vec<f32>,
     pub(crate) rewards: Vec<f32>,
     pub(crate) ik_failures: Vec<bool>,
+    /// Control periods per step (`len` values, 1 unless actions were held:
+    /// [`mm_core::StepInfo::periods`]).
+    pub(crate) periods: Vec<u32>,
     /// The last step was terminal (not truncated).
     pub(crate) terminated: bool,
     /// Id of the episode (0 for the first ever added).
@@ -465,6 +468,9 @@ impl Store {
         {
             return bad(format!("reward {t}: {r} is not finite"));
         }
+        if let Some(t) = episode.infos.iter().position(|i| i.periods == 0) {
+            return bad(format!("step {t} covers 0 control periods (at least 1)"));
+        }
         Ok(Stored {
             len,
             maps,
@@ -472,6 +478,7 @@ impl Store {
             actions,
             rewards: episode.rewards.clone(),
             ik_failures: episode.infos.iter().map(|i| i.ik_failure).collect(),
+            periods: episode.infos.iter().map(|i| i.periods).collect(),
             terminated: episode.terminated,
             id: self.next_id,
             aes: None,
@@ -495,7 +502,9 @@ impl Store {
     /// observation at `t`, its action, the discounted sum `sum_{i<k}
     /// gamma^i r_{t+i}` of the `k = min(n, len - t)` rewards that follow,
     /// and the observation at `t + k` (`horizons` holds `k`, `terminals` 1
-    /// when the episode terminated at `t + k`). With `append`, the
+    /// when the episode terminated at `t + k`). Steps whose action was held
+    /// for several control periods count each period: `i` and `k` are then
+    /// sums of the steps' periods. With `append`, the
     /// transitions are added after those already in `out` (two stores'
     /// samples in one batch); otherwise `out` is overwritten, its buffers
     /// reused.
@@ -555,13 +564,21 @@ impl Store {
             out.actions[b * ad..(b + 1) * ad].copy_from_slice(&ep.actions[t * ad..(t + 1) * ad]);
             let mut ret = 0.0f32;
             let mut discount = 1.0f32;
-            for r in &ep.rewards[t..u] {
+            let mut periods = 0u32;
+            for (r, &p) in ep.rewards[t..u].iter().zip(&ep.periods[t..u]) {
+                let p = if n_step.per_period { p } else { 1 };
                 ret += discount * r;
-                discount *= n_step.gamma;
+                // A held action's step spans `p` periods of discount.
+                discount *= if p == 1 {
+                    n_step.gamma
+                } else {
+                    n_step.gamma.powi(p as i32)
+                };
+                periods += p;
             }
             out.rewards[b] = ret;
             out.terminals[b] = f32::from(u8::from(ep.terminated && u == ep.len));
-            out.horizons[b] = k as f32;
+            out.horizons[b] = periods as f32;
         }
         Ok(())
     }
@@ -575,11 +592,19 @@ pub struct NStep {
     pub n: usize,
     /// Their discount.
     pub gamma: f32,
+    /// Whether a step that held its action for `k` control periods counts
+    /// `k` of discount and horizon ([`mm_core::StepInfo::periods`];
+    /// N^2M^2's `gamma ** frame_skip`), or one.
+    pub per_period: bool,
 }
 
 impl NStep {
     /// One-step transitions.
-    pub const ONE: NStep = NStep { n: 1, gamma: 1.0 };
+    pub const ONE: NStep = NStep {
+        n: 1,
+        gamma: 1.0,
+        per_period: true,
+    };
 }
 
 /// Writes the bits of a packed map as 0.0 / 1.0 values (bit `i` of word
@@ -712,7 +737,11 @@ mod tests {
             .unwrap_or_else(|e| panic!("{e}"));
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
         let mut b = TransitionBatch::default();
-        let n_step = NStep { n: 3, gamma: 0.5 };
+        let n_step = NStep {
+            n: 3,
+            gamma: 0.5,
+            per_period: true,
+        };
         s.sample_n_step(400, n_step, &mut rng, &mut b, false)
             .unwrap_or_else(|e| panic!("{e}"));
         let mut short_seen = [false; 2];
@@ -745,8 +774,72 @@ mod tests {
         assert_eq!(b.states[..1200], first.states[..]);
         assert_eq!(b.maps[..400 * b.words], first.maps[..]);
         assert!(b.horizons[400..].iter().all(|&h| h == 1.0));
-        let bad = NStep { n: 0, gamma: 0.5 };
+        let bad = NStep {
+            n: 0,
+            gamma: 0.5,
+            per_period: true,
+        };
         assert!(s.sample_n_step(1, bad, &mut rng, &mut b, false).is_err());
+    }
+
+    #[test]
+    fn held_actions_discount_and_bootstrap_over_their_periods() {
+        // Step t holds its action for 1 + (t % 3) periods: 1, 2, 3, 1, 2, ...
+        let periods = |t: usize| 1 + (t % 3) as u32;
+        let mut e = episode(1.0, 9, false);
+        for (t, info) in e.infos.iter_mut().enumerate() {
+            info.periods = periods(t);
+        }
+        let mut s = Store::new(config(1000)).unwrap_or_else(|e| panic!("{e}"));
+        s.add(&e).unwrap_or_else(|e| panic!("{e}"));
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let mut b = TransitionBatch::default();
+        let gamma = 0.5f32;
+        let n_step = NStep {
+            n: 2,
+            gamma,
+            per_period: true,
+        };
+        s.sample_n_step(200, n_step, &mut rng, &mut b, false)
+            .unwrap_or_else(|e| panic!("{e}"));
+        for i in 0..200 {
+            let t = b.states[i * 3 + 1] as usize;
+            let k = 2.min(9 - t);
+            // Reward r_t = t, the next one discounted over step t's periods.
+            let mut want = t as f32;
+            let mut horizon = periods(t);
+            if k == 2 {
+                want += gamma.powi(periods(t) as i32) * (t + 1) as f32;
+                horizon += periods(t + 1);
+            }
+            assert_eq!(b.horizons[i], horizon as f32, "step {t}");
+            assert!(
+                (b.rewards[i] - want).abs() < 1e-6,
+                "step {t}: {} vs {want}",
+                b.rewards[i]
+            );
+        }
+        // Counted per step instead: the one-period transitions of old.
+        let per_step = NStep {
+            per_period: false,
+            ..n_step
+        };
+        s.sample_n_step(50, per_step, &mut rng, &mut b, false)
+            .unwrap_or_else(|e| panic!("{e}"));
+        for i in 0..50 {
+            let t = b.states[i * 3 + 1] as usize;
+            assert_eq!(b.horizons[i], 2.min(9 - t) as f32);
+        }
+        // The periods survive a save and a load.
+        let mut state = mm_core::State::new();
+        mm_core::Resumable::save_state(&s, "s", &mut state).unwrap_or_else(|e| panic!("{e}"));
+        let mut back = Store::new(config(1000)).unwrap_or_else(|e| panic!("{e}"));
+        mm_core::Resumable::load_state(&mut back, "s", &state).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(back.episodes[0].periods, s.episodes[0].periods);
+        // A step of no period is refused.
+        e.infos[4].periods = 0;
+        let err = s.add(&e).expect_err("0 periods");
+        assert!(err.to_string().contains("0 control periods"), "{err}");
     }
 
     #[test]

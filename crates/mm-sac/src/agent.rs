@@ -31,6 +31,9 @@ pub struct SacAgentConfig {
     /// one-step SAC, as N^2M^2).
     #[serde(default = "one")]
     pub n_step: usize,
+    /// Discount and bootstrap over each step's control periods
+    /// ([`mm_replay::NStep::per_period`]).
+    pub discount_periods: bool,
     /// Share of each batch drawn from the demonstrations, once there are
     /// any ([`Experience::set_demonstrations`]; RLPD's symmetric sampling is
     /// 0.5).
@@ -184,6 +187,7 @@ impl SacLearner {
         let n_step = NStep {
             n: self.config.n_step,
             gamma: self.config.sac.gamma,
+            per_period: self.config.discount_periods,
         };
         let batch = self.config.batch_size;
         let demos = experience.demonstrations();

@@ -63,6 +63,11 @@ pub struct SacParams {
     /// Rewards summed per sampled transition before bootstrapping
     /// (N^2M^2: 1).
     pub n_step: usize,
+    /// Under frame skip, discount and bootstrap over each step's control
+    /// periods (`gamma^k` past a step that held its action `k` periods, as
+    /// N^2M^2's `custom_sac.py`); `false` bootstraps with `gamma` per step
+    /// whatever `k` (this project's runs before 2026-12-18).
+    pub discount_periods: bool,
     /// LayerNorm on the hidden layers of the Q heads (RLPD; N^2M^2: none).
     pub critic_layer_norm: bool,
     /// How the state vector enters the networks: `raw` (N^2M^2) or
@@ -95,6 +100,7 @@ impl Default for SacParams {
             encoder: EncoderParams::default(),
             critic_loss: CriticLoss::Huber,
             n_step: 1,
+            discount_periods: true,
             critic_layer_norm: false,
             state_input: StateInput::Raw,
             reward_scale: 1.0,
@@ -191,6 +197,7 @@ impl SacParams {
             warmup_steps: self.warmup_steps,
             backend: self.backend,
             n_step: self.n_step,
+            discount_periods: self.discount_periods,
             reward_scale: self.reward_scale,
             demo_fraction: demos.fraction,
         }

@@ -99,6 +99,7 @@ fn frame_skip_repeats_observes_and_resumes_identically() {
     let config = EnvConfig {
         frame_skip: mm_env::FrameSkip {
             max: 4,
+            min: 1,
             anneal_steps: 100,
             observe: true,
         },
@@ -107,6 +108,12 @@ fn frame_skip_repeats_observes_and_resumes_identically() {
     assert_eq!(config.frame_skip.at(0), 4);
     assert_eq!(config.frame_skip.at(50), 3, "4 - floor(0.5 * 3)");
     assert_eq!(config.frame_skip.at(1_000), 1);
+    let floored = mm_env::FrameSkip {
+        min: 2,
+        ..config.frame_skip
+    };
+    assert_eq!(floored.at(50), 3);
+    assert_eq!(floored.at(1_000), 2, "held at the floor");
     let plain = MmEnv::new(EnvConfig::default(), scene(Layout::CrossRoom), 20).expect("env");
     let mut skipping = MmEnv::new(config.clone(), scene(Layout::CrossRoom), 20).expect("env");
     assert_eq!(
