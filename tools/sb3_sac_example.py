@@ -6,7 +6,7 @@ exactly the simulator's semantics (not in the test path).
     target/python-venv/bin/python tools/sb3_sac_example.py --steps 5000
 
 Trains on single-goal training episodes of cross-room (`training=True`,
-`env.train_task = "segments"`, as the project's `--profile long` does) and
+`env.train_task = "segments"`, as the project's default profile does) and
 evaluates on the full chain with the paper's failure threshold, printing
 the four metrics' terms over the evaluation episodes. A few thousand steps
 show the loop working, not learning: the project's own SAC needs about
