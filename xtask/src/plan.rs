@@ -128,8 +128,7 @@ fn execute_logged(p: &PlannedRun, total: usize) -> Result<FinishedRun> {
             } => {
                 bar.inc(env_steps - last);
                 last = *env_steps;
-                let tcr = latest_tcr.map_or_else(|| "-".to_owned(), |t| format!("{t:.0}%"));
-                bar.set_message(format!("{episodes} episodes, latest TCR {tcr}"));
+                bar.set_message(status_line(*episodes, latest_tcr));
                 publish(&bar, false);
             }
             Progress::Resumed {
@@ -170,10 +169,7 @@ fn execute_logged(p: &PlannedRun, total: usize) -> Result<FinishedRun> {
                     ),
                 );
                 say(&bar, format!("  episodes end: {}", ends.summary()));
-                bar.set_message(format!(
-                    "{} episodes, latest TCR {:.0}%",
-                    point.episodes, m[0].1
-                ));
+                bar.set_message(status_line(point.episodes, latest_tcr));
                 publish(&bar, true);
             }
         },
@@ -204,6 +200,12 @@ fn execute_logged(p: &PlannedRun, total: usize) -> Result<FinishedRun> {
     Ok(outcome.run().clone())
 }
 
+/// A training run's status beside its bar (and in its progress file).
+fn status_line(episodes: u64, latest_tcr: Option<f64>) -> String {
+    let tcr = latest_tcr.map_or_else(|| "-".to_owned(), |t| format!("{t:.0}%"));
+    format!("{episodes} episodes, latest TCR {tcr}")
+}
+
 /// What a run's progress counts: environment steps for a run that
 /// trains, evaluation episodes for one that only evaluates.
 fn run_length(p: &PlannedRun, c: &mm_experiment::ExperimentConfig) -> (u64, &'static str) {
@@ -227,11 +229,14 @@ fn execute_children(plan_path: &Path, plan: &Plan, which: &[usize], jobs: usize)
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let threads = (cores / jobs).max(1).to_string();
     // The checks that must touch nothing, for every run before any child
-    // starts: a changed config, a folder of another configuration.
+    // starts: a changed config, a folder of another configuration; what
+    // each run's bar counts comes from the same resolution.
+    let mut lengths = std::collections::HashMap::with_capacity(which.len());
     for &i in which {
         let p = &plan.runs[i];
-        p.resolve_checked().with_context(|| p.run.label())?;
+        let r = p.resolve_checked().with_context(|| p.run.label())?;
         mm_experiment::runs::run_state(&p.dir(), &p.config_hash).with_context(|| p.run.label())?;
+        lengths.insert(i, run_length(p, &r.config));
     }
     let mut pending: std::collections::VecDeque<usize> = which.iter().copied().collect();
     // (plan index, child, its bar drawn from the child's progress file)
@@ -250,8 +255,7 @@ fn execute_children(plan_path: &Path, plan: &Plan, which: &[usize], jobs: usize)
                 say(&bar, format!("{}: already done (skipped)", p.run.label()));
                 continue;
             }
-            let r = p.resolve_checked().with_context(|| p.run.label())?;
-            let (len, unit) = run_length(p, &r.config);
+            let (len, unit) = lengths[&i];
             let log = open_run_log(&dir)?;
             let child = Command::new(&exe)
                 .args(["run", "--plan"])

@@ -389,30 +389,17 @@ impl State {
             return Err(state_error(key, "per-step flags come in fives"));
         }
         let periods_key = format!("{key}.periods");
-        let periods = if self.contains(&periods_key) {
+        let steps = v.len() / 5;
+        let held = if self.contains(&periods_key) {
             let p = self.u64s(&periods_key)?;
-            if p.len() != v.len() / 5 {
-                return Err(state_error(
-                    &periods_key,
-                    "one control-period count per step",
-                ));
-            }
-            Some(p)
+            check_len(&periods_key, p.len(), steps)?;
+            periods(&periods_key, p)?
         } else {
-            None
+            vec![1; steps]
         };
         v.chunks_exact(5)
-            .enumerate()
-            .map(|(t, c)| {
-                let periods = match periods {
-                    Some(p) => u32::try_from(p[t])
-                        .ok()
-                        .filter(|&n| n >= 1)
-                        .ok_or_else(|| {
-                            state_error(&periods_key, "a step covers 1 or more periods")
-                        })?,
-                    None => 1,
-                };
+            .zip(held)
+            .map(|(c, periods)| {
                 Ok(StepInfo {
                     ik_failure: c[0] != 0,
                     collision: c[1] != 0,
@@ -436,6 +423,23 @@ fn single<T: Copy>(key: &str, values: &[T]) -> Result<T> {
             format!("holds {} values, expected 1", v.len()),
         )),
     }
+}
+
+/// The control periods per step ([`StepInfo::periods`]) stored as `values`
+/// under `key`; an error naming the key for a count of 0 or one that does
+/// not fit.
+pub fn periods(key: &str, values: &[u64]) -> Result<Vec<u32>> {
+    values
+        .iter()
+        .map(|&p| {
+            u32::try_from(p).ok().filter(|&n| n >= 1).ok_or_else(|| {
+                state_error(
+                    key,
+                    format!("a step covers 1 or more control periods, got {p}"),
+                )
+            })
+        })
+        .collect()
 }
 
 /// An error unless a key's array has the expected length.

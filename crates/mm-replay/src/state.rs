@@ -6,7 +6,7 @@
 
 use std::collections::VecDeque;
 
-use mm_core::state::{Array, State, check_len, key};
+use mm_core::state::{Array, State, check_len, key, periods as step_periods};
 use mm_core::{Result, Resumable};
 
 use crate::store::{EpisodeAes, Store, Stored};
@@ -202,24 +202,13 @@ impl Resumable for Store {
             } else {
                 None
             };
-            let step_periods = match &mut periods {
-                Some(c) => c
-                    .take(len)?
-                    .iter()
-                    .map(|&p| {
-                        u32::try_from(p).ok().filter(|&p| p >= 1).ok_or_else(|| {
-                            bad(
-                                &periods_key,
-                                format!("a step covers 1 or more control periods, got {p}"),
-                            )
-                        })
-                    })
-                    .collect::<Result<Vec<_>>>()?,
+            let held = match &mut periods {
+                Some(c) => step_periods(&periods_key, c.take(len)?)?,
                 None => vec![1; len],
             };
             episodes.push_back(Stored {
                 len,
-                periods: step_periods,
+                periods: held,
                 maps: maps.take((len + 1) * words)?.to_vec(),
                 states: states.take((len + 1) * dim)?.to_vec(),
                 actions: actions.take(len * adim)?.to_vec(),

@@ -568,12 +568,9 @@ impl Store {
             for (r, &p) in ep.rewards[t..u].iter().zip(&ep.periods[t..u]) {
                 let p = if n_step.per_period { p } else { 1 };
                 ret += discount * r;
-                // A held action's step spans `p` periods of discount.
-                discount *= if p == 1 {
-                    n_step.gamma
-                } else {
-                    n_step.gamma.powi(p as i32)
-                };
+                // A held action's step spans `p` periods of discount
+                // (`powi(1)` is `gamma` exactly).
+                discount *= n_step.gamma.powi(p as i32);
                 periods += p;
             }
             out.rewards[b] = ret;
