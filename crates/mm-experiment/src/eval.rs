@@ -19,6 +19,18 @@ pub fn eval_episode_seed(seed: u64, episode: u64) -> u64 {
     derive_seed(seed ^ EVAL_DOMAIN, &[episode])
 }
 
+/// Domain separator of validation seeds, disjoint from the evaluation's and
+/// the training episodes'.
+const VALIDATION_DOMAIN: u64 = 0x7661_6c69_6461_7465; // "validate"
+
+/// The reset seed of validation episode `episode` of run seed `seed`: the
+/// episodes the evaluations during training run on when a checkpoint is
+/// selected by them (`train.select = "best"`), so the final evaluation
+/// stays a held-out test.
+pub fn validation_episode_seed(seed: u64, episode: u64) -> u64 {
+    derive_seed(seed ^ VALIDATION_DOMAIN, &[episode])
+}
+
 /// Whether `kind` can be evaluated without training.
 pub fn is_scripted(kind: MethodKind) -> bool {
     matches!(kind, MethodKind::Oracle | MethodKind::Random)

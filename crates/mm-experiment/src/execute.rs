@@ -82,6 +82,7 @@ pub fn execute(
         failure_threshold: c.eval.failure_threshold,
         git_rev,
         wall_s: None,
+        selected_env_steps: None,
     };
     // A transfer run checks its source before it marks its own folder.
     let source_dir = match run.source() {
@@ -162,6 +163,7 @@ pub fn execute(
         .as_ref()
         .map_or(std::time::Duration::ZERO, |t| t.wall_before_resume);
     record.wall_s = Some((started.elapsed() + before).as_secs_f64());
+    record.selected_env_steps = trained.as_ref().and_then(|t| t.selected);
     let curve = trained.as_ref().map(|t| t.curve.as_slice()).unwrap_or(&[]);
     let training_episodes = trained
         .as_ref()

@@ -10,11 +10,11 @@ use mm_env::{MmEnv, ParVecEnv};
 use mm_method::{OursAgent, SacAgent, Timing};
 use mm_sac::{SacAgentConfig, SacLearner};
 
-use crate::eval::eval_episode_seed;
+use crate::eval::{eval_episode_seed, validation_episode_seed};
 use crate::train::{
     CurvePoint, LoopState, Progress, TrainPlan, TrainingEpisode, evaluate_policy, train_resumable,
 };
-use crate::{ConfigError, ExperimentConfig, MethodKind, Result};
+use crate::{CheckpointSelect, ConfigError, ExperimentConfig, MethodKind, Result};
 
 /// What one trained seed produced.
 #[derive(Debug, Clone, PartialEq)]
@@ -37,6 +37,9 @@ pub struct TrainedSeed {
     /// Wall time spent before the resume (training and curve evaluations
     /// of the interrupted invocations), zero if not resumed.
     pub wall_before_resume: Duration,
+    /// With `train.select = "best"`: the environment steps of the
+    /// evaluation whose networks were selected and finally evaluated.
+    pub selected: Option<u64>,
 }
 
 /// Wall time of one seed by phase.
@@ -86,6 +89,8 @@ pub const RESUME_FILE: &str = "resume.safetensors";
 trait Learner: Agent + Resumable {
     /// Writes the networks into `dir` (atomically, file by file).
     fn checkpoint(&self, dir: &Path) -> mm_core::Result<()>;
+    /// Loads the networks [`Learner::checkpoint`] wrote into `dir`.
+    fn restore(&mut self, dir: &Path) -> mm_core::Result<()>;
     /// Environment steps observed.
     fn observed_steps(&self) -> u64;
     /// Switches to the evaluation stream and back (stateful agents).
@@ -105,6 +110,9 @@ impl Learner for SacAgent {
     fn checkpoint(&self, dir: &Path) -> mm_core::Result<()> {
         Ok(self.sac().save(&dir.join("sac.safetensors"))?)
     }
+    fn restore(&mut self, dir: &Path) -> mm_core::Result<()> {
+        Ok(self.sac_mut().load(&dir.join("sac.safetensors"))?)
+    }
     fn observed_steps(&self) -> u64 {
         self.observed()
     }
@@ -116,6 +124,9 @@ impl Learner for OursAgent {
     }
     fn checkpoint(&self, dir: &Path) -> mm_core::Result<()> {
         self.save(dir)
+    }
+    fn restore(&mut self, dir: &Path) -> mm_core::Result<()> {
+        self.load(dir)
     }
     fn observed_steps(&self) -> u64 {
         self.experience().observed()
@@ -371,10 +382,21 @@ fn run_seed<A: Learner>(
         .map(|_| make_env(config))
         .collect::<Result<Vec<_>>>()?;
     // Evaluation during training: the first `train.eval_episodes` of the
-    // final evaluation's seeds (disjoint from the training episodes').
+    // final evaluation's seeds (disjoint from the training episodes'), or,
+    // when it selects the result, as many validation episodes (disjoint
+    // from both).
+    let select = config.train.select;
+    let curve_seed = match select {
+        CheckpointSelect::Last => eval_episode_seed,
+        CheckpointSelect::Best => validation_episode_seed,
+    };
     let curve_seeds: Vec<u64> = (0..config.train.eval_episodes as u64)
-        .map(|e| eval_episode_seed(seed, e))
+        .map(|e| curve_seed(seed, e))
         .collect();
+    let criterion = mm_core::TcrCriterion {
+        failure_threshold: config.eval.failure_threshold,
+    };
+    let best_dir = dir.join(BEST_DIR);
     let resume_path = dir.join(RESUME_FILE);
     let (from, before) = if resume && resume_path.exists() {
         let (ls, before) = load_resume(&resume_path, seed, agent, &mut vec_env)?;
@@ -390,6 +412,12 @@ fn run_seed<A: Learner>(
         (None, (Duration::ZERO, Duration::ZERO))
     };
     let resumed_from = from.as_ref().map(|ls| ls.env_steps);
+    // The best evaluation so far (its networks are in `best_dir`): the
+    // resumed curve's, recomputed rather than stored.
+    let mut best: Option<Score> = from
+        .as_ref()
+        .and_then(|ls| best_point(&ls.curve, criterion))
+        .map(|(_, s)| s);
     // A checkpoint after every evaluation: when training stops (a
     // non-finite loss, a killed process), the last evaluated networks stay
     // on disk (written atomically).
@@ -417,9 +445,14 @@ fn run_seed<A: Learner>(
             let metrics = metrics?;
             agent.checkpoint(dir)?;
             saved_at = Some(agent.observed_steps());
-            let criterion = mm_core::TcrCriterion {
-                failure_threshold: config.eval.failure_threshold,
-            };
+            if select == CheckpointSelect::Best {
+                let score = Score::of(&metrics, criterion);
+                if best.is_none_or(|b| score.beats(b)) {
+                    std::fs::create_dir_all(&best_dir).map_err(mm_core::Error::other)?;
+                    agent.checkpoint(&best_dir)?;
+                    best = Some(score);
+                }
+            }
             let m = crate::curve_metrics(&metrics, criterion);
             let ends =
                 mm_core::EndTable::new(&metrics, criterion, config.scene.layout.goal_names());
@@ -469,11 +502,55 @@ fn run_seed<A: Learner>(
         };
         invalid("training", format!("{e}; {kept}"))
     })?;
-    let trained = wall_before + started.elapsed();
-    let eval_time = eval_time.get();
     let final_seeds: Vec<u64> = (0..config.eval.episodes as u64)
         .map(|e| eval_episode_seed(seed, e))
         .collect();
+    // The result's networks: the last, or the best evaluation's. Selecting,
+    // the last networks are kept in `last/` with their own final evaluation
+    // (`last/episodes.jsonl`), so each run measures the switch side by side.
+    let selected = match select {
+        CheckpointSelect::Last => None,
+        CheckpointSelect::Best => {
+            let (at, score) = best_point(&done.curve, criterion).ok_or_else(|| {
+                invalid("train.select", "no evaluation during training to select")
+            })?;
+            let last_dir = dir.join(LAST_DIR);
+            let failed = |what: &str, e: &dyn std::fmt::Display| {
+                invalid("train.select", format!("{what}: {e}"))
+            };
+            std::fs::create_dir_all(&last_dir)
+                .map_err(|e| failed(&format!("cannot create {}", last_dir.display()), &e))?;
+            agent
+                .checkpoint(&last_dir)
+                .map_err(|e| failed("cannot keep the last networks", &e))?;
+            let t = Instant::now();
+            agent.set_evaluating(true);
+            let last = evaluate_policy(agent, &mut eval_envs, &final_seeds)
+                .map_err(|e| invalid("evaluation", e))?;
+            agent.set_evaluating(false);
+            eval_time.set(eval_time.get() + t.elapsed());
+            crate::runs::write_atomic(
+                &last_dir.join("episodes.jsonl"),
+                crate::runs::episodes_jsonl(seed, &last).as_bytes(),
+            )?;
+            agent
+                .restore(&best_dir)
+                .map_err(|e| failed(&format!("cannot load {}", best_dir.display()), &e))?;
+            let last_tcr = crate::curve_metrics(&last, criterion)[0].1;
+            tracing::info!(
+                seed,
+                env_steps = at,
+                validation_tcr = score.tcr,
+                validation_goals = score.goals,
+                last_tcr,
+                "selected the best evaluation's networks; the last networks' final evaluation is in {}",
+                last_dir.display()
+            );
+            Some(at)
+        }
+    };
+    let trained = wall_before + started.elapsed();
+    let eval_time = eval_time.get();
     let t = Instant::now();
     agent.set_evaluating(true);
     let final_metrics = evaluate_policy(agent, &mut eval_envs, &final_seeds)
@@ -503,5 +580,48 @@ fn run_seed<A: Learner>(
         training_episodes: done.finished,
         resumed_from,
         wall_before_resume: wall_before,
+        selected,
     })
+}
+
+/// The folder in a run's folder that holds the best evaluation's networks
+/// (`train.select = "best"`).
+pub const BEST_DIR: &str = "best";
+/// The folder that keeps the last networks when the best were selected.
+pub const LAST_DIR: &str = "last";
+
+/// What `train.select = "best"` ranks evaluations by: TCR, then the share
+/// of goals reached.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Score {
+    tcr: f64,
+    goals: f64,
+}
+
+impl Score {
+    fn of(metrics: &[EpisodeMetrics], criterion: mm_core::TcrCriterion) -> Self {
+        let m = crate::curve_metrics(metrics, criterion);
+        Self {
+            tcr: m[0].1,
+            goals: m[5].1,
+        }
+    }
+
+    /// Strictly better: ties keep the earlier evaluation.
+    fn beats(self, other: Self) -> bool {
+        (self.tcr, self.goals) > (other.tcr, other.goals)
+    }
+}
+
+/// The environment steps and score of the best point of `curve` (the
+/// earliest of equals), `None` for an empty curve.
+fn best_point(curve: &[CurvePoint], criterion: mm_core::TcrCriterion) -> Option<(u64, Score)> {
+    let mut best: Option<(u64, Score)> = None;
+    for p in curve {
+        let s = Score::of(&p.metrics, criterion);
+        if best.is_none_or(|(_, b)| s.beats(b)) {
+            best = Some((p.env_steps, s));
+        }
+    }
+    best
 }

@@ -19,16 +19,17 @@ pub mod runs;
 pub mod train;
 
 pub use config::{
-    AesConfig, DemoConfig, EncoderConfig, EnvConfig, EvalConfig, ExperimentConfig, ImaginationMode,
-    Layout, MethodConfig, MethodKind, PlannerConfig, ResolvedConfig, RewardConfig, RssmConfig,
-    RunConfig, SacConfig, SceneConfig, Selection, TrainConfig, available, resolve,
+    AesConfig, CheckpointSelect, DemoConfig, EncoderConfig, EnvConfig, EvalConfig,
+    ExperimentConfig, ImaginationMode, Layout, MethodConfig, MethodKind, PlannerConfig,
+    ResolvedConfig, RewardConfig, RssmConfig, RunConfig, SacConfig, SceneConfig, Selection,
+    TrainConfig, available, resolve,
 };
 pub use error::{ConfigError, Result};
-pub use eval::{eval_episode_seed, evaluate_scripted, is_scripted};
+pub use eval::{eval_episode_seed, evaluate_scripted, is_scripted, validation_episode_seed};
 pub use execute::{Outcome, execute};
 pub use learn::{
-    RESUME_FILE, SeedDirs, SeedWall, TrainedSeed, evaluate_checkpoint, sac_agent_config,
-    train_ours_seed, train_sac_seed,
+    BEST_DIR, LAST_DIR, RESUME_FILE, SeedDirs, SeedWall, TrainedSeed, evaluate_checkpoint,
+    sac_agent_config, train_ours_seed, train_sac_seed,
 };
 pub use mm_method::{OursAgent, OursSettings, SacAgent, Timing};
 pub use pendulum::{mean_return, pendulum_sac, sac_pendulum};

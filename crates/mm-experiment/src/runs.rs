@@ -152,6 +152,10 @@ pub struct RunRecord {
     /// resumed from.
     #[serde(default)]
     pub wall_s: Option<f64>,
+    /// With `train.select = "best"`: the environment steps of the
+    /// checkpoint selected as the run's result.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub selected_env_steps: Option<u64>,
 }
 
 /// Writes `bytes` to `path` atomically: a temporary file beside it, then a
@@ -830,6 +834,7 @@ mod tests {
             failure_threshold: 20,
             git_rev: None,
             wall_s: None,
+            selected_env_steps: None,
         };
         write_record(dir.path(), &record).expect("write");
         assert!(matches!(

@@ -157,3 +157,108 @@ fn a_resumed_run_equals_the_uninterrupted_one() {
         "{e}"
     );
 }
+
+/// The tiny config with `train.select = "best"` (four evaluations).
+fn selecting(select: &str) -> mm_experiment::ExperimentConfig {
+    let mut config = tiny("n2m2").config;
+    config.train.env_steps = 800;
+    config.train.eval_every = 200;
+    config.train.eval_episodes = 2;
+    config.train.select = match select {
+        "best" => mm_experiment::CheckpointSelect::Best,
+        _ => mm_experiment::CheckpointSelect::Last,
+    };
+    config
+}
+
+fn same_networks(a: &Path, b: &Path) -> bool {
+    let read = |d: &Path| mm_nn::checkpoint::Checkpoint::read(&d.join("sac.safetensors")).unwrap();
+    read(a).tensors == read(b).tensors
+}
+
+/// `train.select = "best"`: training is unchanged, the curve runs on
+/// validation episodes (not the final evaluation's), the best of its
+/// evaluations is the result (its networks in the run folder, the last
+/// kept in `last/`), and the final evaluation is that of those networks.
+#[test]
+fn the_best_checkpoint_is_selected_on_validation_episodes_and_evaluated() {
+    let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let last = mm_experiment::train_sac_seed(&selecting("last"), 3, dirs(a.path()), false, |_| {})
+        .unwrap();
+    let config = selecting("best");
+    let best = mm_experiment::train_sac_seed(&config, 3, dirs(b.path()), false, |_| {}).unwrap();
+    assert_eq!(last.training_episodes, best.training_episodes);
+    assert_eq!(last.selected, None);
+    assert_eq!(best.curve.len(), 4);
+    let metrics = |p: &mm_experiment::train::CurvePoint| p.metrics.clone();
+    for (l, v) in last.curve.iter().zip(&best.curve) {
+        assert_eq!(l.env_steps, v.env_steps);
+        assert_ne!(
+            metrics(l),
+            metrics(v),
+            "the validation episodes are other episodes"
+        );
+    }
+    // The selected evaluation is the curve's best (TCR, then goals; the
+    // earliest of equals).
+    let criterion = mm_core::TcrCriterion {
+        failure_threshold: config.eval.failure_threshold,
+    };
+    let score = |p: &mm_experiment::train::CurvePoint| {
+        let m = mm_experiment::curve_metrics(&p.metrics, criterion);
+        (m[0].1, m[5].1)
+    };
+    let mut expected = &best.curve[0];
+    for p in &best.curve {
+        if score(p) > score(expected) {
+            expected = p;
+        }
+    }
+    assert_eq!(best.selected, Some(expected.env_steps));
+    let run = b.path();
+    assert!(same_networks(run, &run.join(mm_experiment::BEST_DIR)));
+    let last_dir = run.join(mm_experiment::LAST_DIR);
+    assert!(same_networks(&last_dir, a.path()));
+    // The last networks' final evaluation beside them, as the run without
+    // selection evaluated them.
+    let lines = std::fs::read_to_string(last_dir.join("episodes.jsonl")).unwrap();
+    assert_eq!(lines.lines().count(), last.final_metrics.len());
+    assert_eq!(
+        mm_experiment::evaluate_checkpoint(&config, 3, &last_dir).unwrap(),
+        last.final_metrics
+    );
+    // The final evaluation is the selected networks' on the final episodes.
+    let again = mm_experiment::evaluate_checkpoint(&config, 3, run).unwrap();
+    assert_eq!(again, best.final_metrics);
+    if best.selected == Some(800) {
+        assert_eq!(best.final_metrics, last.final_metrics);
+    }
+}
+
+/// A selecting run interrupted after its second evaluation resumes to the
+/// same selection and final evaluation as the uninterrupted one.
+#[test]
+fn a_resumed_selecting_run_selects_as_the_uninterrupted_one() {
+    let config = selecting("best");
+    let whole_dir = tempfile::tempdir().unwrap();
+    let whole =
+        mm_experiment::train_sac_seed(&config, 3, dirs(whole_dir.path()), false, |_| {}).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let mut evaluations = 0;
+    let stopped = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        mm_experiment::train_sac_seed(&config, 3, dirs(dir.path()), false, |p| {
+            if matches!(p, mm_experiment::train::Progress::Evaluated(_)) {
+                evaluations += 1;
+                assert!(evaluations < 3, "stopped at the third evaluation");
+            }
+        })
+    }));
+    assert!(stopped.is_err());
+    let resumed =
+        mm_experiment::train_sac_seed(&config, 3, dirs(dir.path()), true, |_| {}).unwrap();
+    assert_eq!(resumed.resumed_from, Some(400));
+    assert_eq!(resumed.curve, whole.curve);
+    assert_eq!(resumed.selected, whole.selected);
+    assert_eq!(resumed.final_metrics, whole.final_metrics);
+    assert!(same_networks(dir.path(), whole_dir.path()));
+}

@@ -124,6 +124,32 @@ pub struct TrainConfig {
     pub eval_every: u64,
     /// Episodes per intermediate evaluation.
     pub eval_episodes: usize,
+    /// Which networks the final evaluation (and transfer) uses: the last
+    /// ones, or the best of the evaluations during training, which then run
+    /// on validation episodes disjoint from the final evaluation's.
+    #[serde(skip_serializing_if = "CheckpointSelect::is_last")]
+    pub select: CheckpointSelect,
+}
+
+/// Which of a run's checkpoints becomes its result (`train.select`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum CheckpointSelect {
+    /// The networks at the end of training.
+    #[default]
+    Last,
+    /// The networks of the evaluation during training with the highest TCR
+    /// (ties: the larger share of goals reached, then the earlier one),
+    /// evaluated on validation episodes (`eval::validation_episode_seed`),
+    /// never on the final evaluation's: selecting on those would select on
+    /// the test set.
+    Best,
+}
+
+impl CheckpointSelect {
+    fn is_last(&self) -> bool {
+        *self == Self::Last
+    }
 }
 
 impl Default for TrainConfig {
@@ -133,6 +159,7 @@ impl Default for TrainConfig {
             num_envs: 8,
             eval_every: 100_000,
             eval_episodes: 20,
+            select: CheckpointSelect::Last,
         }
     }
 }
