@@ -437,11 +437,8 @@ fn run_seed<A: Learner>(
         },
         from,
         |agent| {
-            let t = Instant::now();
-            agent.set_evaluating(true);
-            let metrics = evaluate_policy(agent, &mut eval_envs, &curve_seeds);
-            agent.set_evaluating(false);
-            eval_time.set(eval_time.get() + t.elapsed());
+            let (metrics, spent) = evaluate_learner(agent, &mut eval_envs, &curve_seeds);
+            eval_time.set(eval_time.get() + spent);
             let metrics = metrics?;
             agent.checkpoint(dir)?;
             saved_at = Some(agent.observed_steps());
@@ -523,12 +520,9 @@ fn run_seed<A: Learner>(
             agent
                 .checkpoint(&last_dir)
                 .map_err(|e| failed("cannot keep the last networks", &e))?;
-            let t = Instant::now();
-            agent.set_evaluating(true);
-            let last = evaluate_policy(agent, &mut eval_envs, &final_seeds)
-                .map_err(|e| invalid("evaluation", e))?;
-            agent.set_evaluating(false);
-            eval_time.set(eval_time.get() + t.elapsed());
+            let (last, spent) = evaluate_learner(agent, &mut eval_envs, &final_seeds);
+            eval_time.set(eval_time.get() + spent);
+            let last = last.map_err(|e| invalid("evaluation", e))?;
             crate::runs::write_atomic(
                 &last_dir.join("episodes.jsonl"),
                 crate::runs::episodes_jsonl(seed, &last).as_bytes(),
@@ -551,12 +545,8 @@ fn run_seed<A: Learner>(
     };
     let trained = wall_before + started.elapsed();
     let eval_time = eval_time.get();
-    let t = Instant::now();
-    agent.set_evaluating(true);
-    let final_metrics = evaluate_policy(agent, &mut eval_envs, &final_seeds)
-        .map_err(|e| invalid("evaluation", e))?;
-    agent.set_evaluating(false);
-    let final_eval = t.elapsed();
+    let (final_metrics, final_eval) = evaluate_learner(agent, &mut eval_envs, &final_seeds);
+    let final_metrics = final_metrics.map_err(|e| invalid("evaluation", e))?;
     tracing::info!(
         seed,
         episodes = final_metrics.len(),
@@ -582,6 +572,21 @@ fn run_seed<A: Learner>(
         wall_before_resume: wall_before,
         selected,
     })
+}
+
+/// `agent`'s deterministic evaluation on `seeds`, on its evaluation
+/// stream (switched back to training after, whatever the outcome), and
+/// the wall time it took.
+fn evaluate_learner<A: Learner>(
+    agent: &mut A,
+    envs: &mut [MmEnv],
+    seeds: &[u64],
+) -> (mm_core::Result<Vec<EpisodeMetrics>>, Duration) {
+    let t = Instant::now();
+    agent.set_evaluating(true);
+    let metrics = evaluate_policy(agent, envs, seeds);
+    agent.set_evaluating(false);
+    (metrics, t.elapsed())
 }
 
 /// The folder in a run's folder that holds the best evaluation's networks
