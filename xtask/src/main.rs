@@ -5,6 +5,7 @@
     reason = "a command-line program reports on standard output"
 )]
 
+mod evaluate;
 mod experiment;
 mod plan;
 mod render;
@@ -60,6 +61,10 @@ enum Command {
     /// Write a cluster script for a plan: `slurm` (an sbatch job array) or
     /// `k8s` (a Kubernetes Indexed Job).
     Emit(plan::EmitArgs),
+    /// Evaluate the networks of finished runs again under other evaluation
+    /// settings (`--set eval.KEY=VALUE`), without training; episodes in
+    /// <RUN>/evaluations/<SETTINGS>/episodes.jsonl, the table printed.
+    Evaluate(evaluate::Args),
     /// Run slow known-answer checks; each ends with `PASS <check>` or
     /// `FAIL <check>: <why>` and a failing check exits non-zero.
     Verify(verify::Args),
@@ -83,6 +88,7 @@ fn main() -> std::process::ExitCode {
         Command::Report(args) => plan::report(&args),
         Command::Run(args) => plan::run(&args),
         Command::Emit(args) => plan::emit(&args),
+        Command::Evaluate(args) => evaluate::run(&args),
         Command::Verify(args) => verify::run(&args),
         Command::Render(args) => render::run(&args),
     };

@@ -143,14 +143,19 @@ impl Learner for OursAgent {
 const EVAL_ENVS: usize = 16;
 
 /// An evaluation environment: the scene's whole chain, truncated at
-/// `eval.failure_threshold`.
+/// `eval.failure_threshold`, each action held `eval.action_repeat` periods.
 pub(crate) fn make_env(config: &ExperimentConfig) -> Result<MmEnv> {
-    MmEnv::new(
+    let mut env = MmEnv::new(
         config.env.clone(),
         config.scene.clone(),
         config.eval.failure_threshold,
     )
-    .map_err(|e| invalid("env", e))
+    .map_err(|e| invalid("env", e))?;
+    if config.eval.action_repeat != 1 {
+        env.set_action_repeat(config.eval.action_repeat, config.sac.gamma)
+            .map_err(|e| invalid("eval.action_repeat", e))?;
+    }
+    Ok(env)
 }
 
 /// A training environment: truncated at `env.train_failure_threshold`, its
@@ -629,4 +634,37 @@ fn best_point(curve: &[CurvePoint], criterion: mm_core::TcrCriterion) -> Option<
         }
     }
     best
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A cross-room config with N^2M^2's observed frame skip.
+    fn config(eval_repeat: u32) -> ExperimentConfig {
+        let mut c = ExperimentConfig::default();
+        c.env.frame_skip = mm_env::FrameSkip {
+            max: 8,
+            min: 3,
+            anneal_steps: 200_000,
+            observe: true,
+        };
+        c.eval.action_repeat = eval_repeat;
+        c
+    }
+
+    #[test]
+    fn evaluation_envs_hold_each_action_for_the_configured_periods() {
+        for repeat in [1, 3] {
+            let mut env = make_env(&config(repeat)).expect("env");
+            let obs = env.reset(7).expect("reset");
+            // The observed repeat is the state's last entry.
+            let shown = *obs.state.last().expect("state");
+            assert!((shown - repeat as f32 / 10.0).abs() < 1e-6, "{shown}");
+            let step = env.step(&[0.0, 0.0]).expect("step");
+            assert!(!step.done());
+            assert_eq!(step.info.periods, repeat);
+            assert_eq!(env.episode_metrics().steps, repeat);
+        }
+    }
 }

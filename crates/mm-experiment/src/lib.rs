@@ -14,6 +14,7 @@ pub mod method;
 mod pendulum;
 pub mod plot;
 mod record;
+mod reevaluate;
 mod results;
 pub mod runs;
 pub mod train;
@@ -33,6 +34,7 @@ pub use learn::{
 };
 pub use mm_method::{OursAgent, OursSettings, SacAgent, Timing};
 pub use pendulum::{mean_return, pendulum_sac, sac_pendulum};
+pub use reevaluate::{Reevaluation, reevaluate_run, reevaluation_dir};
 pub use results::{
     Group, ReportFiles, TitledTable, curve_metrics, group_runs, tables, timing_csv, write_group,
     write_plots, write_report,

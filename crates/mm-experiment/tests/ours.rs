@@ -262,3 +262,63 @@ fn a_resumed_selecting_run_selects_as_the_uninterrupted_one() {
     assert_eq!(resumed.final_metrics, whole.final_metrics);
     assert!(same_networks(dir.path(), whole_dir.path()));
 }
+
+#[test]
+fn a_finished_run_is_evaluated_again_under_other_settings_and_bad_requests_are_refused() {
+    use mm_experiment::{Plan, RunSpec, execute, reevaluate_run, reevaluation_dir, runs::load_run};
+    let out = tempfile::tempdir().unwrap();
+    let spec = RunSpec {
+        scene: "cross-room".into(),
+        method: "n2m2".into(),
+        profile: "smoke".into(),
+        overrides: vec!["eval.episodes=3".into(), "env.frame_skip.max=3".into()],
+        seed: 0,
+        from: None,
+    };
+    let plan = Plan::new(&configs(), out.path(), vec![spec]).unwrap();
+    let planned = &plan.runs[0];
+    execute(planned, None, &mut |_| {}, &|| {}).unwrap();
+    let dir = planned.dir();
+    let trained = load_run(&dir).unwrap();
+
+    // As trained: the run's own final evaluation, episode for episode.
+    let same = reevaluate_run(&configs(), &dir, &[]).unwrap();
+    assert_eq!(same.episodes, trained.episodes);
+    assert_eq!(
+        same.written,
+        reevaluation_dir(&dir, &[]).join("episodes.jsonl")
+    );
+    assert!(same.written.exists());
+
+    // Another rate: each action held 3 periods, counted per period.
+    let held = vec!["eval.action_repeat=3".to_owned()];
+    let other = reevaluate_run(&configs(), &dir, &held).unwrap();
+    assert_eq!(other.episodes.len(), 3);
+    assert_ne!(other.episodes, trained.episodes);
+    assert!(
+        reevaluation_dir(&dir, &held)
+            .join("episodes.jsonl")
+            .exists()
+    );
+
+    let err = reevaluate_run(&configs(), &dir, &["sac.tau=0.1".into()])
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("only the evaluation section"), "{err}");
+    let err = reevaluate_run(&configs(), out.path(), &[])
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("no run.json"), "{err}");
+    // A run whose configuration no longer resolves to its hash.
+    let record = dir.join("run.json");
+    let text = std::fs::read_to_string(&record).unwrap();
+    let hash = &trained.record.config_hash;
+    std::fs::write(&record, text.replace(hash.as_str(), "0123456789abcdef")).unwrap();
+    let err = reevaluate_run(&configs(), &dir, &[])
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("the config files changed since it was trained"),
+        "{err}"
+    );
+}

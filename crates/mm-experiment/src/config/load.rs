@@ -314,6 +314,11 @@ mod tests {
             ),
             "{m}"
         );
+        let m = err("cross-room", "ours", &["eval.action_repeat=0"]);
+        assert!(
+            m.contains("`eval.action_repeat`: 0 is out of range: allowed [1, 100]"),
+            "{m}"
+        );
         let m = err("cross-room", "ours", &["planner.candidates=5"]);
         assert!(
             m.starts_with("--set planner.candidates=5: `planner.elites`"),

@@ -176,6 +176,19 @@ pub struct EvalConfig {
     /// recorded as MCAP logs, `<run>/episodes/episode-<e>.mcap` (replayed
     /// with the saved networks; 0 records none).
     pub record_episodes: usize,
+    /// Control periods each action of a learned policy is held for in
+    /// evaluation (1: a decision every period, N^2M^2's evaluation, which
+    /// wraps its environment with a frame skip of 1). Under `env.frame_skip`
+    /// a repeat above 1 evaluates at the rate the policy trained at last.
+    /// Failures, collisions and the step limit are counted per period
+    /// either way. The scripted `oracle` and `random` decide every period.
+    /// Not written when 1, so that older run folders keep their hash.
+    #[serde(skip_serializing_if = "is_one")]
+    pub action_repeat: u32,
+}
+
+fn is_one(v: &u32) -> bool {
+    *v == 1
 }
 
 impl Default for EvalConfig {
@@ -184,6 +197,7 @@ impl Default for EvalConfig {
             episodes: 100,
             failure_threshold: 20,
             record_episodes: 1,
+            action_repeat: 1,
         }
     }
 }

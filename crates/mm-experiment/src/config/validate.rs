@@ -26,6 +26,7 @@ impl ExperimentConfig {
         c.range("eval.episodes", v.episodes, 1, 1_000_000);
         c.range("eval.failure_threshold", v.failure_threshold, 1, 100_000);
         c.range("eval.record_episodes", v.record_episodes, 0, v.episodes);
+        c.range("eval.action_repeat", v.action_repeat, 1, 100);
 
         c.merge(self.sac.validate());
         c.merge(self.aes.validate());

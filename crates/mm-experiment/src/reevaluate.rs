@@ -1,0 +1,99 @@
+//! The networks of a finished run evaluated again under other evaluation
+//! settings, without training (`cargo xtask evaluate`).
+
+use std::path::{Path, PathBuf};
+
+use mm_core::{EpisodeMetrics, TcrCriterion};
+
+use crate::runs::{RunSpec, RunStatus, config_hash, episodes_jsonl, read_record, write_atomic};
+use crate::{ConfigError, Result, evaluate_checkpoint, is_scripted};
+
+/// One run evaluated again.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Reevaluation {
+    /// The run evaluated (its recorded spec, without the new settings).
+    pub run: RunSpec,
+    /// Its final-evaluation episodes under the new settings.
+    pub episodes: Vec<EpisodeMetrics>,
+    /// The criterion those settings give.
+    pub criterion: TcrCriterion,
+    /// Where the episodes were written:
+    /// `<dir>/evaluations/<settings>/episodes.jsonl`.
+    pub written: PathBuf,
+}
+
+/// The folder under run `dir` where an evaluation with `overrides` goes
+/// (`as-trained` without overrides).
+pub fn reevaluation_dir(dir: &Path, overrides: &[String]) -> PathBuf {
+    let label = if overrides.is_empty() {
+        "as-trained".to_owned()
+    } else {
+        overrides.join(",").replace(['/', ' '], "_")
+    };
+    dir.join("evaluations").join(label)
+}
+
+/// Evaluates the networks of the finished run in `dir` on its seed's
+/// final-evaluation episodes, its configuration as recorded in `run.json`
+/// resolved under `configs` with `overrides` on top, and writes the
+/// episodes to [`reevaluation_dir`]. Refused, naming what is wrong: an
+/// override outside the `eval` section (the networks are the run's), a
+/// folder without a finished run, a transfer or scripted run, and a run
+/// whose configuration no longer resolves to its recorded hash (the
+/// config files changed since it was trained).
+pub fn reevaluate_run(configs: &Path, dir: &Path, overrides: &[String]) -> Result<Reevaluation> {
+    let refuse = |message: String| ConfigError::Run {
+        dir: dir.to_owned(),
+        message,
+    };
+    if let Some(o) = overrides.iter().find(|o| !o.starts_with("eval.")) {
+        return Err(refuse(format!(
+            "--set {o}: only the evaluation section (eval.*) can change without retraining"
+        )));
+    }
+    let record = read_record(dir)?.ok_or_else(|| refuse("no run.json: not a run folder".into()))?;
+    if record.status != RunStatus::Done {
+        return Err(refuse("the run has not finished".into()));
+    }
+    let spec = record.run;
+    if spec.from.is_some() {
+        return Err(refuse(
+            "a transfer run: evaluate the run it was trained in".into(),
+        ));
+    }
+    let resolved = spec.resolve(configs)?;
+    if is_scripted(resolved.config.method.kind) {
+        return Err(refuse(format!(
+            "method {} is scripted: it has no networks",
+            spec.method
+        )));
+    }
+    let now = config_hash(&resolved);
+    if now != record.config_hash {
+        return Err(refuse(format!(
+            "its configuration ({} / {} / {} with [{}]) resolves to hash {now} today, not the run's {}: the config files changed since it was trained",
+            spec.scene,
+            spec.method,
+            spec.profile,
+            spec.overrides.join(", "),
+            record.config_hash
+        )));
+    }
+    let mut with = spec.clone();
+    with.overrides.extend(overrides.iter().cloned());
+    let config = with.resolve(configs)?.config;
+    let episodes = evaluate_checkpoint(&config, spec.seed, dir)?;
+    let out = reevaluation_dir(dir, overrides);
+    std::fs::create_dir_all(&out)
+        .map_err(|e| refuse(format!("creating {}: {e}", out.display())))?;
+    let written = out.join("episodes.jsonl");
+    write_atomic(&written, episodes_jsonl(spec.seed, &episodes).as_bytes())?;
+    Ok(Reevaluation {
+        run: spec,
+        episodes,
+        criterion: TcrCriterion {
+            failure_threshold: config.eval.failure_threshold,
+        },
+        written,
+    })
+}

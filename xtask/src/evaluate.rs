@@ -1,0 +1,72 @@
+//! `cargo xtask evaluate <RUN>... --set eval.<key>=<value>`: the networks
+//! of finished runs evaluated again under other evaluation settings
+//! (`mm_experiment::reevaluate_run`), no training; prints a line per run
+//! and the table.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::{Result, bail};
+use mm_core::{MeanStd, SeedMetrics, aggregate};
+use mm_experiment::reevaluate_run;
+
+#[derive(Debug, clap::Args)]
+pub(crate) struct Args {
+    /// Run folders (`runs/<scene>/<method>/seed-<n>/`) of one method,
+    /// finished; their seeds become the table's.
+    #[arg(required = true)]
+    runs: Vec<PathBuf>,
+    /// `eval.<key>=<value>` overrides (only the evaluation section: the
+    /// networks stay the run's).
+    #[arg(long = "set", value_name = "eval.KEY=VALUE")]
+    overrides: Vec<String>,
+    /// Folder holding scenes/, methods/ and profiles/.
+    #[arg(long, default_value_os_t = crate::default_configs_dir())]
+    configs: PathBuf,
+}
+
+pub(crate) fn run(args: &Args) -> Result<ExitCode> {
+    let mut per_seed = Vec::new();
+    let mut first: Option<(String, mm_core::TcrCriterion)> = None;
+    for dir in &args.runs {
+        let started = std::time::Instant::now();
+        let r = reevaluate_run(&args.configs, dir, &args.overrides)?;
+        match &first {
+            Some((m, _)) if *m != r.run.method => bail!(
+                "{}: method {}, the runs before it {m}: one method per table",
+                dir.display(),
+                r.run.method
+            ),
+            Some(_) => {}
+            None => first = Some((r.run.method.clone(), r.criterion)),
+        }
+        let s = SeedMetrics::from_episodes(&r.episodes, r.criterion);
+        println!(
+            "{} (seed {}): TCR {:.0} PSR {:.0} AIKF {:.1} ABC {:.1} goals {:.0}% ({} episodes, {:.0} s): {}",
+            dir.display(),
+            r.run.seed,
+            s.tcr,
+            s.psr,
+            s.aikf,
+            s.abc,
+            s.goal_rate,
+            s.episodes,
+            started.elapsed().as_secs_f64(),
+            r.written.display()
+        );
+        per_seed.push(r.episodes);
+    }
+    let Some((method, criterion)) = first else {
+        bail!("no run given");
+    };
+    let a = aggregate(&per_seed, criterion);
+    let f = |m: MeanStd| format!("{:.1} ± {:.1}", m.mean, m.std);
+    println!(
+        "\n| method | AIKF | ABC | TCR | PSR |\n|---|---|---|---|---|\n| {method} | {} | {} | {} | {} |",
+        f(a.aikf),
+        f(a.abc),
+        f(a.tcr),
+        f(a.psr)
+    );
+    Ok(ExitCode::SUCCESS)
+}
