@@ -80,6 +80,12 @@ pub(crate) fn timing_line(method: &str, t: &TrainedSeed) -> String {
             tm.planning_eval.as_secs_f64(),
             tm.plans
         ));
+        if tm.plan_fallbacks > 0 {
+            line.push_str(&format!(
+                "; {} plans with non-finite imagined returns, where the actor acted",
+                tm.plan_fallbacks
+            ));
+        }
     }
     line
 }

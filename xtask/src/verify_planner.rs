@@ -31,8 +31,12 @@ pub(crate) fn cem_toy() -> Result<(), String> {
             let mut toy = Toy::new(vec![x]);
             let mut cem = Cem::new(config, 1, seed).map_err(|e| e.to_string())?;
             let mut out = [0.0];
-            cem.plan_env(&mut toy, &mut Idle, 0, horizon, &mut out)
+            let outcome = cem
+                .plan_env(&mut toy, &mut Idle, 0, horizon, &mut out)
                 .map_err(|e| e.to_string())?;
+            if outcome != mm_planner::PlanOutcome::Planned {
+                return Err(format!("x = {x}, H = {horizon}: no finite imagined return"));
+            }
             let gap = (out[0] - want).abs();
             if gap >= worst.0 {
                 worst = (gap, out[0]);

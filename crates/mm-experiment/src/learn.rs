@@ -562,6 +562,14 @@ fn run_seed<A: Learner>(
     agent
         .checkpoint(dir)
         .map_err(|e| invalid("checkpoint", e))?;
+    let timing = agent.timing();
+    if timing.plan_fallbacks > 0 {
+        tracing::warn!(
+            fallbacks = timing.plan_fallbacks,
+            plans = timing.plans,
+            "planning calls with non-finite imagined returns, where the actor acted instead"
+        );
+    }
     Ok(TrainedSeed {
         seed,
         curve: done.curve,
@@ -571,7 +579,7 @@ fn run_seed<A: Learner>(
             curve_evaluation: eval_time,
             final_evaluation: final_eval,
         },
-        timing: agent.timing(),
+        timing,
         training_episodes: done.finished,
         resumed_from,
         wall_before_resume: wall_before,

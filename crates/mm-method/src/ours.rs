@@ -9,7 +9,7 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 
 use mm_core::{ActMode, Agent, ObsBatch, Policy, Transition, UpdateStats};
-use mm_planner::{Cem, HorizonSchedule};
+use mm_planner::{Cem, HorizonSchedule, PlanOutcome};
 use mm_replay::Experience;
 use mm_rssm::{Belief, Filtered, WorldModel};
 use mm_sac::SacLearner;
@@ -55,6 +55,9 @@ pub struct Timing {
     pub wm_steps: u64,
     /// Time in world-model training.
     pub wm_training: Duration,
+    /// Planning calls whose imagined returns were not finite, where the
+    /// actor acted instead ([`mm_planner::PlanOutcome::NotFinite`]).
+    pub plan_fallbacks: u64,
 }
 
 /// The per-slot state of one stream of episodes (training or
@@ -272,7 +275,8 @@ impl Policy for OursAgent {
             };
             let t = Instant::now();
             for (i, &s) in slots.iter().enumerate() {
-                self.cem
+                let outcome = self
+                    .cem
                     .plan_env(
                         &mut self.wm,
                         self.sac.sac_mut(),
@@ -281,6 +285,23 @@ impl Policy for OursAgent {
                         &mut out[i * ad..(i + 1) * ad],
                     )
                     .map_err(mm_core::Error::other)?;
+                if outcome == PlanOutcome::NotFinite {
+                    // A diverged model never drives the robot: the actor
+                    // acts on the real observation, and the event counts.
+                    let mut row = ObsBatch::with_capacity(obs.spec(), 1);
+                    row.push(&obs.get(i))?;
+                    let observed = self.experience.observed();
+                    self.sac
+                        .act(
+                            &row,
+                            mode,
+                            observed,
+                            &mut self.sac_rng,
+                            &mut out[i * ad..(i + 1) * ad],
+                        )
+                        .map_err(mm_core::Error::other)?;
+                    self.timing.plan_fallbacks += 1;
+                }
             }
             self.timing.plans += slots.len() as u64;
             let spent = t.elapsed();
@@ -403,6 +424,7 @@ impl mm_core::Resumable for OursAgent {
                 nanos(t.filtering),
                 t.wm_steps,
                 nanos(t.wm_training),
+                t.plan_fallbacks,
             ]),
         );
         Ok(())
@@ -436,8 +458,12 @@ impl mm_core::Resumable for OursAgent {
         self.plan_rng = state.rng(&key(prefix, "plan_rng"))?;
         self.window_rng = state.rng(&key(prefix, "window_rng"))?;
         let timing_key = key(prefix, "timing");
-        let t = state.u64s(&timing_key)?;
-        check_len(&timing_key, t.len(), 6)?;
+        let mut t = state.u64s(&timing_key)?.to_vec();
+        // Resume files from before `plan_fallbacks` hold six counters.
+        if t.len() == 6 {
+            t.push(0);
+        }
+        check_len(&timing_key, t.len(), 7)?;
         self.timing = Timing {
             plans: t[0],
             planning_train: Duration::from_nanos(t[1]),
@@ -445,6 +471,7 @@ impl mm_core::Resumable for OursAgent {
             filtering: Duration::from_nanos(t[3]),
             wm_steps: t[4],
             wm_training: Duration::from_nanos(t[5]),
+            plan_fallbacks: t[6],
         };
         Ok(())
     }

@@ -10,7 +10,7 @@ use std::time::Duration;
 use criterion::{Criterion, criterion_group, criterion_main};
 use mm_core::{ObsBatch, ObsSpec, Observation, WorldModel as _};
 use mm_nn::{LrSchedule, MapEncoderConfig};
-use mm_planner::{Cem, CemConfig};
+use mm_planner::{Cem, CemConfig, PlanOutcome};
 use mm_rssm::{Filtered, ImaginationMode, MapDecoderKind, RssmConfig, WorldModel};
 use mm_sac::{Backend, Sac, SacConfig};
 use rand::{RngExt as _, SeedableRng as _};
@@ -108,8 +108,10 @@ fn bench(c: &mut Criterion) {
             let mut out = [0.0f32; 2];
             g.bench_function(name, |b| {
                 b.iter(|| {
-                    cem.plan_env(&mut filtered, &mut sac, 0, horizon, &mut out)
+                    let outcome = cem
+                        .plan_env(&mut filtered, &mut sac, 0, horizon, &mut out)
                         .unwrap();
+                    assert_eq!(outcome, PlanOutcome::Planned);
                 });
             });
         }

@@ -16,6 +16,12 @@
 //!    repeat for [`CemConfig::iterations`];
 //! 4. the first action of the final mean is executed.
 //!
+//! A candidate whose imagined return is not finite (a diverged model) is
+//! never an elite; when no candidate of an iteration has a finite return,
+//! or the final mean is not finite, the plan reports
+//! [`PlanOutcome::NotFinite`] and leaves the action to the caller (the
+//! method acts with its actor and counts the event).
+//!
 //! [`HorizonSchedule`] is the paper's linear horizon from 1 to 8 over the
 //! training budget. All randomness comes from the seed given to
 //! [`Cem::new`]: a plan is a function of the seed, the models and the
@@ -154,12 +160,27 @@ impl HorizonSchedule {
 }
 
 /// Indices of the `k` largest scores, best first (ties by index: the
-/// earlier candidate wins, so the choice is deterministic).
+/// earlier candidate wins, so the choice is deterministic); a score that is
+/// not finite ranks below every finite one (`NaN` included, which
+/// `f32::total_cmp` alone would rank above `+inf`).
 pub fn top_k(scores: &[f32], k: usize, out: &mut Vec<usize>) {
+    let key = |s: f32| if s.is_finite() { s } else { f32::NEG_INFINITY };
     out.clear();
     out.extend(0..scores.len());
-    out.sort_by(|&a, &b| scores[b].total_cmp(&scores[a]).then(a.cmp(&b)));
+    out.sort_by(|&a, &b| key(scores[b]).total_cmp(&key(scores[a])).then(a.cmp(&b)));
     out.truncate(k);
+}
+
+/// What a planning call did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[must_use]
+pub enum PlanOutcome {
+    /// The first action of the final mean was written.
+    Planned,
+    /// No candidate of an iteration had a finite imagined return, or the
+    /// final mean was not finite: nothing was written, the caller acts
+    /// otherwise.
+    NotFinite,
 }
 
 /// Refits `mean` and `std` (`[horizon * dim]`) to the elite rows of
@@ -261,6 +282,8 @@ impl Cem {
     /// `horizon` steps and writes the first action of the final mean into
     /// `out` (`[action_dim]`). `agent` is the actor (proposals, the action
     /// at the horizon) and the critic (the horizon value): SAC is both.
+    /// [`PlanOutcome::NotFinite`] (with `out` untouched) when the imagined
+    /// returns were not finite.
     pub fn plan_env<A: Policy + QFunction + ?Sized>(
         &mut self,
         model: &mut dyn WorldModel,
@@ -268,7 +291,7 @@ impl Cem {
         env: usize,
         horizon: usize,
         out: &mut [f32],
-    ) -> Result<()> {
+    ) -> Result<PlanOutcome> {
         let (l, ad) = (self.config.candidates, self.action_dim);
         if horizon == 0 {
             return Err(Error::Config("planning horizon must be at least 1".into()));
@@ -322,8 +345,17 @@ impl Cem {
                 self.config.gamma,
                 &mut self.scores,
             );
-            // 3. Refit to the elites.
+            // 3. Refit to the elites (finite returns only).
             top_k(&self.scores, self.config.elites, &mut self.elites);
+            let finite = self
+                .elites
+                .iter()
+                .take_while(|&&e| self.scores[e].is_finite())
+                .count();
+            if finite == 0 {
+                return Ok(PlanOutcome::NotFinite);
+            }
+            self.elites.truncate(finite);
             refit(
                 &self.samples,
                 width,
@@ -335,10 +367,13 @@ impl Cem {
             );
         }
         // 4. The first action of the final mean.
+        if !self.mean[..ad].iter().all(|m| m.is_finite()) {
+            return Ok(PlanOutcome::NotFinite);
+        }
         for (o, m) in out.iter_mut().zip(&self.mean[..ad]) {
             *o = m.clamp(-1.0, 1.0);
         }
-        Ok(())
+        Ok(PlanOutcome::Planned)
     }
 }
 

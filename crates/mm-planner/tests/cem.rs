@@ -3,15 +3,16 @@
 //! pieces: elites, refit, returns, the horizon schedule, config errors.
 #![expect(clippy::unwrap_used, reason = "tests")]
 
+use mm_core::{Imagination, ObsBatch, WorldModel};
 use mm_planner::toy::{Idle, Toy, optimal_first_action};
-use mm_planner::{Cem, CemConfig, HorizonSchedule, refit, returns, top_k};
+use mm_planner::{Cem, CemConfig, HorizonSchedule, PlanOutcome, refit, returns, top_k};
 
 fn plan(config: CemConfig, x: f32, horizon: usize, seed: u64) -> f32 {
     let mut toy = Toy::new(vec![0.0, x]);
     let mut cem = Cem::new(config, 1, seed).unwrap();
     let mut out = [0.0];
-    cem.plan_env(&mut toy, &mut Idle, 1, horizon, &mut out)
-        .unwrap();
+    let outcome = cem.plan_env(&mut toy, &mut Idle, 1, horizon, &mut out);
+    assert_eq!(outcome.unwrap(), PlanOutcome::Planned);
     out[0]
 }
 
@@ -118,4 +119,84 @@ fn bad_configs_are_errors_naming_the_setting() {
         .plan_env(&mut toy, &mut Idle, 0, 0, &mut [0.0])
         .unwrap_err();
     assert!(err.to_string().contains("horizon"), "{err}");
+}
+
+/// The toy system, its imagined rewards poisoned where `poison` says
+/// (candidate index, first action).
+struct Poisoned<F: FnMut(usize, f32) -> bool> {
+    toy: Toy,
+    poison: F,
+}
+
+impl<F: FnMut(usize, f32) -> bool> WorldModel for Poisoned<F> {
+    fn reset_env(&mut self, env: usize) -> mm_core::Result<()> {
+        self.toy.reset_env(env)
+    }
+    fn observe(&mut self, obs: &ObsBatch, prev: &[f32]) -> mm_core::Result<()> {
+        self.toy.observe(obs, prev)
+    }
+    fn imagine(
+        &mut self,
+        env: usize,
+        actions: &[f32],
+        batch: usize,
+        horizon: usize,
+    ) -> mm_core::Result<Imagination> {
+        let mut im = self.toy.imagine(env, actions, batch, horizon)?;
+        for c in 0..batch {
+            if (self.poison)(c, actions[c * horizon]) {
+                im.rewards[c * horizon] = f32::NAN;
+            }
+        }
+        Ok(im)
+    }
+    fn imagine_with_policy(
+        &mut self,
+        env: usize,
+        batch: usize,
+        horizon: usize,
+        policy: &mut dyn FnMut(&ObsBatch, &mut [f32]) -> mm_core::Result<()>,
+    ) -> mm_core::Result<Imagination> {
+        self.toy.imagine_with_policy(env, batch, horizon, policy)
+    }
+}
+
+#[test]
+fn non_finite_returns_are_never_elites_and_never_executed() {
+    // Non-finite scores rank below every finite one, NaN included.
+    let mut elites = Vec::new();
+    top_k(&[f32::NAN, -5.0, f32::INFINITY, -1.0], 2, &mut elites);
+    assert_eq!(elites, vec![3, 1]);
+
+    // The optimum from x = 0.4 is a negative action; poisoning every
+    // candidate that starts below -0.1 leaves only worse ones finite.
+    let config = CemConfig {
+        candidates: 200,
+        elites: 20,
+        iterations: 6,
+        min_std: 0.01,
+        max_std: 1.0,
+        gamma: 1.0,
+    };
+    let want = optimal_first_action(0.4, 1) as f32;
+    assert!(want < -0.1, "{want}");
+    let mut model = Poisoned {
+        toy: Toy::new(vec![0.4]),
+        poison: |_, a: f32| a < -0.1,
+    };
+    let mut cem = Cem::new(config, 1, 0).unwrap();
+    let mut out = [0.0];
+    let outcome = cem.plan_env(&mut model, &mut Idle, 0, 1, &mut out).unwrap();
+    assert_eq!(outcome, PlanOutcome::Planned);
+    assert!(out[0].is_finite() && out[0] >= -0.1 - 1e-6, "{}", out[0]);
+
+    // Every return NaN: nothing is executed, the caller decides.
+    let mut model = Poisoned {
+        toy: Toy::new(vec![0.4]),
+        poison: |_, _| true,
+    };
+    let mut out = [0.123];
+    let outcome = cem.plan_env(&mut model, &mut Idle, 0, 1, &mut out).unwrap();
+    assert_eq!(outcome, PlanOutcome::NotFinite);
+    assert_eq!(out, [0.123]);
 }
