@@ -169,6 +169,17 @@ fn execute_logged(p: &PlannedRun, total: usize) -> Result<FinishedRun> {
                     ),
                 );
                 say(&bar, format!("  episodes end: {}", ends.summary()));
+                if !point.training.is_empty() {
+                    let stats: Vec<String> = point
+                        .training
+                        .iter()
+                        .map(|(n, v)| format!("{n} {v:.4}"))
+                        .collect();
+                    say(
+                        &bar,
+                        format!("  training since the last point: {}", stats.join(", ")),
+                    );
+                }
                 bar.set_message(status_line(point.episodes, latest_tcr));
                 publish(&bar, true);
             }

@@ -276,6 +276,9 @@ struct CurveLine {
     env_steps: u64,
     episodes: u64,
     metrics: Vec<EpisodeMetrics>,
+    /// The learner's update statistics since the previous point.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    training: Vec<(String, f64)>,
 }
 
 /// The episodes of one evaluation as `episodes.jsonl` text.
@@ -365,6 +368,7 @@ pub fn load_run(dir: &Path) -> Result<FinishedRun> {
                 env_steps: c.env_steps,
                 episodes: c.episodes,
                 metrics: c.metrics,
+                training: c.training,
             })
             .collect(),
     })
@@ -446,6 +450,7 @@ pub(crate) fn write_finished(dir: &Path, files: &RunFiles<'_>, record: &RunRecor
                 env_steps: p.env_steps,
                 episodes: p.episodes,
                 metrics: p.metrics.clone(),
+                training: p.training.clone(),
             };
             jsonl.push_str(&serde_json::to_string(&line).unwrap_or_default());
             jsonl.push('\n');
@@ -454,6 +459,9 @@ pub(crate) fn write_finished(dir: &Path, files: &RunFiles<'_>, record: &RunRecor
             m.insert("episode".into(), p.episodes.into());
             for (name, value) in crate::curve_metrics(&p.metrics, criterion) {
                 m.insert(format!("eval/{name}"), value.into());
+            }
+            for (name, value) in &p.training {
+                m.insert(format!("train/{name}"), (*value).into());
             }
             scalars.push_str(&serde_json::Value::Object(m).to_string());
             scalars.push('\n');

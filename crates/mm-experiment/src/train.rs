@@ -113,6 +113,49 @@ pub struct CurvePoint {
     pub episodes: u64,
     /// The evaluation episodes' metrics.
     pub metrics: Vec<EpisodeMetrics>,
+    /// The learner's update statistics since the previous evaluation
+    /// (`alpha`, `entropy`, `q_mean`, the losses, ...), each the mean over
+    /// those updates; empty when none ran.
+    pub training: Vec<(String, f64)>,
+}
+
+/// Means of update statistics over the updates since the last reset, each
+/// report weighted by its `updates` entry (the updates it averages), or 1.
+#[derive(Debug, Clone, Default)]
+struct StatMeans {
+    sums: Vec<(&'static str, f64, f64)>,
+}
+
+impl StatMeans {
+    fn add(&mut self, stats: &UpdateStats) {
+        let weight = stats
+            .iter()
+            .find(|(n, _)| *n == "updates")
+            .map_or(1.0, |(_, v)| *v);
+        if weight <= 0.0 {
+            return;
+        }
+        for &(name, value) in stats {
+            if name == "updates" {
+                continue;
+            }
+            match self.sums.iter_mut().find(|(n, _, _)| *n == name) {
+                Some(e) => {
+                    e.1 += weight * value;
+                    e.2 += weight;
+                }
+                None => self.sums.push((name, weight * value, weight)),
+            }
+        }
+    }
+
+    /// The means so far, then empty.
+    fn take(&mut self) -> Vec<(String, f64)> {
+        std::mem::take(&mut self.sums)
+            .into_iter()
+            .map(|(n, s, w)| (n.to_owned(), s / w))
+            .collect()
+    }
 }
 
 /// How long to train and how often to evaluate.
@@ -193,6 +236,15 @@ impl LoopState {
         );
         for (j, c) in self.curve.iter().enumerate() {
             state.put_metrics(&key(prefix, &format!("curve.{j}")), &c.metrics);
+            let names: Vec<&str> = c.training.iter().map(|(n, _)| n.as_str()).collect();
+            state.put(
+                key(prefix, &format!("curve.{j}.training.names")),
+                Array::U8(names.join("\n").into_bytes()),
+            );
+            state.put(
+                key(prefix, &format!("curve.{j}.training.values")),
+                Array::F64(c.training.iter().map(|(_, v)| *v).collect()),
+            );
         }
         state.put(
             key(prefix, "finished.at"),
@@ -229,6 +281,7 @@ impl LoopState {
                     env_steps: c[0],
                     episodes: c[1],
                     metrics: state.metrics(&key(prefix, &format!("curve.{j}")))?,
+                    training: training_stats(state, &key(prefix, &format!("curve.{j}.training")))?,
                 })
             })
             .collect::<mm_core::Result<Vec<_>>>()?;
@@ -259,6 +312,42 @@ impl LoopState {
             obs,
         })
     }
+}
+
+/// The training statistics [`LoopState::save_state`] wrote under `prefix`
+/// (none in resume files from before they were kept).
+fn training_stats(state: &State, prefix: &str) -> mm_core::Result<Vec<(String, f64)>> {
+    use mm_core::state::{Array, check_len, key};
+    let names_key = key(prefix, "names");
+    if !state.contains(&names_key) {
+        return Ok(Vec::new());
+    }
+    let bad = |why: &str| mm_core::Error::State {
+        key: names_key.clone(),
+        why: why.into(),
+    };
+    let Array::U8(bytes) = state.get(&names_key)? else {
+        return Err(bad("training statistic names must be bytes"));
+    };
+    let text = std::str::from_utf8(bytes).map_err(|_| bad("names are not UTF-8"))?;
+    let names: Vec<&str> = if text.is_empty() {
+        Vec::new()
+    } else {
+        text.split('\n').collect()
+    };
+    let values_key = key(prefix, "values");
+    let Array::F64(values) = state.get(&values_key)? else {
+        return Err(mm_core::Error::State {
+            key: values_key,
+            why: "training statistic values must be 64-bit floats".into(),
+        });
+    };
+    check_len(&values_key, values.len(), names.len())?;
+    Ok(names
+        .into_iter()
+        .map(str::to_owned)
+        .zip(values.iter().copied())
+        .collect())
 }
 
 /// Trains `agent` on `env` for `plan.env_steps` steps, calling `evaluate`
@@ -331,6 +420,8 @@ where
     let mut actions = vec![0.0; n * spec.action.dim];
     let mut transitions = Vec::with_capacity(n);
     let mut repeat = None;
+    // Checkpoints follow evaluations, so a resumed loop starts empty too.
+    let mut since_eval = StatMeans::default();
     while ls.env_steps < plan.env_steps {
         let r = &plan.action_repeat;
         let now = r.schedule.at(ls.env_steps);
@@ -374,6 +465,7 @@ where
             agent.begin_episodes(&finished)?;
         }
         let stats = agent.update(ls.env_steps)?;
+        since_eval.add(&stats);
         ls.obs = vs.obs;
         progress(&Progress::Steps {
             env_steps: ls.env_steps,
@@ -385,6 +477,7 @@ where
                 env_steps: ls.env_steps,
                 episodes: ls.episodes,
                 metrics: evaluate(agent)?,
+                training: since_eval.take(),
             };
             progress(&Progress::Evaluated(point.clone()));
             ls.curve.push(point);

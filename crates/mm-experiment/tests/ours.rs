@@ -132,6 +132,9 @@ fn a_resumed_run_equals_the_uninterrupted_one() {
             ..
         })
     ));
+    // The curve with each point's training statistics: the first point's
+    // read back from the resume file, the later ones computed after it.
+    assert!(whole.curve.iter().all(|c| !c.training.is_empty()));
     assert_eq!(resumed.curve, whole.curve);
     assert_eq!(resumed.training_episodes, whole.training_episodes);
     assert!(!whole.training_episodes.is_empty());

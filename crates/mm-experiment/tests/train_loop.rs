@@ -33,7 +33,11 @@ impl Agent for Scripted {
             Some(at) if env_steps >= at => Err(mm_core::Error::other(std::io::Error::other(
                 format!("critic loss (NaN) is not finite at step {env_steps}"),
             ))),
-            _ => Ok(vec![("steps", env_steps as f64)]),
+            // An update every other vector step (of 4 environments).
+            _ => Ok(vec![
+                ("updates", f64::from(u8::from(env_steps % 8 == 0))),
+                ("steps", env_steps as f64),
+            ]),
         }
     }
 }
@@ -87,6 +91,12 @@ fn train_keeps_the_budget_and_evaluates_on_schedule() {
     for c in &curve {
         assert_eq!(c.metrics.len(), seeds.len(), "one result per seed");
     }
+    // Each point's training statistics: the means over the updates since
+    // the previous point (steps 8, 16, ..., 400; 408, ..., 800; 808, ...,
+    // 1,000), reports without an update left out.
+    let steps: Vec<Vec<(String, f64)>> = curve.iter().map(|c| c.training.clone()).collect();
+    let want = |m: f64| vec![("steps".to_owned(), m)];
+    assert_eq!(steps, [want(204.0), want(604.0), want(904.0)]);
 }
 
 #[test]
