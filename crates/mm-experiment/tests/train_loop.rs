@@ -35,7 +35,7 @@ impl Agent for Scripted {
             ))),
             // An update every other vector step (of 4 environments).
             _ => Ok(vec![
-                ("updates", f64::from(u8::from(env_steps % 8 == 0))),
+                ("updates", f64::from(u8::from(env_steps.is_multiple_of(8)))),
                 ("steps", env_steps as f64),
             ]),
         }
