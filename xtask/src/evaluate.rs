@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::{Result, bail};
-use mm_core::{MeanStd, SeedMetrics, aggregate};
+use mm_core::{ResultsTable, SeedMetrics, aggregate};
 use mm_experiment::reevaluate_run;
 
 #[derive(Debug, clap::Args)]
@@ -27,18 +27,18 @@ pub(crate) struct Args {
 
 pub(crate) fn run(args: &Args) -> Result<ExitCode> {
     let mut per_seed = Vec::new();
-    let mut first: Option<(String, mm_core::TcrCriterion)> = None;
+    let mut first: Option<(String, String, mm_core::TcrCriterion)> = None;
     for dir in &args.runs {
         let started = std::time::Instant::now();
         let r = reevaluate_run(&args.configs, dir, &args.overrides)?;
         match &first {
-            Some((m, _)) if *m != r.run.method => bail!(
+            Some((m, _, _)) if *m != r.run.method => bail!(
                 "{}: method {}, the runs before it {m}: one method per table",
                 dir.display(),
                 r.run.method
             ),
             Some(_) => {}
-            None => first = Some((r.run.method.clone(), r.criterion)),
+            None => first = Some((r.run.method.clone(), r.run.scene.clone(), r.criterion)),
         }
         let s = SeedMetrics::from_episodes(&r.episodes, r.criterion);
         println!(
@@ -56,17 +56,11 @@ pub(crate) fn run(args: &Args) -> Result<ExitCode> {
         );
         per_seed.push(r.episodes);
     }
-    let Some((method, criterion)) = first else {
+    let Some((method, scene, criterion)) = first else {
         bail!("no run given");
     };
-    let a = aggregate(&per_seed, criterion);
-    let f = |m: MeanStd| format!("{:.1} ± {:.1}", m.mean, m.std);
-    println!(
-        "\n| method | AIKF | ABC | TCR | PSR |\n|---|---|---|---|---|\n| {method} | {} | {} | {} | {} |",
-        f(a.aikf),
-        f(a.abc),
-        f(a.tcr),
-        f(a.psr)
-    );
+    let mut table = ResultsTable::default();
+    table.insert(&method, &scene, aggregate(&per_seed, criterion));
+    println!("\n{}", table.to_markdown());
     Ok(ExitCode::SUCCESS)
 }

@@ -322,14 +322,14 @@ fn training_stats(state: &State, prefix: &str) -> mm_core::Result<Vec<(String, f
     if !state.contains(&names_key) {
         return Ok(Vec::new());
     }
-    let bad = |why: &str| mm_core::Error::State {
-        key: names_key.clone(),
+    let bad = |key: &str, why: &str| mm_core::Error::State {
+        key: key.to_owned(),
         why: why.into(),
     };
     let Array::U8(bytes) = state.get(&names_key)? else {
-        return Err(bad("training statistic names must be bytes"));
+        return Err(bad(&names_key, "training statistic names must be bytes"));
     };
-    let text = std::str::from_utf8(bytes).map_err(|_| bad("names are not UTF-8"))?;
+    let text = std::str::from_utf8(bytes).map_err(|_| bad(&names_key, "names are not UTF-8"))?;
     let names: Vec<&str> = if text.is_empty() {
         Vec::new()
     } else {
@@ -337,10 +337,10 @@ fn training_stats(state: &State, prefix: &str) -> mm_core::Result<Vec<(String, f
     };
     let values_key = key(prefix, "values");
     let Array::F64(values) = state.get(&values_key)? else {
-        return Err(mm_core::Error::State {
-            key: values_key,
-            why: "training statistic values must be 64-bit floats".into(),
-        });
+        return Err(bad(
+            &values_key,
+            "training statistic values must be 64-bit floats",
+        ));
     };
     check_len(&values_key, values.len(), names.len())?;
     Ok(names
