@@ -1,5 +1,6 @@
 //! `cargo xtask evaluate <RUN>... --set eval.<key>=<value>`: the networks
-//! of finished runs evaluated again under other evaluation settings
+//! of finished runs evaluated again under other evaluation settings (the
+//! `eval` section and the planner's evaluation settings)
 //! (`mm_experiment::reevaluate_run`), no training; prints a line per run
 //! and the table.
 
@@ -16,8 +17,9 @@ pub(crate) struct Args {
     /// finished; their seeds become the table's.
     #[arg(required = true)]
     runs: Vec<PathBuf>,
-    /// `eval.<key>=<value>` overrides (only the evaluation section: the
-    /// networks stay the run's).
+    /// `eval.<key>=<value>` and `planner.<key>=<value>` overrides (only
+    /// evaluation settings: the networks stay the run's; the planner's
+    /// search and evaluation horizon, not its training schedule).
     #[arg(long = "set", value_name = "eval.KEY=VALUE")]
     overrides: Vec<String>,
     /// Folder holding scenes/, methods/ and profiles/.

@@ -8,6 +8,7 @@
 mod evaluate;
 mod experiment;
 mod plan;
+mod plan_check;
 mod render;
 mod ui;
 mod verify;
@@ -65,6 +66,10 @@ enum Command {
     /// settings (`--set eval.KEY=VALUE`), without training; episodes in
     /// <RUN>/evaluations/<SETTINGS>/episodes.jsonl, the table printed.
     Evaluate(evaluate::Args),
+    /// How well a finished `ours` run's world model ranks the planner's
+    /// candidates against real rollouts in the simulator, and what a trust
+    /// margin would keep; probes in <RUN>/plan-check/<SETTINGS>/.
+    PlanCheck(plan_check::Args),
     /// Run slow known-answer checks; each ends with `PASS <check>` or
     /// `FAIL <check>: <why>` and a failing check exits non-zero.
     Verify(verify::Args),
@@ -89,6 +94,7 @@ fn main() -> std::process::ExitCode {
         Command::Run(args) => plan::run(&args),
         Command::Emit(args) => plan::emit(&args),
         Command::Evaluate(args) => evaluate::run(&args),
+        Command::PlanCheck(args) => plan_check::run(&args),
         Command::Verify(args) => verify::run(&args),
         Command::Render(args) => render::run(&args),
     };

@@ -86,6 +86,12 @@ pub(crate) fn timing_line(method: &str, t: &TrainedSeed) -> String {
                 tm.plan_fallbacks
             ));
         }
+        if tm.plan_declines > 0 {
+            line.push_str(&format!(
+                "; {} plans declined (the elites did not clear the trust margin over the actor's sequence), where the actor acted",
+                tm.plan_declines
+            ));
+        }
     }
     line
 }

@@ -17,6 +17,7 @@ pub(crate) fn cem_toy() -> Result<(), String> {
         min_std: 0.01,
         max_std: 1.0,
         gamma: 1.0,
+        ..CemConfig::default()
     };
     println!(
         "CEM (L 500, K 50, 25 iterations) on x' = x + 0.5 a, reward -(x'^2 + 0.01 a^2), an actor proposing 0, no value at the horizon; 5 seeds per case"
@@ -31,8 +32,10 @@ pub(crate) fn cem_toy() -> Result<(), String> {
             let mut toy = Toy::new(vec![x]);
             let mut cem = Cem::new(config, 1, seed).map_err(|e| e.to_string())?;
             let mut out = [0.0];
+            let real = mm_core::ObsBatch::from_parts(mm_planner::toy::spec(), vec![], vec![x])
+                .map_err(|e| e.to_string())?;
             let outcome = cem
-                .plan_env(&mut toy, &mut Idle, 0, horizon, &mut out)
+                .plan_env(&mut toy, &mut Idle, 0, &real, horizon, &mut out)
                 .map_err(|e| e.to_string())?;
             if outcome != mm_planner::PlanOutcome::Planned {
                 return Err(format!("x = {x}, H = {horizon}: no finite imagined return"));

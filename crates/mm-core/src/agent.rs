@@ -42,6 +42,22 @@ pub trait Policy {
     }
 }
 
+/// A stochastic policy's action distribution, summarised for a planner
+/// that starts its search from it (paper, section 4.2: the Gaussian of MPFP
+/// "initialized from the actor").
+pub trait ActionDistribution {
+    /// Writes, per observation, the distribution's mean action (in
+    /// `[-1, 1]`, the action [`ActMode::Deterministic`] takes) into `mean`
+    /// and its spread (a standard deviation in action units) into `std`,
+    /// both `[obs.len(), dim]` row-major.
+    fn action_distribution(
+        &mut self,
+        obs: &ObsBatch,
+        mean: &mut [f32],
+        std: &mut [f32],
+    ) -> Result<()>;
+}
+
 /// Named scalar statistics of one update (losses, entropy coefficient, ...).
 pub type UpdateStats = Vec<(&'static str, f64)>;
 

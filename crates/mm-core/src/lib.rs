@@ -33,7 +33,7 @@ mod table;
 pub mod testing;
 
 pub use action::{ActionSpec, check_action};
-pub use agent::{ActMode, Agent, Policy, UpdateStats};
+pub use agent::{ActMode, ActionDistribution, Agent, Policy, UpdateStats};
 pub use env::{
     AutoResetStep, Env, EnvSpec, SequentialVecEnv, Step, StepInfo, VecEnv, VecStep,
     collect_vec_step, episode_seed, repeat_step, step_with_auto_reset,
@@ -54,5 +54,7 @@ pub use table::{ResultsRow, ResultsTable};
 
 /// Traits only, for `use mm_core::prelude::*`.
 pub mod prelude {
-    pub use crate::{Agent, Env, Planner, Policy, QFunction, VecEnv, WorldModel};
+    pub use crate::{
+        ActionDistribution, Agent, Env, Planner, Policy, QFunction, VecEnv, WorldModel,
+    };
 }

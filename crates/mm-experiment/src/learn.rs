@@ -192,7 +192,7 @@ pub struct SeedDirs<'a> {
 
 /// The paper's method (or one of its ablations, as the config's `[aes]` and
 /// `[planner]` switches say) for one seed, untrained.
-fn ours_agent(config: &ExperimentConfig, seed: u64) -> Result<OursAgent> {
+pub(crate) fn ours_agent(config: &ExperimentConfig, seed: u64) -> Result<OursAgent> {
     let agent_config = sac_agent_config(config)?;
     let spec = make_env(config)?.spec();
     let sac = SacLearner::new(agent_config, seed).map_err(|e| invalid("sac", e))?;

@@ -12,6 +12,7 @@ pub mod imagination_check;
 mod learn;
 pub mod method;
 mod pendulum;
+mod plan_check;
 pub mod plot;
 mod record;
 mod reevaluate;
@@ -21,7 +22,7 @@ pub mod train;
 
 pub use config::{
     AesConfig, CheckpointSelect, DemoConfig, EncoderConfig, EnvConfig, EvalConfig,
-    ExperimentConfig, ImaginationMode, Layout, MethodConfig, MethodKind, PlannerConfig,
+    ExperimentConfig, ImaginationMode, Layout, MethodConfig, MethodKind, PlanInit, PlannerConfig,
     ResolvedConfig, RewardConfig, RssmConfig, RunConfig, SacConfig, SceneConfig, Selection,
     TrainConfig, available, resolve,
 };
@@ -34,7 +35,8 @@ pub use learn::{
 };
 pub use mm_method::{OursAgent, OursSettings, SacAgent, Timing};
 pub use pendulum::{mean_return, pendulum_sac, sac_pendulum};
-pub use reevaluate::{Reevaluation, reevaluate_run, reevaluation_dir};
+pub use plan_check::{PlanCheck, PlanCheckBudget, Probe, plan_check, spearman};
+pub use reevaluate::{EVAL_PLANNER_KEYS, Reevaluation, reevaluate_run, reevaluation_dir};
 pub use results::{
     Group, ReportFiles, TitledTable, curve_metrics, group_runs, tables, timing_csv, write_group,
     write_plots, write_report,

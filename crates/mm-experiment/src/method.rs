@@ -39,6 +39,9 @@ pub fn cem_config(config: &ExperimentConfig) -> CemConfig {
         min_std: p.min_std,
         max_std: p.max_std,
         gamma: config.sac.gamma,
+        init: p.init,
+        actor_candidate: p.actor_candidate,
+        trust_margin: p.trust_margin,
     }
 }
 

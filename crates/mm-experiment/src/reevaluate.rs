@@ -8,6 +8,29 @@ use mm_core::{EpisodeMetrics, TcrCriterion};
 use crate::runs::{RunSpec, RunStatus, config_hash, episodes_jsonl, read_record, write_atomic};
 use crate::{ConfigError, Result, evaluate_checkpoint, is_scripted};
 
+/// The planner's settings that act in evaluation (the search itself and the
+/// evaluation horizon); `planner.train`, the training horizon and the share
+/// of training steps that plan shape only what was trained.
+pub const EVAL_PLANNER_KEYS: [&str; 11] = [
+    "planner.eval",
+    "planner.candidates",
+    "planner.elites",
+    "planner.iterations",
+    "planner.horizon_eval",
+    "planner.min_std",
+    "planner.max_std",
+    "planner.imagination",
+    "planner.init",
+    "planner.actor_candidate",
+    "planner.trust_margin",
+];
+
+/// Whether `--set` override `o` (`KEY=VALUE`) changes only the evaluation.
+fn evaluation_setting(o: &str) -> bool {
+    let key = o.split('=').next().unwrap_or_default().trim();
+    key.starts_with("eval.") || EVAL_PLANNER_KEYS.contains(&key)
+}
+
 /// One run evaluated again.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Reevaluation {
@@ -33,22 +56,26 @@ pub fn reevaluation_dir(dir: &Path, overrides: &[String]) -> PathBuf {
     dir.join("evaluations").join(label)
 }
 
-/// Evaluates the networks of the finished run in `dir` on its seed's
-/// final-evaluation episodes, its configuration as recorded in `run.json`
-/// resolved under `configs` with `overrides` on top, and writes the
-/// episodes to [`reevaluation_dir`]. Refused, naming what is wrong: an
-/// override outside the `eval` section (the networks are the run's), a
-/// folder without a finished run, a transfer or scripted run, and a run
-/// whose configuration no longer resolves to its recorded hash (the
-/// config files changed since it was trained).
-pub fn reevaluate_run(configs: &Path, dir: &Path, overrides: &[String]) -> Result<Reevaluation> {
+/// The finished learning run in `dir` and its configuration as recorded,
+/// resolved under `configs` with evaluation-only `overrides` on top;
+/// refused as [`reevaluate_run`] says. With `drift` given, a configuration
+/// that no longer resolves to the run's hash is not refused: the message
+/// goes into `drift` (for diagnostics, whose networks still load only if
+/// their sizes match).
+pub(crate) fn resolve_for_evaluation(
+    configs: &Path,
+    dir: &Path,
+    overrides: &[String],
+    drift: Option<&mut Option<String>>,
+) -> Result<(RunSpec, crate::ExperimentConfig)> {
     let refuse = |message: String| ConfigError::Run {
         dir: dir.to_owned(),
         message,
     };
-    if let Some(o) = overrides.iter().find(|o| !o.starts_with("eval.")) {
+    if let Some(o) = overrides.iter().find(|o| !evaluation_setting(o)) {
         return Err(refuse(format!(
-            "--set {o}: only the evaluation section (eval.*) can change without retraining"
+            "--set {o}: only evaluation settings can change without retraining: eval.* and the planner's {}",
+            EVAL_PLANNER_KEYS.join(", ")
         )));
     }
     let record = read_record(dir)?.ok_or_else(|| refuse("no run.json: not a run folder".into()))?;
@@ -70,18 +97,40 @@ pub fn reevaluate_run(configs: &Path, dir: &Path, overrides: &[String]) -> Resul
     }
     let now = config_hash(&resolved);
     if now != record.config_hash {
-        return Err(refuse(format!(
+        let message = format!(
             "its configuration ({} / {} / {} with [{}]) resolves to hash {now} today, not the run's {}: the config files changed since it was trained",
             spec.scene,
             spec.method,
             spec.profile,
             spec.overrides.join(", "),
             record.config_hash
-        )));
+        );
+        match drift {
+            Some(d) => *d = Some(message),
+            None => return Err(refuse(message)),
+        }
     }
     let mut with = spec.clone();
     with.overrides.extend(overrides.iter().cloned());
     let config = with.resolve(configs)?.config;
+    Ok((spec, config))
+}
+
+/// Evaluates the networks of the finished run in `dir` on its seed's
+/// final-evaluation episodes, its configuration as recorded in `run.json`
+/// resolved under `configs` with `overrides` on top, and writes the
+/// episodes to [`reevaluation_dir`]. Refused, naming what is wrong: an
+/// override outside the `eval` section and the planner's evaluation
+/// settings ([`EVAL_PLANNER_KEYS`]; the networks are the run's), a
+/// folder without a finished run, a transfer or scripted run, and a run
+/// whose configuration no longer resolves to its recorded hash (the
+/// config files changed since it was trained).
+pub fn reevaluate_run(configs: &Path, dir: &Path, overrides: &[String]) -> Result<Reevaluation> {
+    let (spec, config) = resolve_for_evaluation(configs, dir, overrides, None)?;
+    let refuse = |message: String| ConfigError::Run {
+        dir: dir.to_owned(),
+        message,
+    };
     let episodes = evaluate_checkpoint(&config, spec.seed, dir)?;
     let out = reevaluation_dir(dir, overrides);
     std::fs::create_dir_all(&out)

@@ -400,8 +400,8 @@ const TIMING_HEADER: &str = "seed,quantity,value\n";
 /// Where each seed's time went, as `timing.csv` text (`seed,quantity,value`:
 /// the training, curve-evaluation and final-evaluation wall times, and
 /// within them the time in planning (training and evaluation), filtering
-/// and world-model training, plus the `plans`, `wm_steps` and
-/// `plan_fallbacks` counts).
+/// and world-model training, plus the `plans`, `wm_steps`,
+/// `plan_fallbacks` and `plan_declines` counts).
 pub fn timing_csv(seeds: &[TrainedSeed]) -> String {
     let mut csv = String::from(TIMING_HEADER);
     for s in seeds {
@@ -417,6 +417,7 @@ pub fn timing_csv(seeds: &[TrainedSeed]) -> String {
             ("plans", t.plans as f64),
             ("wm_steps", t.wm_steps as f64),
             ("plan_fallbacks", t.plan_fallbacks as f64),
+            ("plan_declines", t.plan_declines as f64),
         ] {
             let _ = writeln!(csv, "{},{name},{value}", s.seed);
         }

@@ -307,7 +307,11 @@ fn a_finished_run_is_evaluated_again_under_other_settings_and_bad_requests_are_r
     let err = reevaluate_run(&configs(), &dir, &["sac.tau=0.1".into()])
         .unwrap_err()
         .to_string();
-    assert!(err.contains("only the evaluation section"), "{err}");
+    assert!(err.contains("only evaluation settings"), "{err}");
+    let err = reevaluate_run(&configs(), &dir, &["planner.horizon_end=2".into()])
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("planner.horizon_end"), "{err}");
     let err = reevaluate_run(&configs(), out.path(), &[])
         .unwrap_err()
         .to_string();
@@ -324,4 +328,59 @@ fn a_finished_run_is_evaluated_again_under_other_settings_and_bad_requests_are_r
         err.contains("the config files changed since it was trained"),
         "{err}"
     );
+}
+
+#[test]
+fn plan_check_rolls_the_candidates_out_in_the_simulator_and_refuses_what_does_not_plan() {
+    use mm_experiment::{Plan, PlanCheckBudget, RunSpec, execute, plan_check};
+    let out = tempfile::tempdir().unwrap();
+    let spec = |method: &str| RunSpec {
+        scene: "cross-room".into(),
+        method: method.into(),
+        profile: "smoke".into(),
+        overrides: vec![
+            "eval.episodes=1".into(),
+            "train.env_steps=600".into(),
+            "train.eval_every=600".into(),
+            "train.eval_episodes=1".into(),
+            "run.seeds=1".into(),
+        ],
+        seed: 0,
+        from: None,
+    };
+    let plan = Plan::new(&configs(), out.path(), vec![spec("ours"), spec("n2m2")]).unwrap();
+    for planned in &plan.runs {
+        execute(planned, None, &mut |_| {}, &|| {}).unwrap();
+    }
+    let budget = PlanCheckBudget {
+        episodes: 1,
+        every: 5,
+        allow_config_drift: false,
+    };
+    let mut episodes_seen = 0;
+    let check = plan_check(&configs(), &plan.runs[0].dir(), &[], budget, |e, _| {
+        episodes_seen = e;
+    })
+    .unwrap();
+    assert_eq!(episodes_seen, 1);
+    assert!(check.config_drift.is_none());
+    assert!(!check.probes.is_empty());
+    let candidates = tiny("ours").config.planner.candidates;
+    for p in &check.probes {
+        assert_eq!(p.imagined.len(), candidates);
+        assert_eq!(p.real.len(), candidates);
+        assert!(p.real.iter().all(|r| r.is_finite()), "{:?}", p.real);
+        assert!(p.actor_real.is_finite() && p.plan_real.is_finite());
+        // The actor's sequence is candidate 0 (ours.toml), rolled out
+        // from the same state: the same real return.
+        assert!((p.real[0] - p.actor_real).abs() < 1e-4, "{p:?}");
+        assert!(p.imagined_advantage.is_finite());
+        assert!(p.spearman.is_nan() || (-1.0..=1.0).contains(&p.spearman));
+    }
+    assert!(check.markdown().contains("Spearman"));
+    assert_eq!(check.probes_jsonl().lines().count(), check.probes.len());
+    let err = plan_check(&configs(), &plan.runs[1].dir(), &[], budget, |_, _| {})
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("does not plan"), "{err}");
 }

@@ -17,5 +17,5 @@
 mod ours;
 mod sac_agent;
 
-pub use ours::{OursAgent, OursSettings, Timing};
+pub use ours::{LastPlan, OursAgent, OursSettings, Timing};
 pub use sac_agent::SacAgent;

@@ -58,6 +58,23 @@ pub struct Timing {
     /// Planning calls whose imagined returns were not finite, where the
     /// actor acted instead ([`mm_planner::PlanOutcome::NotFinite`]).
     pub plan_fallbacks: u64,
+    /// Planning calls whose elites did not clear the trust margin over the
+    /// actor's own sequence, where the actor's action was executed
+    /// ([`mm_planner::PlanOutcome::Declined`]).
+    pub plan_declines: u64,
+}
+
+/// A view of the last planning call ([`OursAgent::last_plan`]).
+#[derive(Debug, Clone, Copy)]
+pub struct LastPlan<'a> {
+    /// The final iteration's candidates, `[candidates, horizon * action_dim]`.
+    pub candidates: &'a [f32],
+    /// Their imagined returns (equation 8).
+    pub scores: &'a [f32],
+    /// The actor's sequence the search started from.
+    pub actor_sequence: &'a [f32],
+    /// The final mean sequence (its first action is the plan's).
+    pub final_mean: &'a [f32],
 }
 
 /// The per-slot state of one stream of episodes (training or
@@ -137,6 +154,26 @@ impl OursAgent {
     /// SAC (actor and critics).
     pub fn sac(&self) -> &SacLearner {
         &self.sac
+    }
+
+    /// SAC, mutably (its actor and critics value real rollouts in the
+    /// planner's diagnostics).
+    pub fn sac_mut(&mut self) -> &mut SacLearner {
+        &mut self.sac
+    }
+
+    /// The last planning call's search: its final iteration's candidate
+    /// sequences and their imagined returns, the actor's sequence it
+    /// started from and the final mean (each sequence `[horizon,
+    /// action_dim]`; empty before the first plan).
+    pub fn last_plan(&self) -> LastPlan<'_> {
+        let (candidates, scores) = self.cem.last_candidates();
+        LastPlan {
+            candidates,
+            scores,
+            actor_sequence: self.cem.actor_sequence(),
+            final_mean: self.cem.last_mean(),
+        }
     }
 
     /// The store both learners sample from, with the episodes in progress.
@@ -274,33 +311,40 @@ impl Policy for OursAgent {
                 self.settings.schedule.at(self.env_steps)
             };
             let t = Instant::now();
+            let mut real = ObsBatch::with_capacity(obs.spec(), 1);
             for (i, &s) in slots.iter().enumerate() {
+                real.clear();
+                real.push(&obs.get(i))?;
                 let outcome = self
                     .cem
                     .plan_env(
                         &mut self.wm,
                         self.sac.sac_mut(),
                         s,
+                        &real,
                         horizon,
                         &mut out[i * ad..(i + 1) * ad],
                     )
                     .map_err(mm_core::Error::other)?;
-                if outcome == PlanOutcome::NotFinite {
-                    // A diverged model never drives the robot: the actor
-                    // acts on the real observation, and the event counts.
-                    let mut row = ObsBatch::with_capacity(obs.spec(), 1);
-                    row.push(&obs.get(i))?;
-                    let observed = self.experience.observed();
-                    self.sac
-                        .act(
-                            &row,
-                            mode,
-                            observed,
-                            &mut self.sac_rng,
-                            &mut out[i * ad..(i + 1) * ad],
-                        )
-                        .map_err(mm_core::Error::other)?;
-                    self.timing.plan_fallbacks += 1;
+                match outcome {
+                    PlanOutcome::Planned => {}
+                    PlanOutcome::Declined => self.timing.plan_declines += 1,
+                    PlanOutcome::NotFinite => {
+                        // A diverged model never drives the robot: the
+                        // actor acts on the real observation, and the
+                        // event counts.
+                        let observed = self.experience.observed();
+                        self.sac
+                            .act(
+                                &real,
+                                mode,
+                                observed,
+                                &mut self.sac_rng,
+                                &mut out[i * ad..(i + 1) * ad],
+                            )
+                            .map_err(mm_core::Error::other)?;
+                        self.timing.plan_fallbacks += 1;
+                    }
                 }
             }
             self.timing.plans += slots.len() as u64;
@@ -425,6 +469,7 @@ impl mm_core::Resumable for OursAgent {
                 t.wm_steps,
                 nanos(t.wm_training),
                 t.plan_fallbacks,
+                t.plan_declines,
             ]),
         );
         Ok(())
@@ -459,11 +504,12 @@ impl mm_core::Resumable for OursAgent {
         self.window_rng = state.rng(&key(prefix, "window_rng"))?;
         let timing_key = key(prefix, "timing");
         let mut t = state.u64s(&timing_key)?.to_vec();
-        // Resume files from before `plan_fallbacks` hold six counters.
-        if t.len() == 6 {
+        // Resume files from before `plan_fallbacks` hold six counters, from
+        // before `plan_declines` seven.
+        while (6..8).contains(&t.len()) {
             t.push(0);
         }
-        check_len(&timing_key, t.len(), 7)?;
+        check_len(&timing_key, t.len(), 8)?;
         self.timing = Timing {
             plans: t[0],
             planning_train: Duration::from_nanos(t[1]),
@@ -472,6 +518,7 @@ impl mm_core::Resumable for OursAgent {
             wm_steps: t[4],
             wm_training: Duration::from_nanos(t[5]),
             plan_fallbacks: t[6],
+            plan_declines: t[7],
         };
         Ok(())
     }

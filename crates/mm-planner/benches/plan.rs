@@ -109,7 +109,7 @@ fn bench(c: &mut Criterion) {
             g.bench_function(name, |b| {
                 b.iter(|| {
                     let outcome = cem
-                        .plan_env(&mut filtered, &mut sac, 0, horizon, &mut out)
+                        .plan_env(&mut filtered, &mut sac, 0, &obs, horizon, &mut out)
                         .unwrap();
                     assert_eq!(outcome, PlanOutcome::Planned);
                 });

@@ -3,18 +3,24 @@
 //! model, proposed by an actor, closed at the horizon by a critic.
 //!
 //! For each environment, every step:
-//! 1. the actor's rollout through the world model (the actor acting on the
-//!    imagined observations, equation 7) gives the initial mean of a
-//!    Gaussian over `H`-step action sequences; the standard deviation
-//!    starts at [`CemConfig::max_std`];
-//! 2. `L` candidates are drawn (clipped to `[-1, 1]`), imagined, and scored
-//!    by `sum_k gamma^k c_k r_k + gamma^H c_H Q(o_H, pi(o_H))` (equation 8,
-//!    with `c_k` the product of predicted continuation probabilities up to
-//!    step `k`, so that an imagined episode end stops the sum);
+//! 1. the actor seeds a Gaussian over `H`-step action sequences
+//!    ([`CemConfig::init`]): by default its mean and spread on the real
+//!    observation `o_t` for the first step, and on the imagined
+//!    observations of its own rollout through the world model for the
+//!    later ones (equation 7);
+//! 2. `L` candidates are drawn (clipped to `[-1, 1]`; candidate 0 is the
+//!    actor's own sequence when [`CemConfig::actor_candidate`] is on),
+//!    imagined, and scored by `sum_k gamma^k c_k r_k + gamma^H c_H Q(o_H,
+//!    pi(o_H))` (equation 8, with `c_k` the product of predicted
+//!    continuation probabilities up to step `k`, so that an imagined
+//!    episode end stops the sum);
 //! 3. the mean and standard deviation are refitted to the top `K` elites
 //!    (the standard deviation clamped to `[min_std, max_std]`); steps 2-3
 //!    repeat for [`CemConfig::iterations`];
-//! 4. the first action of the final mean is executed.
+//! 4. the first action of the final mean is executed, unless a trust
+//!    margin is set and the elites' imagined returns do not clear the
+//!    actor's sequence's by it ([`PlanOutcome::Declined`]: the actor's
+//!    first action is executed).
 //!
 //! A candidate whose imagined return is not finite (a diverged model) is
 //! never an elite; when no candidate of an iteration has a finite return,
@@ -29,7 +35,7 @@
 
 pub mod toy;
 
-use mm_core::{ActMode, ObsBatch, Policy, QFunction, WorldModel};
+use mm_core::{ActMode, ActionDistribution, ObsBatch, Policy, QFunction, WorldModel};
 use rand::SeedableRng as _;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution as _, StandardNormal};
@@ -59,6 +65,26 @@ pub enum Error {
 /// Results of this crate.
 pub type Result<T> = std::result::Result<T, Error>;
 
+/// Where the search distribution starts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Init {
+    /// The paper's reading (section 4.2, "initialized from the actor based
+    /// on observation `o_t`"): the first step's mean and spread are the
+    /// actor's distribution on the real observation; later steps take the
+    /// actor's mean and spread on the imagined observations of its own
+    /// rollout through the model (the first imagined step driven by the
+    /// real observation's mean action). Spreads clamped to `[min_std,
+    /// max_std]`.
+    #[default]
+    Actor,
+    /// The actor's deterministic rollout through the model from the
+    /// belief (its first action chosen on the decoded belief, not the real
+    /// observation) as the mean, `max_std` as every step's spread: the
+    /// search explores the whole action range around the proposal.
+    Rollout,
+}
+
 /// CEM settings.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -71,10 +97,24 @@ pub struct CemConfig {
     pub iterations: usize,
     /// Lower bound of the sampling standard deviation (keeps exploring).
     pub min_std: f32,
-    /// Upper bound and initial value of the standard deviation.
+    /// Upper bound of the standard deviation (and every step's initial
+    /// value under [`Init::Rollout`]).
     pub max_std: f32,
     /// Discount of the imagined rewards and the horizon value (paper: 0.99).
     pub gamma: f32,
+    /// Where the search starts.
+    pub init: Init,
+    /// The actor's own sequence (the initial mean) is candidate 0 of every
+    /// iteration (TD-MPC's policy samples, one of them): the search can
+    /// always keep the actor's proposal, and its imagined return is the
+    /// reference [`CemConfig::trust_margin`] compares with.
+    pub actor_candidate: bool,
+    /// When the imagined returns are trusted: with `Some(m)`, the plan is
+    /// executed only if the last iteration's elites score on average at
+    /// least `m` above the actor's sequence (needs `actor_candidate`);
+    /// otherwise the actor's first action is ([`PlanOutcome::Declined`]).
+    /// `None`: always the plan.
+    pub trust_margin: Option<f32>,
 }
 
 impl Default for CemConfig {
@@ -86,6 +126,9 @@ impl Default for CemConfig {
             min_std: 0.05,
             max_std: 1.0,
             gamma: 0.99,
+            init: Init::Actor,
+            actor_candidate: true,
+            trust_margin: None,
         }
     }
 }
@@ -117,6 +160,17 @@ impl CemConfig {
         }
         if !(0.0..=1.0).contains(&self.gamma) {
             return bad(format!("gamma = {} must lie in [0, 1]", self.gamma));
+        }
+        if let Some(m) = self.trust_margin {
+            if !m.is_finite() {
+                return bad(format!("trust_margin = {m} must be finite"));
+            }
+            if !self.actor_candidate {
+                return bad(
+                    "trust_margin compares with the actor's sequence: it needs actor_candidate = true"
+                        .into(),
+                );
+            }
         }
         Ok(())
     }
@@ -181,6 +235,9 @@ pub enum PlanOutcome {
     /// final mean was not finite: nothing was written, the caller acts
     /// otherwise.
     NotFinite,
+    /// The elites did not beat the actor's sequence by
+    /// [`CemConfig::trust_margin`]: the actor's first action was written.
+    Declined,
 }
 
 /// Refits `mean` and `std` (`[horizon * dim]`) to the elite rows of
@@ -244,6 +301,7 @@ pub struct Cem {
     values: Vec<f32>,
     final_actions: Vec<f32>,
     elites: Vec<usize>,
+    actor_sequence: Vec<f32>,
 }
 
 impl Cem {
@@ -265,6 +323,7 @@ impl Cem {
             values: Vec::new(),
             final_actions: Vec::new(),
             elites: Vec::new(),
+            actor_sequence: Vec::new(),
         })
     }
 
@@ -278,17 +337,20 @@ impl Cem {
         &self.mean
     }
 
-    /// Plans for environment `env` (whose belief `model` holds) over
-    /// `horizon` steps and writes the first action of the final mean into
-    /// `out` (`[action_dim]`). `agent` is the actor (proposals, the action
-    /// at the horizon) and the critic (the horizon value): SAC is both.
+    /// Plans for environment `env` (whose belief `model` holds; `obs` is
+    /// its real observation, one row) over `horizon` steps and writes the
+    /// action to execute into `out` (`[action_dim]`). `agent` is the actor
+    /// (proposals, its distribution, the action at the horizon) and the
+    /// critic (the horizon value): SAC is all three.
     /// [`PlanOutcome::NotFinite`] (with `out` untouched) when the imagined
-    /// returns were not finite.
-    pub fn plan_env<A: Policy + QFunction + ?Sized>(
+    /// returns were not finite; [`PlanOutcome::Declined`] (the actor's first
+    /// action in `out`) when the plan did not clear the trust margin.
+    pub fn plan_env<A: Policy + QFunction + ActionDistribution + ?Sized>(
         &mut self,
         model: &mut dyn WorldModel,
         agent: &mut A,
         env: usize,
+        obs: &ObsBatch,
         horizon: usize,
         out: &mut [f32],
     ) -> Result<PlanOutcome> {
@@ -296,34 +358,31 @@ impl Cem {
         if horizon == 0 {
             return Err(Error::Config("planning horizon must be at least 1".into()));
         }
-        if out.len() != ad {
-            return Err(Error::Shape {
-                what: "planned action",
-                expected: ad,
-                got: out.len(),
-            });
+        for (what, expected, got) in [
+            ("planned action", ad, out.len()),
+            ("real observation rows", 1, obs.len()),
+        ] {
+            if expected != got {
+                return Err(Error::Shape {
+                    what,
+                    expected,
+                    got,
+                });
+            }
         }
         let width = horizon * ad;
-        // 1. The actor's imagined rollout seeds the mean.
-        let mut act = |obs: &ObsBatch, a: &mut [f32]| agent.act(obs, ActMode::Deterministic, a);
-        let seed = model.imagine_with_policy(env, 1, horizon, &mut act)?;
-        if seed.actions.len() != width {
-            return Err(Error::Shape {
-                what: "actor rollout actions",
-                expected: width,
-                got: seed.actions.len(),
-            });
-        }
-        self.mean.clear();
-        self.mean.extend_from_slice(&seed.actions);
-        self.std.clear();
-        self.std.resize(width, self.config.max_std);
+        // 1. The actor seeds the search.
+        self.seed_sequence(model, agent, env, obs, horizon)?;
         self.samples.resize(l * width, 0.0);
         self.scores.resize(l, 0.0);
         self.values.resize(l, 0.0);
         for _ in 0..self.config.iterations {
             // 2. Sample, imagine, score.
             for c in 0..l {
+                if c == 0 && self.config.actor_candidate {
+                    self.samples[..width].copy_from_slice(&self.actor_sequence);
+                    continue;
+                }
                 for j in 0..width {
                     let z: f32 = StandardNormal.sample(&mut self.rng);
                     self.samples[c * width + j] = (self.mean[j] + self.std[j] * z).clamp(-1.0, 1.0);
@@ -366,14 +425,101 @@ impl Cem {
                 &mut self.std,
             );
         }
-        // 4. The first action of the final mean.
+        // 4. The first action of the final mean, if trusted.
         if !self.mean[..ad].iter().all(|m| m.is_finite()) {
             return Ok(PlanOutcome::NotFinite);
+        }
+        if let Some(margin) = self.config.trust_margin {
+            let elite_mean =
+                self.elites.iter().map(|&e| self.scores[e]).sum::<f32>() / self.elites.len() as f32;
+            let actor = self.scores[0];
+            if !(actor.is_finite() && elite_mean >= actor + margin) {
+                for (o, a) in out.iter_mut().zip(&self.actor_sequence[..ad]) {
+                    *o = a.clamp(-1.0, 1.0);
+                }
+                return Ok(PlanOutcome::Declined);
+            }
         }
         for (o, m) in out.iter_mut().zip(&self.mean[..ad]) {
             *o = m.clamp(-1.0, 1.0);
         }
         Ok(PlanOutcome::Planned)
+    }
+
+    /// The actor's sequence and the initial mean and spread
+    /// ([`CemConfig::init`]).
+    fn seed_sequence<A: Policy + ActionDistribution + ?Sized>(
+        &mut self,
+        model: &mut dyn WorldModel,
+        agent: &mut A,
+        env: usize,
+        obs: &ObsBatch,
+        horizon: usize,
+    ) -> Result<()> {
+        let ad = self.action_dim;
+        let width = horizon * ad;
+        let (lo, hi) = (self.config.min_std, self.config.max_std);
+        let mut spreads = Vec::with_capacity(width);
+        let seed = match self.config.init {
+            Init::Rollout => {
+                let mut act = |o: &ObsBatch, a: &mut [f32]| agent.act(o, ActMode::Deterministic, a);
+                let seed = model.imagine_with_policy(env, 1, horizon, &mut act)?;
+                spreads.resize(width, hi);
+                seed
+            }
+            Init::Actor => {
+                let (mut m0, mut s0) = (vec![0.0; ad], vec![0.0; ad]);
+                agent.action_distribution(obs, &mut m0, &mut s0)?;
+                let mut std_row = vec![0.0; ad];
+                let mut step = 0usize;
+                let mut act = |o: &ObsBatch, a: &mut [f32]| {
+                    if step == 0 {
+                        a.copy_from_slice(&m0);
+                        spreads.extend_from_slice(&s0);
+                    } else {
+                        std_row.resize(a.len(), 0.0);
+                        agent.action_distribution(o, a, &mut std_row)?;
+                        spreads.extend_from_slice(&std_row);
+                    }
+                    step += 1;
+                    Ok(())
+                };
+                model.imagine_with_policy(env, 1, horizon, &mut act)?
+            }
+        };
+        if seed.actions.len() != width || spreads.len() != width {
+            return Err(Error::Shape {
+                what: "actor rollout actions",
+                expected: width,
+                got: seed.actions.len().min(spreads.len()),
+            });
+        }
+        self.actor_sequence.clear();
+        self.actor_sequence
+            .extend(seed.actions.iter().map(|a| a.clamp(-1.0, 1.0)));
+        self.mean.clear();
+        self.mean.extend_from_slice(&self.actor_sequence);
+        self.std.clear();
+        self.std.extend(
+            spreads
+                .iter()
+                .map(|s| if s.is_finite() { s.clamp(lo, hi) } else { hi }),
+        );
+        Ok(())
+    }
+
+    /// The last plan's final iteration: its candidate sequences
+    /// (`[candidates, horizon * action_dim]`) and their imagined returns
+    /// (equation 8), for diagnostics (how well the imagined returns rank
+    /// the candidates against real rollouts).
+    pub fn last_candidates(&self) -> (&[f32], &[f32]) {
+        (&self.samples, &self.scores)
+    }
+
+    /// The actor's sequence the last plan started from,
+    /// `[horizon, action_dim]`.
+    pub fn actor_sequence(&self) -> &[f32] {
+        &self.actor_sequence
     }
 }
 

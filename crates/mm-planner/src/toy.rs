@@ -5,7 +5,9 @@
 //! critic valuing every horizon at 0. Used by the tests and by `cargo
 //! xtask verify cem-toy`.
 
-use mm_core::{ActMode, Imagination, ObsBatch, ObsSpec, Policy, QFunction, WorldModel};
+use mm_core::{
+    ActMode, ActionDistribution, Imagination, ObsBatch, ObsSpec, Policy, QFunction, WorldModel,
+};
 
 /// The input gain.
 pub const B: f32 = 0.5;
@@ -121,6 +123,20 @@ pub struct Idle;
 impl Policy for Idle {
     fn act(&mut self, _obs: &ObsBatch, _mode: ActMode, out: &mut [f32]) -> mm_core::Result<()> {
         out.fill(0.0);
+        Ok(())
+    }
+}
+
+/// A proposal of nothing with a spread of 1 (the whole action range).
+impl ActionDistribution for Idle {
+    fn action_distribution(
+        &mut self,
+        _obs: &ObsBatch,
+        mean: &mut [f32],
+        std: &mut [f32],
+    ) -> mm_core::Result<()> {
+        mean.fill(0.0);
+        std.fill(1.0);
         Ok(())
     }
 }

@@ -3,15 +3,20 @@
 //! pieces: elites, refit, returns, the horizon schedule, config errors.
 #![expect(clippy::unwrap_used, reason = "tests")]
 
-use mm_core::{Imagination, ObsBatch, WorldModel};
+use mm_core::{ActMode, ActionDistribution, Imagination, ObsBatch, Policy, QFunction, WorldModel};
 use mm_planner::toy::{Idle, Toy, optimal_first_action};
-use mm_planner::{Cem, CemConfig, HorizonSchedule, PlanOutcome, refit, returns, top_k};
+use mm_planner::{Cem, CemConfig, HorizonSchedule, Init, PlanOutcome, refit, returns, top_k};
+
+/// The toy's real observation of state `x`, one row.
+fn real(x: f32) -> ObsBatch {
+    ObsBatch::from_parts(mm_planner::toy::spec(), vec![], vec![x]).unwrap()
+}
 
 fn plan(config: CemConfig, x: f32, horizon: usize, seed: u64) -> f32 {
     let mut toy = Toy::new(vec![0.0, x]);
     let mut cem = Cem::new(config, 1, seed).unwrap();
     let mut out = [0.0];
-    let outcome = cem.plan_env(&mut toy, &mut Idle, 1, horizon, &mut out);
+    let outcome = cem.plan_env(&mut toy, &mut Idle, 1, &real(x), horizon, &mut out);
     assert_eq!(outcome.unwrap(), PlanOutcome::Planned);
     out[0]
 }
@@ -25,6 +30,7 @@ fn cem_finds_the_optimal_first_action() {
         min_std: 0.01,
         max_std: 1.0,
         gamma: 1.0,
+        ..CemConfig::default()
     };
     for (x, horizon) in [(0.4, 1), (0.3, 4), (-0.25, 8)] {
         let want = optimal_first_action(f64::from(x), horizon) as f32;
@@ -116,7 +122,7 @@ fn bad_configs_are_errors_naming_the_setting() {
     let mut cem = Cem::new(d, 1, 0).unwrap();
     let mut toy = Toy::new(vec![0.0]);
     let err = cem
-        .plan_env(&mut toy, &mut Idle, 0, 0, &mut [0.0])
+        .plan_env(&mut toy, &mut Idle, 0, &real(0.0), 0, &mut [0.0])
         .unwrap_err();
     assert!(err.to_string().contains("horizon"), "{err}");
 }
@@ -177,6 +183,7 @@ fn non_finite_returns_are_never_elites_and_never_executed() {
         min_std: 0.01,
         max_std: 1.0,
         gamma: 1.0,
+        ..CemConfig::default()
     };
     let want = optimal_first_action(0.4, 1) as f32;
     assert!(want < -0.1, "{want}");
@@ -186,7 +193,9 @@ fn non_finite_returns_are_never_elites_and_never_executed() {
     };
     let mut cem = Cem::new(config, 1, 0).unwrap();
     let mut out = [0.0];
-    let outcome = cem.plan_env(&mut model, &mut Idle, 0, 1, &mut out).unwrap();
+    let outcome = cem
+        .plan_env(&mut model, &mut Idle, 0, &real(0.4), 1, &mut out)
+        .unwrap();
     assert_eq!(outcome, PlanOutcome::Planned);
     assert!(out[0].is_finite() && out[0] >= -0.1 - 1e-6, "{}", out[0]);
 
@@ -196,7 +205,134 @@ fn non_finite_returns_are_never_elites_and_never_executed() {
         poison: |_, _| true,
     };
     let mut out = [0.123];
-    let outcome = cem.plan_env(&mut model, &mut Idle, 0, 1, &mut out).unwrap();
+    let outcome = cem
+        .plan_env(&mut model, &mut Idle, 0, &real(0.4), 1, &mut out)
+        .unwrap();
     assert_eq!(outcome, PlanOutcome::NotFinite);
     assert_eq!(out, [0.123]);
+}
+
+/// Proposes the observed state itself as the action, with a narrow spread,
+/// and values nothing beyond the horizon: which observation the first
+/// proposal came from shows in the action.
+struct Echo;
+
+impl Policy for Echo {
+    fn act(&mut self, obs: &ObsBatch, _mode: ActMode, out: &mut [f32]) -> mm_core::Result<()> {
+        for (o, s) in out.iter_mut().zip(&obs.states) {
+            *o = s.clamp(-1.0, 1.0);
+        }
+        Ok(())
+    }
+}
+
+impl ActionDistribution for Echo {
+    fn action_distribution(
+        &mut self,
+        obs: &ObsBatch,
+        mean: &mut [f32],
+        std: &mut [f32],
+    ) -> mm_core::Result<()> {
+        self.act(obs, ActMode::Deterministic, mean)?;
+        std.fill(0.01);
+        Ok(())
+    }
+}
+
+impl QFunction for Echo {
+    fn q_values(&mut self, _o: &ObsBatch, _a: &[f32], out: &mut [f32]) -> mm_core::Result<()> {
+        out.fill(0.0);
+        Ok(())
+    }
+}
+
+#[test]
+fn the_search_starts_from_the_actor_on_the_real_observation() {
+    // The belief says x = 0.3, the real observation 0.7. An unclearable
+    // margin declines every plan, so the executed action is the actor's
+    // first one: its mean on the real observation under `Init::Actor`, on
+    // the belief under `Init::Rollout`.
+    let config = CemConfig {
+        candidates: 8,
+        elites: 2,
+        iterations: 1,
+        trust_margin: Some(1e9),
+        ..CemConfig::default()
+    };
+    for (init, want) in [(Init::Actor, 0.7), (Init::Rollout, 0.3)] {
+        let mut toy = Toy::new(vec![0.3]);
+        let mut cem = Cem::new(CemConfig { init, ..config }, 1, 0).unwrap();
+        let mut out = [0.0];
+        let outcome = cem.plan_env(&mut toy, &mut Echo, 0, &real(0.7), 2, &mut out);
+        assert_eq!(outcome.unwrap(), PlanOutcome::Declined, "{init:?}");
+        assert!((out[0] - want).abs() < 1e-6, "{init:?}: {}", out[0]);
+        // Candidate 0 of every iteration is the actor's sequence.
+        let (samples, _) = cem.last_candidates();
+        assert_eq!(&samples[..2], cem.actor_sequence(), "{init:?}");
+    }
+    // Under `Init::Actor` the spread is the actor's (0.01), so every
+    // candidate stays near its proposal; under `Init::Rollout` it is
+    // `max_std` and the candidates spread over the range.
+    let spread = |init| {
+        let mut toy = Toy::new(vec![0.3]);
+        let mut cem = Cem::new(CemConfig { init, ..config }, 1, 3).unwrap();
+        let _ = cem
+            .plan_env(&mut toy, &mut Echo, 0, &real(0.7), 1, &mut [0.0])
+            .unwrap();
+        let (samples, _) = cem.last_candidates();
+        samples
+            .iter()
+            .map(|a| (a - samples[0]).abs())
+            .fold(0.0f32, f32::max)
+    };
+    assert!(spread(Init::Actor) < 0.1, "{}", spread(Init::Actor));
+    assert!(spread(Init::Rollout) > 0.3, "{}", spread(Init::Rollout));
+}
+
+#[test]
+fn a_plan_that_clears_the_margin_is_executed_and_one_that_does_not_is_declined() {
+    // From x = 0.4 doing nothing (the actor's proposal, Idle) costs 0.16
+    // per step; the optimum saves a good part of that.
+    let config = CemConfig {
+        candidates: 200,
+        elites: 20,
+        iterations: 6,
+        min_std: 0.01,
+        gamma: 1.0,
+        ..CemConfig::default()
+    };
+    let run = |margin: Option<f32>| {
+        let mut toy = Toy::new(vec![0.4]);
+        let mut cem = Cem::new(
+            CemConfig {
+                trust_margin: margin,
+                ..config
+            },
+            1,
+            0,
+        )
+        .unwrap();
+        let mut out = [0.5];
+        let outcome = cem
+            .plan_env(&mut toy, &mut Idle, 0, &real(0.4), 1, &mut out)
+            .unwrap();
+        (outcome, out[0])
+    };
+    let (outcome, a) = run(Some(0.01));
+    assert_eq!(outcome, PlanOutcome::Planned);
+    let want = optimal_first_action(0.4, 1) as f32;
+    assert!((a - want).abs() < 0.05, "{a} vs {want}");
+    assert_eq!(run(Some(10.0)), (PlanOutcome::Declined, 0.0));
+    // A margin without the actor's sequence to compare with is refused.
+    let err = Cem::new(
+        CemConfig {
+            trust_margin: Some(0.1),
+            actor_candidate: false,
+            ..config
+        },
+        1,
+        0,
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("actor_candidate"), "{err}");
 }

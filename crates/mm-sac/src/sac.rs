@@ -802,6 +802,43 @@ impl mm_core::Policy for Sac {
     }
 }
 
+/// The actor's squashed Gaussian summarised for a planner: the mean
+/// `tanh(mu)` (the deterministic action) and the spread of the squashed
+/// action to first order, `(1 - tanh(mu)^2) sigma` (the delta method: the
+/// Gaussian's standard deviation through `tanh`'s slope at the mean).
+impl mm_core::ActionDistribution for Sac {
+    fn action_distribution(
+        &mut self,
+        obs: &ObsBatch,
+        mean: &mut [f32],
+        std: &mut [f32],
+    ) -> mm_core::Result<()> {
+        let ad = self.config.action_dim;
+        let n = obs.len();
+        for (what, got) in [("action means", mean.len()), ("action spreads", std.len())] {
+            if got != n * ad {
+                return Err(mm_core::Error::Shape {
+                    what,
+                    expected: n * ad,
+                    got,
+                });
+            }
+        }
+        let head = self.policy_head(&obs.maps, &obs.states)?;
+        let half = 0.5 * (mm_nn::LOG_STD_MAX - mm_nn::LOG_STD_MIN);
+        for r in 0..n {
+            let (mu, raw) = head[r * 2 * ad..][..2 * ad].split_at(ad);
+            for j in 0..ad {
+                let m = mu[j].tanh();
+                let sigma = ((raw[j].tanh() + 1.0) * half + mm_nn::LOG_STD_MIN).exp();
+                mean[r * ad + j] = m;
+                std[r * ad + j] = (1.0 - m * m) * sigma;
+            }
+        }
+        Ok(())
+    }
+}
+
 /// The critic `min(Q1, Q2)(o, a)`, for a planner's horizon value (paper
 /// equation 8).
 impl mm_core::QFunction for Sac {

@@ -59,6 +59,45 @@ fn deterministic_actions_are_in_range_and_shapes_are_checked() {
 }
 
 #[test]
+fn the_action_distribution_is_the_deterministic_action_and_the_samples_spread() {
+    use mm_core::ActionDistribution as _;
+    let mut sac = Sac::new(config(), 5).expect("sac");
+    let o = obs_batch(4, 3);
+    let (mut mean, mut std) = (vec![0.0; 8], vec![0.0; 8]);
+    sac.action_distribution(&o, &mut mean, &mut std)
+        .expect("distribution");
+    let mut det = vec![0.0; 8];
+    sac.act(&o, ActMode::Deterministic, &mut det).expect("act");
+    assert_eq!(mean, det);
+    assert!(std.iter().all(|s| s.is_finite() && *s > 0.0), "{std:?}");
+    // The spread is the samples' to first order: over many samples of one
+    // observation, the empirical standard deviation is near it.
+    let one = obs_batch(1, 3);
+    let (mut m1, mut s1) = (vec![0.0; 2], vec![0.0; 2]);
+    sac.action_distribution(&one, &mut m1, &mut s1)
+        .expect("distribution");
+    let many =
+        mm_core::ObsBatch::from_observations(one.spec(), vec![&one.get(0); 2000]).expect("batch");
+    let mut samples = vec![0.0; 4000];
+    sac.act(&many, ActMode::Stochastic, &mut samples)
+        .expect("act");
+    for (j, predicted) in s1.iter().enumerate() {
+        let xs: Vec<f32> = samples.iter().skip(j).step_by(2).copied().collect();
+        let m = xs.iter().sum::<f32>() / xs.len() as f32;
+        let sd = (xs.iter().map(|x| (x - m).powi(2)).sum::<f32>() / xs.len() as f32).sqrt();
+        assert!(
+            (sd - *predicted).abs() < 0.3 * *predicted + 0.02,
+            "dim {j}: sampled {sd}, predicted {}",
+            *predicted
+        );
+    }
+    assert!(
+        sac.action_distribution(&o, &mut mean, &mut [0.0; 3])
+            .is_err()
+    );
+}
+
+#[test]
 fn a_non_finite_loss_stops_the_update_and_keeps_the_networks() {
     let mut b = batch(16, 5);
     let mut sac = Sac::new(config(), 5).expect("sac");

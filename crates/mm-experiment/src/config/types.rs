@@ -246,13 +246,44 @@ pub struct PlannerConfig {
     pub train_plan_fraction: f32,
     /// Imagination mode.
     pub imagination: ImaginationMode,
+    /// Where the search starts: `actor` (the paper's reading: the actor's
+    /// mean and spread on the real observation, then on its imagined
+    /// rollout) or `rollout` (the actor's rollout from the belief as the
+    /// mean, `max_std` as the spread; what runs before the reading did).
+    /// The method files of `ours` and its variants set `actor`; absent
+    /// from a run's config it is `rollout`, so older runs keep their hash.
+    #[serde(skip_serializing_if = "is_rollout")]
+    pub init: PlanInit,
+    /// The actor's sequence among every iteration's candidates (set by the
+    /// method files with `init`; absent: off).
+    #[serde(skip_serializing_if = "is_false")]
+    pub actor_candidate: bool,
+    /// Execute a plan only when its elites' mean imagined return clears the
+    /// actor's sequence's by this much (in return units), else the actor's
+    /// action; absent: always the plan. Needs `actor_candidate`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub trust_margin: Option<f32>,
+}
+
+/// Where the planner's search starts (`[planner] init`).
+pub use mm_planner::Init as PlanInit;
+
+fn is_rollout(init: &PlanInit) -> bool {
+    *init == PlanInit::Rollout
+}
+
+fn is_false(v: &bool) -> bool {
+    !*v
 }
 
 impl Default for PlannerConfig {
     /// The paper's planner (L = 50, K = 10, H from 1 to 8, 8 in
     /// evaluation) at [`mm_planner::CemConfig::default`]'s iterations and
     /// spreads, planning at every step of training and evaluation with
-    /// equation 7's decode-and-re-encode imagination.
+    /// equation 7's decode-and-re-encode imagination; the search starting
+    /// from the actor's rollout (`rollout`: the paper's `actor` reading is
+    /// set by the method files, so that configs without it keep their
+    /// hash).
     fn default() -> Self {
         let cem = mm_planner::CemConfig::default();
         Self {
@@ -268,6 +299,9 @@ impl Default for PlannerConfig {
             max_std: cem.max_std,
             train_plan_fraction: 1.0,
             imagination: ImaginationMode::DecodeReencode,
+            init: PlanInit::Rollout,
+            actor_candidate: false,
+            trust_margin: None,
         }
     }
 }

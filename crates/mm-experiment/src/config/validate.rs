@@ -47,6 +47,17 @@ impl ExperimentConfig {
             0.0,
             1.0,
         );
+        if let Some(m) = p.trust_margin {
+            if !m.is_finite() {
+                c.fail("planner.trust_margin", format!("{m} must be finite"));
+            } else if !p.actor_candidate {
+                c.fail(
+                    "planner.trust_margin",
+                    "compares the elites with the actor's sequence: set planner.actor_candidate = true"
+                        .into(),
+                );
+            }
+        }
         let d = &self.demos;
         c.range("demos.episodes", d.episodes, 1, 100_000);
         c.range("demos.fraction", d.fraction, 0.0, 0.95);
@@ -91,6 +102,11 @@ mod tests {
         check(&|c| c.sac.lr_end = 1e-3, "sac.lr_end", "out of range");
         check(&|c| c.run.seeds = 0, "run.seeds", "allowed [1, 1000]");
         check(&|c| c.demos.bc_alpha = Some(-1.0), "demos.bc_alpha", "> 0");
+        check(
+            &|c| c.planner.trust_margin = Some(1.0),
+            "planner.trust_margin",
+            "actor_candidate",
+        );
         check(
             &|c| c.rssm.encoder_channels[1] = 0,
             "rssm.encoder_channels[1]",
