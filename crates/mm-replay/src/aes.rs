@@ -55,6 +55,68 @@ pub struct AesConfig {
     /// The prediction error that new transitions start at before any
     /// world-model loss has been reported (after that, the largest reported).
     pub initial_error: f64,
+    /// Equation 6's three terms on one scale: each raw term divided by its
+    /// running mean over the transitions scored so far ([`TermScales`]),
+    /// so that with unit weights each contributes equally on average and
+    /// none swamps the others (the world model's summed loss is in the
+    /// hundreds, `max(0, LOF - 1)` of order 1, `P_tc` 5 on a few steps).
+    /// Off: the paper's raw sum.
+    pub normalise: bool,
+    /// Equal window scores are ordered by a hash of the episode and the
+    /// window's start instead of toward the episode's start (where
+    /// otherwise the navigation at the start of every episode wins every
+    /// tie, as when no term marks a stretch).
+    pub spread_ties: bool,
+}
+
+/// Running means of equation 6's raw terms (`max(0, LOF - 1)`,
+/// `P_tc [IK failure]`, the prediction error) over the transitions scored so
+/// far: the divisors of [`AesConfig::normalise`].
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct TermScales {
+    /// Sum of each raw term.
+    pub sums: [f64; 3],
+    /// Transitions each sum is over.
+    pub counts: [f64; 3],
+}
+
+impl TermScales {
+    /// Adds raw values of term `term` (0: informative, 1: criticality, 2:
+    /// prediction error).
+    pub fn observe(&mut self, term: usize, values: impl IntoIterator<Item = f64>) {
+        for v in values {
+            self.sums[term] += v;
+            self.counts[term] += 1.0;
+        }
+    }
+
+    /// Each term's running mean, or 1 where it is still zero or unseen (a
+    /// term that has been zero everywhere contributes nothing either way).
+    pub fn divisors(&self) -> [f64; 3] {
+        std::array::from_fn(|t| {
+            let m = if self.counts[t] > 0.0 {
+                self.sums[t] / self.counts[t]
+            } else {
+                0.0
+            };
+            if m.is_finite() && m > 1e-12 { m } else { 1.0 }
+        })
+    }
+
+    /// Adds an episode's informative and criticality terms.
+    pub fn observe_episode(&mut self, weights: &AesWeights, lof: &[f32], ik_failures: &[bool]) {
+        if weights.informative {
+            self.observe(0, lof.iter().map(|&l| (f64::from(l) - 1.0).max(0.0)));
+        }
+        if weights.criticality {
+            self.observe(
+                1,
+                ik_failures
+                    .iter()
+                    .map(|&f| if f { weights.p_tc } else { 0.0 }),
+            );
+        }
+    }
 }
 
 impl Default for AesConfig {
@@ -88,6 +150,8 @@ impl Default for AesConfig {
             beta: 0.4,
             eps: 0.01,
             initial_error: 1.0,
+            normalise: false,
+            spread_ties: false,
         }
     }
 }
@@ -152,6 +216,19 @@ pub fn total_priorities(
     ik_failures: &[bool],
     prediction_errors: &[f64],
 ) -> Result<Vec<f64>> {
+    total_priorities_scaled(weights, lof, ik_failures, prediction_errors, [1.0; 3])
+}
+
+/// [`total_priorities`] with each raw term divided by `divisors` (the
+/// informative, criticality and prediction-error terms' scales,
+/// [`TermScales::divisors`]).
+pub fn total_priorities_scaled(
+    weights: &AesWeights,
+    lof: &[f32],
+    ik_failures: &[bool],
+    prediction_errors: &[f64],
+    divisors: [f64; 3],
+) -> Result<Vec<f64>> {
     let n = lof.len();
     for (what, got) in [
         ("IK failure flags", ik_failures.len()),
@@ -174,17 +251,17 @@ pub fn total_priorities(
     (0..n)
         .map(|i| {
             let ies = if w.informative {
-                w.w1 * (f64::from(lof[i]) - 1.0).max(0.0)
+                w.w1 * (f64::from(lof[i]) - 1.0).max(0.0) / divisors[0]
             } else {
                 0.0
             };
             let tc = if w.criticality && ik_failures[i] {
-                w.w2 * w.p_tc
+                w.w2 * w.p_tc / divisors[1]
             } else {
                 0.0
             };
             let per = if w.prediction_error {
-                w.w3 * prediction_errors[i]
+                w.w3 * prediction_errors[i] / divisors[2]
             } else {
                 0.0
             };
@@ -203,6 +280,18 @@ pub fn total_priorities(
 /// first, with their summed priorities. An episode shorter than `length`
 /// gives no window; ties go to the earlier window.
 pub fn best_windows(priorities: &[f64], length: usize, count: usize) -> Vec<(usize, f64)> {
+    best_windows_with_ties(priorities, length, count, None)
+}
+
+/// [`best_windows`], equal scores ordered by `derive_seed(tie_seed,
+/// [start])` when `tie_seed` is given (a deterministic shuffle: the same
+/// episode always keeps the same windows) instead of by start.
+pub fn best_windows_with_ties(
+    priorities: &[f64],
+    length: usize,
+    count: usize,
+    tie_seed: Option<u64>,
+) -> Vec<(usize, f64)> {
     let n = priorities.len();
     if length == 0 || n < length || count == 0 {
         return Vec::new();
@@ -215,7 +304,13 @@ pub fn best_windows(priorities: &[f64], length: usize, count: usize) -> Vec<(usi
     let mut candidates: Vec<(usize, f64)> = (0..=n - length)
         .map(|s| (s, prefix[s + length] - prefix[s]))
         .collect();
-    candidates.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
+    let tie =
+        |start: usize| tie_seed.map_or(start as u64, |t| mm_core::derive_seed(t, &[start as u64]));
+    candidates.sort_by(|a, b| {
+        b.1.total_cmp(&a.1)
+            .then(tie(a.0).cmp(&tie(b.0)))
+            .then(a.0.cmp(&b.0))
+    });
     let mut taken = vec![false; n];
     let mut out = Vec::with_capacity(count);
     for (s, score) in candidates {

@@ -42,6 +42,21 @@ pub struct AesParams {
     pub alpha: f32,
     /// Importance-weight exponent beta.
     pub beta: f32,
+    /// Equation 6's terms each divided by its running mean, so that with
+    /// unit weights each can change what is sampled
+    /// ([`AesConfig::normalise`]); absent: the paper's raw sum, so configs
+    /// without it keep their hash. The `ours*` method files set it.
+    #[serde(skip_serializing_if = "is_false")]
+    pub normalise: bool,
+    /// Equal window scores ordered by a hash of the episode and the start,
+    /// not toward the episode's start ([`AesConfig::spread_ties`]); absent:
+    /// off. The `ours*` method files set it.
+    #[serde(skip_serializing_if = "is_false")]
+    pub spread_ties: bool,
+}
+
+fn is_false(v: &bool) -> bool {
+    !*v
 }
 
 impl Default for AesParams {
@@ -64,6 +79,8 @@ impl Default for AesParams {
             keep_fraction: base.keep_fraction as f32,
             alpha: base.alpha as f32,
             beta: base.beta as f32,
+            normalise: base.normalise,
+            spread_ties: base.spread_ties,
         }
     }
 }
@@ -114,6 +131,8 @@ impl AesParams {
             keep_fraction: f64::from(self.keep_fraction),
             alpha: f64::from(self.alpha),
             beta: f64::from(self.beta),
+            normalise: self.normalise,
+            spread_ties: self.spread_ties,
             ..base
         });
         WindowConfig { length, aes }

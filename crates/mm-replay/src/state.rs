@@ -146,6 +146,11 @@ impl Resumable for Store {
         state.put_u64(k("kept"), self.kept as u64);
         state.put_u64(k("next_id"), self.next_id);
         state.put_f64(k("max_error"), self.max_error);
+        let sc = &self.scales;
+        state.put(
+            k("term_scales"),
+            Array::F64(sc.sums.iter().chain(&sc.counts).copied().collect()),
+        );
         Ok(())
     }
 
@@ -264,6 +269,21 @@ impl Resumable for Store {
         self.kept = state.usize(&k("kept"))?;
         self.next_id = state.u64(&k("next_id"))?;
         self.max_error = state.f64(&k("max_error"))?;
+        // Resume files from before the running scales hold none: they
+        // start again from what is reported next.
+        self.scales = crate::aes::TermScales::default();
+        if state.contains(&k("term_scales")) {
+            let v = state.f64s(&k("term_scales"))?;
+            check_len(&k("term_scales"), v.len(), 6)?;
+            if v.iter().any(|x| !x.is_finite() || *x < 0.0) {
+                return Err(bad(
+                    &k("term_scales"),
+                    "running scales must be finite and non-negative",
+                ));
+            }
+            self.scales.sums.copy_from_slice(&v[..3]);
+            self.scales.counts.copy_from_slice(&v[3..]);
+        }
         self.reindex();
         Ok(())
     }

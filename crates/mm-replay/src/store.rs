@@ -7,7 +7,7 @@ use std::collections::VecDeque;
 use mm_core::Episode;
 use rand::{Rng, RngExt as _};
 
-use crate::aes::{AesConfig, best_windows, total_priorities};
+use crate::aes::{AesConfig, TermScales, best_windows_with_ties, total_priorities_scaled};
 use crate::lof::{LofSettings, Observations, is_binary, local_outlier_factor_obs, pack_map};
 use crate::{Error, Result, SumTree};
 
@@ -211,6 +211,9 @@ pub struct Store {
     pub(crate) kept: usize,
     /// The largest prediction error reported so far (or the initial one).
     pub(crate) max_error: f64,
+    /// Running means of equation 6's raw terms (kept whether or not
+    /// [`AesConfig::normalise`] divides by them).
+    pub(crate) scales: TermScales,
 }
 
 impl Store {
@@ -247,6 +250,7 @@ impl Store {
             free: (0..64).rev().collect(),
             kept: 0,
             max_error,
+            scales: TermScales::default(),
         })
     }
 
@@ -290,7 +294,10 @@ impl Store {
             aes: Some(aes),
         }) = windows
         {
-            let (lof, scored) = self.score(&stored, &aes, length)?;
+            let lof = self.lof_of(&stored, &aes)?;
+            self.scales
+                .observe_episode(&aes.weights, &lof, &stored.ik_failures);
+            let scored = self.choose_windows(&stored, &aes, &lof, length)?;
             let mut kept = Vec::with_capacity(scored.len());
             for (start, len, score) in scored {
                 let slot = self.take_slot();
@@ -340,44 +347,66 @@ impl Store {
         self.window_positions = positions;
     }
 
-    /// AES of a packed episode: the LOF of the observation each transition
-    /// leads to, and the kept windows `(start, len, summed P_total)`, the
-    /// prediction errors all at the current maximum.
-    fn score(
+    /// The LOF of the observation each transition of a packed episode leads
+    /// to (ones when the informative term is off).
+    fn lof_of(&self, stored: &Stored, aes: &AesConfig) -> Result<Vec<f32>> {
+        let n = stored.len + 1;
+        if !aes.weights.informative {
+            return Ok(vec![1.0; stored.len]);
+        }
+        let obs = Observations {
+            maps: &stored.maps,
+            words: self.words,
+            states: &stored.states,
+            dim: self.config.state_dim,
+        };
+        let settings = LofSettings {
+            neighbours: aes.lof.neighbours.min(n - 1),
+            ..aes.lof
+        };
+        let mut all = local_outlier_factor_obs(&obs, &settings)?;
+        all.remove(0);
+        Ok(all)
+    }
+
+    /// The divisors of equation 6's terms: the running means when AES
+    /// normalises, ones otherwise.
+    pub(crate) fn divisors(&self, aes: &AesConfig) -> [f64; 3] {
+        if aes.normalise {
+            self.scales.divisors()
+        } else {
+            [1.0; 3]
+        }
+    }
+
+    /// The kept windows `(start, len, summed P_total)` of a packed episode,
+    /// its prediction errors all at the current maximum.
+    fn choose_windows(
         &self,
         stored: &Stored,
         aes: &AesConfig,
+        lof: &[f32],
         length: usize,
-    ) -> Result<(Vec<f32>, Vec<ScoredWindow>)> {
-        let n = stored.len + 1;
-        let lof = if aes.weights.informative {
-            let obs = Observations {
-                maps: &stored.maps,
-                words: self.words,
-                states: &stored.states,
-                dim: self.config.state_dim,
-            };
-            let settings = LofSettings {
-                neighbours: aes.lof.neighbours.min(n - 1),
-                ..aes.lof
-            };
-            let mut all = local_outlier_factor_obs(&obs, &settings)?;
-            all.remove(0);
-            all
-        } else {
-            vec![1.0; stored.len]
-        };
+    ) -> Result<Vec<ScoredWindow>> {
         let errors = vec![self.max_error; stored.len];
-        let p = total_priorities(&aes.weights, &lof, &stored.ik_failures, &errors)?;
-        let windows = if stored.len < length {
+        let p = total_priorities_scaled(
+            &aes.weights,
+            lof,
+            &stored.ik_failures,
+            &errors,
+            self.divisors(aes),
+        )?;
+        let ties = aes
+            .spread_ties
+            .then(|| mm_core::derive_seed(stored.id, &[0x7e5]));
+        Ok(if stored.len < length {
             vec![(0, stored.len, p.iter().sum())]
         } else {
-            best_windows(&p, length, aes.kept_windows(stored.len, length))
+            best_windows_with_ties(&p, length, aes.kept_windows(stored.len, length), ties)
                 .into_iter()
                 .map(|(s, score)| (s, length, score))
                 .collect()
-        };
-        Ok((lof, windows))
+        })
     }
 
     /// A free slot of the window tree, growing the tree when none is left.

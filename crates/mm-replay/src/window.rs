@@ -5,7 +5,7 @@
 
 use rand::{Rng, RngExt as _};
 
-use crate::aes::total_priorities;
+use crate::aes::total_priorities_scaled;
 use crate::store::{Store, WindowConfig};
 use crate::{Error, Result};
 
@@ -233,6 +233,14 @@ impl Store {
             }
             let row = &errors[b * length..b * length + win.len];
             let mut max_error = self.max_error;
+            if aes.weights.prediction_error {
+                self.scales.observe(2, row.iter().map(|&e| f64::from(e)));
+            }
+            let divisors = if aes.normalise {
+                self.scales.divisors()
+            } else {
+                [1.0; 3]
+            };
             let Some(ep) = self.episode_mut(win.episode) else {
                 continue;
             };
@@ -245,11 +253,12 @@ impl Store {
                 *slot_error = f64::from(e);
                 max_error = max_error.max(f64::from(e));
             }
-            let p = total_priorities(
+            let p = total_priorities_scaled(
                 &aes.weights,
                 &state.lof[span.clone()],
                 ik,
                 &state.errors[span],
+                divisors,
             )?;
             let priority = aes.window_priority(p.iter().sum(), win.len);
             self.max_error = max_error;
@@ -293,6 +302,8 @@ mod tests {
             beta: 0.5,
             eps: 0.01,
             initial_error: 1.0,
+            normalise: false,
+            spread_ties: false,
         }
     }
 
@@ -580,5 +591,112 @@ mod tests {
             no_windows.sample_windows(1, &mut rng, &mut WindowBatch::default()),
             Err(Error::BadConfig(_))
         ));
+    }
+
+    /// The sampling distribution over the kept windows, keyed by episode
+    /// and start, of a store of `episodes` (one window each) after the
+    /// world model reported `error(episode, t)` on every transition.
+    fn window_distribution(
+        config: AesConfig,
+        episodes: &[Episode],
+        error: impl Fn(usize, usize) -> f32,
+    ) -> std::collections::HashMap<(u64, usize), f64> {
+        let mut s = store(100_000, 10, Some(config));
+        let ids: Vec<u64> = episodes.iter().map(|e| add(&mut s, e)).collect();
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let b = sample(&s, 400, &mut rng);
+        let mut errors = Vec::with_capacity(b.windows.len() * 10);
+        for w in &b.windows {
+            let k = ids.iter().position(|&i| i == w.episode).unwrap_or(0);
+            errors.extend((0..10).map(|t| {
+                if t < w.len {
+                    error(k, w.start + t)
+                } else {
+                    0.0
+                }
+            }));
+        }
+        s.update_prediction_errors(&b, &errors)
+            .unwrap_or_else(|e| panic!("{e}"));
+        let total: f64 = (0..s.slots.len()).map(|i| s.tree.get(i)).sum();
+        (0..s.slots.len())
+            .filter_map(|i| s.slots[i].map(|(e, st, _)| ((e, st), s.tree.get(i) / total)))
+            .collect()
+    }
+
+    fn total_variation(
+        a: &std::collections::HashMap<(u64, usize), f64>,
+        b: &std::collections::HashMap<(u64, usize), f64>,
+    ) -> f64 {
+        let keys: std::collections::BTreeSet<_> = a.keys().chain(b.keys()).collect();
+        0.5 * keys
+            .into_iter()
+            .map(|k| (a.get(k).unwrap_or(&0.0) - b.get(k).unwrap_or(&0.0)).abs())
+            .sum::<f64>()
+    }
+
+    #[test]
+    fn normalised_terms_each_change_what_is_sampled_where_raw_ones_are_swamped() {
+        // Six one-window episodes: episode k has k IK failures and its own
+        // outlying observation (a state jump at step 2k, for the LOF); the
+        // world model's losses are in the hundreds, as its summed map loss
+        // is (docs/RESULTS.md), and differ a little between episodes.
+        let episodes: Vec<Episode> = (0..6)
+            .map(|k| {
+                let mut e = episode(k as f32, 10, false, &(0..k).collect::<Vec<_>>());
+                e.observations[2 * (k % 5) + 1].state[1] += 40.0;
+                e
+            })
+            .collect();
+        let error = |k: usize, t: usize| 500.0 + 20.0 * k as f32 + t as f32;
+        let with = |normalise: bool, ies: bool, tc: bool, per: bool| {
+            let mut c = aes(ies, tc, per);
+            c.normalise = normalise;
+            window_distribution(c, &episodes, error)
+        };
+        for normalise in [false, true] {
+            let all = with(normalise, true, true, true);
+            let tv = [
+                total_variation(&all, &with(normalise, false, true, true)),
+                total_variation(&all, &with(normalise, true, false, true)),
+                total_variation(&all, &with(normalise, true, true, false)),
+            ];
+            eprintln!(
+                "normalise = {normalise}: total variation with p_ies, p_tc, p_per off: {tv:?}"
+            );
+            if normalise {
+                for (term, d) in ["p_ies", "p_tc", "p_per"].iter().zip(tv) {
+                    assert!(d > 0.05, "normalised: switching {term} off moves {d:.4}");
+                }
+            } else {
+                // The raw sum: the losses swamp the LOF and IK terms.
+                assert!(tv[0] < 0.01 && tv[1] < 0.01, "raw: {tv:?}");
+                assert!(tv[2] > 0.05, "raw: {tv:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn spread_ties_keep_windows_away_from_the_start_and_deterministically() {
+        // No term marks any stretch: every window scores the same.
+        let mut c = aes(false, false, true);
+        let starts = |c: AesConfig| {
+            let mut s = store(100_000, 10, Some(c));
+            for k in 0..20 {
+                add(&mut s, &episode(k as f32, 40, false, &[]));
+            }
+            let mut v: Vec<usize> = s.slots.iter().flatten().map(|&(_, st, _)| st).collect();
+            v.sort_unstable();
+            v
+        };
+        let toward_start = starts(c);
+        assert!(toward_start.iter().all(|&st| st == 0), "{toward_start:?}");
+        c.spread_ties = true;
+        let spread = starts(c);
+        assert_eq!(spread, starts(c));
+        assert!(
+            spread.iter().filter(|&&st| st > 0).count() >= 10,
+            "{spread:?}"
+        );
     }
 }
