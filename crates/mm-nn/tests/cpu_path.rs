@@ -88,14 +88,22 @@ fn assert_close(what: &str, got: &[f32], want: &[f32], tol: f32) {
 
 #[test]
 fn encoder_forward_and_gradients_match_burn() {
-    for side in [30, 12, 0] {
+    // Observed maps (0/1: the first convolution skips empty cells) and
+    // decoded ones (occupancy probabilities, every cell non-zero: im2col
+    // and a product).
+    for (side, decoded) in [(30, false), (12, false), (0, false), (30, true), (12, true)] {
         let device = mm_nn::train_device();
         let cfg = encoder_config(side);
         let mut rng = ChaCha8Rng::seed_from_u64(3 + side as u64);
         let enc: MapEncoder = init_params(cfg.init(&device).expect("config"), &mut rng);
         // 19 rows: two full chunks of 8 and a partial one.
         let rows = 19;
-        let m = maps(rows, side, &mut rng);
+        let mut m = maps(rows, side, &mut rng);
+        if decoded {
+            for v in &mut m {
+                *v = 0.02 + 0.9 * *v + rng.random_range(0.0f32..0.05);
+            }
+        }
         let s = uniform(rows * cfg.state_dim, &mut rng);
         let dy = uniform(rows * cfg.output, &mut rng);
 
@@ -125,7 +133,7 @@ fn encoder_forward_and_gradients_match_burn() {
             .expect("gradients");
         for slot in &layout.slots {
             assert_close(
-                &format!("side {side}: gradient of {}", slot.name),
+                &format!("side {side}, decoded {decoded}: gradient of {}", slot.name),
                 &cpu_grads[slot.range.clone()],
                 &burn_grads[slot.range.clone()],
                 1e-4,
