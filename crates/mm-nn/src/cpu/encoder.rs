@@ -246,20 +246,21 @@ fn conv_stage(
             for px in 0..ps {
                 let at =
                     |dy: usize, dx: usize| ((b * side + 2 * py + dy) * side + 2 * px + dx) * c_out;
-                let cells = [at(0, 0), at(0, 1), at(1, 0), at(1, 1)];
                 let o = ((b * ps + py) * ps + px) * c_out;
+                let cell = |dy, dx| &s.conv[at(dy, dx)..][..c_out];
+                let (c0, c1, c2, c3) = (cell(0, 0), cell(0, 1), cell(1, 0), cell(1, 1));
+                let out = &mut pooled[o..o + c_out];
+                let arg = &mut argmax[o..o + c_out];
+                // The first maximum in window order wins a tie, as a scan
+                // with a strict `>` would pick it; branch-free pairs so
+                // that the channel loop vectorises.
                 for ci in 0..c_out {
-                    let mut best = s.conv[cells[0] + ci];
-                    let mut arg = 0u8;
-                    for (j, &cell) in cells.iter().enumerate().skip(1) {
-                        let v = s.conv[cell + ci];
-                        if v > best {
-                            best = v;
-                            arg = j as u8;
-                        }
-                    }
-                    pooled[o + ci] = best.max(0.0);
-                    argmax[o + ci] = arg;
+                    let (a, b1, c, d) = (c0[ci], c1[ci], c2[ci], c3[ci]);
+                    let (m01, i01) = if b1 > a { (b1, 1u8) } else { (a, 0u8) };
+                    let (m23, i23) = if d > c { (d, 3u8) } else { (c, 2u8) };
+                    let (m, i) = if m23 > m01 { (m23, i23) } else { (m01, i01) };
+                    out[ci] = m.max(0.0);
+                    arg[ci] = i;
                 }
             }
         }
