@@ -52,8 +52,8 @@ pub struct Probe {
     /// Real return of the final mean sequence (what the plan executes).
     pub plan_real: f32,
     /// The elites' mean imagined return minus the actor's sequence's (what
-    /// `planner.trust_margin` compares with); `NaN` without the actor's
-    /// sequence among the candidates.
+    /// `planner.trust_margin` compares with, `Cem::imagined_advantage`);
+    /// `NaN` without the actor's sequence among the candidates.
     pub imagined_advantage: f32,
 }
 
@@ -62,8 +62,6 @@ pub struct Probe {
 pub struct PlanCheck {
     /// Every probe, in order.
     pub probes: Vec<Probe>,
-    /// Planner elites `K` (to recompute the advantage's reference).
-    pub elites: usize,
     /// Why the run's configuration no longer matches its hash, when
     /// [`PlanCheckBudget::allow_config_drift`] let it through.
     pub config_drift: Option<String>,
@@ -219,6 +217,7 @@ pub fn plan_check(
                     let imagined = plan.scores.to_vec();
                     let actor = plan.actor_sequence.to_vec();
                     let mean = plan.final_mean.to_vec();
+                    let imagined_advantage = plan.imagined_advantage.unwrap_or(f32::NAN);
                     let sac = agent.sac_mut().sac_mut();
                     let mut real = Vec::with_capacity(imagined.len());
                     for c in candidates.chunks_exact(width) {
@@ -226,15 +225,6 @@ pub fn plan_check(
                     }
                     let actor_real = real_return(&env, &actor, ad, gamma, sac)?;
                     let plan_real = real_return(&env, &mean, ad, gamma, sac)?;
-                    let imagined_advantage = if config.planner.actor_candidate {
-                        let mut order: Vec<usize> = (0..imagined.len()).collect();
-                        order.sort_by(|&a, &b| imagined[b].total_cmp(&imagined[a]));
-                        let k = config.planner.elites.min(order.len()).max(1);
-                        order[..k].iter().map(|&i| imagined[i]).sum::<f32>() / k as f32
-                            - imagined[0]
-                    } else {
-                        f32::NAN
-                    };
                     probes.push(Probe {
                         episode: e,
                         step,
@@ -258,7 +248,6 @@ pub fn plan_check(
     }
     Ok(PlanCheck {
         probes,
-        elites: config.planner.elites,
         config_drift: drift,
     })
 }
@@ -276,13 +265,7 @@ fn mean(v: impl Iterator<Item = f64>) -> f64 {
 impl PlanCheck {
     /// Every probe as one JSON line.
     pub fn probes_jsonl(&self) -> String {
-        let mut out = String::new();
-        for p in &self.probes {
-            // A probe of numbers and vectors always serialises.
-            out.push_str(&serde_json::to_string(p).unwrap_or_default());
-            out.push('\n');
-        }
-        out
+        crate::runs::to_jsonl(&self.probes)
     }
 
     /// The summary as Markdown: how well the imagined returns rank, what

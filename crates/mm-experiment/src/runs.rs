@@ -283,14 +283,19 @@ struct CurveLine {
 
 /// The episodes of one evaluation as `episodes.jsonl` text.
 pub(crate) fn episodes_jsonl(seed: u64, episodes: &[EpisodeMetrics]) -> String {
+    to_jsonl(episodes.iter().enumerate().map(|(e, m)| EpisodeLine {
+        seed,
+        episode: e,
+        metrics: *m,
+        perfect: m.perfect(),
+    }))
+}
+
+/// One JSON object per line (the run files' format; the lines are plain
+/// data, which always serialises).
+pub(crate) fn to_jsonl<T: Serialize>(lines: impl IntoIterator<Item = T>) -> String {
     let mut out = String::new();
-    for (e, m) in episodes.iter().enumerate() {
-        let line = EpisodeLine {
-            seed,
-            episode: e,
-            metrics: *m,
-            perfect: m.perfect(),
-        };
+    for line in lines {
         out.push_str(&serde_json::to_string(&line).unwrap_or_default());
         out.push('\n');
     }
@@ -475,16 +480,11 @@ pub(crate) fn write_finished(dir: &Path, files: &RunFiles<'_>, record: &RunRecor
         )?;
     }
     if !files.training_episodes.is_empty() {
-        let mut jsonl = String::new();
-        for e in files.training_episodes {
-            let line = TrainingLine {
-                env_steps: e.env_steps,
-                env: e.env,
-                metrics: &e.metrics,
-            };
-            jsonl.push_str(&serde_json::to_string(&line).unwrap_or_default());
-            jsonl.push('\n');
-        }
+        let jsonl = to_jsonl(files.training_episodes.iter().map(|e| TrainingLine {
+            env_steps: e.env_steps,
+            env: e.env,
+            metrics: &e.metrics,
+        }));
         write_atomic(&dir.join("training-episodes.jsonl"), jsonl.as_bytes())?;
     }
     if let Some(t) = &files.timing_csv {
@@ -630,12 +630,7 @@ impl Plan {
 
     /// The plan as `runs.jsonl` text.
     pub fn to_jsonl(&self) -> String {
-        let mut out = String::new();
-        for r in &self.runs {
-            out.push_str(&serde_json::to_string(r).unwrap_or_default());
-            out.push('\n');
-        }
-        out
+        to_jsonl(&self.runs)
     }
 
     /// Writes the plan to `path` (atomically).

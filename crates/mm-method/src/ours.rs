@@ -75,6 +75,9 @@ pub struct LastPlan<'a> {
     pub actor_sequence: &'a [f32],
     /// The final mean sequence (its first action is the plan's).
     pub final_mean: &'a [f32],
+    /// The elites' mean imagined return over the actor's sequence's
+    /// ([`Cem::imagined_advantage`], what a trust margin compares).
+    pub imagined_advantage: Option<f32>,
 }
 
 /// The per-slot state of one stream of episodes (training or
@@ -173,6 +176,7 @@ impl OursAgent {
             scores,
             actor_sequence: self.cem.actor_sequence(),
             final_mean: self.cem.last_mean(),
+            imagined_advantage: self.cem.imagined_advantage(),
         }
     }
 

@@ -430,10 +430,8 @@ impl Cem {
             return Ok(PlanOutcome::NotFinite);
         }
         if let Some(margin) = self.config.trust_margin {
-            let elite_mean =
-                self.elites.iter().map(|&e| self.scores[e]).sum::<f32>() / self.elites.len() as f32;
-            let actor = self.scores[0];
-            if !(actor.is_finite() && elite_mean >= actor + margin) {
+            let trusted = self.imagined_advantage().is_some_and(|a| a >= margin);
+            if !trusted {
                 for (o, a) in out.iter_mut().zip(&self.actor_sequence[..ad]) {
                     *o = a.clamp(-1.0, 1.0);
                 }
@@ -520,6 +518,20 @@ impl Cem {
     /// `[horizon, action_dim]`.
     pub fn actor_sequence(&self) -> &[f32] {
         &self.actor_sequence
+    }
+
+    /// What [`CemConfig::trust_margin`] compares with: the last iteration's
+    /// elites' mean imagined return minus the actor's sequence's (candidate
+    /// 0). `None` without the actor's sequence among the candidates, before
+    /// a plan's first refit, or when the actor's return is not finite.
+    pub fn imagined_advantage(&self) -> Option<f32> {
+        let actor = *self.scores.first()?;
+        if !self.config.actor_candidate || self.elites.is_empty() || !actor.is_finite() {
+            return None;
+        }
+        let elite_mean =
+            self.elites.iter().map(|&e| self.scores[e]).sum::<f32>() / self.elites.len() as f32;
+        Some(elite_mean - actor)
     }
 }
 

@@ -236,11 +236,7 @@ impl Store {
             if aes.weights.prediction_error {
                 self.scales.observe(2, row.iter().map(|&e| f64::from(e)));
             }
-            let divisors = if aes.normalise {
-                self.scales.divisors()
-            } else {
-                [1.0; 3]
-            };
+            let divisors = self.divisors(&aes);
             let Some(ep) = self.episode_mut(win.episode) else {
                 continue;
             };
