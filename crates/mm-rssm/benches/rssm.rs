@@ -2,8 +2,12 @@
 //! (deterministic 256, stochastic 16 x 16, hidden 256, map encoder
 //! 8/16/16 with a 256-wide embedding) on the paper's observation (30 x 30
 //! map, 41-value state, 2 actions):
-//! - `train_step/16x32/<decoder>`: one training step on 16 windows of 32
-//!   transitions (forward, backward and Adam);
+//! - `train_step/16x32/<decoder>/<engine>`: one training step on 16
+//!   windows of 32 transitions (forward, backward and Adam) on burn's
+//!   autodiff (`burn`) or the CPU path (`cpu`, the MLP decoder only);
+//! - `train_step/profile-8x32/mlp/<engine>`: the same at the default
+//!   profile's sizes (8 windows; deterministic 128, stochastic 16 x 8,
+//!   hidden 128, map encoder 8/16/16, the MLP decoder);
 //! - `imagine_step/50/<mode>/<decoder>`: one imagined step for 50
 //!   candidates with given actions, in both imagination modes (the
 //!   planner's inner loop);
@@ -18,7 +22,7 @@ use std::time::Duration;
 use criterion::{Criterion, criterion_group, criterion_main};
 use mm_core::{Episode, ObsBatch, ObsSpec, Observation, StepInfo};
 use mm_replay::{Store, StoreConfig, WindowBatch, WindowConfig};
-use mm_rssm::{Actions, ImaginationMode, MapDecoderKind, RssmConfig, WorldModel};
+use mm_rssm::{Actions, ImaginationMode, MapDecoderKind, RssmConfig, TrainEngine, WorldModel};
 use rand::{RngExt as _, SeedableRng as _};
 use rand_chacha::ChaCha8Rng;
 
@@ -58,6 +62,7 @@ fn store(rng: &mut ChaCha8Rng) -> Store {
 }
 
 fn bench(c: &mut Criterion) {
+    bench_train(c);
     // Both map decoders: the MLP (`mlp`) and the transposed convolutions
     // (`conv`); the rest of the model is the same.
     for (kind, label) in [(MapDecoderKind::Mlp, "mlp"), (MapDecoderKind::Conv, "conv")] {
@@ -73,12 +78,7 @@ fn bench_decoder(c: &mut Criterion, kind: MapDecoderKind, label: &str) {
     let s = store(&mut rng);
     let mut batch = WindowBatch::default();
     s.sample_windows(16, &mut rng, &mut batch).unwrap();
-    let mut g = c.benchmark_group("train_step");
-    g.sample_size(10).measurement_time(Duration::from_secs(20));
-    g.bench_function(format!("16x32/{label}"), |b| {
-        b.iter(|| black_box(model.train_step(&batch).unwrap()));
-    });
-    g.finish();
+    model.train_step(&batch).unwrap();
 
     let spec = ObsSpec {
         map_side: SIDE,
@@ -107,6 +107,77 @@ fn bench_decoder(c: &mut Criterion, kind: MapDecoderKind, label: &str) {
                         .unwrap(),
                 )
             });
+        });
+    }
+    g.finish();
+}
+
+/// The training step on both engines, at the CPU defaults' sizes and at
+/// the default profile's.
+fn bench_train(c: &mut Criterion) {
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    let s = store(&mut rng);
+    let defaults = RssmConfig::cpu_default(SIDE, STATE, 2);
+    let mut profile = defaults.clone();
+    profile.encoder.channels = [8, 16, 16];
+    profile.encoder.output = 128;
+    (
+        profile.deter,
+        profile.stoch,
+        profile.classes,
+        profile.hidden,
+    ) = (128, 16, 8, 128);
+    profile.map_decoder = MapDecoderKind::Mlp;
+    let cases = [
+        (
+            "16x32/conv/burn",
+            &defaults,
+            MapDecoderKind::Conv,
+            TrainEngine::Burn,
+            16,
+        ),
+        (
+            "16x32/mlp/burn",
+            &defaults,
+            MapDecoderKind::Mlp,
+            TrainEngine::Burn,
+            16,
+        ),
+        (
+            "16x32/mlp/cpu",
+            &defaults,
+            MapDecoderKind::Mlp,
+            TrainEngine::Cpu,
+            16,
+        ),
+        (
+            "profile-8x32/mlp/burn",
+            &profile,
+            MapDecoderKind::Mlp,
+            TrainEngine::Burn,
+            8,
+        ),
+        (
+            "profile-8x32/mlp/cpu",
+            &profile,
+            MapDecoderKind::Mlp,
+            TrainEngine::Cpu,
+            8,
+        ),
+    ];
+    let mut g = c.benchmark_group("train_step");
+    g.sample_size(10).measurement_time(Duration::from_secs(20));
+    for (name, base, kind, engine, windows) in cases {
+        let config = RssmConfig {
+            map_decoder: kind,
+            train_engine: engine,
+            ..base.clone()
+        };
+        let mut model = WorldModel::new(config, 1).unwrap();
+        let mut batch = WindowBatch::default();
+        s.sample_windows(windows, &mut rng, &mut batch).unwrap();
+        g.bench_function(name, |b| {
+            b.iter(|| black_box(model.train_step(&batch).unwrap()));
         });
     }
     g.finish();

@@ -19,6 +19,27 @@ pub enum ImaginationMode {
     Latent,
 }
 
+/// Which implementation takes the world model's training steps.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum TrainEngine {
+    /// burn's autodiff and optimiser (the route to a GPU backend; every
+    /// map decoder).
+    #[default]
+    Burn,
+    /// `mm-nn`'s CPU kernels with a hand-written backward pass through
+    /// time (tested equal to burn's gradients; the MLP map decoder only).
+    Cpu,
+}
+
+impl TrainEngine {
+    /// Whether this is burn (the default, left out of serialised configs so
+    /// that their hashes hold).
+    pub fn is_burn(&self) -> bool {
+        *self == Self::Burn
+    }
+}
+
 /// The network that decodes the occupancy map from the model state.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "kebab-case")]
@@ -102,6 +123,9 @@ pub struct RssmConfig {
     pub grad_clip: Option<f32>,
     /// Adam's epsilon.
     pub epsilon: f32,
+    /// Which implementation trains the model.
+    #[serde(default, skip_serializing_if = "TrainEngine::is_burn")]
+    pub train_engine: TrainEngine,
 }
 
 fn default_deconv_channels() -> [usize; 2] {
@@ -141,6 +165,7 @@ impl RssmConfig {
             lr: LrSchedule::constant(1e-4),
             grad_clip: Some(1000.0),
             epsilon: 1e-8,
+            train_engine: TrainEngine::Burn,
         }
     }
 
@@ -196,6 +221,12 @@ impl RssmConfig {
         }
         if self.map_decoder == MapDecoderKind::Conv {
             self.conv_decoder().validate()?;
+            if self.train_engine == TrainEngine::Cpu {
+                return bad(
+                    "train_engine = \"cpu\" supports map_decoder = \"mlp\" only (the \
+                     transposed-convolution decoder has no CPU backward pass; train it on burn)",
+                );
+            }
         }
         if self.reward_bins < 2 {
             return bad("reward_bins must be at least 2");

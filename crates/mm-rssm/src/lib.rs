@@ -32,6 +32,7 @@
 //! `docs/PAPER-READINGS.md` ("World model").
 
 mod config;
+mod cpu_train;
 pub mod dist;
 mod error;
 mod fast;
@@ -40,7 +41,7 @@ mod params;
 mod rollout;
 mod world_model;
 
-pub use config::{ImaginationMode, LossScales, MapDecoderKind, RssmConfig};
+pub use config::{ImaginationMode, LossScales, MapDecoderKind, RssmConfig, TrainEngine};
 pub use error::{Error, Result};
 pub use model::RssmNet;
 pub use params::RssmParams;

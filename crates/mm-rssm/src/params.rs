@@ -8,7 +8,7 @@
 use mm_core::{Checker, Violation};
 use serde::{Deserialize, Serialize};
 
-use crate::{LossScales, MapDecoderKind, RssmConfig};
+use crate::{LossScales, MapDecoderKind, RssmConfig, TrainEngine};
 
 /// The `[rssm]` section: a recurrent state-space model with Dreamer V3's
 /// structure and losses, and its training schedule.
@@ -53,6 +53,11 @@ pub struct RssmParams {
     pub unimix: f32,
     /// Gradient clipping by global norm.
     pub grad_clip: f32,
+    /// Which implementation takes the training steps: `burn` (the
+    /// default, every decoder) or `cpu` (`mm-nn`'s kernels, the `mlp` map
+    /// decoder; see [`TrainEngine`]).
+    #[serde(skip_serializing_if = "TrainEngine::is_burn")]
+    pub train_engine: TrainEngine,
 }
 
 /// The state term's default weight: the imagination check's
@@ -83,6 +88,7 @@ impl Default for RssmParams {
             free_bits: base.free_bits,
             unimix: base.unimix,
             grad_clip: base.grad_clip.unwrap_or(f32::INFINITY),
+            train_engine: base.train_engine,
         }
     }
 }
@@ -109,6 +115,14 @@ impl RssmParams {
         c.range("rssm.free_bits", self.free_bits, 0.0, 1e3);
         c.range("rssm.unimix", self.unimix, 0.0, 1.0);
         c.positive("rssm.grad_clip", f64::from(self.grad_clip));
+        if self.train_engine == TrainEngine::Cpu && self.map_decoder != MapDecoderKind::Mlp {
+            c.fail(
+                "rssm.train_engine",
+                "\"cpu\" trains the \"mlp\" map decoder only (set rssm.map_decoder = \"mlp\" \
+                 or rssm.train_engine = \"burn\")"
+                    .into(),
+            );
+        }
         c.finish()
     }
 
@@ -135,6 +149,7 @@ impl RssmParams {
         c.map_decoder = self.map_decoder;
         c.lr = mm_nn::LrSchedule::constant(self.lr);
         c.grad_clip = Some(self.grad_clip);
+        c.train_engine = self.train_engine;
         c
     }
 }
@@ -166,5 +181,27 @@ mod tests {
             ..RssmParams::default()
         };
         assert_eq!(p.validate().expect_err("one class").key, "rssm.classes");
+    }
+
+    #[test]
+    fn the_cpu_engine_needs_the_mlp_decoder_and_burn_is_left_out_of_files() {
+        let cpu = RssmParams {
+            train_engine: TrainEngine::Cpu,
+            ..RssmParams::default()
+        };
+        assert_eq!(
+            cpu.validate().expect_err("conv decoder").key,
+            "rssm.train_engine"
+        );
+        let ok = RssmParams {
+            map_decoder: MapDecoderKind::Mlp,
+            ..cpu
+        };
+        assert_eq!(ok.validate(), Ok(()));
+        assert_eq!(ok.net_config(30, 41, 2).train_engine, TrainEngine::Cpu);
+        let text = serde_json::to_string(&RssmParams::default()).expect("serialises");
+        assert!(!text.contains("train_engine"), "{text}");
+        let text = serde_json::to_string(&ok).expect("serialises");
+        assert!(text.contains("\"train_engine\":\"cpu\""), "{text}");
     }
 }

@@ -12,12 +12,13 @@ use mm_replay::{Store, WindowBatch};
 use rand::SeedableRng as _;
 use rand_chacha::ChaCha8Rng;
 
+use crate::cpu_train::{CpuTrainer, Targets};
 use crate::dist::{kl_losses, straight_through, unimix_probs};
 use crate::error::check_len;
 use crate::fast::{FastNet, Scratch};
 use crate::model::RssmNet;
 use crate::rollout::{self, BurnKernels, CpuKernels, Kernels, cat_rows};
-use crate::{Error, ImaginationMode, Result, RssmConfig};
+use crate::{Error, ImaginationMode, Result, RssmConfig, TrainEngine};
 
 /// Losses of one training step (means over the real transitions).
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -129,6 +130,9 @@ pub struct WorldModel {
     /// after training.
     fast: Option<FastNet>,
     scratch: Scratch,
+    /// The CPU training path's parameters and Adam
+    /// ([`TrainEngine::Cpu`]), built from the networks at the first step.
+    cpu: Option<Box<CpuTrainer>>,
 }
 
 /// Which implementation filters and imagines.
@@ -161,6 +165,26 @@ fn bce_with_logits(logits: Tensor<2>, targets: Tensor<2>) -> Tensor<2> {
     (softplus(logits.clone(), 1.0) - logits * targets).sum_dim(1)
 }
 
+/// The config as checkpoints record it: the training engine left out (it
+/// does not change the networks, so either engine loads either's files).
+fn network_json(config: &RssmConfig) -> Result<String> {
+    let networks = RssmConfig {
+        train_engine: TrainEngine::Burn,
+        ..config.clone()
+    };
+    serde_json::to_string(&networks).map_err(|e| Error::Config(e.to_string()))
+}
+
+/// The world model's Adam settings (both engines).
+fn optimizer_config(config: &RssmConfig) -> OptimizerConfig {
+    OptimizerConfig {
+        lr: config.lr,
+        grad_clip: config.grad_clip,
+        clip_norm: mm_nn::ClipNorm::PerTensor,
+        epsilon: config.epsilon,
+    }
+}
+
 impl WorldModel {
     /// A fresh model whose parameters and samples come from `seed`.
     pub fn new(config: RssmConfig, seed: u64) -> Result<Self> {
@@ -168,12 +192,7 @@ impl WorldModel {
         let train_device = mm_nn::train_device();
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let net = init_params(RssmNet::new(&config, &train_device)?, &mut rng);
-        let opt = Optimizer::new(OptimizerConfig {
-            lr: config.lr,
-            grad_clip: config.grad_clip,
-            clip_norm: mm_nn::ClipNorm::PerTensor,
-            epsilon: config.epsilon,
-        })?;
+        let opt = Optimizer::new(optimizer_config(&config))?;
         Ok(Self {
             twohot: TwoHot::new(config.reward_bins, -20.0, 20.0),
             infer: None,
@@ -187,6 +206,7 @@ impl WorldModel {
             inference: Inference::default(),
             fast: None,
             scratch: Scratch::default(),
+            cpu: None,
             config,
         })
     }
@@ -355,6 +375,21 @@ impl WorldModel {
             .collect();
         let real: f32 = real_step.iter().sum();
         let twohot = self.twohot.encode(&reward_t);
+        if self.config.train_engine == TrainEngine::Cpu {
+            let targets = Targets {
+                maps: &maps,
+                states: &batch.states,
+                actions: &batch.actions,
+                twohot: &twohot,
+                reward_mask: &reward_mask,
+                cont: &cont_t,
+                mask: &mask,
+                real,
+                batch: b,
+                steps,
+            };
+            return self.train_step_cpu(&targets, batch, &real_step);
+        }
 
         let dev = self.train_device.clone();
         let Some(net) = self.net.take() else {
@@ -470,6 +505,57 @@ impl WorldModel {
         Ok(stats)
     }
 
+    /// [`WorldModel::train_step`] on the CPU path (the batch checked).
+    fn train_step_cpu(
+        &mut self,
+        targets: &Targets<'_>,
+        batch: &WindowBatch,
+        real_step: &[f32],
+    ) -> Result<TrainStats> {
+        if self.cpu.is_none() {
+            let trainer =
+                CpuTrainer::new(&self.config, self.net(), optimizer_config(&self.config))?;
+            self.cpu = Some(Box::new(trainer));
+        }
+        let Some(cpu) = self.cpu.as_mut() else {
+            unreachable!("just built")
+        };
+        let losses = cpu.loss_and_grads(&self.config, targets, &mut self.rng)?;
+        if !losses.total.is_finite() {
+            return Err(Error::NotFinite {
+                what: format!("the world-model loss ({})", losses.total),
+                step: self.steps,
+            });
+        }
+        cpu.apply()?;
+        let (t, steps) = (batch.length, targets.steps);
+        let mean_masked = |v: &[f32], m: &[f32]| {
+            v.iter().zip(m).map(|(x, w)| x * w).sum::<f32>() / m.iter().sum::<f32>().max(1.0)
+        };
+        let stats = TrainStats {
+            loss: losses.total,
+            map: mean_masked(&losses.map, real_step),
+            state: mean_masked(&losses.state, real_step),
+            reward: mean_masked(&losses.reward, targets.reward_mask),
+            cont: mean_masked(&losses.cont, real_step),
+            kl: mean_masked(&losses.kl, real_step),
+            per_transition: (0..batch.batch * t)
+                .map(|i| {
+                    let (w, j) = (i / t, i % t);
+                    losses.per_step[w * steps + j + 1] * batch.valid[i]
+                })
+                .collect(),
+        };
+        let Some(net) = self.net.take() else {
+            unreachable!("the world model's network is in place between calls")
+        };
+        self.net = Some(cpu.write_back(net));
+        self.infer = None;
+        self.fast = None;
+        self.steps += 1;
+        Ok(stats)
+    }
+
     /// The state of `len` environments before their first observation.
     pub fn initial_belief(&self, len: usize) -> Belief {
         Belief {
@@ -573,10 +659,7 @@ impl WorldModel {
         let mut ck = Checkpoint::new();
         ck.add_module("rssm", self.net());
         ck.set_meta("kind", "mm-rssm");
-        ck.set_meta(
-            "config",
-            serde_json::to_string(&self.config).map_err(|e| Error::Config(e.to_string()))?,
-        );
+        ck.set_meta("config", network_json(&self.config)?);
         ck.set_meta("steps", self.steps.to_string());
         Ok(ck.write(path)?)
     }
@@ -584,13 +667,14 @@ impl WorldModel {
     /// Loads networks saved by [`WorldModel::save`]; refused, naming why,
     /// for another kind of file, another config, or other tensors.
     pub fn load(&mut self, path: &Path) -> Result<()> {
-        let ours = serde_json::to_string(&self.config).map_err(|e| Error::Config(e.to_string()))?;
+        let ours = network_json(&self.config)?;
         let ck = Checkpoint::read_expecting(path, "mm-rssm", "a world-model checkpoint", &ours)?;
         let net = ck.load_module("rssm", self.net().clone(), path)?;
         self.steps = ck.meta("steps", path)?.parse().unwrap_or(0);
         self.net = Some(net);
         self.infer = None;
         self.fast = None;
+        self.cpu = None;
         Ok(())
     }
 }
@@ -757,6 +841,9 @@ impl mm_core::Resumable for WorldModel {
         mm_nn::state::put_module(state, &key(prefix, "net"), self.net());
         self.opt
             .save_state(&key(prefix, "opt"), self.net(), state)?;
+        if let Some(cpu) = &self.cpu {
+            cpu.adam.save_state(&key(prefix, "cpu_opt"), state);
+        }
         state.put_rng(&key(prefix, "rng"), &self.rng);
         state.put_u64(key(prefix, "steps"), self.steps);
         Ok(())
@@ -768,6 +855,16 @@ impl mm_core::Resumable for WorldModel {
         let net = self.opt.load_state(&key(prefix, "opt"), net, state)?;
         self.rng = state.rng(&key(prefix, "rng"))?;
         self.steps = state.u64(&key(prefix, "steps"))?;
+        // The CPU path's moments, when it had taken steps: its trainer is
+        // rebuilt from the restored networks.
+        self.cpu = None;
+        if self.config.train_engine == TrainEngine::Cpu && state.contains(&key(prefix, "cpu_opt.m"))
+        {
+            let mut cpu = CpuTrainer::new(&self.config, &net, optimizer_config(&self.config))
+                .map_err(core_err)?;
+            cpu.adam.load_state(&key(prefix, "cpu_opt"), state)?;
+            self.cpu = Some(Box::new(cpu));
+        }
         self.net = Some(net);
         self.infer = None;
         self.fast = None;

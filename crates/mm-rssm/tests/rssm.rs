@@ -7,7 +7,9 @@ use mm_core::{Episode, ObsBatch, ObsSpec, Observation, StepInfo};
 use mm_nn::LrSchedule;
 use mm_replay::{Store, StoreConfig, WindowBatch, WindowConfig};
 use mm_rssm::dist::{categorical_kl, kl_losses, unimix_probs};
-use mm_rssm::{Actions, Error, ImaginationMode, MapDecoderKind, RssmConfig, WorldModel};
+use mm_rssm::{
+    Actions, Error, ImaginationMode, MapDecoderKind, RssmConfig, TrainEngine, WorldModel,
+};
 use rand::{RngExt as _, SeedableRng as _};
 use rand_chacha::ChaCha8Rng;
 
@@ -683,4 +685,126 @@ fn filtered_reconstruction_matches_the_training_loss() {
         stats.state,
         stats.map
     );
+}
+
+/// [`config`] trained by `engine`, with an Adam whose first step is
+/// linear in the gradient (epsilon and learning rate 1e4, no clipping:
+/// `delta = -g / (1 + |g| / 1e4)`), so that one step's parameter change
+/// compares the two paths' gradients.
+fn linear_step_config(engine: TrainEngine) -> RssmConfig {
+    RssmConfig {
+        lr: LrSchedule::constant(1e4),
+        epsilon: 1e4,
+        grad_clip: None,
+        free_bits: 0.5,
+        train_engine: engine,
+        ..config_with(MapDecoderKind::Mlp)
+    }
+}
+
+/// A batch whose windows run past their episodes' ends (padding steps)
+/// and cross terminals.
+fn padded_batch() -> WindowBatch {
+    let s = store(24);
+    let mut b = WindowBatch::default();
+    s.sample_windows(4, &mut ChaCha8Rng::seed_from_u64(5), &mut b)
+        .unwrap();
+    assert!(b.valid.contains(&0.0), "the batch has padding steps");
+    b
+}
+
+#[test]
+fn cpu_training_equals_burn() {
+    let dir = tempfile::tempdir().unwrap();
+    for (which, b) in [
+        ("full windows", batch(8)),
+        ("padded windows", padded_batch()),
+    ] {
+        let mut burn = WorldModel::new(linear_step_config(TrainEngine::Burn), 11).unwrap();
+        let mut cpu = WorldModel::new(linear_step_config(TrainEngine::Cpu), 11).unwrap();
+        let before = params(&burn, &dir.path().join("before.safetensors"));
+        assert_eq!(before, params(&cpu, &dir.path().join("same.safetensors")));
+        let sb = burn.train_step(&b).unwrap();
+        let sc = cpu.train_step(&b).unwrap();
+        for (what, x, y) in [
+            ("loss", sc.loss, sb.loss),
+            ("map", sc.map, sb.map),
+            ("state", sc.state, sb.state),
+            ("reward", sc.reward, sb.reward),
+            ("cont", sc.cont, sb.cont),
+            ("kl", sc.kl, sb.kl),
+        ] {
+            close(&format!("{which}: {what}"), &[x], &[y], 1e-4);
+        }
+        close(
+            &format!("{which}: per-transition losses"),
+            &sc.per_transition,
+            &sb.per_transition,
+            1e-4,
+        );
+        // The parameter change is minus the gradient (to 1e-4 of it).
+        let after_b = params(&burn, &dir.path().join("burn.safetensors"));
+        let after_c = params(&cpu, &dir.path().join("cpu.safetensors"));
+        let mut moved = 0;
+        for (((name, p0), (_, pb)), (_, pc)) in before.iter().zip(&after_b).zip(&after_c) {
+            let db: Vec<f32> = pb.iter().zip(p0).map(|(a, b)| a - b).collect();
+            let dc: Vec<f32> = pc.iter().zip(p0).map(|(a, b)| a - b).collect();
+            let scale = db.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+            for (i, (x, y)) in dc.iter().zip(&db).enumerate() {
+                assert!(
+                    (x - y).abs() <= 1e-3 * scale + 1e-5,
+                    "{which}: gradient of {name}[{i}]: cpu {x} vs burn {y} (largest {scale})"
+                );
+            }
+            moved += usize::from(scale > 0.0);
+        }
+        assert!(moved > 20, "{which}: {moved} tensors moved");
+        assert_eq!(cpu.steps(), 1);
+    }
+}
+
+#[test]
+fn cpu_training_tracks_burn_over_steps_and_resumes() {
+    let config = |engine| RssmConfig {
+        train_engine: engine,
+        ..config_with(MapDecoderKind::Mlp)
+    };
+    let mut burn = WorldModel::new(config(TrainEngine::Burn), 4).unwrap();
+    let mut cpu = WorldModel::new(config(TrainEngine::Cpu), 4).unwrap();
+    let s = store(8);
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let mut b = WindowBatch::default();
+    let mut state = mm_core::State::new();
+    for step in 0..6 {
+        s.sample_windows(4, &mut rng, &mut b).unwrap();
+        let lb = burn.train_step(&b).unwrap().loss;
+        let lc = cpu.train_step(&b).unwrap().loss;
+        close(&format!("loss at step {step}"), &[lc], &[lb], 1e-3);
+        if step == 2 {
+            mm_core::Resumable::save_state(&cpu, "wm", &mut state).unwrap();
+        }
+    }
+    // Resuming after step 2 continues as the uninterrupted run did.
+    let mut resumed = WorldModel::new(config(TrainEngine::Cpu), 99).unwrap();
+    mm_core::Resumable::load_state(&mut resumed, "wm", &state).unwrap();
+    let mut again = WorldModel::new(config(TrainEngine::Cpu), 4).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    for step in 0..6 {
+        s.sample_windows(4, &mut rng, &mut b).unwrap();
+        let l = again.train_step(&b).unwrap().loss;
+        if step > 2 {
+            let lr = resumed.train_step(&b).unwrap().loss;
+            assert_eq!(l, lr, "step {step} after resuming");
+        }
+    }
+}
+
+#[test]
+fn the_cpu_engine_refuses_the_conv_decoder() {
+    let c = RssmConfig {
+        train_engine: TrainEngine::Cpu,
+        ..config_with(MapDecoderKind::Conv)
+    };
+    let e = WorldModel::new(c, 0).unwrap_err();
+    assert!(e.to_string().contains("map_decoder = \"mlp\""), "{e}");
 }

@@ -1,12 +1,12 @@
 //! Parameters between burn modules and the flat layouts.
 
 use burn::module::Param;
-use burn::nn::Linear;
 use burn::nn::conv::Conv2d;
+use burn::nn::{LayerNorm, Linear};
 use burn::tensor::{Tensor, TensorData};
 
 use super::encoder::{ConvSlots, EncoderLayout};
-use super::mlp::{LinearSlots, MlpLayout};
+use super::mlp::{LinearSlots, MlpLayout, NormLinearLayout, NormSlots};
 use crate::{Error, MapEncoder, Mlp, Result};
 
 /// A parameter's values on the host.
@@ -62,19 +62,61 @@ pub fn mlp_from_burn(mlp: &Mlp, layout: &MlpLayout, out: &mut [f32]) -> Result<(
         linear_from(l, s, out)?;
     }
     for (n, s) in mlp.norms.iter().zip(&layout.norms) {
-        let gamma = values(&n.gamma);
-        check("LayerNorm scale", gamma.len(), s.width)?;
-        out[s.gamma.clone()].copy_from_slice(&gamma);
-        match &n.beta {
-            Some(b) => {
-                let b = values(b);
-                check("LayerNorm shift", b.len(), s.width)?;
-                out[s.beta.clone()].copy_from_slice(&b);
-            }
-            None => out[s.beta.clone()].fill(0.0),
-        }
+        norm_from(n, s, out)?;
     }
     Ok(())
+}
+
+fn norm_from(n: &LayerNorm, s: &NormSlots, out: &mut [f32]) -> Result<()> {
+    let gamma = values(&n.gamma);
+    check("LayerNorm scale", gamma.len(), s.width)?;
+    out[s.gamma.clone()].copy_from_slice(&gamma);
+    match &n.beta {
+        Some(b) => {
+            let b = values(b);
+            check("LayerNorm shift", b.len(), s.width)?;
+            out[s.beta.clone()].copy_from_slice(&b);
+        }
+        None => out[s.beta.clone()].fill(0.0),
+    }
+    Ok(())
+}
+
+fn norm_to(mut n: LayerNorm, s: &NormSlots, params: &[f32]) -> LayerNorm {
+    n.gamma = replace(n.gamma, params[s.gamma.clone()].to_vec());
+    n.beta = n.beta.map(|b| replace(b, params[s.beta.clone()].to_vec()));
+    n
+}
+
+/// Copies a linear layer and its LayerNorm into `out` at `layout`'s
+/// places (a layer without a bias for a layout without one).
+pub fn norm_linear_from_burn(
+    linear: &Linear,
+    norm: &LayerNorm,
+    layout: &NormLinearLayout,
+    out: &mut [f32],
+) -> Result<()> {
+    check(
+        "linear bias",
+        linear.bias.as_ref().map_or(0, |b| values(b).len()),
+        layout.lin.bias.len(),
+    )?;
+    linear_from(linear, &layout.lin, out)?;
+    norm_from(norm, &layout.norm, out)
+}
+
+/// The linear layer and its LayerNorm with their parameters replaced by
+/// those in `params`.
+pub fn norm_linear_to_burn(
+    linear: Linear,
+    norm: LayerNorm,
+    layout: &NormLinearLayout,
+    params: &[f32],
+) -> (Linear, LayerNorm) {
+    (
+        linear_to(linear, &layout.lin, params),
+        norm_to(norm, &layout.norm, params),
+    )
 }
 
 /// `mlp` with its parameters replaced by those in `params`.
@@ -89,11 +131,7 @@ pub fn mlp_to_burn(mut mlp: Mlp, layout: &MlpLayout, params: &[f32]) -> Mlp {
         .norms
         .into_iter()
         .zip(&layout.norms)
-        .map(|(mut n, s)| {
-            n.gamma = replace(n.gamma, params[s.gamma.clone()].to_vec());
-            n.beta = n.beta.map(|b| replace(b, params[s.beta.clone()].to_vec()));
-            n
-        })
+        .map(|(n, s)| norm_to(n, s, params))
         .collect();
     mlp
 }

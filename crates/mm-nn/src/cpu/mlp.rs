@@ -96,6 +96,73 @@ fn act_grad(a: Activation, x: f32, y: f32) -> f32 {
     }
 }
 
+/// LayerNorm of each `n.width`-wide row of `pre` in place (then times the
+/// scale plus the shift), keeping the normalised values and `1 / std`.
+fn norm_forward(
+    n: &NormSlots,
+    params: &[f32],
+    pre: &mut [f32],
+    normed: &mut Vec<f32>,
+    rstd: &mut Vec<f32>,
+) {
+    normed.clear();
+    rstd.clear();
+    let (gamma, beta) = (&params[n.gamma.clone()], &params[n.beta.clone()]);
+    for row in pre.chunks_exact_mut(n.width) {
+        let mean = row.iter().sum::<f32>() / n.width as f32;
+        let var = row.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / n.width as f32;
+        let r = 1.0 / (var + LN_EPSILON).sqrt();
+        rstd.push(r);
+        for ((v, g), b) in row.iter_mut().zip(gamma).zip(beta) {
+            let xhat = (*v - mean) * r;
+            normed.push(xhat);
+            *v = xhat * g + b;
+        }
+    }
+}
+
+/// The backward pass of [`norm_forward`]: `g` (the gradient of its
+/// output) becomes the gradient of its input; the scale's and the
+/// shift's gradients are added into `grads` when given.
+fn norm_backward(
+    n: &NormSlots,
+    params: &[f32],
+    grads: Option<&mut [f32]>,
+    g: &mut [f32],
+    normed: &[f32],
+    rstd: &[f32],
+) {
+    let gamma = &params[n.gamma.clone()];
+    if let Some(grads) = grads {
+        for (grow, xrow) in g.chunks_exact(n.width).zip(normed.chunks_exact(n.width)) {
+            for (j, (&gv, &xh)) in grow.iter().zip(xrow).enumerate() {
+                grads[n.gamma.start + j] += gv * xh;
+                grads[n.beta.start + j] += gv;
+            }
+        }
+    }
+    // d pre = rstd (d xhat - mean(d xhat) - xhat mean(d xhat xhat)).
+    let w = n.width as f32;
+    for ((grow, xrow), &r) in g
+        .chunks_exact_mut(n.width)
+        .zip(normed.chunks_exact(n.width))
+        .zip(rstd)
+    {
+        let mut mean_d = 0.0;
+        let mut mean_dx = 0.0;
+        for ((gv, &xh), &ga) in grow.iter_mut().zip(xrow).zip(gamma) {
+            *gv *= ga;
+            mean_d += *gv;
+            mean_dx += *gv * xh;
+        }
+        mean_d /= w;
+        mean_dx /= w;
+        for (gv, &xh) in grow.iter_mut().zip(xrow) {
+            *gv = r * (*gv - mean_d - xh * mean_dx);
+        }
+    }
+}
+
 impl MlpLayout {
     /// Lays out `config`'s parameters in `layout` under `prefix`, in the
     /// order burn's module visits them. `final_activation` applies the
@@ -208,22 +275,7 @@ impl MlpLayout {
                 true,
             );
             if let Some(n) = self.norms.get(i) {
-                let (normed, rstd) = (&mut tape.normed[i], &mut tape.rstd[i]);
-                normed.clear();
-                rstd.clear();
-                let (gamma, beta) = (&params[n.gamma.clone()], &params[n.beta.clone()]);
-                for row in pre.chunks_exact_mut(n.width) {
-                    let mean = row.iter().sum::<f32>() / n.width as f32;
-                    let var =
-                        row.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / n.width as f32;
-                    let r = 1.0 / (var + LN_EPSILON).sqrt();
-                    rstd.push(r);
-                    for ((v, g), b) in row.iter_mut().zip(gamma).zip(beta) {
-                        let xhat = (*v - mean) * r;
-                        normed.push(xhat);
-                        *v = xhat * g + b;
-                    }
-                }
+                norm_forward(n, params, pre, &mut tape.normed[i], &mut tape.rstd[i]);
             }
             let y = &mut after[0];
             y.clear();
@@ -279,36 +331,14 @@ impl MlpLayout {
                     tape.normed.len(),
                     self.norms.len(),
                 )?;
-                let gamma = &params[n.gamma.clone()];
-                let normed = &tape.normed[i];
-                if let Some(grads) = grads.as_deref_mut() {
-                    for (grow, xrow) in g.chunks_exact(n.width).zip(normed.chunks_exact(n.width)) {
-                        for (j, (&gv, &xh)) in grow.iter().zip(xrow).enumerate() {
-                            grads[n.gamma.start + j] += gv * xh;
-                            grads[n.beta.start + j] += gv;
-                        }
-                    }
-                }
-                // d pre = rstd (d xhat - mean(d xhat) - xhat mean(d xhat xhat)).
-                let w = n.width as f32;
-                for ((grow, xrow), &r) in g
-                    .chunks_exact_mut(n.width)
-                    .zip(normed.chunks_exact(n.width))
-                    .zip(&tape.rstd[i])
-                {
-                    let mut mean_d = 0.0;
-                    let mut mean_dx = 0.0;
-                    for ((gv, &xh), &ga) in grow.iter_mut().zip(xrow).zip(gamma) {
-                        *gv *= ga;
-                        mean_d += *gv;
-                        mean_dx += *gv * xh;
-                    }
-                    mean_d /= w;
-                    mean_dx /= w;
-                    for (gv, &xh) in grow.iter_mut().zip(xrow) {
-                        *gv = r * (*gv - mean_d - xh * mean_dx);
-                    }
-                }
+                norm_backward(
+                    n,
+                    params,
+                    grads.as_deref_mut(),
+                    &mut g,
+                    &tape.normed[i],
+                    &tape.rstd[i],
+                );
             }
             if let Some(grads) = grads.as_deref_mut() {
                 matmul(
@@ -350,6 +380,181 @@ impl MlpLayout {
         }
         tape.grad = g;
         tape.grad_next = g_next;
+        Ok(())
+    }
+}
+
+/// A linear layer followed by a LayerNorm, `LN(x W + b)` (the bias
+/// optional): Dreamer V3's GRU input and gate layers. The activation, if
+/// any, is the caller's.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct NormLinearLayout {
+    pub(crate) lin: LinearSlots,
+    pub(crate) norm: NormSlots,
+}
+
+/// What a [`NormLinearLayout`] forward pass keeps for its backward pass.
+#[derive(Debug, Clone, Default)]
+pub struct NormLinearTape {
+    rows: usize,
+    input: Vec<f32>,
+    out: Vec<f32>,
+    normed: Vec<f32>,
+    rstd: Vec<f32>,
+    grad: Vec<f32>,
+}
+
+impl NormLinearTape {
+    /// The normalised output of the last pass, `[rows, fan_out]`.
+    pub fn output(&self) -> &[f32] {
+        &self.out
+    }
+}
+
+impl NormLinearLayout {
+    /// Lays out a `fan_in -> fan_out` layer (with a bias when `bias`) and
+    /// its LayerNorm in `layout`, under `linear` and `norm`.
+    pub fn new(
+        fan_in: usize,
+        fan_out: usize,
+        bias: bool,
+        linear: &str,
+        norm: &str,
+        layout: &mut Layout,
+    ) -> Self {
+        let lin = LinearSlots {
+            weight: layout.add(format!("{linear}.weight"), fan_in * fan_out),
+            bias: layout.add(format!("{linear}.bias"), if bias { fan_out } else { 0 }),
+            fan_in,
+            fan_out,
+        };
+        let norm = NormSlots {
+            gamma: layout.add(format!("{norm}.gamma"), fan_out),
+            beta: layout.add(format!("{norm}.beta"), fan_out),
+            width: fan_out,
+        };
+        Self { lin, norm }
+    }
+
+    /// Inputs per row.
+    pub fn input(&self) -> usize {
+        self.lin.fan_in
+    }
+
+    /// Outputs per row.
+    pub fn output(&self) -> usize {
+        self.lin.fan_out
+    }
+
+    fn params_end(&self) -> usize {
+        self.lin
+            .weight
+            .end
+            .max(self.lin.bias.end)
+            .max(self.norm.beta.end)
+    }
+
+    /// Forward pass of `rows` rows of `x`; the output is
+    /// [`NormLinearTape::output`]. Wrong lengths are a shape error.
+    pub fn forward(
+        &self,
+        params: &[f32],
+        x: &[f32],
+        rows: usize,
+        tape: &mut NormLinearTape,
+    ) -> Result<()> {
+        let l = &self.lin;
+        expect_len("layer input", x.len(), rows * l.fan_in)?;
+        expect_at_least("layer parameters", params.len(), self.params_end())?;
+        tape.rows = rows;
+        tape.input.clear();
+        tape.input.extend_from_slice(x);
+        let out = &mut tape.out;
+        out.clear();
+        if l.bias.is_empty() {
+            out.resize(rows * l.fan_out, 0.0);
+        } else {
+            let bias = &params[l.bias.clone()];
+            for _ in 0..rows {
+                out.extend_from_slice(bias);
+            }
+        }
+        matmul(
+            out,
+            x,
+            &params[l.weight.clone()],
+            [rows, l.fan_in, l.fan_out],
+            false,
+            false,
+            true,
+            true,
+        );
+        norm_forward(&self.norm, params, out, &mut tape.normed, &mut tape.rstd);
+        Ok(())
+    }
+
+    /// Backward pass of the last forward pass in `tape` for the output
+    /// gradient `dy`: parameter gradients added into `grads`, the input
+    /// gradient written to `dx`. Wrong lengths are a shape error.
+    pub fn backward(
+        &self,
+        params: &[f32],
+        grads: &mut [f32],
+        tape: &mut NormLinearTape,
+        dy: &[f32],
+        dx: &mut Vec<f32>,
+    ) -> Result<()> {
+        let (l, rows) = (&self.lin, tape.rows);
+        expect_at_least("layer parameters", params.len(), self.params_end())?;
+        expect_at_least("layer gradients", grads.len(), self.params_end())?;
+        expect_len("layer output gradient", dy.len(), rows * l.fan_out)?;
+        expect_len(
+            "layer passes in the tape",
+            tape.normed.len(),
+            rows * l.fan_out,
+        )?;
+        let mut g = std::mem::take(&mut tape.grad);
+        g.clear();
+        g.extend_from_slice(dy);
+        norm_backward(
+            &self.norm,
+            params,
+            Some(&mut *grads),
+            &mut g,
+            &tape.normed,
+            &tape.rstd,
+        );
+        matmul(
+            &mut grads[l.weight.clone()],
+            &tape.input,
+            &g,
+            [l.fan_in, rows, l.fan_out],
+            true,
+            false,
+            true,
+            true,
+        );
+        if !l.bias.is_empty() {
+            let db = &mut grads[l.bias.clone()];
+            for row in g.chunks_exact(l.fan_out) {
+                for (d, &v) in db.iter_mut().zip(row) {
+                    *d += v;
+                }
+            }
+        }
+        dx.clear();
+        dx.resize(rows * l.fan_in, 0.0);
+        matmul(
+            dx,
+            &g,
+            &params[l.weight.clone()],
+            [rows, l.fan_out, l.fan_in],
+            false,
+            true,
+            false,
+            true,
+        );
+        tape.grad = g;
         Ok(())
     }
 }

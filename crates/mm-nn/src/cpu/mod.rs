@@ -16,8 +16,10 @@
 //! faer) on NHWC activations, a few samples at a time so that each chunk's
 //! patches stay in cache, chunks in parallel with per-chunk gradients
 //! summed in a fixed order: results do not depend on the thread count.
-//! Supported: ReLU, SiLU and tanh MLPs without LayerNorm, the map
-//! encoder, and the forward pass of the map decoder ([`MapDecoderCpu`]); anything else is refused by the constructors with
+//! Supported: ReLU, SiLU and tanh MLPs with or without LayerNorm, a
+//! linear layer with its LayerNorm ([`NormLinearLayout`], the world
+//! model's GRU), the map encoder, and the forward pass of the map decoder
+//! ([`MapDecoderCpu`]); anything else is refused by the constructors with
 //! [`Error::Config`](crate::Error::Config).
 
 mod adam;
@@ -30,11 +32,14 @@ mod mlp;
 use std::ops::Range;
 
 pub use adam::Adam;
-pub use convert::{encoder_from_burn, encoder_to_burn, mlp_from_burn, mlp_to_burn};
+pub use convert::{
+    encoder_from_burn, encoder_to_burn, mlp_from_burn, mlp_to_burn, norm_linear_from_burn,
+    norm_linear_to_burn,
+};
 pub use decoder::MapDecoderCpu;
 pub use encoder::{EncoderLayout, EncoderTape};
 pub use gemm::matmul;
-pub use mlp::{MlpLayout, MlpTape};
+pub use mlp::{MlpLayout, MlpTape, NormLinearLayout, NormLinearTape};
 
 /// One parameter tensor inside a flat parameter vector.
 #[derive(Debug, Clone, PartialEq, Eq)]
