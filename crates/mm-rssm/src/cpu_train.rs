@@ -20,11 +20,11 @@ use mm_nn::cpu::{
     encoder_from_burn, encoder_to_burn, mlp_from_burn, mlp_to_burn, norm_linear_from_burn,
     norm_linear_to_burn,
 };
-use mm_nn::{Activation, MlpConfig, OptimizerConfig};
+use mm_nn::{MlpConfig, OptimizerConfig};
 use rand::Rng;
 
 use crate::dist::sample_one_hot;
-use crate::model::RssmNet;
+use crate::model::{RssmNet, head_config as head};
 use crate::{Error, MapDecoderKind, Result, RssmConfig};
 
 /// Per-row targets and weights of one window batch, window-major
@@ -55,16 +55,6 @@ pub(crate) struct Losses {
     pub cont: Vec<f32>,
     pub kl: Vec<f32>,
     pub per_step: Vec<f32>,
-}
-
-fn head(input: usize, hidden: &[usize], output: usize) -> MlpConfig {
-    MlpConfig {
-        input,
-        hidden: hidden.to_vec(),
-        output,
-        layer_norm: true,
-        activation: Activation::Silu,
-    }
 }
 
 fn sigmoid(v: f32) -> f32 {

@@ -42,7 +42,9 @@ pub struct RssmNet {
     pub deter: usize,
 }
 
-fn head(input: usize, hidden: &[usize], output: usize, device: &Device) -> Mlp {
+/// A head of the world model: LayerNorm and SiLU after every hidden
+/// layer (Dreamer V3's).
+pub(crate) fn head_config(input: usize, hidden: &[usize], output: usize) -> MlpConfig {
     MlpConfig {
         input,
         hidden: hidden.to_vec(),
@@ -50,7 +52,10 @@ fn head(input: usize, hidden: &[usize], output: usize, device: &Device) -> Mlp {
         layer_norm: true,
         activation: Activation::Silu,
     }
-    .init(device)
+}
+
+fn head(input: usize, hidden: &[usize], output: usize, device: &Device) -> Mlp {
+    head_config(input, hidden, output).init(device)
 }
 
 impl RssmNet {

@@ -16,6 +16,71 @@ pub(crate) struct LinearSlots {
     pub(crate) fan_out: usize,
 }
 
+impl LinearSlots {
+    /// `out = x W + b` for `rows` rows of `x` (a layer with an empty bias
+    /// slot has none).
+    fn forward(&self, params: &[f32], x: &[f32], rows: usize, out: &mut Vec<f32>) {
+        out.clear();
+        if self.bias.is_empty() {
+            out.resize(rows * self.fan_out, 0.0);
+        } else {
+            let bias = &params[self.bias.clone()];
+            for _ in 0..rows {
+                out.extend_from_slice(bias);
+            }
+        }
+        matmul(
+            out,
+            x,
+            &params[self.weight.clone()],
+            [rows, self.fan_in, self.fan_out],
+            false,
+            false,
+            true,
+            true,
+        );
+    }
+
+    /// Adds the weight's and the bias's gradients for the output gradient
+    /// `g` of the pass whose input was `x` into `grads`.
+    fn add_param_grads(&self, grads: &mut [f32], x: &[f32], g: &[f32], rows: usize) {
+        matmul(
+            &mut grads[self.weight.clone()],
+            x,
+            g,
+            [self.fan_in, rows, self.fan_out],
+            true,
+            false,
+            true,
+            true,
+        );
+        if !self.bias.is_empty() {
+            let db = &mut grads[self.bias.clone()];
+            for row in g.chunks_exact(self.fan_out) {
+                for (d, &v) in db.iter_mut().zip(row) {
+                    *d += v;
+                }
+            }
+        }
+    }
+
+    /// The input gradient `dx = g W^T` of the output gradient `g`.
+    fn input_grad(&self, params: &[f32], g: &[f32], rows: usize, dx: &mut Vec<f32>) {
+        dx.clear();
+        dx.resize(rows * self.fan_in, 0.0);
+        matmul(
+            dx,
+            g,
+            &params[self.weight.clone()],
+            [rows, self.fan_out, self.fan_in],
+            false,
+            true,
+            false,
+            true,
+        );
+    }
+}
+
 /// One LayerNorm's parameters: scale and shift over `width` features.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub(crate) struct NormSlots {
@@ -259,21 +324,7 @@ impl MlpLayout {
             let (before, after) = tape.inputs.split_at_mut(i + 1);
             let x = &before[i];
             let pre = &mut tape.pre[i];
-            pre.clear();
-            let bias = &params[l.bias.clone()];
-            for _ in 0..rows {
-                pre.extend_from_slice(bias);
-            }
-            matmul(
-                pre,
-                x,
-                &params[l.weight.clone()],
-                [rows, l.fan_in, l.fan_out],
-                false,
-                false,
-                true,
-                true,
-            );
+            l.forward(params, x, rows, pre);
             if let Some(n) = self.norms.get(i) {
                 norm_forward(n, params, pre, &mut tape.normed[i], &mut tape.rstd[i]);
             }
@@ -341,36 +392,10 @@ impl MlpLayout {
                 );
             }
             if let Some(grads) = grads.as_deref_mut() {
-                matmul(
-                    &mut grads[l.weight.clone()],
-                    &tape.inputs[i],
-                    &g,
-                    [l.fan_in, rows, l.fan_out],
-                    true,
-                    false,
-                    true,
-                    true,
-                );
-                let db = &mut grads[l.bias.clone()];
-                for row in g.chunks_exact(l.fan_out) {
-                    for (d, &v) in db.iter_mut().zip(row) {
-                        *d += v;
-                    }
-                }
+                l.add_param_grads(grads, &tape.inputs[i], &g, rows);
             }
             if i > 0 || want_dx {
-                g_next.clear();
-                g_next.resize(rows * l.fan_in, 0.0);
-                matmul(
-                    &mut g_next,
-                    &g,
-                    &params[l.weight.clone()],
-                    [rows, l.fan_out, l.fan_in],
-                    false,
-                    true,
-                    false,
-                    true,
-                );
+                l.input_grad(params, &g, rows, &mut g_next);
                 std::mem::swap(&mut g, &mut g_next);
             }
         }
@@ -469,27 +494,14 @@ impl NormLinearLayout {
         tape.rows = rows;
         tape.input.clear();
         tape.input.extend_from_slice(x);
-        let out = &mut tape.out;
-        out.clear();
-        if l.bias.is_empty() {
-            out.resize(rows * l.fan_out, 0.0);
-        } else {
-            let bias = &params[l.bias.clone()];
-            for _ in 0..rows {
-                out.extend_from_slice(bias);
-            }
-        }
-        matmul(
-            out,
-            x,
-            &params[l.weight.clone()],
-            [rows, l.fan_in, l.fan_out],
-            false,
-            false,
-            true,
-            true,
+        l.forward(params, x, rows, &mut tape.out);
+        norm_forward(
+            &self.norm,
+            params,
+            &mut tape.out,
+            &mut tape.normed,
+            &mut tape.rstd,
         );
-        norm_forward(&self.norm, params, out, &mut tape.normed, &mut tape.rstd);
         Ok(())
     }
 
@@ -524,36 +536,8 @@ impl NormLinearLayout {
             &tape.normed,
             &tape.rstd,
         );
-        matmul(
-            &mut grads[l.weight.clone()],
-            &tape.input,
-            &g,
-            [l.fan_in, rows, l.fan_out],
-            true,
-            false,
-            true,
-            true,
-        );
-        if !l.bias.is_empty() {
-            let db = &mut grads[l.bias.clone()];
-            for row in g.chunks_exact(l.fan_out) {
-                for (d, &v) in db.iter_mut().zip(row) {
-                    *d += v;
-                }
-            }
-        }
-        dx.clear();
-        dx.resize(rows * l.fan_in, 0.0);
-        matmul(
-            dx,
-            &g,
-            &params[l.weight.clone()],
-            [rows, l.fan_out, l.fan_in],
-            false,
-            true,
-            false,
-            true,
-        );
+        l.add_param_grads(grads, &tape.input, &g, rows);
+        l.input_grad(params, &g, rows, dx);
         tape.grad = g;
         Ok(())
     }
