@@ -25,7 +25,8 @@ use rand::Rng;
 
 use crate::dist::sample_one_hot;
 use crate::model::{RssmNet, head_config as head};
-use crate::{Error, MapDecoderKind, Result, RssmConfig};
+use crate::{Error, MapDecoderKind, Result, RssmConfig, TrainStats};
+use mm_replay::WindowBatch;
 
 /// Per-row targets and weights of one window batch, window-major
 /// (`row = window * steps + step`), as the training step derives them.
@@ -45,7 +46,7 @@ pub(crate) struct Targets<'a> {
     pub steps: usize,
 }
 
-/// Each row's loss terms, as the burn path reports them.
+/// Each row's loss terms (window-major), from either engine.
 #[derive(Debug, Default)]
 pub(crate) struct Losses {
     pub total: f32,
@@ -55,6 +56,37 @@ pub(crate) struct Losses {
     pub cont: Vec<f32>,
     pub kl: Vec<f32>,
     pub per_step: Vec<f32>,
+}
+
+impl Losses {
+    /// The step's report: each term's mean over the real steps (the reward
+    /// over the steps with a transition), and each transition's loss for
+    /// AES (the loss of the step it leads to, 0 for padding).
+    pub(crate) fn stats(
+        &self,
+        batch: &WindowBatch,
+        real_step: &[f32],
+        reward_mask: &[f32],
+    ) -> TrainStats {
+        let (t, steps) = (batch.length, batch.length + 1);
+        let mean_masked = |v: &[f32], m: &[f32]| {
+            v.iter().zip(m).map(|(x, w)| x * w).sum::<f32>() / m.iter().sum::<f32>().max(1.0)
+        };
+        TrainStats {
+            loss: self.total,
+            map: mean_masked(&self.map, real_step),
+            state: mean_masked(&self.state, real_step),
+            reward: mean_masked(&self.reward, reward_mask),
+            cont: mean_masked(&self.cont, real_step),
+            kl: mean_masked(&self.kl, real_step),
+            per_transition: (0..batch.batch * t)
+                .map(|i| {
+                    let (w, j) = (i / t, i % t);
+                    self.per_step[w * steps + j + 1] * batch.valid[i]
+                })
+                .collect(),
+        }
+    }
 }
 
 fn sigmoid(v: f32) -> f32 {

@@ -12,7 +12,7 @@ use mm_replay::{Store, WindowBatch};
 use rand::SeedableRng as _;
 use rand_chacha::ChaCha8Rng;
 
-use crate::cpu_train::{CpuTrainer, Targets};
+use crate::cpu_train::{CpuTrainer, Losses, Targets};
 use crate::dist::{kl_losses, straight_through, unimix_probs};
 use crate::error::check_len;
 use crate::fast::{FastNet, Scratch};
@@ -474,24 +474,16 @@ impl WorldModel {
                 step: self.steps,
             });
         }
-        let per_step_v = to_vec(per_step.detach());
-        let mean_masked = |v: Vec<f32>, m: &[f32]| {
-            v.iter().zip(m).map(|(x, w)| x * w).sum::<f32>() / m.iter().sum::<f32>().max(1.0)
+        let losses = Losses {
+            total,
+            map: to_vec(map_loss.detach()),
+            state: to_vec(state_loss.detach()),
+            reward: to_vec(reward_loss.detach()),
+            cont: to_vec(cont_loss.detach()),
+            kl: to_vec(kl_raw),
+            per_step: to_vec(per_step.detach()),
         };
-        let stats = TrainStats {
-            loss: total,
-            map: mean_masked(to_vec(map_loss.detach()), &real_step),
-            state: mean_masked(to_vec(state_loss.detach()), &real_step),
-            reward: mean_masked(to_vec(reward_loss.detach()), &reward_mask),
-            cont: mean_masked(to_vec(cont_loss.detach()), &real_step),
-            kl: mean_masked(to_vec(kl_raw), &real_step),
-            per_transition: (0..b * t)
-                .map(|i| {
-                    let (w, j) = (i / t, i % t);
-                    per_step_v[w * steps + j + 1] * batch.valid[i]
-                })
-                .collect(),
-        };
+        let stats = losses.stats(batch, &real_step, &reward_mask);
         match self.opt.minimise("world model", loss, net.clone()) {
             Ok(updated) => self.net = Some(updated),
             Err(e) => {
@@ -528,24 +520,7 @@ impl WorldModel {
             });
         }
         cpu.apply()?;
-        let (t, steps) = (batch.length, targets.steps);
-        let mean_masked = |v: &[f32], m: &[f32]| {
-            v.iter().zip(m).map(|(x, w)| x * w).sum::<f32>() / m.iter().sum::<f32>().max(1.0)
-        };
-        let stats = TrainStats {
-            loss: losses.total,
-            map: mean_masked(&losses.map, real_step),
-            state: mean_masked(&losses.state, real_step),
-            reward: mean_masked(&losses.reward, targets.reward_mask),
-            cont: mean_masked(&losses.cont, real_step),
-            kl: mean_masked(&losses.kl, real_step),
-            per_transition: (0..batch.batch * t)
-                .map(|i| {
-                    let (w, j) = (i / t, i % t);
-                    losses.per_step[w * steps + j + 1] * batch.valid[i]
-                })
-                .collect(),
-        };
+        let stats = losses.stats(batch, real_step, targets.reward_mask);
         let Some(net) = self.net.take() else {
             unreachable!("the world model's network is in place between calls")
         };
