@@ -34,45 +34,20 @@ pub(crate) struct Args {
     /// default both).
     #[arg(long, value_delimiter = ',')]
     wm_windows: Vec<String>,
-    /// rssm-imagination: weight of the state vector's prediction loss
-    /// (Dreamer V3: 1).
-    #[arg(long, default_value_t = mm_experiment::imagination_check::STATE_SCALE)]
-    wm_state_scale: f32,
-    /// rssm-imagination: the map decoder, `mlp` or `conv` (transposed
-    /// convolutions).
-    #[arg(long, value_enum, default_value_t = MapDecoderArg::Conv)]
-    wm_map_decoder: MapDecoderArg,
     /// rssm-imagination: imagined rollouts per start, each with its own
     /// latent samples; the prediction scored is their mean (1: a single
     /// sampled rollout).
     #[arg(long, default_value_t = mm_experiment::imagination_check::SAMPLES)]
     wm_samples: usize,
-    /// rssm-imagination: output channels of the map encoder's three
-    /// convolutions (comma-separated).
-    #[arg(long, value_delimiter = ',', default_values_t = mm_experiment::imagination_check::ENCODER_CHANNELS)]
-    wm_encoder_channels: Vec<usize>,
-    /// rssm-imagination: categorical latents of the stochastic state (16
-    /// classes each).
-    #[arg(long, default_value_t = mm_experiment::imagination_check::STOCH)]
-    wm_stoch: usize,
-}
-
-/// `--wm-map-decoder`'s values (clap's mirror of `mm_rssm::MapDecoderKind`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub(crate) enum MapDecoderArg {
-    /// An MLP to one logit per cell.
-    Mlp,
-    /// A dense layer onto a coarse grid and two transposed convolutions.
-    Conv,
-}
-
-impl From<MapDecoderArg> for mm_rssm::MapDecoderKind {
-    fn from(a: MapDecoderArg) -> Self {
-        match a {
-            MapDecoderArg::Mlp => Self::Mlp,
-            MapDecoderArg::Conv => Self::Conv,
-        }
-    }
+    /// rssm-imagination: the profile whose world model is trained (its
+    /// `[rssm]` sizes, decoder, losses, learning rate, batch and engine).
+    #[arg(long, default_value = mm_experiment::imagination_check::PROFILE)]
+    wm_profile: String,
+    /// rssm-imagination: `section.key=value` overrides on top of the
+    /// profile, as `experiment --set` takes them (repeatable), e.g.
+    /// `--wm-set rssm.state_scale=50`.
+    #[arg(long = "wm-set")]
+    wm_overrides: Vec<String>,
 }
 
 /// A check: its name, what it verifies, and the function that runs it
@@ -117,14 +92,9 @@ const CHECKS: &[Check] = &[
                     test_episodes: check::TEST_EPISODES,
                     scenes: args.wm_scenes.clone(),
                     windows: args.wm_windows.clone(),
-                    state_scale: args.wm_state_scale,
-                    map_decoder: args.wm_map_decoder.into(),
                     samples: args.wm_samples,
-                    stoch: args.wm_stoch,
-                    encoder_channels: <[usize; 3]>::try_from(args.wm_encoder_channels.as_slice())
-                        .map_err(|_| {
-                        "--wm-encoder-channels takes three widths".to_owned()
-                    })?,
+                    profile: args.wm_profile.clone(),
+                    overrides: args.wm_overrides.clone(),
                 },
                 &crate::ui::Bars::new(),
             )?;

@@ -15,7 +15,7 @@ use mm_env::MmEnv;
 use crate::{Selection, resolve};
 use mm_replay::aes::AesConfig;
 use mm_replay::{Store, StoreConfig, WindowConfig};
-use mm_rssm::{Actions, Belief, ImaginationMode, MapDecoderKind, RssmConfig, WorldModel};
+use mm_rssm::{Actions, Belief, ImaginationMode, RssmConfig, WorldModel};
 use rand::SeedableRng as _;
 use rand_chacha::ChaCha8Rng;
 
@@ -24,16 +24,12 @@ use rand_chacha::ChaCha8Rng;
 pub const TRAIN_EPISODES: u64 = 768;
 /// Held-out episodes per scene by default.
 pub const TEST_EPISODES: u64 = 6;
-/// World-model training steps (batch 16 x 32) per scene and window kind by
-/// default.
+/// World-model training steps per scene and window kind by default (the
+/// default profile's run takes about 5,000: 250,000 environment steps at
+/// `rssm.updates_per_step` 0.02).
 pub const TRAIN_STEPS: u64 = 4_800;
-/// The state vector's prediction-loss weight by default (Dreamer V3: 1;
-/// docs/PAPER-READINGS.md).
-pub const STATE_SCALE: f32 = 50.0;
-/// The map encoder's widths by default (`RssmConfig::cpu_default`'s).
-pub const ENCODER_CHANNELS: [usize; 3] = [16, 32, 32];
-/// Categorical latents by default (`RssmConfig::cpu_default`'s).
-pub const STOCH: usize = 16;
+/// The profile whose world model the check trains by default.
+pub const PROFILE: &str = "default";
 /// Imagined rollouts per start by default. A rollout draws its latents
 /// from the prior, so one rollout is one sample of the model's prediction;
 /// the mean over rollouts is the predictive distribution the cross-entropy
@@ -56,16 +52,16 @@ pub struct Budget {
     pub scenes: Vec<String>,
     /// Window kinds, `aes` and/or `uniform` (default: both).
     pub windows: Vec<String>,
-    /// Weight of the state vector's prediction loss.
-    pub state_scale: f32,
-    /// The map decoder's design.
-    pub map_decoder: MapDecoderKind,
     /// Imagined rollouts per start; their mean is the prediction.
     pub samples: usize,
-    /// Output channels of the map encoder's three convolutions.
-    pub encoder_channels: [usize; 3],
-    /// Categorical latents of the stochastic state (16 classes each).
-    pub stoch: usize,
+    /// The profile whose world model is trained (`configs/profiles/`):
+    /// its `[rssm]` sizes, map decoder, loss weights, learning rate,
+    /// windows per batch, window length and training engine, and `ours`'s
+    /// `[aes]` settings for the AES windows.
+    pub profile: String,
+    /// `section.key=value` overrides on top of the profile (as
+    /// `experiment --set` takes them), for example `rssm.state_scale=50`.
+    pub overrides: Vec<String>,
 }
 
 impl Budget {
@@ -81,12 +77,6 @@ impl Budget {
         if let Some(w) = self.windows.iter().find(|w| !WINDOWS.contains(&w.as_str())) {
             return Err(format!("unknown window kind `{w}` (known: aes, uniform)"));
         }
-        if !(self.state_scale.is_finite() && self.state_scale >= 0.0) {
-            return Err(format!(
-                "the state loss weight must be finite and non-negative, not {}",
-                self.state_scale
-            ));
-        }
         if self.samples == 0 {
             return Err(
                 "the world-model check needs at least one imagined rollout per start".into(),
@@ -101,20 +91,19 @@ impl Budget {
         Ok(self)
     }
 
-    /// The world model this budget trains on observations of `spec`.
-    fn model_config(&self, spec: mm_core::ObsSpec) -> RssmConfig {
-        let mut config = RssmConfig::cpu_default(spec.map_side, spec.state_dim, 2);
-        config.lr = mm_nn::LrSchedule::constant(LR);
-        config.loss.state = self.state_scale;
-        config.map_decoder = self.map_decoder;
-        config.encoder.channels = self.encoder_channels;
-        config.stoch = self.stoch;
-        config
+    /// The configuration of `ours` on `scene` under the budget's profile
+    /// and overrides.
+    fn resolve(&self, configs: &Path, scene: &str) -> Result<crate::ResolvedConfig, String> {
+        let selection = Selection {
+            scene: scene.to_owned(),
+            method: "ours".into(),
+            profile: self.profile.clone(),
+            overrides: self.overrides.clone(),
+        };
+        resolve(configs, &selection).map_err(|e| e.to_string())
     }
 }
-/// Learning rate of this short budget (Dreamer V1's world-model rate; the
-/// default 1e-4 of Dreamer V3 is for runs a hundred times longer).
-const LR: f64 = 6e-4;
+
 const HORIZON: usize = 8;
 /// Imagination starts every this many steps of a held-out episode.
 const START_EVERY: usize = 12;
@@ -384,11 +373,13 @@ pub fn rssm_imagination(
     let (steps, episodes) = (budget.steps, budget.episodes);
     let started = Instant::now();
     bars.print(&format!(
-        "World model (deterministic 256, stochastic {} x 16, hidden 256, encoder {:?}, {:?} map decoder), {steps} steps of 16 x 32 windows at learning rate {LR} (state loss weight {}) on {episodes} recorded episodes per scene; open-loop {HORIZON}-step imagination (latent, true actions; the mean of {} sampled rollouts) from every {START_EVERY}th step of {} held-out episodes, each after {CONTEXT} filtered observations.",
-        budget.stoch,
-        budget.encoder_channels,
-        budget.map_decoder,
-        budget.state_scale,
+        "World model of the `{}` profile{}, {steps} training steps on {episodes} recorded episodes per scene; open-loop {HORIZON}-step imagination (latent, true actions; the mean of {} sampled rollouts) from every {START_EVERY}th step of {} held-out episodes, each after {CONTEXT} filtered observations.",
+        budget.profile,
+        if budget.overrides.is_empty() {
+            String::new()
+        } else {
+            format!(" with {}", budget.overrides.join(", "))
+        },
         budget.samples,
         budget.test_episodes
     ));
@@ -415,7 +406,7 @@ pub fn rssm_imagination(
     let mut results = std::thread::scope(|s| {
         let mut index = 0;
         for r in &recorded {
-            for (label, aes) in [("AES", Some(AesConfig::default())), ("uniform", None)] {
+            for (label, aes) in [("AES", r.aes.clone()), ("uniform", None)] {
                 if !budget.windows.iter().any(|w| w.eq_ignore_ascii_case(label)) {
                     continue;
                 }
@@ -480,6 +471,11 @@ struct Recorded {
     scene: String,
     spec: mm_core::ObsSpec,
     model_config: RssmConfig,
+    /// Windows per training batch and transitions per window.
+    batch: usize,
+    length: usize,
+    /// The AES settings of the AES windows.
+    aes: Option<AesConfig>,
     train: Vec<Episode>,
     test: Vec<Episode>,
 }
@@ -491,20 +487,41 @@ fn record_scene(
     budget: &Budget,
     bars: &dyn Progress,
 ) -> Result<Recorded, String> {
-    let selection = Selection {
-        scene: scene.to_owned(),
-        method: "ours".into(),
-        profile: "quick".into(),
-        overrides: vec![],
-    };
-    let r = resolve(configs, &selection).map_err(|e| e.to_string())?;
+    let r = budget.resolve(configs, scene)?;
     let c = &r.config;
     let mut env = MmEnv::new(c.env.clone(), c.scene.clone(), c.eval.failure_threshold)
         .map_err(|e| e.to_string())?;
     let spec = env.spec().obs;
     // The model's sizes are checked before minutes of recording.
-    let model_config = budget.model_config(spec);
+    let model_config = crate::method::rssm_net_config(c, spec, 2);
     model_config.validate().map_err(|e| e.to_string())?;
+    let windows = crate::method::window_config(c);
+    let Some(aes) = windows.aes else {
+        return Err(format!(
+            "the AES windows need `aes.enabled = true` (profile `{}`{})",
+            budget.profile,
+            if budget.overrides.is_empty() {
+                ""
+            } else {
+                " with its overrides"
+            }
+        ));
+    };
+    let m = &model_config;
+    bars.print(&format!(
+        "{scene}: deterministic {}, stochastic {} x {}, hidden {}, encoder {:?}, {:?} map decoder, state loss weight {}, learning rate {}, {} x {} windows, {:?} engine",
+        m.deter,
+        m.stoch,
+        m.classes,
+        m.hidden,
+        m.encoder.channels,
+        m.map_decoder,
+        m.loss.state,
+        m.lr.start,
+        c.rssm.batch,
+        windows.length,
+        m.train_engine
+    ));
     let bar = bars.bar(
         budget.episodes + budget.test_episodes,
         &format!("{scene}: recording"),
@@ -530,6 +547,9 @@ fn record_scene(
         scene: scene.to_owned(),
         spec,
         model_config,
+        batch: c.rssm.batch,
+        length: windows.length,
+        aes: Some(aes),
         train,
         test,
     })
@@ -548,6 +568,9 @@ fn train_and_score(
         scene,
         spec,
         model_config,
+        batch,
+        length,
+        aes: _,
         train,
         test,
     } = recorded;
@@ -558,7 +581,10 @@ fn train_and_score(
         map_cells: spec.map_len(),
         state_dim: spec.state_dim,
         action_dim: 2,
-        windows: Some(WindowConfig { length: 32, aes }),
+        windows: Some(WindowConfig {
+            length: *length,
+            aes,
+        }),
     })
     .map_err(|e| e.to_string())?;
     for e in train {
@@ -571,7 +597,7 @@ fn train_and_score(
     let mut last = None;
     for step in 0..steps {
         let stats = model
-            .train_on(&mut store, 16, &mut rng)
+            .train_on(&mut store, *batch, &mut rng)
             .map_err(|e| format!("{scene} / {label}, step {step}: {e}"))?;
         bar.inc(1);
         if step % 25 == 0 {
@@ -697,11 +723,12 @@ mod tests {
             test_episodes: 1,
             scenes: vec!["cross-room".into()],
             windows: vec!["uniform".into()],
-            state_scale: STATE_SCALE,
-            map_decoder: MapDecoderKind::default(),
             samples: 1,
-            encoder_channels: [4, 4, 4],
-            stoch: 4,
+            profile: "smoke".into(),
+            overrides: vec![
+                "rssm.encoder_channels=[4, 4, 4]".into(),
+                "rssm.stoch=4".into(),
+            ],
         }
     }
 
@@ -728,13 +755,6 @@ mod tests {
         .resolved()
         .unwrap_err();
         assert!(e.contains("at least one step"), "{e}");
-        let e = Budget {
-            state_scale: f32::NAN,
-            ..budget()
-        }
-        .resolved()
-        .unwrap_err();
-        assert!(e.contains("state loss weight"), "{e}");
         let all = Budget {
             scenes: vec![],
             windows: vec![],
@@ -773,12 +793,48 @@ mod tests {
         assert!(e.contains("moon-base"), "{e}");
     }
 
-    /// The check's size flags default to the crate's CPU-sized model: the
-    /// consts exist only because clap's defaults need them.
+    /// The model, windows and engine are the profile's, with the
+    /// overrides on top; a bad override and a profile without AES are
+    /// refused naming them.
     #[test]
-    fn size_defaults_are_the_crates() {
-        let config = RssmConfig::cpu_default(30, 12, 2);
-        assert_eq!(ENCODER_CHANNELS, config.encoder.channels);
-        assert_eq!(STOCH, config.stoch);
+    fn the_model_is_the_profiles() {
+        let configs = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs");
+        let default = Budget {
+            profile: PROFILE.into(),
+            overrides: vec!["rssm.state_scale=50".into()],
+            ..budget()
+        };
+        let r = default.resolve(&configs, "cross-room").unwrap();
+        let spec = MmEnv::new(
+            r.config.env.clone(),
+            r.config.scene.clone(),
+            r.config.eval.failure_threshold,
+        )
+        .unwrap()
+        .spec()
+        .obs;
+        let m = crate::method::rssm_net_config(&r.config, spec, 2);
+        assert_eq!(m.map_decoder, mm_rssm::MapDecoderKind::Mlp);
+        assert_eq!(m.train_engine, mm_rssm::TrainEngine::Cpu);
+        assert_eq!((m.deter, m.classes, m.hidden), (128, 8, 128));
+        assert_eq!(m.loss.state, 50.0);
+        assert_eq!(r.config.rssm.batch, 8);
+        let e = Budget {
+            overrides: vec!["rssm.nope=1".into()],
+            ..budget()
+        }
+        .resolve(&configs, "cross-room")
+        .unwrap_err();
+        assert!(e.contains("nope"), "{e}");
+        let e = rssm_imagination(
+            &configs,
+            Budget {
+                overrides: vec!["aes.enabled=false".into()],
+                ..budget()
+            },
+            &Quiet,
+        )
+        .unwrap_err();
+        assert!(e.contains("aes.enabled = true"), "{e}");
     }
 }
