@@ -44,6 +44,46 @@ pub trait WorldModel {
         horizon: usize,
     ) -> Result<Imagination>;
 
+    /// Imagines `batch` futures from each of several environments' beliefs
+    /// in one call: rows are environment-major (`envs[i]`'s futures are rows
+    /// `i * batch .. (i + 1) * batch` of `actions`, `[envs.len() * batch,
+    /// horizon, dim]`, and of the result). A model that can stack the
+    /// beliefs into one batch overrides this (taller products, one pass);
+    /// the default imagines environment by environment and concatenates.
+    fn imagine_envs(
+        &mut self,
+        envs: &[usize],
+        actions: &[f32],
+        batch: usize,
+        horizon: usize,
+    ) -> Result<Imagination> {
+        let per_env = actions.len() / envs.len().max(1);
+        let mut all: Option<Imagination> = None;
+        for (i, &env) in envs.iter().enumerate() {
+            let im = self.imagine(
+                env,
+                &actions[i * per_env..(i + 1) * per_env],
+                batch,
+                horizon,
+            )?;
+            match &mut all {
+                None => all = Some(im),
+                Some(a) => {
+                    a.batch += im.batch;
+                    a.rewards.extend_from_slice(&im.rewards);
+                    a.continues.extend_from_slice(&im.continues);
+                    a.actions.extend_from_slice(&im.actions);
+                    a.final_obs.extend_from(&im.final_obs)?;
+                }
+            }
+        }
+        all.ok_or(crate::Error::OutOfRange {
+            what: "environments to imagine from",
+            value: "none".into(),
+            allowed: "at least one",
+        })
+    }
+
     /// Imagines `batch` futures from environment `env`'s belief, the actions
     /// chosen step by step by `policy` acting on the imagined observations.
     fn imagine_with_policy(

@@ -142,6 +142,21 @@ impl ObsBatch {
         Ok(())
     }
 
+    /// Appends copies of every observation of `other` (of the same spec).
+    pub fn extend_from(&mut self, other: &ObsBatch) -> Result<()> {
+        if other.spec != self.spec {
+            return Err(Error::OutOfRange {
+                what: "appended batch's observation spec",
+                value: format!("{:?}", other.spec),
+                allowed: "the batch's own spec",
+            });
+        }
+        self.maps.extend_from_slice(&other.maps);
+        self.states.extend_from_slice(&other.states);
+        self.len += other.len;
+        Ok(())
+    }
+
     /// The map of observation `i`. Panics if `i >= len()`.
     pub fn map(&self, i: usize) -> &[f32] {
         let n = self.spec.map_len();

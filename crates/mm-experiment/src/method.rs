@@ -42,6 +42,7 @@ pub fn cem_config(config: &ExperimentConfig) -> CemConfig {
         init: p.init,
         actor_candidate: p.actor_candidate,
         trust_margin: p.trust_margin,
+        batch_envs: p.batch_envs,
     }
 }
 

@@ -11,7 +11,7 @@ use crate::{ConfigError, Result, evaluate_checkpoint, is_scripted};
 /// The planner's settings that act in evaluation (the search itself and the
 /// evaluation horizon); `planner.train`, the training horizon and the share
 /// of training steps that plan shape only what was trained.
-pub const EVAL_PLANNER_KEYS: [&str; 11] = [
+pub const EVAL_PLANNER_KEYS: [&str; 12] = [
     "planner.eval",
     "planner.candidates",
     "planner.elites",
@@ -23,6 +23,7 @@ pub const EVAL_PLANNER_KEYS: [&str; 11] = [
     "planner.init",
     "planner.actor_candidate",
     "planner.trust_margin",
+    "planner.batch_envs",
 ];
 
 /// Whether `--set` override `o` (`KEY=VALUE`) changes only the evaluation.

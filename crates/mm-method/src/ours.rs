@@ -315,21 +315,33 @@ impl Policy for OursAgent {
                 self.settings.schedule.at(self.env_steps)
             };
             let t = Instant::now();
+            let outcomes = if self.cem.config().batch_envs {
+                self.cem
+                    .plan_envs(&mut self.wm, self.sac.sac_mut(), slots, obs, horizon, out)
+                    .map_err(mm_core::Error::other)?
+            } else {
+                let mut real = ObsBatch::with_capacity(obs.spec(), 1);
+                let mut outcomes = Vec::with_capacity(slots.len());
+                for (i, &s) in slots.iter().enumerate() {
+                    real.clear();
+                    real.push(&obs.get(i))?;
+                    outcomes.push(
+                        self.cem
+                            .plan_env(
+                                &mut self.wm,
+                                self.sac.sac_mut(),
+                                s,
+                                &real,
+                                horizon,
+                                &mut out[i * ad..(i + 1) * ad],
+                            )
+                            .map_err(mm_core::Error::other)?,
+                    );
+                }
+                outcomes
+            };
             let mut real = ObsBatch::with_capacity(obs.spec(), 1);
-            for (i, &s) in slots.iter().enumerate() {
-                real.clear();
-                real.push(&obs.get(i))?;
-                let outcome = self
-                    .cem
-                    .plan_env(
-                        &mut self.wm,
-                        self.sac.sac_mut(),
-                        s,
-                        &real,
-                        horizon,
-                        &mut out[i * ad..(i + 1) * ad],
-                    )
-                    .map_err(mm_core::Error::other)?;
+            for (i, outcome) in outcomes.into_iter().enumerate() {
                 match outcome {
                     PlanOutcome::Planned => {}
                     PlanOutcome::Declined => self.timing.plan_declines += 1,
@@ -338,6 +350,8 @@ impl Policy for OursAgent {
                         // actor acts on the real observation, and the
                         // event counts.
                         let observed = self.experience.observed();
+                        real.clear();
+                        real.push(&obs.get(i))?;
                         self.sac
                             .act(
                                 &real,

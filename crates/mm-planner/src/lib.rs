@@ -115,6 +115,11 @@ pub struct CemConfig {
     /// otherwise the actor's first action is ([`PlanOutcome::Declined`]).
     /// `None`: always the plan.
     pub trust_margin: Option<f32>,
+    /// [`Cem::plan_envs`]: the environments of a vector searched side by
+    /// side, their candidates imagined, acted on and valued in one batch
+    /// (products `envs` times taller than one environment's). Off: one
+    /// environment after another ([`Cem::plan_env`]).
+    pub batch_envs: bool,
 }
 
 impl Default for CemConfig {
@@ -129,6 +134,7 @@ impl Default for CemConfig {
             init: Init::Actor,
             actor_candidate: true,
             trust_margin: None,
+            batch_envs: false,
         }
     }
 }
@@ -444,6 +450,189 @@ impl Cem {
         Ok(PlanOutcome::Planned)
     }
 
+    /// Plans for the environments `envs` (row `i` of `obs` is `envs[i]`'s
+    /// real observation) and writes their actions into `out` (`[envs.len(),
+    /// action_dim]`): for each environment the search of
+    /// [`plan_env`](Self::plan_env) (its own Gaussian, elites, trust test
+    /// and outcome), with every iteration's candidates of all of them
+    /// imagined in one [`WorldModel::imagine_envs`] call and acted on and
+    /// valued in one batch. The candidates' noise is drawn environment by
+    /// environment in the order consecutive `plan_env` calls draw it; the
+    /// world model's latent samples come in another order (row by row over
+    /// the whole batch), so plans equal sequential ones in distribution,
+    /// not bit for bit. An environment whose iteration has no finite
+    /// imagined return stops searching ([`PlanOutcome::NotFinite`], its
+    /// `out` row untouched) while the others go on. Afterwards the
+    /// diagnostics ([`last_candidates`](Self::last_candidates) and the
+    /// rest) describe the last environment, as after sequential calls.
+    pub fn plan_envs<A: Policy + QFunction + ActionDistribution + ?Sized>(
+        &mut self,
+        model: &mut dyn WorldModel,
+        agent: &mut A,
+        envs: &[usize],
+        obs: &ObsBatch,
+        horizon: usize,
+        out: &mut [f32],
+    ) -> Result<Vec<PlanOutcome>> {
+        let (l, ad, n) = (self.config.candidates, self.action_dim, envs.len());
+        if horizon == 0 {
+            return Err(Error::Config("planning horizon must be at least 1".into()));
+        }
+        for (what, expected, got) in [
+            ("planned actions", n * ad, out.len()),
+            ("real observation rows", n, obs.len()),
+        ] {
+            if expected != got {
+                return Err(Error::Shape {
+                    what,
+                    expected,
+                    got,
+                });
+            }
+        }
+        if n == 0 {
+            return Ok(Vec::new());
+        }
+        let width = horizon * ad;
+        let iterations = self.config.iterations;
+        // 1. Each environment's actor seeds its search; its noise for every
+        // iteration is drawn now, in sequential planning's order.
+        let (mut means, mut stds, mut actors) = (
+            Vec::with_capacity(n * width),
+            Vec::with_capacity(n * width),
+            Vec::with_capacity(n * width),
+        );
+        let per_iter = l * width;
+        let mut noise = vec![0.0f32; n * iterations * per_iter];
+        let mut row = ObsBatch::with_capacity(obs.spec(), 1);
+        for (i, &env) in envs.iter().enumerate() {
+            row.clear();
+            row.push(&obs.get(i))?;
+            self.seed_sequence(model, agent, env, &row, horizon)?;
+            means.extend_from_slice(&self.mean);
+            stds.extend_from_slice(&self.std);
+            actors.extend_from_slice(&self.actor_sequence);
+            for it in 0..iterations {
+                let block = &mut noise[(i * iterations + it) * per_iter..][..per_iter];
+                for c in 0..l {
+                    if c == 0 && self.config.actor_candidate {
+                        continue;
+                    }
+                    for z in &mut block[c * width..(c + 1) * width] {
+                        *z = StandardNormal.sample(&mut self.rng);
+                    }
+                }
+            }
+        }
+        let mut outcomes = vec![PlanOutcome::Planned; n];
+        let mut searching = vec![true; n];
+        let mut elites: Vec<Vec<usize>> = vec![Vec::new(); n];
+        self.samples.resize(n * per_iter, 0.0);
+        self.scores.resize(n * l, 0.0);
+        self.values.resize(n * l, 0.0);
+        self.final_actions.resize(n * l * ad, 0.0);
+        for it in 0..iterations {
+            // 2. Sample every environment's candidates, imagine, score.
+            for i in 0..n {
+                let samples = &mut self.samples[i * per_iter..][..per_iter];
+                let z = &noise[(i * iterations + it) * per_iter..][..per_iter];
+                let (mean, std) = (&means[i * width..][..width], &stds[i * width..][..width]);
+                for c in 0..l {
+                    let dst = &mut samples[c * width..(c + 1) * width];
+                    if c == 0 && self.config.actor_candidate {
+                        dst.copy_from_slice(&actors[i * width..][..width]);
+                        continue;
+                    }
+                    for (j, d) in dst.iter_mut().enumerate() {
+                        *d = (mean[j] + std[j] * z[c * width + j]).clamp(-1.0, 1.0);
+                    }
+                }
+            }
+            let im = model.imagine_envs(envs, &self.samples, l, horizon)?;
+            agent.act(
+                &im.final_obs,
+                ActMode::Deterministic,
+                &mut self.final_actions,
+            )?;
+            agent.q_values(&im.final_obs, &self.final_actions, &mut self.values)?;
+            returns(
+                &im.rewards,
+                &im.continues,
+                &self.values,
+                horizon,
+                self.config.gamma,
+                &mut self.scores,
+            );
+            // 3. Refit each environment still searching to its elites.
+            for i in 0..n {
+                if !searching[i] {
+                    continue;
+                }
+                let scores = &self.scores[i * l..][..l];
+                let e = &mut elites[i];
+                top_k(scores, self.config.elites, e);
+                let finite = e.iter().take_while(|&&k| scores[k].is_finite()).count();
+                if finite == 0 {
+                    outcomes[i] = PlanOutcome::NotFinite;
+                    searching[i] = false;
+                    continue;
+                }
+                e.truncate(finite);
+                refit(
+                    &self.samples[i * per_iter..][..per_iter],
+                    width,
+                    e,
+                    self.config.min_std,
+                    self.config.max_std,
+                    &mut means[i * width..][..width],
+                    &mut stds[i * width..][..width],
+                );
+            }
+        }
+        // 4. Each environment's first action, if finite and trusted.
+        for i in 0..n {
+            if !searching[i] {
+                continue;
+            }
+            let mean = &means[i * width..][..width];
+            let o = &mut out[i * ad..(i + 1) * ad];
+            if !mean[..ad].iter().all(|m| m.is_finite()) {
+                outcomes[i] = PlanOutcome::NotFinite;
+                continue;
+            }
+            if let Some(margin) = self.config.trust_margin {
+                let advantage = Self::advantage(
+                    self.config.actor_candidate,
+                    &self.scores[i * l..][..l],
+                    &elites[i],
+                );
+                if !advantage.is_some_and(|a| a >= margin) {
+                    for (o, a) in o.iter_mut().zip(&actors[i * width..][..ad]) {
+                        *o = a.clamp(-1.0, 1.0);
+                    }
+                    outcomes[i] = PlanOutcome::Declined;
+                    continue;
+                }
+            }
+            for (o, m) in o.iter_mut().zip(&mean[..ad]) {
+                *o = m.clamp(-1.0, 1.0);
+            }
+        }
+        // The last environment's search, for the diagnostics.
+        let last = n - 1;
+        self.samples.drain(..last * per_iter);
+        self.scores.drain(..last * l);
+        self.mean.clear();
+        self.mean.extend_from_slice(&means[last * width..]);
+        self.std.clear();
+        self.std.extend_from_slice(&stds[last * width..]);
+        self.actor_sequence.clear();
+        self.actor_sequence
+            .extend_from_slice(&actors[last * width..]);
+        self.elites = std::mem::take(&mut elites[last]);
+        Ok(outcomes)
+    }
+
     /// The actor's sequence and the initial mean and spread
     /// ([`CemConfig::init`]).
     fn seed_sequence<A: Policy + ActionDistribution + ?Sized>(
@@ -525,12 +714,17 @@ impl Cem {
     /// 0). `None` without the actor's sequence among the candidates, before
     /// a plan's first refit, or when the actor's return is not finite.
     pub fn imagined_advantage(&self) -> Option<f32> {
-        let actor = *self.scores.first()?;
-        if !self.config.actor_candidate || self.elites.is_empty() || !actor.is_finite() {
+        Self::advantage(self.config.actor_candidate, &self.scores, &self.elites)
+    }
+
+    /// The elites' mean imagined return minus candidate 0's, of one
+    /// environment's `scores` (`[candidates]`).
+    fn advantage(actor_candidate: bool, scores: &[f32], elites: &[usize]) -> Option<f32> {
+        let actor = *scores.first()?;
+        if !actor_candidate || elites.is_empty() || !actor.is_finite() {
             return None;
         }
-        let elite_mean =
-            self.elites.iter().map(|&e| self.scores[e]).sum::<f32>() / self.elites.len() as f32;
+        let elite_mean = elites.iter().map(|&e| scores[e]).sum::<f32>() / elites.len() as f32;
         Some(elite_mean - actor)
     }
 }

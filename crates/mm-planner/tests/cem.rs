@@ -336,3 +336,50 @@ fn a_plan_that_clears_the_margin_is_executed_and_one_that_does_not_is_declined()
     .unwrap_err();
     assert!(err.to_string().contains("actor_candidate"), "{err}");
 }
+
+/// Planning a vector's environments side by side is the same search as
+/// planning them one after another: on the toy, whose imagination draws no
+/// random numbers, the actions and outcomes are equal bit for bit (the
+/// candidates' noise is drawn in the sequential order), with and without
+/// the trust margin; shapes are checked.
+#[test]
+fn planning_envs_together_equals_planning_them_in_turn() {
+    let xs = [0.3_f32, -0.25, 0.1];
+    for trust_margin in [None, Some(0.05)] {
+        let config = CemConfig {
+            candidates: 20,
+            elites: 4,
+            iterations: 3,
+            trust_margin,
+            ..CemConfig::default()
+        };
+        let mut toy = Toy::new(xs.to_vec());
+        let mut one = Cem::new(config, 1, 11).unwrap();
+        let mut sequential = Vec::new();
+        for (env, &x) in xs.iter().enumerate() {
+            let mut out = [0.0];
+            let outcome = one.plan_env(&mut toy, &mut Idle, env, &real(x), 4, &mut out);
+            sequential.push((outcome.unwrap(), out[0]));
+        }
+        let mut all = Cem::new(config, 1, 11).unwrap();
+        let obs = ObsBatch::from_parts(mm_planner::toy::spec(), vec![], xs.to_vec()).unwrap();
+        let mut out = [0.0; 3];
+        let outcomes = all
+            .plan_envs(&mut toy, &mut Idle, &[0, 1, 2], &obs, 4, &mut out)
+            .unwrap();
+        let together: Vec<_> = outcomes.into_iter().zip(out).collect();
+        assert_eq!(together, sequential, "trust margin {trust_margin:?}");
+        // The diagnostics describe the last environment, as after
+        // sequential calls.
+        assert_eq!(all.last_candidates(), one.last_candidates());
+        assert_eq!(all.imagined_advantage(), one.imagined_advantage());
+        assert_eq!(all.last_mean(), one.last_mean());
+    }
+    let mut cem = Cem::new(CemConfig::default(), 1, 0).unwrap();
+    let mut toy = Toy::new(xs.to_vec());
+    let obs = ObsBatch::from_parts(mm_planner::toy::spec(), vec![], xs.to_vec()).unwrap();
+    let e = cem
+        .plan_envs(&mut toy, &mut Idle, &[0, 1], &obs, 4, &mut [0.0; 2])
+        .unwrap_err();
+    assert!(e.to_string().contains("real observation rows"), "{e}");
+}

@@ -783,6 +783,36 @@ impl mm_core::WorldModel for Filtered {
         Ok(im.imagination)
     }
 
+    /// One imagination from the stacked beliefs of `envs` (each repeated
+    /// `batch` times): the products are `envs.len()` times taller than
+    /// [`imagine`](mm_core::WorldModel::imagine)'s, the latent samples drawn
+    /// row by row over the whole batch.
+    fn imagine_envs(
+        &mut self,
+        envs: &[usize],
+        actions: &[f32],
+        batch: usize,
+        horizon: usize,
+    ) -> mm_core::Result<mm_core::Imagination> {
+        let (d, sf) = (self.model.config.deter, self.model.config.stoch_flat());
+        let mut start = Belief {
+            len: 0,
+            deter: Vec::with_capacity(envs.len() * batch * d),
+            stoch: Vec::with_capacity(envs.len() * batch * sf),
+        };
+        for &env in envs {
+            let rows = self.row(env)?.repeat_rows(batch);
+            start.len += rows.len;
+            start.deter.extend_from_slice(&rows.deter);
+            start.stoch.extend_from_slice(&rows.stoch);
+        }
+        let im = self
+            .model
+            .imagine(&start, horizon, self.mode, Actions::Given(actions), false)
+            .map_err(core_err)?;
+        Ok(im.imagination)
+    }
+
     fn imagine_with_policy(
         &mut self,
         env: usize,

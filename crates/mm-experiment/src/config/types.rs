@@ -263,6 +263,12 @@ pub struct PlannerConfig {
     /// action; absent: always the plan. Needs `actor_candidate`.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub trust_margin: Option<f32>,
+    /// Plan the environments of a vector side by side, their candidates
+    /// imagined and valued in one batch (`mm_planner::Cem::plan_envs`):
+    /// the same search, its latent samples drawn in another order. Absent:
+    /// one environment after another.
+    #[serde(skip_serializing_if = "is_false")]
+    pub batch_envs: bool,
 }
 
 /// Where the planner's search starts (`[planner] init`).
@@ -302,6 +308,7 @@ impl Default for PlannerConfig {
             init: PlanInit::Rollout,
             actor_candidate: false,
             trust_margin: None,
+            batch_envs: false,
         }
     }
 }
