@@ -144,12 +144,60 @@ fn occupied_taps(input: &[f32], rows: usize, side: usize, mut f: impl FnMut(f32,
 /// direct, skipping empty cells, into `out` `[rows * side * side, c_out]`
 /// (which holds the bias).
 fn conv1_direct(input: &[f32], rows: usize, side: usize, w: &[f32], c_out: usize, out: &mut [f32]) {
-    occupied_taps(input, rows, side, |v, tap, pixel| {
-        let o = &mut out[pixel * c_out..][..c_out];
-        for (o, &wv) in o.iter_mut().zip(&w[tap * c_out..][..c_out]) {
-            *o += v * wv;
+    let cells = side * side;
+    for b in 0..rows {
+        let img = &input[b * cells..][..cells];
+        let o = &mut out[b * cells * c_out..][..cells * c_out];
+        // A map with many non-zero cells (a decoded one: occupancy
+        // probabilities) is gathered per output pixel with the sum in
+        // registers; a sparse 0/1 map is scattered from its occupied cells.
+        // Both add each output's terms in the same order (taps 0..9, the
+        // input cells in raster order), so they agree bit for bit.
+        let dense = img.iter().filter(|&&v| v != 0.0).count() * 4 > cells;
+        match (dense, c_out) {
+            (true, 8) => conv1_gather::<8>(img, side, w, o),
+            (true, 16) => conv1_gather::<16>(img, side, w, o),
+            (true, 32) => conv1_gather::<32>(img, side, w, o),
+            _ => occupied_taps(img, 1, side, |v, tap, pixel| {
+                let o = &mut o[pixel * c_out..][..c_out];
+                for (o, &wv) in o.iter_mut().zip(&w[tap * c_out..][..c_out]) {
+                    *o += v * wv;
+                }
+            }),
         }
-    });
+    }
+}
+
+/// [`conv1_direct`] for one map, gathered: each output pixel's `C`
+/// channels accumulate its non-zero input cells through taps 0..9 in
+/// order, on top of the bias already in `out`.
+fn conv1_gather<const C: usize>(img: &[f32], side: usize, w: &[f32], out: &mut [f32]) {
+    for y in 0..side {
+        for x in 0..side {
+            let o = &mut out[(y * side + x) * C..][..C];
+            let mut acc = [0.0f32; C];
+            acc.copy_from_slice(o);
+            for ky in 0..3 {
+                let Some(iy) = (y + ky).checked_sub(1).filter(|&v| v < side) else {
+                    continue;
+                };
+                for kx in 0..3 {
+                    let Some(ix) = (x + kx).checked_sub(1).filter(|&v| v < side) else {
+                        continue;
+                    };
+                    let v = img[iy * side + ix];
+                    if v == 0.0 {
+                        continue;
+                    }
+                    let wt = &w[(ky * 3 + kx) * C..][..C];
+                    for (a, &wv) in acc.iter_mut().zip(wt) {
+                        *a += v * wv;
+                    }
+                }
+            }
+            o.copy_from_slice(&acc);
+        }
+    }
 }
 
 /// The first convolution's weight gradient, direct: `dw[tap, co] += sum of
@@ -219,14 +267,8 @@ fn conv_stage(
         }
     }
     if conv.c_in == 1 {
-        conv1_direct(
-            input,
-            rows,
-            side,
-            &params[conv.weight.clone()],
-            c_out,
-            &mut s.conv,
-        );
+        let w = &params[conv.weight.clone()];
+        conv1_direct(input, rows, side, w, c_out, &mut s.conv);
     } else {
         im2col(input, rows, side, conv.c_in, &mut s.patches);
         matmul(
@@ -240,14 +282,28 @@ fn conv_stage(
             false,
         );
     }
-    let ps = conv.pooled();
+    pool(&s.conv, rows, side, conv.pooled(), c_out, pooled, argmax);
+}
+
+/// ReLU + 2x2 max pool of `conv` (`[rows, side, side, c_out]`) into
+/// `pooled` (`[rows, ps, ps, c_out]`), each maximum's window position in
+/// `argmax`.
+fn pool(
+    conv: &[f32],
+    rows: usize,
+    side: usize,
+    ps: usize,
+    c_out: usize,
+    pooled: &mut [f32],
+    argmax: &mut [u8],
+) {
     for b in 0..rows {
         for py in 0..ps {
             for px in 0..ps {
                 let at =
                     |dy: usize, dx: usize| ((b * side + 2 * py + dy) * side + 2 * px + dx) * c_out;
                 let o = ((b * ps + py) * ps + px) * c_out;
-                let cell = |dy, dx| &s.conv[at(dy, dx)..][..c_out];
+                let cell = |dy, dx| &conv[at(dy, dx)..][..c_out];
                 let (c0, c1, c2, c3) = (cell(0, 0), cell(0, 1), cell(1, 0), cell(1, 1));
                 let out = &mut pooled[o..o + c_out];
                 let arg = &mut argmax[o..o + c_out];
@@ -572,4 +628,54 @@ fn stage_backward<'s>(
     col2im(&dpatches, r, side, conv.c_in, &mut s.dinput);
     s.patches = dpatches;
     &s.dinput
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The first convolution gathered (dense maps) equals the scattered
+    /// one bit for bit, for every specialised width and a generic one, on
+    /// dense maps with some zeros and on a sparse 0/1 map.
+    #[test]
+    fn gathered_first_convolution_equals_the_scattered_one() {
+        let side = 7;
+        let cells = side * side;
+        let mut seed = 12345u32;
+        let mut next = || {
+            seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            (seed >> 8) as f32 / (1u32 << 24) as f32
+        };
+        for c_out in [8, 16, 32, 5] {
+            let w: Vec<f32> = (0..9 * c_out).map(|_| next() - 0.5).collect();
+            let bias: Vec<f32> = (0..c_out).map(|_| next() - 0.5).collect();
+            let dense: Vec<f32> = (0..cells)
+                .map(|_| {
+                    let v = next();
+                    if v < 0.1 { 0.0 } else { v }
+                })
+                .collect();
+            let sparse: Vec<f32> = (0..cells)
+                .map(|_| f32::from(u8::from(next() < 0.15)))
+                .collect();
+            let input = [dense, sparse].concat();
+            let start: Vec<f32> = (0..2 * cells).flat_map(|_| bias.clone()).collect();
+            let mut got = start.clone();
+            conv1_direct(&input, 2, side, &w, c_out, &mut got);
+            let mut want = start;
+            occupied_taps(&input, 2, side, |v, tap, pixel| {
+                for (o, &wv) in want[pixel * c_out..][..c_out]
+                    .iter_mut()
+                    .zip(&w[tap * c_out..][..c_out])
+                {
+                    *o += v * wv;
+                }
+            });
+            assert_eq!(
+                got.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                want.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                "c_out {c_out}"
+            );
+        }
+    }
 }
