@@ -35,7 +35,7 @@
 
 pub mod toy;
 
-use mm_core::{ActMode, ActionDistribution, ObsBatch, Policy, QFunction, WorldModel};
+use mm_core::{ActMode, ActionDistribution, Imagination, ObsBatch, Policy, QFunction, WorldModel};
 use rand::SeedableRng as _;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution as _, StandardNormal};
@@ -380,8 +380,6 @@ impl Cem {
         // 1. The actor seeds the search.
         self.seed_sequence(model, agent, env, obs, horizon)?;
         self.samples.resize(l * width, 0.0);
-        self.scores.resize(l, 0.0);
-        self.values.resize(l, 0.0);
         for _ in 0..self.config.iterations {
             // 2. Sample, imagine, score.
             for c in 0..l {
@@ -395,21 +393,7 @@ impl Cem {
                 }
             }
             let im = model.imagine(env, &self.samples, l, horizon)?;
-            self.final_actions.resize(l * ad, 0.0);
-            agent.act(
-                &im.final_obs,
-                ActMode::Deterministic,
-                &mut self.final_actions,
-            )?;
-            agent.q_values(&im.final_obs, &self.final_actions, &mut self.values)?;
-            returns(
-                &im.rewards,
-                &im.continues,
-                &self.values,
-                horizon,
-                self.config.gamma,
-                &mut self.scores,
-            );
+            self.score(agent, &im, horizon)?;
             // 3. Refit to the elites (finite returns only).
             top_k(&self.scores, self.config.elites, &mut self.elites);
             let finite = self
@@ -528,9 +512,6 @@ impl Cem {
         let mut searching = vec![true; n];
         let mut elites: Vec<Vec<usize>> = vec![Vec::new(); n];
         self.samples.resize(n * per_iter, 0.0);
-        self.scores.resize(n * l, 0.0);
-        self.values.resize(n * l, 0.0);
-        self.final_actions.resize(n * l * ad, 0.0);
         for it in 0..iterations {
             // 2. Sample every environment's candidates, imagine, score.
             for i in 0..n {
@@ -549,20 +530,7 @@ impl Cem {
                 }
             }
             let im = model.imagine_envs(envs, &self.samples, l, horizon)?;
-            agent.act(
-                &im.final_obs,
-                ActMode::Deterministic,
-                &mut self.final_actions,
-            )?;
-            agent.q_values(&im.final_obs, &self.final_actions, &mut self.values)?;
-            returns(
-                &im.rewards,
-                &im.continues,
-                &self.values,
-                horizon,
-                self.config.gamma,
-                &mut self.scores,
-            );
+            self.score(agent, &im, horizon)?;
             // 3. Refit each environment still searching to its elites.
             for i in 0..n {
                 if !searching[i] {
@@ -631,6 +599,35 @@ impl Cem {
             .extend_from_slice(&actors[last * width..]);
         self.elites = std::mem::take(&mut elites[last]);
         Ok(outcomes)
+    }
+
+    /// Equation 8's score of every imagined candidate into `self.scores`:
+    /// its discounted predicted rewards plus the critic's value of the
+    /// actor's action at its last imagined observation.
+    fn score<A: Policy + QFunction + ?Sized>(
+        &mut self,
+        agent: &mut A,
+        im: &Imagination,
+        horizon: usize,
+    ) -> Result<()> {
+        self.final_actions.resize(im.batch * self.action_dim, 0.0);
+        self.values.resize(im.batch, 0.0);
+        self.scores.resize(im.batch, 0.0);
+        agent.act(
+            &im.final_obs,
+            ActMode::Deterministic,
+            &mut self.final_actions,
+        )?;
+        agent.q_values(&im.final_obs, &self.final_actions, &mut self.values)?;
+        returns(
+            &im.rewards,
+            &im.continues,
+            &self.values,
+            horizon,
+            self.config.gamma,
+            &mut self.scores,
+        );
+        Ok(())
     }
 
     /// The actor's sequence and the initial mean and spread
