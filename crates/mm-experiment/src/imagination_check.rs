@@ -406,7 +406,7 @@ pub fn rssm_imagination(
     let mut results = std::thread::scope(|s| {
         let mut index = 0;
         for r in &recorded {
-            for (label, aes) in [("AES", r.aes.clone()), ("uniform", None)] {
+            for (label, aes) in [("AES", r.aes), ("uniform", None)] {
                 if !budget.windows.iter().any(|w| w.eq_ignore_ascii_case(label)) {
                     continue;
                 }
