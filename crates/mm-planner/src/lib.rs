@@ -294,6 +294,24 @@ pub fn returns(
     }
 }
 
+/// A planning call's inputs: a horizon of at least one step and the
+/// `(what, expected, got)` value counts of its buffers.
+fn check_inputs(horizon: usize, shapes: [(&'static str, usize, usize); 2]) -> Result<()> {
+    if horizon == 0 {
+        return Err(Error::Config("planning horizon must be at least 1".into()));
+    }
+    for (what, expected, got) in shapes {
+        if expected != got {
+            return Err(Error::Shape {
+                what,
+                expected,
+                got,
+            });
+        }
+    }
+    Ok(())
+}
+
 /// The planner's state: its RNG and reused buffers.
 #[derive(Debug)]
 pub struct Cem {
@@ -361,21 +379,13 @@ impl Cem {
         out: &mut [f32],
     ) -> Result<PlanOutcome> {
         let (l, ad) = (self.config.candidates, self.action_dim);
-        if horizon == 0 {
-            return Err(Error::Config("planning horizon must be at least 1".into()));
-        }
-        for (what, expected, got) in [
-            ("planned action", ad, out.len()),
-            ("real observation rows", 1, obs.len()),
-        ] {
-            if expected != got {
-                return Err(Error::Shape {
-                    what,
-                    expected,
-                    got,
-                });
-            }
-        }
+        check_inputs(
+            horizon,
+            [
+                ("planned action", ad, out.len()),
+                ("real observation rows", 1, obs.len()),
+            ],
+        )?;
         let width = horizon * ad;
         // 1. The actor seeds the search.
         self.seed_sequence(model, agent, env, obs, horizon)?;
@@ -416,22 +426,13 @@ impl Cem {
             );
         }
         // 4. The first action of the final mean, if trusted.
-        if !self.mean[..ad].iter().all(|m| m.is_finite()) {
-            return Ok(PlanOutcome::NotFinite);
-        }
-        if let Some(margin) = self.config.trust_margin {
-            let trusted = self.imagined_advantage().is_some_and(|a| a >= margin);
-            if !trusted {
-                for (o, a) in out.iter_mut().zip(&self.actor_sequence[..ad]) {
-                    *o = a.clamp(-1.0, 1.0);
-                }
-                return Ok(PlanOutcome::Declined);
-            }
-        }
-        for (o, m) in out.iter_mut().zip(&self.mean[..ad]) {
-            *o = m.clamp(-1.0, 1.0);
-        }
-        Ok(PlanOutcome::Planned)
+        Ok(self.first_action(
+            &self.mean,
+            &self.actor_sequence,
+            &self.scores,
+            &self.elites,
+            out,
+        ))
     }
 
     /// Plans for the environments `envs` (row `i` of `obs` is `envs[i]`'s
@@ -459,21 +460,13 @@ impl Cem {
         out: &mut [f32],
     ) -> Result<Vec<PlanOutcome>> {
         let (l, ad, n) = (self.config.candidates, self.action_dim, envs.len());
-        if horizon == 0 {
-            return Err(Error::Config("planning horizon must be at least 1".into()));
-        }
-        for (what, expected, got) in [
-            ("planned actions", n * ad, out.len()),
-            ("real observation rows", n, obs.len()),
-        ] {
-            if expected != got {
-                return Err(Error::Shape {
-                    what,
-                    expected,
-                    got,
-                });
-            }
-        }
+        check_inputs(
+            horizon,
+            [
+                ("planned actions", n * ad, out.len()),
+                ("real observation rows", n, obs.len()),
+            ],
+        )?;
         if n == 0 {
             return Ok(Vec::new());
         }
@@ -562,29 +555,13 @@ impl Cem {
             if !searching[i] {
                 continue;
             }
-            let mean = &means[i * width..][..width];
-            let o = &mut out[i * ad..(i + 1) * ad];
-            if !mean[..ad].iter().all(|m| m.is_finite()) {
-                outcomes[i] = PlanOutcome::NotFinite;
-                continue;
-            }
-            if let Some(margin) = self.config.trust_margin {
-                let advantage = Self::advantage(
-                    self.config.actor_candidate,
-                    &self.scores[i * l..][..l],
-                    &elites[i],
-                );
-                if !advantage.is_some_and(|a| a >= margin) {
-                    for (o, a) in o.iter_mut().zip(&actors[i * width..][..ad]) {
-                        *o = a.clamp(-1.0, 1.0);
-                    }
-                    outcomes[i] = PlanOutcome::Declined;
-                    continue;
-                }
-            }
-            for (o, m) in o.iter_mut().zip(&mean[..ad]) {
-                *o = m.clamp(-1.0, 1.0);
-            }
+            outcomes[i] = self.first_action(
+                &means[i * width..][..width],
+                &actors[i * width..][..width],
+                &self.scores[i * l..][..l],
+                &elites[i],
+                &mut out[i * ad..(i + 1) * ad],
+            );
         }
         // The last environment's search, for the diagnostics.
         let last = n - 1;
@@ -599,6 +576,39 @@ impl Cem {
             .extend_from_slice(&actors[last * width..]);
         self.elites = std::mem::take(&mut elites[last]);
         Ok(outcomes)
+    }
+
+    /// Step 4 of one environment's search: the first action of its final
+    /// `mean` into `out`, unless that is not finite
+    /// ([`PlanOutcome::NotFinite`], `out` untouched) or a trust margin is
+    /// set and the last iteration's elites (`scores`, `elites`) do not
+    /// clear the actor's sequence by it (the actor's first action,
+    /// [`PlanOutcome::Declined`]).
+    fn first_action(
+        &self,
+        mean: &[f32],
+        actor: &[f32],
+        scores: &[f32],
+        elites: &[usize],
+        out: &mut [f32],
+    ) -> PlanOutcome {
+        let ad = self.action_dim;
+        if !mean[..ad].iter().all(|m| m.is_finite()) {
+            return PlanOutcome::NotFinite;
+        }
+        if let Some(margin) = self.config.trust_margin {
+            let advantage = Self::advantage(self.config.actor_candidate, scores, elites);
+            if !advantage.is_some_and(|a| a >= margin) {
+                for (o, a) in out.iter_mut().zip(&actor[..ad]) {
+                    *o = a.clamp(-1.0, 1.0);
+                }
+                return PlanOutcome::Declined;
+            }
+        }
+        for (o, m) in out.iter_mut().zip(&mean[..ad]) {
+            *o = m.clamp(-1.0, 1.0);
+        }
+        PlanOutcome::Planned
     }
 
     /// Equation 8's score of every imagined candidate into `self.scores`:

@@ -775,12 +775,7 @@ impl mm_core::WorldModel for Filtered {
         batch: usize,
         horizon: usize,
     ) -> mm_core::Result<mm_core::Imagination> {
-        let start = self.row(env)?.repeat_rows(batch);
-        let im = self
-            .model
-            .imagine(&start, horizon, self.mode, Actions::Given(actions), false)
-            .map_err(core_err)?;
-        Ok(im.imagination)
+        self.imagine_envs(&[env], actions, batch, horizon)
     }
 
     /// One imagination from the stacked beliefs of `envs` (each repeated
