@@ -17,6 +17,7 @@ use mm_replay::aes::AesConfig;
 use mm_replay::{Store, StoreConfig, WindowConfig};
 use mm_rssm::{Actions, Belief, ImaginationMode, RssmConfig, WorldModel};
 use rand::SeedableRng as _;
+use rayon::prelude::*;
 use rand_chacha::ChaCha8Rng;
 
 /// Training episodes per scene by default (seeds 1000..), held-out ones
@@ -489,7 +490,7 @@ fn record_scene(
 ) -> Result<Recorded, String> {
     let r = budget.resolve(configs, scene)?;
     let c = &r.config;
-    let mut env = MmEnv::new(c.env.clone(), c.scene.clone(), c.eval.failure_threshold)
+    let env = MmEnv::new(c.env.clone(), c.scene.clone(), c.eval.failure_threshold)
         .map_err(|e| e.to_string())?;
     let spec = env.spec().obs;
     // The model's sizes are checked before minutes of recording.
@@ -527,17 +528,26 @@ fn record_scene(
         &format!("{scene}: recording"),
         "episodes",
     );
-    let mut one = |seed| {
-        bar.inc(1);
-        record(&mut env, seed)
+    // Each episode on a fresh simulator, in parallel: an episode depends
+    // on its seed alone, not on the number of threads.
+    let bar = std::sync::Mutex::new(bar);
+    let one = |seed: u64| {
+        let mut env = MmEnv::new(c.env.clone(), c.scene.clone(), c.eval.failure_threshold)
+            .map_err(|e| e.to_string())?;
+        let episode = record(&mut env, seed);
+        bar.lock().map_err(|_| "a recording thread panicked".to_owned())?.inc(1);
+        episode
     };
-    let train: Vec<Episode> = (0..budget.episodes)
-        .map(|i| one(1000 + i))
+    let seeds = |first: u64, n: u64| (first..first + n).into_par_iter();
+    let train: Vec<Episode> = seeds(1000, budget.episodes)
+        .map(one)
         .collect::<Result<_, _>>()?;
-    let test: Vec<Episode> = (0..budget.test_episodes)
-        .map(|i| one(2000 + i))
+    let test: Vec<Episode> = seeds(2000, budget.test_episodes)
+        .map(one)
         .collect::<Result<_, _>>()?;
-    bar.finish();
+    bar.into_inner()
+        .map_err(|_| "a recording thread panicked".to_owned())?
+        .finish();
     let transitions: usize = train.iter().map(Episode::len).sum();
     bars.print(&format!(
         "\n## {scene}: {transitions} training transitions, {} held out",
