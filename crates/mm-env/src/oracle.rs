@@ -90,11 +90,22 @@ fn turn_drive_turn(a: &BasePose, b: &BasePose, vmax: f64, wmax: f64) -> f64 {
 /// Cost of driving from `a` to `b` in `layers` layers of `LAYER` steps:
 /// distance, turning and sideways motion, and a steep penalty for every
 /// second the turn-drive-turn manoeuvre needs beyond the time available.
-fn transition_cost(a: &BasePose, b: &BasePose, layers: f64, vmax: f64, wmax: f64, dt: f64) -> f64 {
+/// `a_sin_cos` is `a.yaw.sin_cos()`, computed once per predecessor by the
+/// caller (the dynamic programme's hot loop).
+fn transition_cost(
+    a: &BasePose,
+    a_sin_cos: (f64, f64),
+    b: &BasePose,
+    layers: f64,
+    vmax: f64,
+    wmax: f64,
+    dt: f64,
+) -> f64 {
     let (dx, dy) = (b.x - a.x, b.y - a.y);
     let dist = (dx * dx + dy * dy).sqrt();
     let turn = wrap_angle(b.yaw - a.yaw).abs();
-    let lateral = (-dx * a.yaw.sin() + dy * a.yaw.cos()).abs();
+    let (sin, cos) = a_sin_cos;
+    let lateral = (-dx * sin + dy * cos).abs();
     let budget = layers * LAYER as f64 * dt;
     let over = (turn_drive_turn(a, b, vmax, wmax) - budget).max(0.0);
     dist + 0.3 * turn + 0.5 * lateral + 50.0 * over
@@ -202,6 +213,10 @@ impl MmEnv {
             // alone reaches the best found.
             let mut order: Vec<usize> = (0..prev.len()).collect();
             order.sort_by(|&a, &b| prev[a].1.total_cmp(&prev[b].1));
+            let headings: Vec<(f64, f64)> = prev
+                .iter()
+                .map(|(p, _, _)| (p.yaw.sin(), p.yaw.cos()))
+                .collect();
             let layer: Vec<(BasePose, f64, usize)> = poses
                 .iter()
                 .map(|c| {
@@ -215,7 +230,7 @@ impl MmEnv {
                         if lower >= cost {
                             continue;
                         }
-                        let total = acc + transition_cost(p, c, span, vmax, wmax, dt);
+                        let total = acc + transition_cost(p, headings[i], c, span, vmax, wmax, dt);
                         if total < cost {
                             (best, cost) = (i, total);
                         }
