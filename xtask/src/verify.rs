@@ -80,6 +80,11 @@ const CHECKS: &[Check] = &[
         run: |_| crate::verify_sac::sac_pendulum_check(),
     },
     Check {
+        name: "dreamer-pendulum",
+        about: "Dreamer V3 (world model + actor-critic in imagination) on Pendulum-v1, 20,000 steps x 3 seeds: mean final evaluation return >= -250",
+        run: |_| crate::verify_dreamer::dreamer_pendulum_check(),
+    },
+    Check {
         name: "rssm-imagination",
         about: "world model on recorded episodes (AES and uniform windows, cross-room and dynamic-scene): 8-step open-loop imagination beats copying the last map and state",
         run: |args| {

@@ -17,8 +17,8 @@ use mm_replay::aes::AesConfig;
 use mm_replay::{Store, StoreConfig, WindowConfig};
 use mm_rssm::{Actions, Belief, ImaginationMode, RssmConfig, WorldModel};
 use rand::SeedableRng as _;
-use rayon::prelude::*;
 use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
 
 /// Training episodes per scene by default (seeds 1000..), held-out ones
 /// (2000..).
@@ -535,7 +535,9 @@ fn record_scene(
         let mut env = MmEnv::new(c.env.clone(), c.scene.clone(), c.eval.failure_threshold)
             .map_err(|e| e.to_string())?;
         let episode = record(&mut env, seed);
-        bar.lock().map_err(|_| "a recording thread panicked".to_owned())?.inc(1);
+        bar.lock()
+            .map_err(|_| "a recording thread panicked".to_owned())?
+            .inc(1);
         episode
     };
     let seeds = |first: u64, n: u64| (first..first + n).into_par_iter();

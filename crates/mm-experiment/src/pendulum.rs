@@ -1,8 +1,8 @@
-//! SAC on Pendulum-v1: the known-answer check of the learner
-//! (`cargo xtask verify sac-pendulum`).
+//! The learners on Pendulum-v1: their known-answer checks
+//! (`cargo xtask verify sac-pendulum`, `cargo xtask verify dreamer-pendulum`).
 
 use mm_core::{EpisodeMetrics, Pendulum, SequentialVecEnv};
-use mm_method::SacAgent;
+use mm_method::{DreamerAgent, DreamerSettings, SacAgent};
 use mm_nn::{LrSchedule, MapEncoderConfig};
 use mm_sac::{SacAgentConfig, SacConfig};
 
@@ -77,10 +77,134 @@ pub fn sac_pendulum(
     )
 }
 
+/// Dreamer V3 on Pendulum-v1, sized for this machine (the reference's
+/// smallest model, `size1m`, has MLPs of 64 units and 4-class latents):
+/// a world model of `deter` 128, hidden 64, 8 x 8 categorical latents on
+/// the 3-value state (no map), actor and critic of 3 x 64, 16 windows of
+/// 32 steps per update, one update every 2 environment steps after 1,000
+/// random ones (a train ratio of 264 replayed steps per environment step;
+/// the reference's proprioceptive DMC runs use 512), imagination of 15
+/// steps from 128 of the batch's 528 posterior states (the reference
+/// starts from every one), the actor and critic at a learning rate of
+/// 1e-4 (the reference's 4e-5 over about ten times the updates). The
+/// reference's other behaviour settings
+/// ([`mm_dreamer::ActorCriticConfig::dreamer`]).
+pub fn pendulum_dreamer() -> (
+    mm_rssm::RssmConfig,
+    mm_dreamer::ActorCriticConfig,
+    DreamerSettings,
+) {
+    let mut wm = mm_rssm::RssmConfig::cpu_default(0, 3, 1);
+    wm.encoder = MapEncoderConfig {
+        map_side: 0,
+        channels: [1, 1, 1],
+        state_dim: 3,
+        hidden: vec![64],
+        output: 64,
+        layer_norm: true,
+    };
+    wm.deter = 128;
+    wm.hidden = 64;
+    wm.stoch = 8;
+    wm.classes = 8;
+    wm.map_decoder = mm_rssm::MapDecoderKind::Mlp;
+    wm.train_engine = mm_rssm::TrainEngine::Cpu;
+    wm.lr = LrSchedule::constant(3e-4);
+    let mut ac = mm_dreamer::ActorCriticConfig::dreamer(wm.feature_dim(), 1, 64);
+    ac.lr = 1e-4;
+    let settings = DreamerSettings {
+        batch: 16,
+        updates_per_step: 0.5,
+        warmup_steps: 1_000,
+        max_starts: 128,
+    };
+    (wm, ac, settings)
+}
+
+/// Windows of the Dreamer pendulum check.
+const PENDULUM_WINDOW: usize = 32;
+
+/// Trains Dreamer V3 on Pendulum-v1 ([`pendulum_dreamer`]) for
+/// `env_steps` steps with `seed`, evaluating `eval_episodes`
+/// deterministic episodes every `eval_every` steps (the actor's mean on
+/// the filtered belief). Returns the curve (the last point is the final
+/// evaluation) and where the time went.
+pub fn dreamer_pendulum(
+    seed: u64,
+    env_steps: u64,
+    eval_every: u64,
+    eval_episodes: usize,
+    progress: impl FnMut(&Progress),
+) -> mm_core::Result<(Vec<CurvePoint>, mm_method::DreamerTiming)> {
+    use rand::SeedableRng as _;
+    let (wm_config, ac_config, settings) = pendulum_dreamer();
+    let store = mm_replay::Store::new(mm_replay::StoreConfig {
+        capacity: env_steps.max(1) as usize,
+        map_cells: 0,
+        state_dim: 3,
+        action_dim: 1,
+        windows: Some(mm_replay::WindowConfig {
+            length: PENDULUM_WINDOW,
+            aes: None,
+        }),
+    })
+    .map_err(mm_core::Error::other)?;
+    let world_model = mm_rssm::WorldModel::new(wm_config, mm_core::derive_seed(seed, &[1]))
+        .map_err(mm_core::Error::other)?;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(mm_core::derive_seed(seed, &[2]));
+    let ac = mm_dreamer::ActorCritic::new(ac_config, &mut rng)?;
+    let slots = eval_episodes.clamp(1, 10);
+    let mut agent = DreamerAgent::new(
+        mm_replay::Experience::new(store),
+        world_model,
+        ac,
+        settings,
+        slots,
+        seed,
+    )?;
+    let mut env = SequentialVecEnv::new(vec![Pendulum::new()], seed);
+    let seeds: Vec<u64> = (0..eval_episodes).map(|i| eval_seed(seed, i)).collect();
+    let mut eval_envs: Vec<Pendulum> = (0..slots).map(|_| Pendulum::new()).collect();
+    let curve = train(
+        &mut agent,
+        &mut env,
+        TrainPlan {
+            env_steps,
+            eval_every,
+            ..TrainPlan::default()
+        },
+        |agent| {
+            agent.set_evaluating(true);
+            let result = evaluate_policy(agent, &mut eval_envs, &seeds);
+            agent.set_evaluating(false);
+            result
+        },
+        progress,
+    )?;
+    Ok((curve, agent.timing()))
+}
+
 /// Mean return of evaluation episodes.
 pub fn mean_return(metrics: &[EpisodeMetrics]) -> f64 {
     if metrics.is_empty() {
         return f64::NAN;
     }
     metrics.iter().map(|m| m.episode_return).sum::<f64>() / metrics.len() as f64
+}
+
+#[cfg(test)]
+#[expect(clippy::unwrap_used, reason = "tests")]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn dreamer_learns_on_pendulum_end_to_end() {
+        // A short run: random steps, then world-model and actor-critic
+        // updates; the curve's returns are finite pendulum returns.
+        let (curve, timing) = dreamer_pendulum(0, 1_400, 1_400, 2, |_| {}).unwrap();
+        assert_eq!(timing.updates, 200);
+        let last = curve.last().unwrap();
+        let r = mean_return(&last.metrics);
+        assert!(r.is_finite() && (-3_300.0..=0.0).contains(&r), "{r}");
+    }
 }

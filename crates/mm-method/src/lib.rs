@@ -10,12 +10,19 @@
 //!   and in evaluation; the ablations of Table 4 are its switches
 //!   ([`OursSettings`], the store's [`mm_replay::WindowConfig`]).
 //!
+//! - [`DreamerAgent`]: the Dreamer V3 baseline, the RSSM on uniform
+//!   windows of its store and an actor and critic learning in its
+//!   imagination (`mm-dreamer`), acting with the actor on the filtered
+//!   belief.
+//!
 //! Each agent owns its [`mm_replay::Experience`] and lends it to its
 //! learners: data flows env -> loop -> method -> store -> learners ->
 //! planner.
 
+mod dreamer;
 mod ours;
 mod sac_agent;
 
+pub use dreamer::{DreamerAgent, DreamerSettings, DreamerTiming};
 pub use ours::{LastPlan, OursAgent, OursSettings, Timing};
 pub use sac_agent::SacAgent;

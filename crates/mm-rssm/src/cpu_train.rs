@@ -25,6 +25,7 @@ use rand::Rng;
 
 use crate::dist::sample_one_hot;
 use crate::model::{RssmNet, head_config as head};
+use crate::world_model::Belief;
 use crate::{Error, MapDecoderKind, Result, RssmConfig, TrainStats};
 use mm_replay::WindowBatch;
 
@@ -85,6 +86,7 @@ impl Losses {
                     self.per_step[w * steps + j + 1] * batch.valid[i]
                 })
                 .collect(),
+            posterior: None,
         }
     }
 }
@@ -593,6 +595,34 @@ impl CpuTrainer {
         }
         self.enc.backward(p, &mut g[..], &mut t.enc, &de)?;
         Ok(out)
+    }
+
+    /// The posterior states `(h, z)` of the last
+    /// [`CpuTrainer::loss_and_grads`], one row per (window, step) in
+    /// window-major order (`batch * steps` rows).
+    pub(crate) fn posterior(
+        &self,
+        batch: usize,
+        steps: usize,
+        deter: usize,
+        stoch_flat: usize,
+    ) -> Belief {
+        let t = &self.tapes;
+        let (mut h, mut z) = (
+            Vec::with_capacity(batch * steps * deter),
+            Vec::with_capacity(batch * steps * stoch_flat),
+        );
+        for w in 0..batch {
+            for step in 0..steps {
+                h.extend_from_slice(&t.h[step][w * deter..][..deter]);
+                z.extend_from_slice(&t.z[step][w * stoch_flat..][..stoch_flat]);
+            }
+        }
+        Belief {
+            len: batch * steps,
+            deter: h,
+            stoch: z,
+        }
     }
 
     /// One Adam step on the gradients of the last

@@ -45,4 +45,6 @@ pub use config::{ImaginationMode, LossScales, MapDecoderKind, RssmConfig, TrainE
 pub use error::{Error, Result};
 pub use model::RssmNet;
 pub use params::RssmParams;
-pub use world_model::{Actions, Belief, Filtered, Imagined, Inference, TrainStats, WorldModel};
+pub use world_model::{
+    Actions, Belief, FeaturePolicy, Filtered, Imagined, Inference, TrainStats, WorldModel,
+};

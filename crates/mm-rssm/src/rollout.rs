@@ -127,8 +127,15 @@ pub(crate) fn imagine(
         },
         steps: Vec::new(),
         belief: start.clone(),
+        features: Vec::new(),
     };
     let (mut feat, mut probs) = (Vec::new(), Vec::new());
+    let on_features = matches!(actions, Actions::Features(_));
+    if on_features {
+        out.features.reserve((horizon + 1) * n * (d + sf));
+        cat_rows(&h, d, &z, sf, n, &mut feat);
+        out.features.extend_from_slice(&feat);
+    }
     let (mut rewards, mut conts) = (Vec::new(), Vec::new());
     let mut step_actions = vec![0.0f32; n * ad];
     let mut obs_now: Option<ObsBatch> = None;
@@ -149,6 +156,13 @@ pub(crate) fn imagine(
                     }
                 };
                 policy(&obs, &mut step_actions)?;
+                check_len("imagine: policy actions", n * ad, step_actions.len())?;
+            }
+            Actions::Features(policy) => {
+                // The features of this step are the last block kept.
+                let block = n * (d + sf);
+                let from = out.features.len() - block;
+                policy(&out.features[from..], &mut step_actions)?;
                 check_len("imagine: policy actions", n * ad, step_actions.len())?;
             }
         }
@@ -175,6 +189,9 @@ pub(crate) fn imagine(
             }
         };
         cat_rows(&h, d, &z, sf, n, &mut feat);
+        if on_features {
+            out.features.extend_from_slice(&feat);
+        }
         k.reward_cont(&feat, n, &mut rewards, &mut conts)?;
         for r in 0..n {
             out.imagination.rewards[r * horizon + step] = rewards[r];

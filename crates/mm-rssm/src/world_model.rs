@@ -38,6 +38,11 @@ pub struct TrainStats {
     /// Each transition's loss, `[batch, length]` (0 on padding): the
     /// world model's prediction error `P_per` for AES.
     pub per_transition: Vec<f32>,
+    /// With [`WorldModel::set_keep_posterior`]: the posterior states of
+    /// every real (window, step) of the batch (padding left out), in
+    /// window-major order, step 0 the window's first observation (where
+    /// Dreamer V3 starts its imagined rollouts); `None` otherwise.
+    pub posterior: Option<Belief>,
 }
 
 /// The filtered model state `(h, z)` of some environments (or imagined
@@ -76,6 +81,10 @@ impl Belief {
     }
 }
 
+/// A policy on model features, `(features [rows, feature_dim], actions out
+/// [rows, action_dim])` ([`Actions::Features`]).
+pub type FeaturePolicy<'a> = dyn FnMut(&[f32], &mut [f32]) -> Result<()> + 'a;
+
 /// Where the actions of an imagined rollout come from.
 pub enum Actions<'a> {
     /// Given sequences, `[rows, horizon, action_dim]`.
@@ -84,6 +93,11 @@ pub enum Actions<'a> {
     /// (including the start): `(observations, actions out [rows,
     /// action_dim])`.
     Policy(&'a mut dyn FnMut(&ObsBatch, &mut [f32]) -> Result<()>),
+    /// A policy on the model state of every imagined step (including the
+    /// start): `(features [rows, deter + stoch * classes], actions out
+    /// [rows, action_dim])`, Dreamer V3's actor. The features of every
+    /// step come back in [`Imagined::features`].
+    Features(&'a mut FeaturePolicy<'a>),
 }
 
 impl std::fmt::Debug for Actions<'_> {
@@ -91,6 +105,7 @@ impl std::fmt::Debug for Actions<'_> {
         match self {
             Actions::Given(a) => f.debug_tuple("Given").field(&a.len()).finish(),
             Actions::Policy(_) => f.write_str("Policy(..)"),
+            Actions::Features(_) => f.write_str("Features(..)"),
         }
     }
 }
@@ -109,6 +124,10 @@ pub struct Imagined {
     pub steps: Vec<ObsBatch>,
     /// The model state after the last step.
     pub belief: Belief,
+    /// With [`Actions::Features`]: the features of the start and of every
+    /// imagined step, `horizon + 1` blocks of `[rows, deter + stoch *
+    /// classes]` (step-major); empty otherwise.
+    pub features: Vec<f32>,
 }
 
 /// A recurrent state-space world model with its optimiser.
@@ -133,6 +152,9 @@ pub struct WorldModel {
     /// The CPU training path's parameters and Adam
     /// ([`TrainEngine::Cpu`]), built from the networks at the first step.
     cpu: Option<Box<CpuTrainer>>,
+    /// Whether training steps report their posterior states
+    /// ([`TrainStats::posterior`]).
+    keep_posterior: bool,
 }
 
 /// Which implementation filters and imagines.
@@ -144,6 +166,29 @@ pub enum Inference {
     Cpu,
     /// burn's tensor ops (the route to a GPU backend).
     Burn,
+}
+
+/// The rows of `belief` whose `real` flag is set (a window's padding
+/// dropped).
+fn real_rows(belief: Belief, real: &[f32]) -> Belief {
+    if real.iter().all(|&r| r > 0.0) {
+        return belief;
+    }
+    let n = belief.len.max(1);
+    let (dw, sw) = (belief.deter.len() / n, belief.stoch.len() / n);
+    let mut out = Belief {
+        len: 0,
+        deter: Vec::new(),
+        stoch: Vec::new(),
+    };
+    for (i, _) in real.iter().enumerate().filter(|(_, r)| **r > 0.0) {
+        out.deter
+            .extend_from_slice(&belief.deter[i * dw..(i + 1) * dw]);
+        out.stoch
+            .extend_from_slice(&belief.stoch[i * sw..(i + 1) * sw]);
+        out.len += 1;
+    }
+    out
 }
 
 /// The error of a CPU inference copy missing after it was built.
@@ -207,8 +252,29 @@ impl WorldModel {
             fast: None,
             scratch: Scratch::default(),
             cpu: None,
+            keep_posterior: false,
             config,
         })
+    }
+
+    /// Whether each training step reports the posterior states of its
+    /// batch ([`TrainStats::posterior`]; off by default: a copy of
+    /// `batch * (length + 1)` model states per step).
+    pub fn set_keep_posterior(&mut self, on: bool) {
+        self.keep_posterior = on;
+    }
+
+    /// The features `[h, z]` of each row of `belief` (`len` rows of
+    /// `deter + stoch_flat` values): what the decoders, and Dreamer V3's
+    /// actor and critic, read.
+    pub fn features(&self, belief: &Belief) -> Result<Vec<f32>> {
+        let c = &self.config;
+        let (d, sf, n) = (c.deter, c.stoch_flat(), belief.len);
+        check_len("features: h", n * d, belief.deter.len())?;
+        check_len("features: z", n * sf, belief.stoch.len())?;
+        let mut feat = Vec::with_capacity(n * (d + sf));
+        cat_rows(&belief.deter, d, &belief.stoch, sf, n, &mut feat);
+        Ok(feat)
     }
 
     /// The config.
@@ -433,6 +499,10 @@ impl WorldModel {
         // [b, steps, .] -> [b * steps, .] in window-major order.
         let h_all: Tensor<3> = Tensor::stack(hs, 1);
         let z_all: Tensor<3> = Tensor::stack(zs, 1);
+        let (h_all_kept, z_all_kept) = (
+            h_all.clone().detach().reshape([n, d]),
+            z_all.clone().detach().reshape([n, c.stoch_flat()]),
+        );
         let feat = Tensor::cat(vec![h_all, z_all], 2).reshape([n, c.feature_dim()]);
         let post_all: Tensor<4> = Tensor::stack(posts, 1);
         let prior_all: Tensor<4> = Tensor::stack(priors, 1);
@@ -483,7 +553,22 @@ impl WorldModel {
             kl: to_vec(kl_raw),
             per_step: to_vec(per_step.detach()),
         };
-        let stats = losses.stats(batch, &real_step, &reward_mask);
+        let mut stats = losses.stats(batch, &real_step, &reward_mask);
+        if self.keep_posterior {
+            // The straight-through samples are one-hot up to float
+            // rounding (`sample + p - sg(p)`): exact one-hot rows, as the
+            // CPU path keeps them.
+            let h_rows = to_vec(h_all_kept);
+            let z_rows: Vec<f32> = to_vec(z_all_kept).iter().map(|v| v.round()).collect();
+            stats.posterior = Some(real_rows(
+                Belief {
+                    len: n,
+                    deter: h_rows,
+                    stoch: z_rows,
+                },
+                &real_step,
+            ));
+        }
         match self.opt.minimise("world model", loss, net.clone()) {
             Ok(updated) => self.net = Some(updated),
             Err(e) => {
@@ -520,7 +605,12 @@ impl WorldModel {
             });
         }
         cpu.apply()?;
-        let stats = losses.stats(batch, real_step, targets.reward_mask);
+        let mut stats = losses.stats(batch, real_step, targets.reward_mask);
+        if self.keep_posterior {
+            let c = &self.config;
+            let all = cpu.posterior(targets.batch, targets.steps, c.deter, c.stoch_flat());
+            stats.posterior = Some(real_rows(all, real_step));
+        }
         let Some(net) = self.net.take() else {
             unreachable!("the world model's network is in place between calls")
         };

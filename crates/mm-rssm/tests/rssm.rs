@@ -8,7 +8,7 @@ use mm_nn::LrSchedule;
 use mm_replay::{Store, StoreConfig, WindowBatch, WindowConfig};
 use mm_rssm::dist::{categorical_kl, kl_losses, unimix_probs};
 use mm_rssm::{
-    Actions, Error, ImaginationMode, MapDecoderKind, RssmConfig, TrainEngine, WorldModel,
+    Actions, Belief, Error, ImaginationMode, MapDecoderKind, RssmConfig, TrainEngine, WorldModel,
 };
 use rand::{RngExt as _, SeedableRng as _};
 use rand_chacha::ChaCha8Rng;
@@ -807,4 +807,72 @@ fn the_cpu_engine_refuses_the_conv_decoder() {
     };
     let e = WorldModel::new(c, 0).unwrap_err();
     assert!(e.to_string().contains("map_decoder = \"mlp\""), "{e}");
+}
+
+/// A policy on the model's features (Dreamer V3's actor) sees the start's
+/// features and then every imagined step's, which come back in
+/// `Imagined::features`; with the same actions given instead, the same
+/// rollout (same generator state) predicts the same rewards. The training
+/// step's posterior states cover every real step of the batch, each
+/// finite, one-hot in `z`.
+#[test]
+fn a_feature_policy_sees_every_imagined_state_and_training_reports_posteriors() {
+    let mut m = WorldModel::new(config(), 21).unwrap();
+    m.set_keep_posterior(true);
+    let b = batch(6);
+    let stats = m.train_step(&b).unwrap();
+    let post = stats.posterior.expect("posterior kept");
+    let real = b.batch + b.valid.iter().filter(|&&v| v > 0.0).count();
+    assert_eq!(post.len, real);
+    let c = m.config().clone();
+    let (f, sf) = (c.feature_dim(), c.stoch_flat());
+    assert_eq!(post.deter.len(), real * c.deter);
+    assert!(post.deter.iter().all(|v| v.is_finite()));
+    for row in post.stoch.chunks_exact(sf) {
+        let ones = row.iter().filter(|&&v| v == 1.0).count();
+        assert_eq!(ones, c.stoch, "one class per latent");
+    }
+    let start = Belief {
+        len: 3,
+        deter: post.deter[..3 * c.deter].to_vec(),
+        stoch: post.stoch[..3 * sf].to_vec(),
+    };
+    let horizon = 4;
+    let mut seen: Vec<Vec<f32>> = Vec::new();
+    let mut policy = |feat: &[f32], out: &mut [f32]| -> mm_rssm::Result<()> {
+        seen.push(feat.to_vec());
+        for (r, a) in out.chunks_exact_mut(2).enumerate() {
+            a[0] = feat[r * f].tanh();
+            a[1] = -0.3;
+        }
+        Ok(())
+    };
+    let mut twin = WorldModel::new(config(), 21).unwrap();
+    twin.train_step(&b).unwrap();
+    let by_features = m
+        .imagine(
+            &start,
+            horizon,
+            ImaginationMode::Latent,
+            Actions::Features(&mut policy),
+            false,
+        )
+        .unwrap();
+    assert_eq!(seen.len(), horizon);
+    assert_eq!(by_features.features.len(), (horizon + 1) * 3 * f);
+    assert_eq!(seen[0], m.features(&start).unwrap());
+    for (t, s) in seen.iter().enumerate() {
+        assert_eq!(s[..], by_features.features[t * 3 * f..(t + 1) * 3 * f]);
+    }
+    let given = twin
+        .imagine(
+            &start,
+            horizon,
+            ImaginationMode::Latent,
+            Actions::Given(&by_features.imagination.actions),
+            false,
+        )
+        .unwrap();
+    assert!(given.features.is_empty());
+    assert_eq!(given.imagination.rewards, by_features.imagination.rewards);
 }
