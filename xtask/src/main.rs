@@ -12,7 +12,6 @@ mod plan_check;
 mod render;
 mod ui;
 mod verify;
-mod verify_dreamer;
 mod verify_env;
 mod verify_kinematics;
 mod verify_planner;

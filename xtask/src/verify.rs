@@ -82,7 +82,7 @@ const CHECKS: &[Check] = &[
     Check {
         name: "dreamer-pendulum",
         about: "Dreamer V3 (world model + actor-critic in imagination) on Pendulum-v1, 20,000 steps x 3 seeds: mean final evaluation return >= -250",
-        run: |_| crate::verify_dreamer::dreamer_pendulum_check(),
+        run: |_| crate::verify_sac::dreamer_pendulum_check(),
     },
     Check {
         name: "rssm-imagination",

@@ -14,6 +14,8 @@ use mm_rssm::{Actions, Belief, Filtered, ImaginationMode, WorldModel};
 use rand::{RngExt as _, SeedableRng as _};
 use rand_chacha::ChaCha8Rng;
 
+use crate::slots::{Stream, begin_episodes, check_batch, check_slots, record_actions};
+
 /// How the agent paces its learning.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DreamerSettings {
@@ -41,14 +43,6 @@ pub struct DreamerTiming {
     pub behaviour: Duration,
     /// Time filtering beliefs while acting.
     pub filtering: Duration,
-}
-
-/// One stream of episodes' per-slot state (training or evaluation).
-#[derive(Debug, Clone)]
-struct Stream {
-    belief: Belief,
-    starting: Vec<bool>,
-    prev: Vec<f32>,
 }
 
 /// The Dreamer V3 agent.
@@ -102,11 +96,7 @@ impl DreamerAgent {
         let action_dim = wc.action_dim;
         world_model.set_keep_posterior(true);
         let wm = Filtered::new(world_model, slots, ImaginationMode::Latent);
-        let stash = Stream {
-            belief: wm.belief.clone(),
-            starting: wm.starting.clone(),
-            prev: vec![0.0; slots * action_dim],
-        };
+        let stash = Stream::like(&wm, action_dim);
         let rng = |k: u64| ChaCha8Rng::seed_from_u64(mm_core::derive_seed(seed, &[0xd3ea, k]));
         Ok(Self {
             experience,
@@ -152,21 +142,12 @@ impl DreamerAgent {
         if on == self.evaluating {
             return;
         }
-        std::mem::swap(&mut self.wm.belief, &mut self.stash.belief);
-        std::mem::swap(&mut self.wm.starting, &mut self.stash.starting);
-        std::mem::swap(&mut self.prev, &mut self.stash.prev);
+        self.stash.swap(&mut self.wm, &mut self.prev);
         self.evaluating = on;
     }
 
     fn slot_check(&self, slots: &[usize]) -> mm_core::Result<()> {
-        match slots.iter().find(|&&s| s >= self.wm.belief.len) {
-            Some(&bad) => Err(mm_core::Error::OutOfRange {
-                what: "environment slot",
-                value: bad.to_string(),
-                allowed: "below the number of slots the agent was made for",
-            }),
-            None => Ok(()),
-        }
+        check_slots(slots, self.wm.belief.len)
     }
 
     /// One learning step: a world-model step on a window batch, then the
@@ -264,18 +245,7 @@ impl Policy for DreamerAgent {
     ) -> mm_core::Result<()> {
         let ad = self.action_dim;
         self.slot_check(slots)?;
-        for (what, expected, got) in [
-            ("slots of the observations", obs.len(), slots.len()),
-            ("actions for the slots", obs.len() * ad, out.len()),
-        ] {
-            if expected != got {
-                return Err(mm_core::Error::Shape {
-                    what,
-                    expected,
-                    got,
-                });
-            }
-        }
+        check_batch(obs.len(), slots.len(), out.len(), ad)?;
         let warming_up =
             !self.evaluating && self.experience.observed() < self.settings.warmup_steps;
         if warming_up || self.wm.model.steps() == 0 {
@@ -323,20 +293,13 @@ impl Policy for DreamerAgent {
                 };
             }
         }
-        for (i, &s) in slots.iter().enumerate() {
-            self.prev[s * ad..(s + 1) * ad].copy_from_slice(&out[i * ad..(i + 1) * ad]);
-        }
+        record_actions(&mut self.prev, slots, out, ad);
         Ok(())
     }
 
     fn begin_episodes(&mut self, slots: &[usize]) -> mm_core::Result<()> {
         self.slot_check(slots)?;
-        let ad = self.action_dim;
-        for &s in slots {
-            mm_core::WorldModel::reset_env(&mut self.wm, s)?;
-            self.prev[s * ad..(s + 1) * ad].fill(0.0);
-        }
-        Ok(())
+        begin_episodes(&mut self.wm, &mut self.prev, slots, self.action_dim)
     }
 }
 

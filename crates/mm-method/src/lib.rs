@@ -22,6 +22,7 @@
 mod dreamer;
 mod ours;
 mod sac_agent;
+mod slots;
 
 pub use dreamer::{DreamerAgent, DreamerSettings, DreamerTiming};
 pub use ours::{LastPlan, OursAgent, OursSettings, Timing};

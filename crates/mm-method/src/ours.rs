@@ -11,10 +11,12 @@ use std::time::{Duration, Instant};
 use mm_core::{ActMode, Agent, ObsBatch, Policy, Transition, UpdateStats};
 use mm_planner::{Cem, HorizonSchedule, PlanOutcome};
 use mm_replay::Experience;
-use mm_rssm::{Belief, Filtered, WorldModel};
+use mm_rssm::{Filtered, WorldModel};
 use mm_sac::SacLearner;
 use rand::{RngExt as _, SeedableRng as _};
 use rand_chacha::ChaCha8Rng;
+
+use crate::slots::{Stream, begin_episodes, check_batch, check_slots, record_actions};
 
 /// When the agent plans and how the world model keeps pace.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -80,15 +82,6 @@ pub struct LastPlan<'a> {
     pub imagined_advantage: Option<f32>,
 }
 
-/// The per-slot state of one stream of episodes (training or
-/// evaluation): beliefs, episode starts and the last executed actions.
-#[derive(Debug, Clone)]
-struct Stream {
-    belief: Belief,
-    starting: Vec<bool>,
-    prev: Vec<f32>,
-}
-
 /// SAC + RSSM + MPFP. Training and evaluation keep separate beliefs, so an
 /// evaluation in the middle of training leaves the training environments'
 /// filters as they were ([`OursAgent::set_evaluating`]).
@@ -130,11 +123,7 @@ impl OursAgent {
     ) -> Self {
         let action_dim = world_model.config().action_dim;
         let wm = Filtered::new(world_model, slots, settings.imagination);
-        let stash = Stream {
-            belief: wm.belief.clone(),
-            starting: wm.starting.clone(),
-            prev: vec![0.0; slots * action_dim],
-        };
+        let stash = Stream::like(&wm, action_dim);
         Self {
             experience,
             sac,
@@ -210,9 +199,7 @@ impl OursAgent {
         if on == self.evaluating {
             return;
         }
-        std::mem::swap(&mut self.wm.belief, &mut self.stash.belief);
-        std::mem::swap(&mut self.wm.starting, &mut self.stash.starting);
-        std::mem::swap(&mut self.prev, &mut self.stash.prev);
+        self.stash.swap(&mut self.wm, &mut self.prev);
         self.evaluating = on;
     }
 
@@ -242,14 +229,7 @@ impl OursAgent {
     }
 
     fn slot_check(&self, slots: &[usize]) -> mm_core::Result<()> {
-        match slots.iter().find(|&&s| s >= self.wm.belief.len) {
-            Some(&bad) => Err(mm_core::Error::OutOfRange {
-                what: "environment slot",
-                value: bad.to_string(),
-                allowed: "below the number of slots the agent was made for",
-            }),
-            None => Ok(()),
-        }
+        check_slots(slots, self.wm.belief.len)
     }
 
     /// Whether this phase uses the world model at all (then every step is
@@ -278,18 +258,7 @@ impl Policy for OursAgent {
     ) -> mm_core::Result<()> {
         let ad = self.action_dim;
         self.slot_check(slots)?;
-        for (what, expected, got) in [
-            ("slots of the observations", obs.len(), slots.len()),
-            ("actions for the slots", obs.len() * ad, out.len()),
-        ] {
-            if expected != got {
-                return Err(mm_core::Error::Shape {
-                    what,
-                    expected,
-                    got,
-                });
-            }
-        }
+        check_batch(obs.len(), slots.len(), out.len(), ad)?;
         // The model is worth filtering (and planning with) once it has
         // trained; before that the actor acts alone.
         let model_ready = self.wm.model.steps() > 0;
@@ -378,20 +347,13 @@ impl Policy for OursAgent {
                 .act(obs, mode, observed, &mut self.sac_rng, out)
                 .map_err(mm_core::Error::other)?;
         }
-        for (i, &s) in slots.iter().enumerate() {
-            self.prev[s * ad..(s + 1) * ad].copy_from_slice(&out[i * ad..(i + 1) * ad]);
-        }
+        record_actions(&mut self.prev, slots, out, ad);
         Ok(())
     }
 
     fn begin_episodes(&mut self, slots: &[usize]) -> mm_core::Result<()> {
         self.slot_check(slots)?;
-        let ad = self.action_dim;
-        for &s in slots {
-            mm_core::WorldModel::reset_env(&mut self.wm, s)?;
-            self.prev[s * ad..(s + 1) * ad].fill(0.0);
-        }
-        Ok(())
+        begin_episodes(&mut self.wm, &mut self.prev, slots, self.action_dim)
     }
 }
 
