@@ -34,7 +34,10 @@ pub use learn::{
     sac_agent_config, train_ours_seed, train_sac_seed,
 };
 pub use mm_method::{OursAgent, OursSettings, SacAgent, Timing};
-pub use pendulum::{dreamer_pendulum, mean_return, pendulum_dreamer, pendulum_sac, sac_pendulum};
+pub use pendulum::{
+    dreamer_pendulum, mean_return, pendulum_dreamer, pendulum_dreamer_agent, pendulum_sac,
+    sac_pendulum,
+};
 pub use plan_check::{PlanCheck, PlanCheckBudget, Probe, plan_check, spearman};
 pub use reevaluate::{EVAL_PLANNER_KEYS, Reevaluation, reevaluate_run, reevaluation_dir};
 pub use results::{

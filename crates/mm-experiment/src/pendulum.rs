@@ -124,22 +124,18 @@ pub fn pendulum_dreamer() -> (
 /// Windows of the Dreamer pendulum check.
 const PENDULUM_WINDOW: usize = 32;
 
-/// Trains Dreamer V3 on Pendulum-v1 ([`pendulum_dreamer`]) for
-/// `env_steps` steps with `seed`, evaluating `eval_episodes`
-/// deterministic episodes every `eval_every` steps (the actor's mean on
-/// the filtered belief). Returns the curve (the last point is the final
-/// evaluation) and where the time went.
-pub fn dreamer_pendulum(
+/// The agent of [`dreamer_pendulum`]: [`pendulum_dreamer`]'s settings, a
+/// store of `capacity` transitions, `slots` environment slots, every
+/// generator from `seed`.
+pub fn pendulum_dreamer_agent(
     seed: u64,
-    env_steps: u64,
-    eval_every: u64,
-    eval_episodes: usize,
-    progress: impl FnMut(&Progress),
-) -> mm_core::Result<(Vec<CurvePoint>, mm_method::DreamerTiming)> {
+    capacity: usize,
+    slots: usize,
+) -> mm_core::Result<DreamerAgent> {
     use rand::SeedableRng as _;
     let (wm_config, ac_config, settings) = pendulum_dreamer();
     let store = mm_replay::Store::new(mm_replay::StoreConfig {
-        capacity: env_steps.max(1) as usize,
+        capacity,
         map_cells: 0,
         state_dim: 3,
         action_dim: 1,
@@ -153,15 +149,30 @@ pub fn dreamer_pendulum(
         .map_err(mm_core::Error::other)?;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(mm_core::derive_seed(seed, &[2]));
     let ac = mm_dreamer::ActorCritic::new(ac_config, &mut rng)?;
-    let slots = eval_episodes.clamp(1, 10);
-    let mut agent = DreamerAgent::new(
+    DreamerAgent::new(
         mm_replay::Experience::new(store),
         world_model,
         ac,
         settings,
         slots,
         seed,
-    )?;
+    )
+}
+
+/// Trains Dreamer V3 on Pendulum-v1 ([`pendulum_dreamer`]) for
+/// `env_steps` steps with `seed`, evaluating `eval_episodes`
+/// deterministic episodes every `eval_every` steps (the actor's mean on
+/// the filtered belief). Returns the curve (the last point is the final
+/// evaluation) and where the time went.
+pub fn dreamer_pendulum(
+    seed: u64,
+    env_steps: u64,
+    eval_every: u64,
+    eval_episodes: usize,
+    progress: impl FnMut(&Progress),
+) -> mm_core::Result<(Vec<CurvePoint>, mm_method::DreamerTiming)> {
+    let slots = eval_episodes.clamp(1, 10);
+    let mut agent = pendulum_dreamer_agent(seed, env_steps.max(1) as usize, slots)?;
     let mut env = SequentialVecEnv::new(vec![Pendulum::new()], seed);
     let seeds: Vec<u64> = (0..eval_episodes).map(|i| eval_seed(seed, i)).collect();
     let mut eval_envs: Vec<Pendulum> = (0..slots).map(|_| Pendulum::new()).collect();
@@ -196,6 +207,7 @@ pub fn mean_return(metrics: &[EpisodeMetrics]) -> f64 {
 #[expect(clippy::unwrap_used, reason = "tests")]
 mod tests {
     use super::*;
+    use crate::train::TrainPlan;
 
     #[test]
     fn dreamer_learns_on_pendulum_end_to_end() {
@@ -206,5 +218,40 @@ mod tests {
         let last = curve.last().unwrap();
         let r = mean_return(&last.metrics);
         assert!(r.is_finite() && (-3_300.0..=0.0).contains(&r), "{r}");
+    }
+
+    #[test]
+    fn a_resumed_dreamer_agent_continues_exactly() {
+        use mm_core::{ActMode, Agent as _, Env as _, Policy as _, Resumable as _};
+        let mut a = pendulum_dreamer_agent(3, 5_000, 1).unwrap();
+        let mut env = SequentialVecEnv::new(vec![Pendulum::new()], 3);
+        train(
+            &mut a,
+            &mut env,
+            TrainPlan {
+                env_steps: 1_100,
+                eval_every: 10_000,
+                ..TrainPlan::default()
+            },
+            |_| Ok(Vec::new()),
+            |_| {},
+        )
+        .unwrap();
+        assert!(a.timing().updates > 0);
+        let mut state = mm_core::State::new();
+        a.save_state("agent", &mut state).unwrap();
+        let mut b = pendulum_dreamer_agent(99, 5_000, 1).unwrap();
+        b.load_state("agent", &state).unwrap();
+        let mut p = Pendulum::new();
+        let obs = p.reset(7).unwrap();
+        let mut batch = mm_core::ObsBatch::with_capacity(p.spec().obs, 1);
+        batch.push(&obs).unwrap();
+        let (mut x, mut y) = ([0.0f32], [0.0f32]);
+        a.act(&batch, ActMode::Stochastic, &mut x).unwrap();
+        b.act(&batch, ActMode::Stochastic, &mut y).unwrap();
+        assert_eq!(x, y);
+        let (sa, sb) = (a.update(1_120).unwrap(), b.update(1_120).unwrap());
+        assert!(!sa.is_empty());
+        assert_eq!(sa, sb);
     }
 }

@@ -339,3 +339,82 @@ impl Agent for DreamerAgent {
         Ok(stats)
     }
 }
+
+fn nanos(d: Duration) -> u64 {
+    u64::try_from(d.as_nanos()).unwrap_or(u64::MAX)
+}
+
+/// Everything the agent carries between steps: the store, the world
+/// model, the actor-critic, both streams' beliefs and previous actions,
+/// its generators and the time spent so far.
+impl mm_core::Resumable for DreamerAgent {
+    fn save_state(&self, prefix: &str, state: &mut mm_core::State) -> mm_core::Result<()> {
+        use mm_core::state::{Array, key};
+        self.experience.save_state(&key(prefix, "store"), state)?;
+        self.wm.model.save_state(&key(prefix, "wm"), state)?;
+        self.ac.save_state(&key(prefix, "ac"), state)?;
+        self.wm.belief.save_state(&key(prefix, "belief"), state);
+        state.put_bools(key(prefix, "starting"), &self.wm.starting);
+        state.put(key(prefix, "prev"), Array::F32(self.prev.clone()));
+        self.stash
+            .belief
+            .save_state(&key(prefix, "stash.belief"), state);
+        state.put_bools(key(prefix, "stash.starting"), &self.stash.starting);
+        state.put(
+            key(prefix, "stash.prev"),
+            Array::F32(self.stash.prev.clone()),
+        );
+        state.put_bools(key(prefix, "evaluating"), &[self.evaluating]);
+        state.put_rng(&key(prefix, "act_rng"), &self.act_rng);
+        state.put_rng(&key(prefix, "window_rng"), &self.window_rng);
+        state.put_rng(&key(prefix, "imag_rng"), &self.imag_rng);
+        let t = &self.timing;
+        state.put(
+            key(prefix, "timing"),
+            Array::U64(vec![
+                t.updates,
+                nanos(t.wm_training),
+                nanos(t.behaviour),
+                nanos(t.filtering),
+            ]),
+        );
+        Ok(())
+    }
+
+    fn load_state(&mut self, prefix: &str, state: &mm_core::State) -> mm_core::Result<()> {
+        use mm_core::state::{check_len, key};
+        self.experience.load_state(&key(prefix, "store"), state)?;
+        self.wm.model.load_state(&key(prefix, "wm"), state)?;
+        self.ac.load_state(&key(prefix, "ac"), state)?;
+        self.wm.belief.load_state(&key(prefix, "belief"), state)?;
+        let slots = self.wm.belief.len;
+        let flags = |name: &str, len: usize| -> mm_core::Result<Vec<bool>> {
+            let k = key(prefix, name);
+            let v = state.bools(&k)?;
+            check_len(&k, v.len(), len)?;
+            Ok(v)
+        };
+        self.wm.starting = flags("starting", slots)?;
+        state.copy_f32s(&key(prefix, "prev"), &mut self.prev)?;
+        self.stash
+            .belief
+            .load_state(&key(prefix, "stash.belief"), state)?;
+        self.stash.starting = flags("stash.starting", slots)?;
+        state.copy_f32s(&key(prefix, "stash.prev"), &mut self.stash.prev)?;
+        self.evaluating = flags("evaluating", 1)?[0];
+        self.act_rng = state.rng(&key(prefix, "act_rng"))?;
+        self.window_rng = state.rng(&key(prefix, "window_rng"))?;
+        self.imag_rng = state.rng(&key(prefix, "imag_rng"))?;
+        let timing_key = key(prefix, "timing");
+        let t = state.u64s(&timing_key)?;
+        check_len(&timing_key, t.len(), 4)?;
+        self.timing = DreamerTiming {
+            updates: t[0],
+            wm_training: Duration::from_nanos(t[1]),
+            behaviour: Duration::from_nanos(t[2]),
+            filtering: Duration::from_nanos(t[3]),
+        };
+        self.last_report = None;
+        Ok(())
+    }
+}

@@ -57,7 +57,11 @@ impl<F: FnMut(String, Vec<usize>, Option<Tensor<1>>)> ModuleVisitor for Named<'_
         let shape = t.shape().dims::<D>().to_vec();
         let n: usize = shape.iter().product();
         let name = self.name();
-        (self.f)(name, shape, Some(t.reshape([n])));
+        // An empty tensor (a layer with no outputs, as the map decoder of
+        // a model without a map) has no values; burn reads a 0 in a
+        // reshape as "keep this dimension", so it is not reshaped.
+        let values = (n > 0).then(|| t.reshape([n]));
+        (self.f)(name, shape, values);
     }
 }
 
@@ -284,6 +288,9 @@ impl Checkpoint {
                 let Some((shape, values)) = self.tensors.get(&name) else {
                     return param; // checked above: cannot happen
                 };
+                if values.is_empty() {
+                    return param; // an empty tensor: nothing to load
+                }
                 param.map(|t| {
                     let require_grad = t.is_require_grad();
                     Tensor::<D>::from_data(
@@ -318,6 +325,27 @@ mod tests {
         width: u32,
         #[serde(default)]
         added_later: bool,
+    }
+
+    /// A layer with no outputs (the map decoder of a model without a map)
+    /// is written and read back without values, and the layers around it
+    /// keep theirs.
+    #[test]
+    fn an_empty_tensor_round_trips() {
+        let device = crate::device();
+        let net = crate::MlpConfig::new(3, &[4], 0).init(&device);
+        let dir = tempfile::tempdir().expect("tempdir");
+        let path = dir.path().join("empty.safetensors");
+        let mut ck = Checkpoint::new();
+        ck.add_module("net", &net);
+        assert!(ck.tensors.values().any(|(_, v)| v.is_empty()));
+        ck.write(&path).expect("write");
+        let read = Checkpoint::read(&path).expect("read");
+        let fresh = crate::MlpConfig::new(3, &[4], 0).init(&device);
+        let loaded = read.load_module("net", fresh, &path).expect("load");
+        let mut again = Checkpoint::new();
+        again.add_module("net", &loaded);
+        assert_eq!(again.tensors, ck.tensors);
     }
 
     #[test]
