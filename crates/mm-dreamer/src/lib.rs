@@ -356,11 +356,13 @@ pub struct ActorCritic {
     slow: Vec<f32>,
     returns: ReturnStats,
     twohot: TwoHot,
-    updates: u64,
     act_tape: MlpTape,
     actor_tape: MlpTape,
+    /// The critic's forward pass of the last update, kept for its backward
+    /// pass.
     critic_tape: MlpTape,
-    slow_tape: MlpTape,
+    /// Forward passes without a backward pass.
+    value_tape: MlpTape,
 }
 
 /// `log(2 pi) / 2`.
@@ -390,11 +392,10 @@ impl ActorCritic {
             actor,
             critic,
             returns: ReturnStats::default(),
-            updates: 0,
             act_tape: MlpTape::default(),
             actor_tape: MlpTape::default(),
             critic_tape: MlpTape::default(),
-            slow_tape: MlpTape::default(),
+            value_tape: MlpTape::default(),
         })
     }
 
@@ -403,9 +404,9 @@ impl ActorCritic {
         &self.config
     }
 
-    /// Updates taken.
+    /// Updates taken (the critic's optimiser steps).
     pub fn updates(&self) -> u64 {
-        self.updates
+        self.critic.adam.steps()
     }
 
     /// The running return percentiles.
@@ -466,35 +467,32 @@ impl ActorCritic {
             rows * self.config.feature_dim,
             features.len(),
         )?;
-        let mut tape = std::mem::take(&mut self.slow_tape);
         let params = if slow {
             &self.slow
         } else {
             &self.critic.params
         };
-        let done = self.critic.mlp.forward(params, features, rows, &mut tape);
-        let mut values = Vec::with_capacity(rows);
-        if done.is_ok() {
-            let mut probs = Vec::new();
-            for row in tape.output().chunks_exact(self.config.bins) {
-                values.push(self.expected(row, &mut probs));
-            }
-        }
-        self.slow_tape = tape;
-        done?;
-        Ok(values)
+        self.critic
+            .mlp
+            .forward(params, features, rows, &mut self.value_tape)?;
+        Ok(self.expected_values(self.value_tape.output()))
     }
 
-    /// Softmax of `logits` into `probs` and the expected value `symexp(sum p
-    /// b)`.
-    fn expected(&self, logits: &[f32], probs: &mut Vec<f32>) -> f32 {
-        softmax(logits, probs);
-        let y: f32 = probs
-            .iter()
-            .zip(&self.twohot.bins)
-            .map(|(p, b)| p * b)
-            .sum();
-        y.signum() * (y.abs().exp() - 1.0)
+    /// The expected value of each row of critic logits.
+    fn expected_values(&self, logits: &[f32]) -> Vec<f32> {
+        logits
+            .chunks_exact(self.config.bins)
+            .map(|row| self.twohot.mean_of_logits(row))
+            .collect()
+    }
+
+    /// The fast critic's values of `rows` rows of features, its forward
+    /// pass kept for [`ActorCritic::critic_pass`].
+    fn critic_forward(&mut self, features: &[f32], rows: usize) -> Result<Vec<f32>> {
+        self.critic
+            .mlp
+            .forward(&self.critic.params, features, rows, &mut self.critic_tape)?;
+        Ok(self.expected_values(self.critic_tape.output()))
     }
 
     /// One update of the critic and the actor on imagined rollouts
@@ -516,7 +514,7 @@ impl ActorCritic {
         }
         let (gamma, lambda) = (c.gamma(), c.lambda);
         let steps = n * h;
-        let values = self.values(roll.features, n * (h + 1), false)?;
+        let values = self.critic_forward(roll.features, n * (h + 1))?;
         let slow_values = self.values(&roll.features[..steps * f], steps, true)?;
         let mut rets = Vec::new();
         lambda_returns(
@@ -541,7 +539,6 @@ impl ActorCritic {
         let value_loss = self.critic_pass(roll, &rets, &slow_values, &weights)?;
         self.critic.step("critic")?;
         polyak_flat(&mut self.slow, &self.critic.params, self.config.slow_rate);
-        self.updates += 1;
         let count = steps as f64;
         let mean = |v: &[f32]| v.iter().map(|&x| f64::from(x)).sum::<f64>() / v.len().max(1) as f64;
         Ok(UpdateReport {
@@ -614,7 +611,9 @@ impl ActorCritic {
 
     /// The critic's loss (mean over the steps of `w (CE(p, twohot(R)) +
     /// slow_reg CE(p, twohot(v_slow)))`) with its gradient in the critic's
-    /// gradient buffer.
+    /// gradient buffer, from the forward pass of
+    /// [`ActorCritic::critic_forward`] over all `rows * (horizon + 1)`
+    /// features (the last state's rows have no loss).
     fn critic_pass(
         &mut self,
         roll: &Rollouts<'_>,
@@ -623,26 +622,18 @@ impl ActorCritic {
         weights: &[f32],
     ) -> Result<f64> {
         let c = &self.config;
-        let (f, bins, reg) = (c.feature_dim, c.bins, c.slow_reg);
+        let (bins, reg) = (c.bins, c.slow_reg);
         let steps = roll.rows * roll.horizon;
         let count = steps as f32;
-        self.critic.mlp.forward(
-            &self.critic.params,
-            &roll.features[..steps * f],
-            steps,
-            &mut self.critic_tape,
-        )?;
         let target_ret = self.twohot.encode(rets);
         let target_slow = self.twohot.encode(slow_values);
-        let mut dlogits = vec![0.0f32; steps * bins];
+        let mut dlogits = vec![0.0f32; self.critic_tape.rows * bins];
         let mut loss = 0.0f64;
         let mut p = Vec::with_capacity(bins);
         let logits = self.critic_tape.output();
         for i in 0..steps {
             let row = &logits[i * bins..(i + 1) * bins];
-            softmax(row, &mut p);
-            let max = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-            let log_sum = row.iter().map(|&l| (l - max).exp()).sum::<f32>().ln() + max;
+            let log_sum = softmax(row, &mut p);
             let w = weights[i] / count;
             let (yr, ys) = (
                 &target_ret[i * bins..(i + 1) * bins],
@@ -668,18 +659,20 @@ impl ActorCritic {
     }
 }
 
-/// Numerically stable softmax of one row.
-fn softmax(logits: &[f32], out: &mut Vec<f32>) {
+/// Numerically stable softmax of one row into `out`; returns the row's
+/// log-sum-exp (so `log p_j = logits_j - lse`).
+fn softmax(logits: &[f32], out: &mut Vec<f32>) -> f32 {
     out.clear();
     let max = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
     out.extend(logits.iter().map(|&l| (l - max).exp()));
     let sum: f32 = out.iter().sum();
     out.iter_mut().for_each(|p| *p /= sum);
+    sum.ln() + max
 }
 
 /// Everything an [`ActorCritic`] carries between updates: both networks,
-/// the slow critic, both optimisers' moments, the return percentiles and
-/// the update count.
+/// the slow critic, both optimisers' moments and step counts, and the
+/// return percentiles.
 impl mm_core::Resumable for ActorCritic {
     fn save_state(&self, prefix: &str, state: &mut mm_core::State) -> mm_core::Result<()> {
         use mm_core::state::{Array, key};
@@ -699,7 +692,6 @@ impl mm_core::Resumable for ActorCritic {
             key(prefix, "returns"),
             Array::F32(vec![self.returns.low, self.returns.high]),
         );
-        state.put_u64(key(prefix, "updates"), self.updates);
         Ok(())
     }
 
@@ -720,7 +712,6 @@ impl mm_core::Resumable for ActorCritic {
             low: r[0],
             high: r[1],
         };
-        self.updates = state.u64(&key(prefix, "updates"))?;
         Ok(())
     }
 }

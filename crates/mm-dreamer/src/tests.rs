@@ -109,7 +109,10 @@ fn the_critic_gradient_matches_finite_differences() {
     let worst = check_gradient(
         &mut |ac| &mut ac.critic.params,
         &|ac| ac.critic.grads.clone(),
-        &|ac| ac.critic_pass(&batch.rollouts(), &rets, &slow, &w).unwrap(),
+        &|ac| {
+            ac.critic_forward(&batch.features, 15).unwrap();
+            ac.critic_pass(&batch.rollouts(), &rets, &slow, &w).unwrap()
+        },
         &mut ac,
     );
     assert!(worst < 2e-2, "worst relative error {worst}");

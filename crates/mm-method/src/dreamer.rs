@@ -14,7 +14,9 @@ use mm_rssm::{Actions, Belief, Filtered, ImaginationMode, WorldModel};
 use rand::{RngExt as _, SeedableRng as _};
 use rand_chacha::ChaCha8Rng;
 
-use crate::slots::{Stream, begin_episodes, check_batch, check_slots, record_actions};
+use crate::slots::{
+    Stream, begin_episodes, check_batch, check_slots, previous_actions, record_actions,
+};
 
 /// How the agent paces its learning.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -64,6 +66,8 @@ pub struct DreamerAgent {
     imag_rng: ChaCha8Rng,
     timing: DreamerTiming,
     features: Vec<f32>,
+    /// The acting slots' previous actions.
+    scratch: Vec<f32>,
     last_report: Option<mm_dreamer::UpdateReport>,
 }
 
@@ -112,6 +116,7 @@ impl DreamerAgent {
             imag_rng: rng(2),
             timing: DreamerTiming::default(),
             features: Vec::new(),
+            scratch: Vec::new(),
             last_report: None,
         })
     }
@@ -211,23 +216,13 @@ impl DreamerAgent {
 /// Fisher-Yates shuffle), in the order drawn.
 fn subset(belief: &Belief, count: usize, rng: &mut ChaCha8Rng) -> Belief {
     let n = belief.len;
-    let (dw, sw) = (belief.deter.len() / n.max(1), belief.stoch.len() / n.max(1));
     let mut idx: Vec<usize> = (0..n).collect();
-    let mut out = Belief {
-        len: count.min(n),
-        deter: Vec::with_capacity(count * dw),
-        stoch: Vec::with_capacity(count * sw),
-    };
-    for i in 0..out.len {
+    let take = count.min(n);
+    for i in 0..take {
         let j = rng.random_range(i..n);
         idx.swap(i, j);
-        let r = idx[i];
-        out.deter
-            .extend_from_slice(&belief.deter[r * dw..(r + 1) * dw]);
-        out.stoch
-            .extend_from_slice(&belief.stoch[r * sw..(r + 1) * sw]);
     }
-    out
+    belief.select(&idx[..take])
 }
 
 impl Policy for DreamerAgent {
@@ -256,32 +251,10 @@ impl Policy for DreamerAgent {
             }
         } else {
             let t = Instant::now();
-            let mut prev = Vec::with_capacity(slots.len() * ad);
-            for &s in slots {
-                prev.extend_from_slice(&self.prev[s * ad..(s + 1) * ad]);
-            }
-            self.wm.observe_rows(slots, obs, &prev)?;
+            previous_actions(&self.prev, slots, ad, &mut self.scratch);
+            self.wm.observe_rows(slots, obs, &self.scratch)?;
             self.timing.filtering += t.elapsed();
-            let (d, sf) = (
-                self.wm.model.config().deter,
-                self.wm.model.config().stoch_flat(),
-            );
-            let mut rows = Belief {
-                len: slots.len(),
-                deter: Vec::with_capacity(slots.len() * d),
-                stoch: Vec::with_capacity(slots.len() * sf),
-            };
-            for &s in slots {
-                rows.deter
-                    .extend_from_slice(&self.wm.belief.deter[s * d..(s + 1) * d]);
-                rows.stoch
-                    .extend_from_slice(&self.wm.belief.stoch[s * sf..(s + 1) * sf]);
-            }
-            self.features = self
-                .wm
-                .model
-                .features(&rows)
-                .map_err(mm_core::Error::other)?;
+            self.features = self.wm.features_of(slots)?;
             let sample = mode == ActMode::Stochastic;
             self.ac
                 .act(&self.features, slots.len(), sample, &mut self.act_rng, out)?;

@@ -16,7 +16,9 @@ use mm_sac::SacLearner;
 use rand::{RngExt as _, SeedableRng as _};
 use rand_chacha::ChaCha8Rng;
 
-use crate::slots::{Stream, begin_episodes, check_batch, check_slots, record_actions};
+use crate::slots::{
+    Stream, begin_episodes, check_batch, check_slots, previous_actions, record_actions,
+};
 
 /// When the agent plans and how the world model keeps pace.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -269,11 +271,7 @@ impl Policy for OursAgent {
                     && self.plan_rng.random::<f32>() < self.settings.train_plan_fraction));
         if model_ready && self.phase_plans() {
             let t = Instant::now();
-            self.scratch.clear();
-            for &s in slots {
-                self.scratch
-                    .extend_from_slice(&self.prev[s * ad..(s + 1) * ad]);
-            }
+            previous_actions(&self.prev, slots, ad, &mut self.scratch);
             self.wm.observe_rows(slots, obs, &self.scratch)?;
             self.timing.filtering += t.elapsed();
         }

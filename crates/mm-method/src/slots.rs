@@ -87,3 +87,17 @@ pub(crate) fn record_actions(prev: &mut [f32], slots: &[usize], out: &[f32], act
         prev[s * ad..(s + 1) * ad].copy_from_slice(&out[i * ad..(i + 1) * ad]);
     }
 }
+
+/// The previous actions of `slots`, one row each, into `out` (what the
+/// filter folds in with each slot's new observation).
+pub(crate) fn previous_actions(
+    prev: &[f32],
+    slots: &[usize],
+    action_dim: usize,
+    out: &mut Vec<f32>,
+) {
+    out.clear();
+    for &s in slots {
+        out.extend_from_slice(&prev[s * action_dim..(s + 1) * action_dim]);
+    }
+}

@@ -58,6 +58,21 @@ impl TwoHot {
         out
     }
 
+    /// The expected value under the softmax of one row of `logits` (one
+    /// per bin), mapped back with `symexp`: [`TwoHot::decode`] of the
+    /// softmax, on the host.
+    pub fn mean_of_logits(&self, logits: &[f32]) -> f32 {
+        let m = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+        let (mut total, mut acc) = (0.0f32, 0.0f32);
+        for (v, b) in logits.iter().zip(&self.bins) {
+            let e = (v - m).exp();
+            total += e;
+            acc += e * b;
+        }
+        let y = acc / total;
+        y.signum() * (y.abs().exp() - 1.0)
+    }
+
     /// The expected value under probabilities `[batch, bins]`, mapped back
     /// with `symexp`: `[batch, 1]`.
     pub fn decode(&self, probs: Tensor<2>) -> Tensor<2> {

@@ -183,7 +183,7 @@ pub(crate) struct FastNet {
     state_dec: Head,
     reward_dec: Head,
     cont_dec: Head,
-    bins: Vec<f32>,
+    twohot: TwoHot,
     deter: usize,
     classes: usize,
     unimix: f32,
@@ -209,7 +209,7 @@ impl FastNet {
             state_dec: Head::from_burn(&net.state_dec),
             reward_dec: Head::from_burn(&net.reward_dec),
             cont_dec: Head::from_burn(&net.cont_dec),
-            bins: twohot.bins.clone(),
+            twohot: twohot.clone(),
             deter: config.deter,
             classes: config.classes,
             unimix: config.unimix,
@@ -346,18 +346,9 @@ impl FastNet {
     ) {
         let mut logits = std::mem::take(&mut s.b);
         self.reward_dec.forward(feat, rows, &mut logits, &mut s.c);
-        let n = self.bins.len();
         rewards.clear();
-        for row in logits.chunks_exact(n) {
-            let m = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-            let (mut total, mut acc) = (0.0f32, 0.0f32);
-            for (v, b) in row.iter().zip(&self.bins) {
-                let e = (v - m).exp();
-                total += e;
-                acc += e * b;
-            }
-            let y = acc / total;
-            rewards.push(y.signum() * (y.abs().exp() - 1.0));
+        for row in logits.chunks_exact(self.twohot.bins.len()) {
+            rewards.push(self.twohot.mean_of_logits(row));
         }
         self.cont_dec.forward(feat, rows, &mut logits, &mut s.c);
         conts.clear();

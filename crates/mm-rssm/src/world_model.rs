@@ -58,6 +58,25 @@ pub struct Belief {
 }
 
 impl Belief {
+    /// The rows `rows` of this belief, in that order (each index below
+    /// `len`, as the caller has checked).
+    pub fn select(&self, rows: &[usize]) -> Belief {
+        let n = self.len.max(1);
+        let (dw, sw) = (self.deter.len() / n, self.stoch.len() / n);
+        let mut out = Belief {
+            len: rows.len(),
+            deter: Vec::with_capacity(rows.len() * dw),
+            stoch: Vec::with_capacity(rows.len() * sw),
+        };
+        for &r in rows {
+            out.deter
+                .extend_from_slice(&self.deter[r * dw..(r + 1) * dw]);
+            out.stoch
+                .extend_from_slice(&self.stoch[r * sw..(r + 1) * sw]);
+        }
+        out
+    }
+
     /// Each row repeated `times` times in place (row `i` becomes rows
     /// `i * times .. (i + 1) * times`): the start of `times` candidates per
     /// environment.
@@ -174,21 +193,8 @@ fn real_rows(belief: Belief, real: &[f32]) -> Belief {
     if real.iter().all(|&r| r > 0.0) {
         return belief;
     }
-    let n = belief.len.max(1);
-    let (dw, sw) = (belief.deter.len() / n, belief.stoch.len() / n);
-    let mut out = Belief {
-        len: 0,
-        deter: Vec::new(),
-        stoch: Vec::new(),
-    };
-    for (i, _) in real.iter().enumerate().filter(|(_, r)| **r > 0.0) {
-        out.deter
-            .extend_from_slice(&belief.deter[i * dw..(i + 1) * dw]);
-        out.stoch
-            .extend_from_slice(&belief.stoch[i * sw..(i + 1) * sw]);
-        out.len += 1;
-    }
-    out
+    let kept: Vec<usize> = (0..real.len()).filter(|&i| real[i] > 0.0).collect();
+    belief.select(&kept)
 }
 
 /// The error of a CPU inference copy missing after it was built.
@@ -784,17 +790,7 @@ impl Filtered {
         if let Some(&bad) = rows.iter().find(|&&r| r >= self.belief.len) {
             return Err(env_out_of_range(bad));
         }
-        let mut part = Belief {
-            len: rows.len(),
-            deter: Vec::with_capacity(rows.len() * d),
-            stoch: Vec::with_capacity(rows.len() * sf),
-        };
-        for &r in rows {
-            part.deter
-                .extend_from_slice(&self.belief.deter[r * d..(r + 1) * d]);
-            part.stoch
-                .extend_from_slice(&self.belief.stoch[r * sf..(r + 1) * sf]);
-        }
+        let mut part = self.belief.select(rows);
         let first: Vec<bool> = rows.iter().map(|&r| self.starting[r]).collect();
         self.model
             .observe(&mut part, obs, prev_actions, &first)
@@ -809,15 +805,21 @@ impl Filtered {
     }
 
     fn row(&self, env: usize) -> mm_core::Result<Belief> {
-        let (d, sf) = (self.model.config.deter, self.model.config.stoch_flat());
         if env >= self.belief.len {
             return Err(env_out_of_range(env));
         }
-        Ok(Belief {
-            len: 1,
-            deter: self.belief.deter[env * d..(env + 1) * d].to_vec(),
-            stoch: self.belief.stoch[env * sf..(env + 1) * sf].to_vec(),
-        })
+        Ok(self.belief.select(&[env]))
+    }
+
+    /// The features `[h, z]` of environments `rows`' beliefs, one row each
+    /// (what a policy on the model state reads, Dreamer V3's actor).
+    pub fn features_of(&self, rows: &[usize]) -> mm_core::Result<Vec<f32>> {
+        if let Some(&bad) = rows.iter().find(|&&r| r >= self.belief.len) {
+            return Err(env_out_of_range(bad));
+        }
+        self.model
+            .features(&self.belief.select(rows))
+            .map_err(core_err)
     }
 }
 
