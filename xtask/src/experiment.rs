@@ -55,6 +55,7 @@ pub(crate) struct Args {
     /// Methods, comma-separated file stems of configs/methods/
     /// [default: ours,n2m2,oracle]. `ours` and its ablations (`ours-no-aes`,
     /// `ours-no-ptc`, ...) train SAC + RSSM and plan, `n2m2` trains SAC,
+    /// `dreamerv3` trains the RSSM and an actor-critic in its imagination,
     /// `oracle` and `random` are evaluated.
     #[arg(long, value_delimiter = ',')]
     method: Vec<String>,

@@ -220,10 +220,7 @@ fn status_line(episodes: u64, latest_tcr: Option<f64>) -> String {
 /// What a run's progress counts: environment steps for a run that
 /// trains, evaluation episodes for one that only evaluates.
 fn run_length(p: &PlannedRun, c: &mm_experiment::ExperimentConfig) -> (u64, &'static str) {
-    let trained = matches!(
-        c.method.kind,
-        mm_experiment::MethodKind::N2m2 | mm_experiment::MethodKind::Ours
-    ) && p.run.from.is_none();
+    let trained = c.method.kind.is_learned() && p.run.from.is_none();
     if trained {
         (c.train.env_steps, "steps")
     } else {
@@ -607,14 +604,26 @@ pub(crate) struct ReportArgs {
     /// Where to write the report [default: <RUNS>/reports/all].
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Only these methods' runs (comma-separated method names, e.g.
+    /// `ours,dreamerv3,n2m2`) [default: every method found].
+    #[arg(long, value_delimiter = ',')]
+    method: Vec<String>,
 }
 
 /// `xtask report <runs>`: tables and plots from finished runs only.
 pub(crate) fn report(args: &ReportArgs) -> Result<ExitCode> {
-    let (runs, unfinished) = mm_experiment::runs::find_runs(&args.runs)?;
+    let (mut runs, unfinished) = mm_experiment::runs::find_runs(&args.runs)?;
+    if !args.method.is_empty() {
+        runs.retain(|r| args.method.contains(&r.record.run.method));
+    }
     if runs.is_empty() {
+        let of = if args.method.is_empty() {
+            String::new()
+        } else {
+            format!(" of {}", args.method.join(", "))
+        };
         bail!(
-            "no finished run under {} ({unfinished} unfinished)",
+            "no finished run{of} under {} ({unfinished} unfinished)",
             args.runs.display()
         );
     }

@@ -25,6 +25,7 @@
 //! LaProp with adaptive clipping, two-hot bins in symlog space (its 2023
 //! release) instead of symexp-spaced bins, no replay value loss.
 
+pub mod params;
 pub mod returns;
 
 use mm_nn::cpu::{Adam, Layout, MlpLayout, MlpTape, polyak_flat};
@@ -33,6 +34,7 @@ use rand::{Rng, RngExt as _};
 use rand_distr::{Distribution as _, StandardNormal};
 use serde::{Deserialize, Serialize};
 
+pub use params::DreamerParams;
 pub use returns::{ReturnNorm, ReturnStats, lambda_returns, percentile, step_weights};
 
 /// What can go wrong.
@@ -669,6 +671,83 @@ fn softmax(logits: &[f32], out: &mut Vec<f32>) -> f32 {
     out.iter_mut().for_each(|p| *p /= sum);
     sum.ln() + max
 }
+
+impl ActorCritic {
+    /// Writes the actor, the critic, the slow critic and the return
+    /// percentiles to `path` (atomically), with the config and the update
+    /// count as metadata; the optimisers' moments are not saved (a run's
+    /// resume file keeps them, [`mm_core::Resumable`]).
+    pub fn save(&self, path: &std::path::Path) -> Result<()> {
+        let mut ck = mm_nn::checkpoint::Checkpoint::new();
+        for (name, values) in [
+            ("actor", &self.actor.params),
+            ("critic", &self.critic.params),
+            ("slow", &self.slow),
+        ] {
+            ck.tensors
+                .insert(name.to_owned(), (vec![values.len()], values.clone()));
+        }
+        ck.tensors.insert(
+            "returns".to_owned(),
+            (vec![2], vec![self.returns.low, self.returns.high]),
+        );
+        ck.set_meta("kind", CHECKPOINT_KIND);
+        let config = serde_json::to_string(&self.config)
+            .map_err(|e| Error::Config(format!("cannot describe the config: {e}")))?;
+        ck.set_meta("config", config);
+        ck.set_meta("updates", self.updates().to_string());
+        Ok(ck.write(path)?)
+    }
+
+    /// Loads what [`ActorCritic::save`] wrote; refused, naming the file
+    /// and why, for another kind of file (a SAC or world-model
+    /// checkpoint), another config, or tensors of other sizes or with
+    /// non-finite values. The optimisers keep their state.
+    pub fn load(&mut self, path: &std::path::Path) -> Result<()> {
+        let ck = mm_nn::checkpoint::Checkpoint::read_expecting_config(
+            path,
+            CHECKPOINT_KIND,
+            "a Dreamer actor-critic checkpoint",
+            &self.config,
+        )?;
+        let bad = |why: String| {
+            Error::Nn(mm_nn::Error::Checkpoint {
+                path: path.display().to_string(),
+                why,
+            })
+        };
+        let take = |name: &str, len: usize| -> Result<Vec<f32>> {
+            let Some((_, values)) = ck.tensors.get(name) else {
+                return Err(bad(format!("no tensor {name}")));
+            };
+            if values.len() != len {
+                return Err(bad(format!(
+                    "tensor {name} has {} values, this actor-critic {len}",
+                    values.len()
+                )));
+            }
+            if values.iter().any(|v| !v.is_finite()) {
+                return Err(bad(format!("tensor {name} holds non-finite values")));
+            }
+            Ok(values.clone())
+        };
+        let actor = take("actor", self.actor.params.len())?;
+        let critic = take("critic", self.critic.params.len())?;
+        let slow = take("slow", self.slow.len())?;
+        let returns = take("returns", 2)?;
+        self.actor.params = actor;
+        self.critic.params = critic;
+        self.slow = slow;
+        self.returns = ReturnStats {
+            low: returns[0],
+            high: returns[1],
+        };
+        Ok(())
+    }
+}
+
+/// The `kind` of an [`ActorCritic::save`] file.
+const CHECKPOINT_KIND: &str = "mm-dreamer";
 
 /// Everything an [`ActorCritic`] carries between updates: both networks,
 /// the slow critic, both optimisers' moments and step counts, and the

@@ -223,3 +223,61 @@ fn a_saved_state_resumes_the_same_updates() {
     assert_eq!(ra, rb);
     assert_eq!(a.actor.params, b.actor.params);
 }
+
+#[test]
+fn saved_networks_load_and_act_the_same() {
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    let mut a = ActorCritic::new(small(3, 1), &mut rng).unwrap();
+    let batch = Batch::random(4, 3, 3, 1, &mut rng);
+    a.update(&batch.rollouts()).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("dreamer.safetensors");
+    a.save(&path).unwrap();
+    let mut b = ActorCritic::new(small(3, 1), &mut ChaCha8Rng::seed_from_u64(99)).unwrap();
+    b.load(&path).unwrap();
+    let (mut x, mut y) = ([0.0f32; 4], [0.0f32; 4]);
+    a.act(&batch.features[..12], 4, false, &mut rng, &mut x)
+        .unwrap();
+    b.act(&batch.features[..12], 4, false, &mut rng, &mut y)
+        .unwrap();
+    assert_eq!(x, y);
+    assert_eq!(
+        a.values(&batch.features[..12], 4, true).unwrap(),
+        b.values(&batch.features[..12], 4, true).unwrap()
+    );
+    assert_eq!(a.return_stats(), b.return_stats());
+}
+
+#[test]
+fn a_checkpoint_of_another_kind_or_config_is_refused() {
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    let a = ActorCritic::new(small(3, 1), &mut rng).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("dreamer.safetensors");
+    a.save(&path).unwrap();
+    // Another width: the config differs.
+    let mut wider = ActorCritic::new(
+        ActorCriticConfig {
+            hidden: vec![16, 16],
+            ..small(3, 1)
+        },
+        &mut rng,
+    )
+    .unwrap();
+    let e = wider.load(&path).unwrap_err().to_string();
+    assert!(e.contains("another config"), "{e}");
+    // Another kind of file.
+    let mut other = mm_nn::checkpoint::Checkpoint::new();
+    other.set_meta("kind", "mm-sac");
+    let sac = dir.path().join("sac.safetensors");
+    other.write(&sac).unwrap();
+    let mut b = ActorCritic::new(small(3, 1), &mut rng).unwrap();
+    let e = b.load(&sac).unwrap_err().to_string();
+    assert!(e.contains("not a Dreamer actor-critic checkpoint"), "{e}");
+    // A missing file names it.
+    let e = b
+        .load(&dir.path().join("missing.safetensors"))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("missing.safetensors"), "{e}");
+}

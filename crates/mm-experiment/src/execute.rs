@@ -11,7 +11,7 @@ use crate::runs::{
 use crate::train::Progress;
 use crate::{
     ConfigError, MethodKind, Result, TrainedSeed, evaluate_checkpoint, evaluate_scripted,
-    is_scripted, timing_csv, train_ours_seed, train_sac_seed,
+    is_scripted, timing_csv, train_dreamer_seed, train_ours_seed, train_sac_seed,
 };
 
 /// What executing a planned run did.
@@ -102,7 +102,7 @@ pub fn execute(
                     });
                 }
             }
-            if !matches!(c.method.kind, MethodKind::N2m2 | MethodKind::Ours) {
+            if !c.method.kind.is_learned() {
                 return Err(ConfigError::Run {
                     dir: sdir,
                     message: format!("`{}` has no checkpoints to transfer", run.method),
@@ -123,6 +123,7 @@ pub fn execute(
             let trainer = match c.method.kind {
                 MethodKind::Ours => train_ours_seed,
                 MethodKind::N2m2 => train_sac_seed,
+                MethodKind::Dreamerv3 => train_dreamer_seed,
                 other => {
                     return Err(ConfigError::Invalid {
                         source_name: "method".into(),
@@ -141,7 +142,7 @@ pub fn execute(
         };
     // The recorded episodes, before the done marker.
     let checkpoints = source_dir.as_deref().unwrap_or(&dir);
-    let learned = matches!(c.method.kind, MethodKind::N2m2 | MethodKind::Ours);
+    let learned = c.method.kind.is_learned();
     crate::record::record_episodes(
         c,
         run.seed,

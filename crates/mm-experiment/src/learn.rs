@@ -7,7 +7,7 @@ use mm_core::{
     Agent, Env as _, EpisodeMetrics, Policy, Resumable, State, VecEnv as _, derive_seed,
 };
 use mm_env::{MmEnv, ParVecEnv};
-use mm_method::{OursAgent, SacAgent, Timing};
+use mm_method::{DreamerAgent, OursAgent, SacAgent, Timing};
 use mm_sac::{SacAgentConfig, SacLearner};
 
 use crate::eval::{eval_episode_seed, validation_episode_seed};
@@ -139,6 +139,38 @@ impl Learner for OursAgent {
     }
 }
 
+impl Learner for DreamerAgent {
+    fn set_demonstrations(&mut self, _demos: mm_replay::Store) -> mm_core::Result<()> {
+        Err(mm_core::Error::other(ConfigError::Invalid {
+            source_name: "method".into(),
+            key: "demos.enabled".into(),
+            message: "dreamerv3 learns from its own experience only".into(),
+        }))
+    }
+    fn checkpoint(&self, dir: &Path) -> mm_core::Result<()> {
+        self.save(dir)
+    }
+    fn restore(&mut self, dir: &Path) -> mm_core::Result<()> {
+        self.load(dir)
+    }
+    fn observed_steps(&self) -> u64 {
+        self.experience().observed()
+    }
+    fn set_evaluating(&mut self, on: bool) {
+        DreamerAgent::set_evaluating(self, on);
+    }
+    fn timing(&self) -> Timing {
+        let t = DreamerAgent::timing(self);
+        Timing {
+            filtering: t.filtering,
+            wm_steps: t.updates,
+            wm_training: t.wm_training,
+            behaviour_training: t.behaviour,
+            ..Timing::default()
+        }
+    }
+}
+
 /// Environments of an evaluation, stepped in lockstep.
 const EVAL_ENVS: usize = 16;
 
@@ -219,6 +251,69 @@ pub(crate) fn ours_agent(config: &ExperimentConfig, seed: u64) -> Result<OursAge
     ))
 }
 
+/// The Dreamer V3 baseline for one seed, untrained: the world model of
+/// `[rssm]` on the store's windows (uniform: the method file turns AES
+/// off), the actor-critic of `[dreamer]` on its features, learning
+/// `dreamer.train_ratio` replayed steps per environment step.
+pub(crate) fn dreamer_agent(config: &ExperimentConfig, seed: u64) -> Result<DreamerAgent> {
+    use rand::SeedableRng as _;
+    let spec = make_env(config)?.spec();
+    let (map_side, state_dim) = (spec.obs.map_side, spec.obs.state_dim);
+    let store = mm_replay::Store::new(mm_replay::StoreConfig {
+        capacity: config.sac.replay_size,
+        map_cells: map_side * map_side,
+        state_dim,
+        action_dim: spec.action.dim,
+        windows: Some(crate::method::window_config(config)),
+    })
+    .map_err(|e| invalid("sac.replay_size", e))?;
+    let net = crate::method::rssm_net_config(config, spec.obs, spec.action.dim);
+    let wm = mm_rssm::WorldModel::new(net, derive_seed(seed, &[0x4551]))
+        .map_err(|e| invalid("rssm", e))?;
+    let d = &config.dreamer;
+    let ac_config = d.actor_critic(wm.config().feature_dim(), spec.action.dim);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(derive_seed(seed, &[0xd3ea, 0xac]));
+    let ac =
+        mm_dreamer::ActorCritic::new(ac_config, &mut rng).map_err(|e| invalid("dreamer", e))?;
+    let r = &config.rssm;
+    let settings = mm_method::DreamerSettings {
+        batch: r.batch,
+        updates_per_step: d.updates_per_step(r.batch * r.seq_len),
+        warmup_steps: d.warmup_steps,
+        max_starts: d.max_starts,
+    };
+    let slots = config.train.num_envs.max(1).max(EVAL_ENVS);
+    DreamerAgent::new(
+        mm_replay::Experience::new(store),
+        wm,
+        ac,
+        settings,
+        slots,
+        seed,
+    )
+    .map_err(|e| invalid("dreamer", e))
+}
+
+/// Trains the Dreamer V3 baseline for one seed ([`dreamer_agent`]) and
+/// saves `<dir>/rssm.safetensors` and `<dir>/dreamer.safetensors`. With
+/// `resume`, continues from `<dir>/`[`RESUME_FILE`] when there is one.
+pub fn train_dreamer_seed(
+    config: &ExperimentConfig,
+    seed: u64,
+    dirs: SeedDirs<'_>,
+    resume: bool,
+    progress: impl FnMut(&Progress),
+) -> Result<TrainedSeed> {
+    if config.demos.enabled {
+        return Err(invalid(
+            "demos.enabled",
+            "dreamerv3 learns from its own experience only",
+        ));
+    }
+    let mut agent = dreamer_agent(config, seed)?;
+    run_seed(config, seed, dirs, resume, &mut agent, progress)
+}
+
 /// Trains the paper's method (or one of its ablations) for one seed: SAC
 /// and the RSSM from one store, MPFP acting; saves `<dir>/sac.safetensors`
 /// and `<dir>/rssm.safetensors`. With `resume`, continues from
@@ -242,6 +337,9 @@ pub(crate) fn load_policy(
     seed: u64,
     dir: &Path,
 ) -> Result<Box<dyn Policy + Send>> {
+    if config.method.kind.is_learned() {
+        check_checkpoint_method(config.method.kind, dir)?;
+    }
     let load_error = |file: &str, e: &dyn std::fmt::Display| ConfigError::Run {
         dir: dir.join(file),
         message: format!("cannot load the checkpoint: {e}"),
@@ -262,11 +360,63 @@ pub(crate) fn load_policy(
             agent.set_evaluating(true);
             Ok(Box::new(agent))
         }
+        MethodKind::Dreamerv3 => {
+            let mut agent = dreamer_agent(config, seed)?;
+            agent.load(dir).map_err(|e| load_error("", &e))?;
+            agent.set_evaluating(true);
+            Ok(Box::new(agent))
+        }
         other => Err(invalid(
             "method.kind",
             format!("{other:?} has no checkpoints to evaluate"),
         )),
     }
+}
+
+/// The files a learning method's checkpoint folder holds.
+pub fn checkpoint_files(kind: MethodKind) -> &'static [&'static str] {
+    match kind {
+        MethodKind::N2m2 => &["sac.safetensors"],
+        MethodKind::Ours => &["sac.safetensors", "rssm.safetensors"],
+        MethodKind::Dreamerv3 => &[mm_method::WORLD_MODEL_FILE, mm_method::ACTOR_CRITIC_FILE],
+        MethodKind::Oracle | MethodKind::Random => &[],
+    }
+}
+
+/// Refuses, before any file is read, a checkpoint folder that holds
+/// another learning method's networks: one whose files are missing here,
+/// or one of a method with more networks (an `ours` folder read as
+/// `n2m2`) is an error naming the method the files belong to.
+fn check_checkpoint_method(kind: MethodKind, dir: &Path) -> Result<()> {
+    let files = checkpoint_files;
+    let present = |k: MethodKind| files(k).iter().all(|f| dir.join(f).is_file());
+    let other = [MethodKind::Ours, MethodKind::Dreamerv3, MethodKind::N2m2]
+        .into_iter()
+        .filter(|&k| k != kind && present(k))
+        .max_by_key(|&k| files(k).len());
+    let wrong = other.filter(|&o| !present(kind) || files(o).len() > files(kind).len());
+    if present(kind) && wrong.is_none() {
+        return Ok(());
+    }
+    let theirs = |o: MethodKind| files(o).join(", ");
+    let message = match wrong {
+        Some(o) => format!(
+            "holds a checkpoint of `{}` ({}), not of `{}` ({}): evaluate it with its own method",
+            o.name(),
+            theirs(o),
+            kind.name(),
+            theirs(kind)
+        ),
+        None => format!(
+            "no checkpoint of `{}` here (it needs {})",
+            kind.name(),
+            theirs(kind)
+        ),
+    };
+    Err(ConfigError::Run {
+        dir: dir.to_path_buf(),
+        message,
+    })
 }
 
 /// Evaluates the checkpoints a learning method saved in `dir` (trained on

@@ -21,7 +21,7 @@ pub mod runs;
 pub mod train;
 
 pub use config::{
-    AesConfig, CheckpointSelect, DemoConfig, EncoderConfig, EnvConfig, EvalConfig,
+    AesConfig, CheckpointSelect, DemoConfig, DreamerConfig, EncoderConfig, EnvConfig, EvalConfig,
     ExperimentConfig, ImaginationMode, Layout, MethodConfig, MethodKind, PlanInit, PlannerConfig,
     ResolvedConfig, RewardConfig, RssmConfig, RunConfig, SacConfig, SceneConfig, Selection,
     TrainConfig, available, resolve,
@@ -30,8 +30,8 @@ pub use error::{ConfigError, Result};
 pub use eval::{eval_episode_seed, evaluate_scripted, is_scripted, validation_episode_seed};
 pub use execute::{Outcome, execute};
 pub use learn::{
-    BEST_DIR, LAST_DIR, RESUME_FILE, SeedDirs, SeedWall, TrainedSeed, evaluate_checkpoint,
-    sac_agent_config, train_ours_seed, train_sac_seed,
+    BEST_DIR, LAST_DIR, RESUME_FILE, SeedDirs, SeedWall, TrainedSeed, checkpoint_files,
+    evaluate_checkpoint, sac_agent_config, train_dreamer_seed, train_ours_seed, train_sac_seed,
 };
 pub use mm_method::{OursAgent, OursSettings, SacAgent, Timing};
 pub use pendulum::{

@@ -414,6 +414,7 @@ pub fn timing_csv(seeds: &[TrainedSeed]) -> String {
             ("planning_eval_s", t.planning_eval.as_secs_f64()),
             ("filtering_s", t.filtering.as_secs_f64()),
             ("wm_training_s", t.wm_training.as_secs_f64()),
+            ("behaviour_training_s", t.behaviour_training.as_secs_f64()),
             ("plans", t.plans as f64),
             ("wm_steps", t.wm_steps as f64),
             ("plan_fallbacks", t.plan_fallbacks as f64),

@@ -5,6 +5,7 @@
 //! world-model batch; the agent acts with the actor on the filtered
 //! belief. No SAC, no planner.
 
+use std::path::Path;
 use std::time::{Duration, Instant};
 
 use mm_core::{ActMode, Agent, ObsBatch, Policy, Transition, UpdateStats};
@@ -17,6 +18,11 @@ use rand_chacha::ChaCha8Rng;
 use crate::slots::{
     Stream, begin_episodes, check_batch, check_slots, previous_actions, record_actions,
 };
+
+/// The world model's file in a checkpoint folder.
+pub const WORLD_MODEL_FILE: &str = "rssm.safetensors";
+/// The actor-critic's file in a checkpoint folder.
+pub const ACTOR_CRITIC_FILE: &str = "dreamer.safetensors";
 
 /// How the agent paces its learning.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -149,6 +155,32 @@ impl DreamerAgent {
         }
         self.stash.swap(&mut self.wm, &mut self.prev);
         self.evaluating = on;
+    }
+
+    /// Writes the world model's networks to `<dir>/rssm.safetensors` and
+    /// the actor-critic's to `<dir>/dreamer.safetensors` (each
+    /// atomically).
+    pub fn save(&self, dir: &Path) -> mm_core::Result<()> {
+        self.wm
+            .model
+            .save(&dir.join(WORLD_MODEL_FILE))
+            .map_err(mm_core::Error::other)?;
+        Ok(self.ac.save(&dir.join(ACTOR_CRITIC_FILE))?)
+    }
+
+    /// Loads the networks [`DreamerAgent::save`] wrote into `dir` (refused,
+    /// naming the file and why, for a missing file or one of another kind
+    /// or config). The beliefs start afresh.
+    pub fn load(&mut self, dir: &Path) -> mm_core::Result<()> {
+        self.wm
+            .model
+            .load(&dir.join(WORLD_MODEL_FILE))
+            .map_err(mm_core::Error::other)?;
+        self.ac.load(&dir.join(ACTOR_CRITIC_FILE))?;
+        let slots = self.wm.belief.len;
+        self.wm.belief = self.wm.model.initial_belief(slots);
+        self.wm.starting = vec![true; slots];
+        Ok(())
     }
 
     fn slot_check(&self, slots: &[usize]) -> mm_core::Result<()> {

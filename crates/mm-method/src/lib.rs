@@ -24,6 +24,8 @@ mod ours;
 mod sac_agent;
 mod slots;
 
-pub use dreamer::{DreamerAgent, DreamerSettings, DreamerTiming};
+pub use dreamer::{
+    ACTOR_CRITIC_FILE, DreamerAgent, DreamerSettings, DreamerTiming, WORLD_MODEL_FILE,
+};
 pub use ours::{LastPlan, OursAgent, OursSettings, Timing};
 pub use sac_agent::SacAgent;

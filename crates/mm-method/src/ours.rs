@@ -66,6 +66,9 @@ pub struct Timing {
     /// actor's own sequence, where the actor's action was executed
     /// ([`mm_planner::PlanOutcome::Declined`]).
     pub plan_declines: u64,
+    /// Time learning the behaviour in imagination (Dreamer's actor and
+    /// critic; zero for the other methods).
+    pub behaviour_training: Duration,
 }
 
 /// A view of the last planning call ([`OursAgent::last_plan`]).
@@ -497,6 +500,7 @@ impl mm_core::Resumable for OursAgent {
             wm_training: Duration::from_nanos(t[5]),
             plan_fallbacks: t[6],
             plan_declines: t[7],
+            behaviour_training: Duration::ZERO,
         };
         Ok(())
     }

@@ -35,6 +35,11 @@ pub struct ExperimentConfig {
     pub planner: PlannerConfig,
     /// Learning from the oracle's demonstrations (beyond the paper).
     pub demos: DemoConfig,
+    /// Dreamer V3's behaviour learning (the `dreamerv3` baseline). Not
+    /// written at its defaults, so that other methods' run folders keep
+    /// their hash.
+    #[serde(skip_serializing_if = "DreamerConfig::is_default")]
+    pub dreamer: DreamerConfig,
 }
 
 /// Learning from the scripted oracle's demonstrations, beyond the paper:
@@ -102,6 +107,27 @@ pub enum MethodKind {
     Oracle,
     /// Uniform random actions.
     Random,
+    /// Dreamer V3 (Hafner et al.): the RSSM on uniform windows, an actor
+    /// and a critic learning in its imagination (`[dreamer]`).
+    Dreamerv3,
+}
+
+impl MethodKind {
+    /// Whether the method learns (trains, writes checkpoints, transfers).
+    pub fn is_learned(self) -> bool {
+        matches!(self, Self::Ours | Self::N2m2 | Self::Dreamerv3)
+    }
+
+    /// The name a method file gives it (`method.kind`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Ours => "ours",
+            Self::N2m2 => "n2m2",
+            Self::Oracle => "oracle",
+            Self::Random => "random",
+            Self::Dreamerv3 => "dreamerv3",
+        }
+    }
 }
 
 /// Which method runs.
@@ -210,6 +236,10 @@ pub use mm_sac::SacParams as SacConfig;
 
 /// The `[aes]` section: `mm-replay`'s type, with its defaults and checks.
 pub use mm_replay::AesParams as AesConfig;
+
+/// The `[dreamer]` section: `mm-dreamer`'s type, with its defaults and
+/// checks.
+pub use mm_dreamer::DreamerParams as DreamerConfig;
 
 /// The `[rssm]` section: `mm-rssm`'s type, with its defaults and checks.
 pub use mm_rssm::RssmParams as RssmConfig;

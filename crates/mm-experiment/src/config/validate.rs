@@ -1,6 +1,6 @@
 //! Range checks of a resolved configuration.
 
-use super::types::ExperimentConfig;
+use super::types::{ExperimentConfig, MethodKind};
 
 use mm_core::Checker;
 pub(crate) use mm_core::Violation;
@@ -31,6 +31,7 @@ impl ExperimentConfig {
         c.merge(self.sac.validate());
         c.merge(self.aes.validate());
         c.merge(self.rssm.validate());
+        c.merge(self.dreamer.validate());
 
         let p = &self.planner;
         c.range("planner.candidates", p.candidates, 1, 100_000);
@@ -63,6 +64,12 @@ impl ExperimentConfig {
         c.range("demos.fraction", d.fraction, 0.0, 0.95);
         if let Some(a) = d.bc_alpha {
             c.positive("demos.bc_alpha", f64::from(a));
+        }
+        if d.enabled && self.method.kind == MethodKind::Dreamerv3 {
+            c.fail(
+                "demos.enabled",
+                "dreamerv3 learns from its own experience only (its world model and actor-critic have no demonstration batches)".into(),
+            );
         }
         c.finish()
     }
@@ -106,6 +113,19 @@ mod tests {
             &|c| c.planner.trust_margin = Some(1.0),
             "planner.trust_margin",
             "actor_candidate",
+        );
+        check(
+            &|c| {
+                c.method.kind = MethodKind::Dreamerv3;
+                c.demos.enabled = true;
+            },
+            "demos.enabled",
+            "own experience",
+        );
+        check(
+            &|c| c.dreamer.lambda = 2.0,
+            "dreamer.lambda",
+            "allowed [0, 1]",
         );
         check(
             &|c| c.rssm.encoder_channels[1] = 0,

@@ -1,0 +1,139 @@
+//! The Dreamer V3 baseline as an experiment method, end to end on a tiny
+//! budget: its world model and actor-critic learn, their checkpoints are
+//! written and evaluated again, an interrupted run resumes exactly, and a
+//! checkpoint folder of another method is refused.
+#![expect(clippy::unwrap_used, reason = "tests")]
+
+use std::path::Path;
+
+use mm_experiment::{
+    ExperimentConfig, SeedDirs, Selection, evaluate_checkpoint, resolve, train_dreamer_seed,
+    train_sac_seed,
+};
+
+fn dirs(dir: &Path) -> SeedDirs<'_> {
+    SeedDirs {
+        run: dir,
+        demos: dir,
+    }
+}
+
+fn tiny(method: &str) -> ExperimentConfig {
+    let overrides = [
+        "train.env_steps=600",
+        "train.num_envs=2",
+        "train.eval_every=300",
+        "train.eval_episodes=1",
+        "eval.episodes=2",
+        "sac.warmup_steps=200",
+        "rssm.deter=32",
+        "rssm.hidden=32",
+        "rssm.stoch=4",
+        "rssm.classes=4",
+        "dreamer.width=16",
+        "dreamer.warmup_steps=200",
+        "dreamer.max_starts=8",
+        // The smoke profile's 2 x 8 windows: (600 - 200) * 0.8 / 16 = 20
+        // learning steps.
+        "dreamer.train_ratio=0.8",
+    ];
+    resolve(
+        &Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs"),
+        &Selection {
+            scene: "cross-room".into(),
+            method: method.into(),
+            profile: "smoke".into(),
+            overrides: overrides.iter().map(|s| (*s).to_owned()).collect(),
+        },
+    )
+    .unwrap()
+    .config
+}
+
+#[test]
+fn dreamer_trains_saves_and_evaluates_its_networks_again() {
+    let config = tiny("dreamerv3");
+    let dir = tempfile::tempdir().unwrap();
+    let t = train_dreamer_seed(&config, 3, dirs(dir.path()), false, |_| {}).unwrap();
+    assert_eq!(t.timing.wm_steps, 20);
+    assert!(t.timing.behaviour_training > std::time::Duration::ZERO);
+    assert_eq!(t.timing.plans, 0);
+    assert_eq!(t.curve.len(), 2);
+    assert!(t.curve[1].training.iter().any(|(n, _)| n == "value_loss"));
+    for file in ["rssm.safetensors", "dreamer.safetensors"] {
+        assert!(dir.path().join(file).is_file(), "{file}");
+    }
+    // The saved networks evaluate again, reproducibly (the belief filter
+    // samples its latents from the loaded model's generator, so not the
+    // trained agent's episodes: its generator moved on through training).
+    let again = evaluate_checkpoint(&config, 3, dir.path()).unwrap();
+    assert_eq!(again.len(), t.final_metrics.len());
+    assert_eq!(again, evaluate_checkpoint(&config, 3, dir.path()).unwrap());
+
+    // Another method's folder is refused, naming whose it is, both ways.
+    let e = evaluate_checkpoint(&tiny("n2m2"), 3, dir.path())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("holds a checkpoint of `dreamerv3`") && e.contains("not of `n2m2`"),
+        "{e}"
+    );
+    let sac_dir = tempfile::tempdir().unwrap();
+    let n2m2 = ExperimentConfig {
+        train: mm_experiment::TrainConfig {
+            env_steps: 300,
+            ..tiny("n2m2").train
+        },
+        ..tiny("n2m2")
+    };
+    train_sac_seed(&n2m2, 3, dirs(sac_dir.path()), false, |_| {}).unwrap();
+    let e = evaluate_checkpoint(&config, 3, sac_dir.path())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("holds a checkpoint of `n2m2`") && e.contains("not of `dreamerv3`"),
+        "{e}"
+    );
+}
+
+#[test]
+fn a_resumed_dreamer_run_equals_the_uninterrupted_one() {
+    let config = tiny("dreamerv3");
+    let whole_dir = tempfile::tempdir().unwrap();
+    let whole = train_dreamer_seed(&config, 3, dirs(whole_dir.path()), false, |_| {}).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let mut evaluations = 0;
+    let stopped = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        train_dreamer_seed(&config, 3, dirs(dir.path()), false, |p| {
+            if matches!(p, mm_experiment::train::Progress::Evaluated(_)) {
+                evaluations += 1;
+                assert!(evaluations < 2, "stopped at the second evaluation");
+            }
+        })
+    }));
+    assert!(stopped.is_err());
+    let resumed = train_dreamer_seed(&config, 3, dirs(dir.path()), true, |_| {}).unwrap();
+    assert_eq!(resumed.resumed_from, Some(300));
+    assert_eq!(resumed.curve, whole.curve);
+    assert_eq!(resumed.final_metrics, whole.final_metrics);
+    assert_eq!(resumed.timing.wm_steps, whole.timing.wm_steps);
+    for file in ["rssm.safetensors", "dreamer.safetensors"] {
+        let read = |d: &Path| mm_nn::checkpoint::Checkpoint::read(&d.join(file)).unwrap();
+        let (a, b) = (read(dir.path()), read(whole_dir.path()));
+        assert!(
+            a.tensors == b.tensors && a.metadata == b.metadata,
+            "{file} differs"
+        );
+    }
+}
+
+#[test]
+fn dreamer_refuses_demonstrations() {
+    let mut config = tiny("dreamerv3");
+    config.demos.enabled = true;
+    let dir = tempfile::tempdir().unwrap();
+    let e = train_dreamer_seed(&config, 3, dirs(dir.path()), false, |_| {})
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("own experience"), "{e}");
+}
