@@ -19,8 +19,9 @@
 //! Supported: ReLU, SiLU and tanh MLPs with or without LayerNorm, a
 //! linear layer with its LayerNorm ([`NormLinearLayout`], the world
 //! model's GRU), the map encoder, and the forward pass of the map decoder
-//! ([`MapDecoderCpu`]); anything else is refused by the constructors with
-//! [`Error::Config`](crate::Error::Config).
+//! ([`MapDecoderCpu`]), TD-MPC2's simplicial normalisation ([`simnorm`],
+//! [`simnorm_backward`]); anything else is refused by the constructors
+//! with [`Error::Config`](crate::Error::Config).
 
 mod adam;
 mod convert;
@@ -28,6 +29,7 @@ mod decoder;
 mod encoder;
 mod gemm;
 mod mlp;
+mod simnorm;
 
 use std::ops::Range;
 
@@ -40,6 +42,7 @@ pub use decoder::MapDecoderCpu;
 pub use encoder::{EncoderLayout, EncoderTape};
 pub use gemm::matmul;
 pub use mlp::{MlpLayout, MlpTape, NormLinearLayout, NormLinearTape};
+pub use simnorm::{simnorm, simnorm_backward};
 
 /// One parameter tensor inside a flat parameter vector.
 #[derive(Debug, Clone, PartialEq, Eq)]
