@@ -7,7 +7,7 @@
 use crate::{Error, Result};
 
 fn check(what: &str, len: usize, group: usize) -> Result<()> {
-    if group == 0 || len % group != 0 {
+    if group == 0 || !len.is_multiple_of(group) {
         return Err(Error::Config(format!(
             "simnorm: {what} holds {len} values, not a whole number of groups of {group}"
         )));
