@@ -16,7 +16,8 @@ use rand::{RngExt as _, SeedableRng as _};
 use rand_chacha::ChaCha8Rng;
 
 use crate::slots::{
-    Stream, begin_episodes, check_batch, check_slots, previous_actions, record_actions,
+    Stream, begin_episodes, check_batch, check_slots, load_streams, previous_actions,
+    record_actions, save_streams,
 };
 
 /// The world model's file in a checkpoint folder.
@@ -358,18 +359,14 @@ impl mm_core::Resumable for DreamerAgent {
         self.experience.save_state(&key(prefix, "store"), state)?;
         self.wm.model.save_state(&key(prefix, "wm"), state)?;
         self.ac.save_state(&key(prefix, "ac"), state)?;
-        self.wm.belief.save_state(&key(prefix, "belief"), state);
-        state.put_bools(key(prefix, "starting"), &self.wm.starting);
-        state.put(key(prefix, "prev"), Array::F32(self.prev.clone()));
-        self.stash
-            .belief
-            .save_state(&key(prefix, "stash.belief"), state);
-        state.put_bools(key(prefix, "stash.starting"), &self.stash.starting);
-        state.put(
-            key(prefix, "stash.prev"),
-            Array::F32(self.stash.prev.clone()),
+        save_streams(
+            prefix,
+            state,
+            &self.wm,
+            &self.prev,
+            &self.stash,
+            self.evaluating,
         );
-        state.put_bools(key(prefix, "evaluating"), &[self.evaluating]);
         state.put_rng(&key(prefix, "act_rng"), &self.act_rng);
         state.put_rng(&key(prefix, "window_rng"), &self.window_rng);
         state.put_rng(&key(prefix, "imag_rng"), &self.imag_rng);
@@ -391,22 +388,8 @@ impl mm_core::Resumable for DreamerAgent {
         self.experience.load_state(&key(prefix, "store"), state)?;
         self.wm.model.load_state(&key(prefix, "wm"), state)?;
         self.ac.load_state(&key(prefix, "ac"), state)?;
-        self.wm.belief.load_state(&key(prefix, "belief"), state)?;
-        let slots = self.wm.belief.len;
-        let flags = |name: &str, len: usize| -> mm_core::Result<Vec<bool>> {
-            let k = key(prefix, name);
-            let v = state.bools(&k)?;
-            check_len(&k, v.len(), len)?;
-            Ok(v)
-        };
-        self.wm.starting = flags("starting", slots)?;
-        state.copy_f32s(&key(prefix, "prev"), &mut self.prev)?;
-        self.stash
-            .belief
-            .load_state(&key(prefix, "stash.belief"), state)?;
-        self.stash.starting = flags("stash.starting", slots)?;
-        state.copy_f32s(&key(prefix, "stash.prev"), &mut self.stash.prev)?;
-        self.evaluating = flags("evaluating", 1)?[0];
+        self.evaluating =
+            load_streams(prefix, state, &mut self.wm, &mut self.prev, &mut self.stash)?;
         self.act_rng = state.rng(&key(prefix, "act_rng"))?;
         self.window_rng = state.rng(&key(prefix, "window_rng"))?;
         self.imag_rng = state.rng(&key(prefix, "imag_rng"))?;

@@ -30,6 +30,56 @@ impl Stream {
     }
 }
 
+/// Writes both streams under `prefix`: the one in use (`wm`'s beliefs
+/// and episode starts, `prev`), the stashed one, and whether the
+/// evaluation stream is the one in use.
+pub(crate) fn save_streams(
+    prefix: &str,
+    state: &mut mm_core::State,
+    wm: &Filtered,
+    prev: &[f32],
+    stash: &Stream,
+    evaluating: bool,
+) {
+    use mm_core::state::{Array, key};
+    wm.belief.save_state(&key(prefix, "belief"), state);
+    state.put_bools(key(prefix, "starting"), &wm.starting);
+    state.put(key(prefix, "prev"), Array::F32(prev.to_vec()));
+    stash.belief.save_state(&key(prefix, "stash.belief"), state);
+    state.put_bools(key(prefix, "stash.starting"), &stash.starting);
+    state.put(key(prefix, "stash.prev"), Array::F32(stash.prev.clone()));
+    state.put_bools(key(prefix, "evaluating"), &[evaluating]);
+}
+
+/// Reads what [`save_streams`] wrote under `prefix` into `wm`, `prev`
+/// and `stash` (each checked against the slots); returns whether the
+/// evaluation stream is the one in use.
+pub(crate) fn load_streams(
+    prefix: &str,
+    state: &mm_core::State,
+    wm: &mut Filtered,
+    prev: &mut [f32],
+    stash: &mut Stream,
+) -> mm_core::Result<bool> {
+    use mm_core::state::{check_len, key};
+    let flags = |name: &str, len: usize| -> mm_core::Result<Vec<bool>> {
+        let k = key(prefix, name);
+        let v = state.bools(&k)?;
+        check_len(&k, v.len(), len)?;
+        Ok(v)
+    };
+    wm.belief.load_state(&key(prefix, "belief"), state)?;
+    let slots = wm.belief.len;
+    wm.starting = flags("starting", slots)?;
+    state.copy_f32s(&key(prefix, "prev"), prev)?;
+    stash
+        .belief
+        .load_state(&key(prefix, "stash.belief"), state)?;
+    stash.starting = flags("stash.starting", slots)?;
+    state.copy_f32s(&key(prefix, "stash.prev"), &mut stash.prev)?;
+    Ok(flags("evaluating", 1)?[0])
+}
+
 /// Every slot below `slots_len`.
 pub(crate) fn check_slots(slots: &[usize], slots_len: usize) -> mm_core::Result<()> {
     match slots.iter().find(|&&s| s >= slots_len) {
