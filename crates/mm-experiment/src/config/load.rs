@@ -161,8 +161,56 @@ fn check(source_name: &str, merged: &toml::Table) -> Result<ExperimentConfig> {
     Ok(config)
 }
 
+/// Takes a profile's `[methods.<name>]` tables out of `table` and returns
+/// the one for `method`: a profile's settings for one method, applied right
+/// after the profile (a method file cannot set a key the profile sets, since
+/// the profile is applied after it). Every `<name>` must be a method file
+/// under `root`, so that a misspelt name is an error, not a silent no-op.
+fn method_sections(
+    root: &Path,
+    source_name: &str,
+    table: &mut toml::Table,
+    method: &str,
+) -> Result<Option<toml::Table>> {
+    let Some(sections) = table.remove("methods") else {
+        return Ok(None);
+    };
+    let invalid = |key: String, message: String| ConfigError::Invalid {
+        source_name: source_name.to_owned(),
+        key,
+        message,
+    };
+    let toml::Value::Table(sections) = sections else {
+        return Err(invalid(
+            "methods".into(),
+            "expected tables `[methods.<method>]`".into(),
+        ));
+    };
+    let known = available(root, "methods")?;
+    let mut chosen = None;
+    for (name, section) in sections {
+        if !known.contains(&name) {
+            return Err(invalid(
+                format!("methods.{name}"),
+                format!("no method `{name}` (available: {})", known.join(", ")),
+            ));
+        }
+        let toml::Value::Table(section) = section else {
+            return Err(invalid(
+                format!("methods.{name}"),
+                "expected a table of settings".into(),
+            ));
+        };
+        if name == method {
+            chosen = Some(section);
+        }
+    }
+    Ok(chosen)
+}
+
 /// Resolves `selection` against the config root `root` (the `configs/`
-/// folder): defaults, then the scene, method and profile files, then the
+/// folder): defaults, then the scene, method and profile files (the
+/// profile's `[methods.<method>]` section right after it), then the
 /// overrides, each layer checked as it is applied.
 pub fn resolve(root: &Path, selection: &Selection) -> Result<ResolvedConfig> {
     let mut layers: Vec<(String, toml::Table)> = Vec::new();
@@ -177,8 +225,17 @@ pub fn resolve(root: &Path, selection: &Selection) -> Result<ResolvedConfig> {
             source,
         })?;
         let source_name = path.display().to_string();
-        let table = parse_table(&source_name, &text)?;
-        layers.push((source_name, table));
+        let mut table = parse_table(&source_name, &text)?;
+        let per_method = if kind == "profile" {
+            method_sections(root, &source_name, &mut table, &selection.method)?
+        } else {
+            None
+        };
+        layers.push((source_name.clone(), table));
+        if let Some(section) = per_method {
+            let name = format!("{source_name} [methods.{}]", selection.method);
+            layers.push((name, section));
+        }
     }
     for o in &selection.overrides {
         layers.push((format!("--set {o}"), parse_override(o)?));
@@ -324,6 +381,58 @@ mod tests {
             m.starts_with("--set planner.candidates=5: `planner.elites`"),
             "{m}"
         );
+    }
+
+    #[test]
+    fn a_profile_section_for_one_method_applies_after_the_profile() {
+        let dir = root();
+        let write = |text: &str| {
+            std::fs::write(dir.path().join("profiles/smoke.toml"), text).expect("write")
+        };
+        write(
+            "[sac]\nbatch_size = 64\n[methods.ours.sac]\nbatch_size = 32\n\
+             [methods.wrong-type.train]\nenv_steps = 7\n",
+        );
+        let ours = resolve(dir.path(), &sel("cross-room", "ours", &[])).expect("valid");
+        assert_eq!(ours.config.sac.batch_size, 32);
+        assert!(
+            ours.sources
+                .last()
+                .is_some_and(|s| s.ends_with("[methods.ours]")),
+            "{:?}",
+            ours.sources
+        );
+        let with_set = resolve(
+            dir.path(),
+            &sel("cross-room", "ours", &["sac.batch_size=16"]),
+        )
+        .expect("valid");
+        assert_eq!(with_set.config.sac.batch_size, 16, "--set still wins");
+        // Another method's section does not apply (nor get checked as ours).
+        let bad_range = resolve(dir.path(), &sel("cross-room", "bad-range", &[]));
+        assert!(bad_range.is_err(), "its own file is still out of range");
+        write("[methods.ours-typo.sac]\nbatch_size = 32\n");
+        let m = err_in(&dir, "cross-room", "ours");
+        assert!(
+            m.contains(
+                "profiles/smoke.toml: `methods.ours-typo`: no method `ours-typo` (available: "
+            ),
+            "{m}"
+        );
+        write("[methods.ours.sac]\nbatch_sise = 32\n");
+        let m = err_in(&dir, "cross-room", "ours");
+        assert!(
+            m.contains("profiles/smoke.toml [methods.ours]: `sac.batch_sise`: unknown field"),
+            "{m}"
+        );
+        write("methods = 3\n");
+        let m = err_in(&dir, "cross-room", "ours");
+        assert!(m.contains("`methods`: expected tables"), "{m}");
+    }
+
+    fn err_in(dir: &tempfile::TempDir, scene: &str, method: &str) -> String {
+        let e = resolve(dir.path(), &sel(scene, method, &[])).expect_err("must fail");
+        e.to_string()
     }
 
     #[test]
