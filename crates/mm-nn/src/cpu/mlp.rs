@@ -19,7 +19,7 @@ pub(crate) struct LinearSlots {
 impl LinearSlots {
     /// `out = x W + b` for `rows` rows of `x` (a layer with an empty bias
     /// slot has none).
-    fn forward(&self, params: &[f32], x: &[f32], rows: usize, out: &mut Vec<f32>) {
+    pub(crate) fn forward(&self, params: &[f32], x: &[f32], rows: usize, out: &mut Vec<f32>) {
         out.clear();
         if self.bias.is_empty() {
             out.resize(rows * self.fan_out, 0.0);
@@ -43,7 +43,7 @@ impl LinearSlots {
 
     /// Adds the weight's and the bias's gradients for the output gradient
     /// `g` of the pass whose input was `x` into `grads`.
-    fn add_param_grads(&self, grads: &mut [f32], x: &[f32], g: &[f32], rows: usize) {
+    pub(crate) fn add_param_grads(&self, grads: &mut [f32], x: &[f32], g: &[f32], rows: usize) {
         matmul(
             &mut grads[self.weight.clone()],
             x,
@@ -65,7 +65,7 @@ impl LinearSlots {
     }
 
     /// The input gradient `dx = g W^T` of the output gradient `g`.
-    fn input_grad(&self, params: &[f32], g: &[f32], rows: usize, dx: &mut Vec<f32>) {
+    pub(crate) fn input_grad(&self, params: &[f32], g: &[f32], rows: usize, dx: &mut Vec<f32>) {
         dx.clear();
         dx.resize(rows * self.fan_in, 0.0);
         matmul(
@@ -163,7 +163,7 @@ fn act_grad(a: Activation, x: f32, y: f32) -> f32 {
 
 /// LayerNorm of each `n.width`-wide row of `pre` in place (then times the
 /// scale plus the shift), keeping the normalised values and `1 / std`.
-fn norm_forward(
+pub(crate) fn norm_forward(
     n: &NormSlots,
     params: &[f32],
     pre: &mut [f32],
@@ -189,7 +189,7 @@ fn norm_forward(
 /// The backward pass of [`norm_forward`]: `g` (the gradient of its
 /// output) becomes the gradient of its input; the scale's and the
 /// shift's gradients are added into `grads` when given.
-fn norm_backward(
+pub(crate) fn norm_backward(
     n: &NormSlots,
     params: &[f32],
     grads: Option<&mut [f32]>,

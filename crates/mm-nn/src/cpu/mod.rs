@@ -29,6 +29,7 @@ mod decoder;
 mod encoder;
 mod gemm;
 mod mlp;
+mod normed;
 mod simnorm;
 
 use std::ops::Range;
@@ -42,6 +43,7 @@ pub use decoder::MapDecoderCpu;
 pub use encoder::{EncoderLayout, EncoderTape};
 pub use gemm::matmul;
 pub use mlp::{MlpLayout, MlpTape, NormLinearLayout, NormLinearTape};
+pub use normed::{Ensemble, NormedHead, NormedMlpLayout, NormedMlpTape, mish, mish_grad};
 pub use simnorm::{simnorm, simnorm_backward};
 
 /// One parameter tensor inside a flat parameter vector.
