@@ -28,12 +28,18 @@
 //! [`PlanOutcome::NotFinite`] and leaves the action to the caller (the
 //! method acts with its actor and counts the event).
 //!
+//! [`mppi`] is TD-MPC2's planner beside it, over a model that scores
+//! action sequences ([`SequenceValue`]).
+//!
 //! [`HorizonSchedule`] is the paper's linear horizon from 1 to 8 over the
 //! training budget. All randomness comes from the seed given to
 //! [`Cem::new`]: a plan is a function of the seed, the models and the
 //! observation.
 
+pub mod mppi;
 pub mod toy;
+
+pub use mppi::{Mppi, MppiConfig, MppiOutcome, SequenceValue};
 
 use mm_core::{ActMode, ActionDistribution, Imagination, ObsBatch, Policy, QFunction, WorldModel};
 use rand::SeedableRng as _;
