@@ -85,6 +85,11 @@ const CHECKS: &[Check] = &[
         run: |_| crate::verify_sac::dreamer_pendulum_check(),
     },
     Check {
+        name: "tdmpc2-pendulum",
+        about: "TD-MPC2 (latent model + MPPI) on Pendulum-v1, 20,000 steps x 3 seeds: mean final evaluation return >= -250",
+        run: |_| crate::verify_sac::tdmpc2_pendulum_check(),
+    },
+    Check {
         name: "rssm-imagination",
         about: "world model on recorded episodes (AES and uniform windows, cross-room and dynamic-scene): 8-step open-loop imagination beats copying the last map and state",
         run: |args| {

@@ -1,10 +1,11 @@
-//! `cargo xtask verify sac-pendulum` and `cargo xtask verify
-//! dreamer-pendulum`: the learners on Pendulum-v1, one protocol.
+//! `cargo xtask verify sac-pendulum`, `cargo xtask verify dreamer-pendulum`
+//! and `cargo xtask verify tdmpc2-pendulum`: the learners on Pendulum-v1,
+//! one protocol.
 
 use std::time::Instant;
 
 use mm_experiment::train::{CurvePoint, Progress};
-use mm_experiment::{dreamer_pendulum, mean_return, sac_pendulum};
+use mm_experiment::{dreamer_pendulum, mean_return, sac_pendulum, tdmpc2_pendulum};
 
 /// Steps per seed, evaluation cadence and size, the goal.
 const STEPS: u64 = 20_000;
@@ -34,6 +35,22 @@ pub(crate) fn dreamer_pendulum_check() -> Result<(), String> {
                 t.wm_training.as_secs_f64(),
                 t.behaviour.as_secs_f64(),
                 t.filtering.as_secs_f64()
+            ),
+        ))
+    })
+}
+
+pub(crate) fn tdmpc2_pendulum_check() -> Result<(), String> {
+    pendulum_check("tdmpc2-pendulum", "TD-MPC2", true, |seed, progress| {
+        let (curve, t) = tdmpc2_pendulum(seed, STEPS, EVAL_EVERY, EVAL_EPISODES, true, progress)?;
+        Ok((
+            curve,
+            format!(
+                "; {} updates {:.0} s, planning {:.0} s, {} plans not finite",
+                t.updates,
+                t.training.as_secs_f64(),
+                t.acting.as_secs_f64(),
+                t.not_finite
             ),
         ))
     })

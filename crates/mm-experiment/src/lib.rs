@@ -36,7 +36,7 @@ pub use learn::{
 pub use mm_method::{OursAgent, OursSettings, SacAgent, Timing};
 pub use pendulum::{
     dreamer_pendulum, mean_return, pendulum_dreamer, pendulum_dreamer_agent, pendulum_sac,
-    sac_pendulum,
+    pendulum_tdmpc2, pendulum_tdmpc2_agent, sac_pendulum, tdmpc2_pendulum,
 };
 pub use plan_check::{PlanCheck, PlanCheckBudget, Probe, plan_check, spearman};
 pub use reevaluate::{EVAL_PLANNER_KEYS, Reevaluation, reevaluate_run, reevaluation_dir};

@@ -15,6 +15,9 @@
 //!   imagination (`mm-dreamer`), acting with the actor on the filtered
 //!   belief.
 //!
+//! - [`TdMpc2Agent`]: the TD-MPC2 baseline, `mm-tdmpc2`'s model on
+//!   uniform sub-trajectories of its store, acting by MPPI in its latent.
+//!
 //! Each agent owns its [`mm_replay::Experience`] and lends it to its
 //! learners: data flows env -> loop -> method -> store -> learners ->
 //! planner.
@@ -23,9 +26,11 @@ mod dreamer;
 mod ours;
 mod sac_agent;
 mod slots;
+mod tdmpc2;
 
 pub use dreamer::{
     ACTOR_CRITIC_FILE, DreamerAgent, DreamerSettings, DreamerTiming, WORLD_MODEL_FILE,
 };
 pub use ours::{LastPlan, OursAgent, OursSettings, Timing};
 pub use sac_agent::SacAgent;
+pub use tdmpc2::{MODEL_FILE as TDMPC2_MODEL_FILE, TdMpc2Agent, TdMpc2Settings, TdMpc2Timing};

@@ -892,6 +892,97 @@ impl TdMpc2 {
         Ok((loss, grads, scale))
     }
 
+    fn nets(&self) -> [(&'static str, &Net); 5] {
+        [
+            ("encoder", &self.enc),
+            ("dynamics", &self.dyn_net),
+            ("reward", &self.rew),
+            ("q", &self.q),
+            ("pi", &self.pi),
+        ]
+    }
+
+    fn nets_mut(&mut self) -> [(&'static str, &mut Net); 5] {
+        [
+            ("encoder", &mut self.enc),
+            ("dynamics", &mut self.dyn_net),
+            ("reward", &mut self.rew),
+            ("q", &mut self.q),
+            ("pi", &mut self.pi),
+        ]
+    }
+
+    /// Writes every network, the target Q-functions and the value scale to
+    /// `path` (safetensors, atomically), with the config and the kind
+    /// `mm-tdmpc2` in its metadata.
+    pub fn save(&self, path: &std::path::Path) -> Result<()> {
+        let mut ck = mm_nn::checkpoint::Checkpoint::new();
+        for (name, net) in self.nets() {
+            ck.tensors.insert(
+                name.to_owned(),
+                (vec![net.params.len()], net.params.clone()),
+            );
+        }
+        ck.tensors.insert(
+            "q_target".to_owned(),
+            (vec![self.q_target.len()], self.q_target.clone()),
+        );
+        ck.tensors
+            .insert("scale".to_owned(), (vec![1], vec![self.scale]));
+        ck.set_meta("kind", CHECKPOINT_KIND);
+        let config = serde_json::to_string(&self.config)
+            .map_err(|e| Error::Config(format!("cannot describe the config: {e}")))?;
+        ck.set_meta("config", config);
+        ck.set_meta("updates", self.updates.to_string());
+        Ok(ck.write(path)?)
+    }
+
+    /// Loads what [`TdMpc2::save`] wrote; refused, naming the file and
+    /// why, for another kind of file, another config, or tensors of other
+    /// sizes or with non-finite values (nothing changed then). The
+    /// optimisers keep their state.
+    pub fn load(&mut self, path: &std::path::Path) -> Result<()> {
+        let ck = mm_nn::checkpoint::Checkpoint::read_expecting_config(
+            path,
+            CHECKPOINT_KIND,
+            "a TD-MPC2 checkpoint",
+            &self.config,
+        )?;
+        let bad = |why: String| {
+            Error::Nn(mm_nn::Error::Checkpoint {
+                path: path.display().to_string(),
+                why,
+            })
+        };
+        let take = |name: &str, len: usize| -> Result<Vec<f32>> {
+            let Some((_, values)) = ck.tensors.get(name) else {
+                return Err(bad(format!("no tensor {name}")));
+            };
+            if values.len() != len {
+                return Err(bad(format!(
+                    "tensor {name} has {} values, this model {len}",
+                    values.len()
+                )));
+            }
+            if values.iter().any(|v| !v.is_finite()) {
+                return Err(bad(format!("tensor {name} holds non-finite values")));
+            }
+            Ok(values.clone())
+        };
+        let mut loaded = Vec::new();
+        for (name, net) in self.nets() {
+            loaded.push(take(name, net.params.len())?);
+        }
+        let q_target = take("q_target", self.q_target.len())?;
+        let scale = take("scale", 1)?[0];
+        for ((_, net), values) in self.nets_mut().into_iter().zip(loaded) {
+            net.params = values;
+        }
+        self.q_target = q_target;
+        self.scale = scale;
+        Ok(())
+    }
+
     /// Parameters of net `i` (encoder, dynamics, reward, Q-functions, policy).
     #[cfg(test)]
     pub(crate) fn params(&self, i: usize) -> &[f32] {
@@ -940,5 +1031,43 @@ impl TdMpc2 {
         for v in out {
             *v = rng.random_range(-1.0..=1.0);
         }
+    }
+}
+
+/// The `kind` of a [`TdMpc2::save`] file.
+const CHECKPOINT_KIND: &str = "mm-tdmpc2";
+
+/// Everything a [`TdMpc2`] carries between updates: the networks, the
+/// target Q-functions, the optimisers' moments and step counts, the value
+/// scale, the update count and the generator.
+impl mm_core::Resumable for TdMpc2 {
+    fn save_state(&self, prefix: &str, state: &mut mm_core::State) -> mm_core::Result<()> {
+        use mm_core::state::{Array, key};
+        for (name, net) in self.nets() {
+            state.put(key(prefix, name), Array::F32(net.params.clone()));
+            net.adam
+                .save_state(&key(prefix, &format!("{name}_adam")), state);
+        }
+        state.put(key(prefix, "q_target"), Array::F32(self.q_target.clone()));
+        state.put(key(prefix, "scale"), Array::F32(vec![self.scale]));
+        state.put_u64(key(prefix, "updates"), self.updates);
+        state.put_rng(&key(prefix, "rng"), &self.rng);
+        Ok(())
+    }
+
+    fn load_state(&mut self, prefix: &str, state: &mm_core::State) -> mm_core::Result<()> {
+        use mm_core::state::key;
+        for (name, net) in self.nets_mut() {
+            state.copy_f32s(&key(prefix, name), &mut net.params)?;
+            net.adam
+                .load_state(&key(prefix, &format!("{name}_adam")), state)?;
+        }
+        state.copy_f32s(&key(prefix, "q_target"), &mut self.q_target)?;
+        let mut scale = [0.0f32];
+        state.copy_f32s(&key(prefix, "scale"), &mut scale)?;
+        self.scale = scale[0];
+        self.updates = state.u64(&key(prefix, "updates"))?;
+        self.rng = state.rng(&key(prefix, "rng"))?;
+        Ok(())
     }
 }

@@ -265,3 +265,47 @@ fn bad_settings_and_shapes_are_refused() {
     assert_eq!(discount(10), 0.95);
     assert_eq!(discount(100_000), 0.995);
 }
+
+#[test]
+fn save_load_and_resume_state_round_trip_and_refuse_what_does_not_fit() {
+    use mm_core::Resumable as _;
+    let c = small();
+    let b = 4;
+    let d = data(&c, b, 2);
+    let mut a = TdMpc2::new(c.clone(), 1).unwrap();
+    a.update(&batch(&d, b)).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("tdmpc2.safetensors");
+    a.save(&path).unwrap();
+    let mut fresh = TdMpc2::new(c.clone(), 9).unwrap();
+    fresh.load(&path).unwrap();
+    let z = [0.3, -0.1, 0.5];
+    assert_eq!(
+        a.encode(&[], &z, 1).unwrap(),
+        fresh.encode(&[], &z, 1).unwrap()
+    );
+    // Another config is refused, naming the file.
+    let mut other = TdMpc2::new(
+        TdMpc2Config {
+            mlp_dim: 7,
+            ..c.clone()
+        },
+        0,
+    )
+    .unwrap();
+    let e = other.load(&path).unwrap_err().to_string();
+    assert!(e.contains("tdmpc2.safetensors"), "{e}");
+    // A missing file too.
+    assert!(fresh.load(&dir.path().join("none.safetensors")).is_err());
+    // The resume state continues bit for bit.
+    let mut state = mm_core::State::new();
+    a.save_state("m", &mut state).unwrap();
+    let mut resumed = TdMpc2::new(c, 5).unwrap();
+    resumed.load_state("m", &state).unwrap();
+    let (ra, rb) = (
+        a.update(&batch(&d, b)).unwrap(),
+        resumed.update(&batch(&d, b)).unwrap(),
+    );
+    assert_eq!(ra, rb);
+    assert_eq!(resumed.updates(), 2);
+}

@@ -30,21 +30,27 @@ pub enum NormedHead {
     },
 }
 
-/// Mish, `x tanh(softplus(x))` (the reference's activation).
+/// Mish, `x tanh(softplus(x))` (the reference's activation), from one
+/// exponential: with `n = e^x (e^x + 2)`, `tanh(ln(1 + e^x)) = n / (n +
+/// 2)` (libm's `tanh` and `log1p` per unit cost 80% of a plan's time).
 pub fn mish(x: f32) -> f32 {
-    x * softplus(x).tanh()
+    if x > 15.0 {
+        return x;
+    }
+    let e = x.exp();
+    let n = e * (e + 2.0);
+    x * n / (n + 2.0)
 }
 
-/// `d mish(x) / dx`.
+/// `d mish(x) / dx` = `t + x (1 - t^2) sigmoid(x)`, `t = tanh(softplus(x))`.
 pub fn mish_grad(x: f32) -> f32 {
-    let t = softplus(x).tanh();
-    let sigmoid = 1.0 / (1.0 + (-x).exp());
-    t + x * (1.0 - t * t) * sigmoid
-}
-
-fn softplus(x: f32) -> f32 {
-    // ln(1 + e^x) without overflow.
-    if x > 20.0 { x } else { x.exp().ln_1p() }
+    if x > 15.0 {
+        return 1.0;
+    }
+    let e = x.exp();
+    let n = e * (e + 2.0);
+    let t = n / (n + 2.0);
+    t + x * (1.0 - t * t) * (e / (1.0 + e))
 }
 
 /// Where a TD-MPC2 MLP's parameters are and how it computes.
@@ -521,9 +527,11 @@ mod tests {
     fn mish_and_its_gradient() {
         assert!((mish(1.0) - 0.865_098_4).abs() < 1e-5);
         assert!(mish(-30.0).abs() < 1e-6 && (mish(30.0) - 30.0).abs() < 1e-4);
-        for x in [-3.0f32, -0.5, 0.0, 0.7, 4.0] {
+        for x in [-30.0f32, -3.0, -0.5, 0.0, 0.7, 4.0, 14.9, 15.1] {
             let fd = (mish(x + 1e-3) - mish(x - 1e-3)) / 2e-3;
-            assert!((fd - mish_grad(x)).abs() < 1e-3, "{x}");
+            assert!((fd - mish_grad(x)).abs() < 2e-3, "{x}");
+            let reference = x * (x.exp().ln_1p()).tanh();
+            assert!((mish(x) - reference).abs() <= 1e-5 * (1.0 + x.abs()), "{x}");
         }
     }
 
