@@ -27,9 +27,11 @@
 //! reference are named in docs/PAPER-READINGS.md ("TD-MPC2").
 
 mod model;
+pub mod params;
 mod plan;
 
 pub use model::{Batch, TdMpc2, UpdateReport};
+pub use params::TdMpc2Params;
 pub use plan::LatentPlanner;
 
 use mm_nn::MapEncoderConfig;
