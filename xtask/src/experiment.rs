@@ -56,6 +56,7 @@ pub(crate) struct Args {
     /// [default: ours,n2m2,oracle]. `ours` and its ablations (`ours-no-aes`,
     /// `ours-no-ptc`, ...) train SAC + RSSM and plan, `n2m2` trains SAC,
     /// `dreamerv3` trains the RSSM and an actor-critic in its imagination,
+    /// `tdmpc2` trains TD-MPC2's latent model and plans with MPPI,
     /// `oracle` and `random` are evaluated.
     #[arg(long, value_delimiter = ',')]
     method: Vec<String>,

@@ -12,6 +12,7 @@ use crate::train::Progress;
 use crate::{
     ConfigError, MethodKind, Result, TrainedSeed, evaluate_checkpoint, evaluate_scripted,
     is_scripted, timing_csv, train_dreamer_seed, train_ours_seed, train_sac_seed,
+    train_tdmpc2_seed,
 };
 
 /// What executing a planned run did.
@@ -124,6 +125,7 @@ pub fn execute(
                 MethodKind::Ours => train_ours_seed,
                 MethodKind::N2m2 => train_sac_seed,
                 MethodKind::Dreamerv3 => train_dreamer_seed,
+                MethodKind::Tdmpc2 => train_tdmpc2_seed,
                 other => {
                     return Err(ConfigError::Invalid {
                         source_name: "method".into(),

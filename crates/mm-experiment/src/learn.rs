@@ -7,7 +7,7 @@ use mm_core::{
     Agent, Env as _, EpisodeMetrics, Policy, Resumable, State, VecEnv as _, derive_seed,
 };
 use mm_env::{MmEnv, ParVecEnv};
-use mm_method::{DreamerAgent, OursAgent, SacAgent, Timing};
+use mm_method::{DreamerAgent, OursAgent, SacAgent, TdMpc2Agent, Timing};
 use mm_sac::{SacAgentConfig, SacLearner};
 
 use crate::eval::{eval_episode_seed, validation_episode_seed};
@@ -171,6 +171,38 @@ impl Learner for DreamerAgent {
     }
 }
 
+impl Learner for TdMpc2Agent {
+    fn set_demonstrations(&mut self, _demos: mm_replay::Store) -> mm_core::Result<()> {
+        Err(mm_core::Error::other(ConfigError::Invalid {
+            source_name: "method".into(),
+            key: "demos.enabled".into(),
+            message: "tdmpc2 learns from its own experience only".into(),
+        }))
+    }
+    fn checkpoint(&self, dir: &Path) -> mm_core::Result<()> {
+        self.save(dir)
+    }
+    fn restore(&mut self, dir: &Path) -> mm_core::Result<()> {
+        self.load(dir)
+    }
+    fn observed_steps(&self) -> u64 {
+        self.experience().observed()
+    }
+    fn set_evaluating(&mut self, on: bool) {
+        TdMpc2Agent::set_evaluating(self, on);
+    }
+    fn timing(&self) -> Timing {
+        let t = TdMpc2Agent::timing(self);
+        Timing {
+            wm_steps: t.updates,
+            wm_training: t.training,
+            planning_train: t.acting,
+            plan_fallbacks: t.not_finite,
+            ..Timing::default()
+        }
+    }
+}
+
 /// Environments of an evaluation, stepped in lockstep.
 const EVAL_ENVS: usize = 16;
 
@@ -294,6 +326,74 @@ pub(crate) fn dreamer_agent(config: &ExperimentConfig, seed: u64) -> Result<Drea
     .map_err(|e| invalid("dreamer", e))
 }
 
+/// The TD-MPC2 baseline for one seed, untrained: the model of `[tdmpc2]`
+/// on the simulator's observation (the map through `[sac.encoder]`'s
+/// convolutions into the SimNorm latent), uniform windows of its horizon
+/// from a store of `sac.replay_size` transitions, MPPI acting.
+pub(crate) fn tdmpc2_agent(config: &ExperimentConfig, seed: u64) -> Result<TdMpc2Agent> {
+    let spec = make_env(config)?.spec();
+    let (map_side, state_dim) = (spec.obs.map_side, spec.obs.state_dim);
+    let t = &config.tdmpc2;
+    let store = mm_replay::Store::new(mm_replay::StoreConfig {
+        capacity: config.sac.replay_size,
+        map_cells: map_side * map_side,
+        state_dim,
+        action_dim: spec.action.dim,
+        windows: Some(mm_replay::WindowConfig {
+            length: t.horizon,
+            aes: None,
+        }),
+    })
+    .map_err(|e| invalid("sac.replay_size", e))?;
+    let map = (map_side > 0).then(|| mm_nn::MapEncoderConfig {
+        map_side,
+        channels: config.sac.encoder.channels,
+        state_dim,
+        hidden: Vec::new(),
+        output: t.enc_dim,
+        layer_norm: false,
+    });
+    let model_config = t.model(state_dim, spec.action.dim, map, config.sac.gamma);
+    let model = mm_tdmpc2::TdMpc2::new(model_config, derive_seed(seed, &[0x7d3e]))
+        .map_err(|e| invalid("tdmpc2", e))?;
+    let settings = mm_method::TdMpc2Settings {
+        batch: t.batch,
+        updates_per_step: t.updates_per_step,
+        seed_steps: t.seed_steps,
+        plan: t.plan,
+        mppi: t.mppi(),
+    };
+    let slots = config.train.num_envs.max(1).max(EVAL_ENVS);
+    TdMpc2Agent::new(
+        mm_replay::Experience::new(store),
+        model,
+        settings,
+        slots,
+        seed,
+    )
+    .map_err(|e| invalid("tdmpc2", e))
+}
+
+/// Trains the TD-MPC2 baseline for one seed ([`tdmpc2_agent`]) and saves
+/// `<dir>/tdmpc2.safetensors`. With `resume`, continues from
+/// `<dir>/`[`RESUME_FILE`] when there is one.
+pub fn train_tdmpc2_seed(
+    config: &ExperimentConfig,
+    seed: u64,
+    dirs: SeedDirs<'_>,
+    resume: bool,
+    progress: impl FnMut(&Progress),
+) -> Result<TrainedSeed> {
+    if config.demos.enabled {
+        return Err(invalid(
+            "demos.enabled",
+            "tdmpc2 learns from its own experience only",
+        ));
+    }
+    let mut agent = tdmpc2_agent(config, seed)?;
+    run_seed(config, seed, dirs, resume, &mut agent, progress)
+}
+
 /// Trains the Dreamer V3 baseline for one seed ([`dreamer_agent`]) and
 /// saves `<dir>/rssm.safetensors` and `<dir>/dreamer.safetensors`. With
 /// `resume`, continues from `<dir>/`[`RESUME_FILE`] when there is one.
@@ -366,6 +466,12 @@ pub(crate) fn load_policy(
             agent.set_evaluating(true);
             Ok(Box::new(agent))
         }
+        MethodKind::Tdmpc2 => {
+            let mut agent = tdmpc2_agent(config, seed)?;
+            agent.load(dir).map_err(|e| load_error("", &e))?;
+            agent.set_evaluating(true);
+            Ok(Box::new(agent))
+        }
         other => Err(invalid(
             "method.kind",
             format!("{other:?} has no checkpoints to evaluate"),
@@ -379,6 +485,7 @@ pub fn checkpoint_files(kind: MethodKind) -> &'static [&'static str] {
         MethodKind::N2m2 => &["sac.safetensors"],
         MethodKind::Ours => &["sac.safetensors", "rssm.safetensors"],
         MethodKind::Dreamerv3 => &[mm_method::WORLD_MODEL_FILE, mm_method::ACTOR_CRITIC_FILE],
+        MethodKind::Tdmpc2 => &[mm_method::TDMPC2_MODEL_FILE],
         MethodKind::Oracle | MethodKind::Random => &[],
     }
 }
@@ -390,10 +497,15 @@ pub fn checkpoint_files(kind: MethodKind) -> &'static [&'static str] {
 fn check_checkpoint_method(kind: MethodKind, dir: &Path) -> Result<()> {
     let files = checkpoint_files;
     let present = |k: MethodKind| files(k).iter().all(|f| dir.join(f).is_file());
-    let other = [MethodKind::Ours, MethodKind::Dreamerv3, MethodKind::N2m2]
-        .into_iter()
-        .filter(|&k| k != kind && present(k))
-        .max_by_key(|&k| files(k).len());
+    let other = [
+        MethodKind::Ours,
+        MethodKind::Dreamerv3,
+        MethodKind::Tdmpc2,
+        MethodKind::N2m2,
+    ]
+    .into_iter()
+    .filter(|&k| k != kind && present(k))
+    .max_by_key(|&k| files(k).len());
     let wrong = other.filter(|&o| !present(kind) || files(o).len() > files(kind).len());
     if present(kind) && wrong.is_none() {
         return Ok(());

@@ -24,7 +24,7 @@ pub use config::{
     AesConfig, CheckpointSelect, DemoConfig, DreamerConfig, EncoderConfig, EnvConfig, EvalConfig,
     ExperimentConfig, ImaginationMode, Layout, MethodConfig, MethodKind, PlanInit, PlannerConfig,
     ResolvedConfig, RewardConfig, RssmConfig, RunConfig, SacConfig, SceneConfig, Selection,
-    TrainConfig, available, resolve,
+    TdMpc2Config, TrainConfig, available, resolve,
 };
 pub use error::{ConfigError, Result};
 pub use eval::{eval_episode_seed, evaluate_scripted, is_scripted, validation_episode_seed};
@@ -32,6 +32,7 @@ pub use execute::{Outcome, execute};
 pub use learn::{
     BEST_DIR, LAST_DIR, RESUME_FILE, SeedDirs, SeedWall, TrainedSeed, checkpoint_files,
     evaluate_checkpoint, sac_agent_config, train_dreamer_seed, train_ours_seed, train_sac_seed,
+    train_tdmpc2_seed,
 };
 pub use mm_method::{OursAgent, OursSettings, SacAgent, Timing};
 pub use pendulum::{

@@ -44,8 +44,9 @@ pub struct TdMpc2Params {
     pub policy_samples: usize,
     /// MPPI's elites (`num_elites: 64`).
     pub elites: usize,
-    /// The discount; 0 derives it from the episode's step limit as the
-    /// reference does ([`crate::discount`]).
+    /// The discount; 0: the caller's default (the reference derives it
+    /// from the episode length, [`crate::discount`]; the experiment
+    /// platform uses `sac.gamma`, every learner's discount there).
     pub gamma: f32,
 }
 
@@ -117,17 +118,20 @@ impl TdMpc2Params {
     }
 
     /// The model for `state_dim` state values (and `map`, the map
-    /// encoder with its output set to `enc_dim`, when there is a map),
-    /// `action_dim` actions and episodes of at most `episode_length`
-    /// steps: these settings, the reference's others.
+    /// encoder with its output set to `enc_dim`, when there is a map) and
+    /// `action_dim` actions, discounting by `gamma` unless the section
+    /// sets one: these settings, the reference's others.
     pub fn model(
         &self,
         state_dim: usize,
         action_dim: usize,
         map: Option<MapEncoderConfig>,
-        episode_length: usize,
+        default_gamma: f32,
     ) -> TdMpc2Config {
-        let reference = TdMpc2Config::reference(state_dim, action_dim, episode_length);
+        let reference = TdMpc2Config {
+            gamma: default_gamma,
+            ..TdMpc2Config::reference(state_dim, action_dim, 1)
+        };
         TdMpc2Config {
             map: map.map(|m| MapEncoderConfig {
                 output: self.enc_dim,
@@ -169,7 +173,7 @@ mod tests {
     fn the_defaults_are_the_references_and_valid() {
         let p = TdMpc2Params::default();
         assert_eq!(p.validate(), Ok(()));
-        let m = p.model(41, 2, None, 500);
+        let m = p.model(41, 2, None, crate::discount(500));
         assert_eq!(
             (m.latent_dim, m.mlp_dim, m.num_q, m.horizon),
             (512, 512, 5, 3)
@@ -181,7 +185,7 @@ mod tests {
             gamma: 0.97,
             ..TdMpc2Params::default()
         };
-        assert_eq!(fixed.model(3, 1, None, 200).gamma, 0.97);
+        assert_eq!(fixed.model(3, 1, None, 0.95).gamma, 0.97);
     }
 
     #[test]

@@ -40,6 +40,11 @@ pub struct ExperimentConfig {
     /// their hash.
     #[serde(skip_serializing_if = "DreamerConfig::is_default")]
     pub dreamer: DreamerConfig,
+    /// TD-MPC2's sizes, pace and planning (the `tdmpc2` baseline). Not
+    /// written at its defaults, so that other methods' run folders keep
+    /// their hash.
+    #[serde(skip_serializing_if = "TdMpc2Config::is_default")]
+    pub tdmpc2: TdMpc2Config,
 }
 
 /// Learning from the scripted oracle's demonstrations, beyond the paper:
@@ -110,12 +115,18 @@ pub enum MethodKind {
     /// Dreamer V3 (Hafner et al.): the RSSM on uniform windows, an actor
     /// and a critic learning in its imagination (`[dreamer]`).
     Dreamerv3,
+    /// TD-MPC2 (Hansen et al.): a decoder-free latent model planning with
+    /// MPPI (`[tdmpc2]`).
+    Tdmpc2,
 }
 
 impl MethodKind {
     /// Whether the method learns (trains, writes checkpoints, transfers).
     pub fn is_learned(self) -> bool {
-        matches!(self, Self::Ours | Self::N2m2 | Self::Dreamerv3)
+        matches!(
+            self,
+            Self::Ours | Self::N2m2 | Self::Dreamerv3 | Self::Tdmpc2
+        )
     }
 
     /// The name a method file gives it (`method.kind`).
@@ -126,6 +137,7 @@ impl MethodKind {
             Self::Oracle => "oracle",
             Self::Random => "random",
             Self::Dreamerv3 => "dreamerv3",
+            Self::Tdmpc2 => "tdmpc2",
         }
     }
 }
@@ -240,6 +252,10 @@ pub use mm_replay::AesParams as AesConfig;
 /// The `[dreamer]` section: `mm-dreamer`'s type, with its defaults and
 /// checks.
 pub use mm_dreamer::DreamerParams as DreamerConfig;
+
+/// The `[tdmpc2]` section: `mm-tdmpc2`'s type, with its defaults and
+/// checks.
+pub use mm_tdmpc2::TdMpc2Params as TdMpc2Config;
 
 /// The `[rssm]` section: `mm-rssm`'s type, with its defaults and checks.
 pub use mm_rssm::RssmParams as RssmConfig;

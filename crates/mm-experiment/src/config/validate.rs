@@ -32,6 +32,7 @@ impl ExperimentConfig {
         c.merge(self.aes.validate());
         c.merge(self.rssm.validate());
         c.merge(self.dreamer.validate());
+        c.merge(self.tdmpc2.validate());
 
         let p = &self.planner;
         c.range("planner.candidates", p.candidates, 1, 100_000);
@@ -69,6 +70,12 @@ impl ExperimentConfig {
             c.fail(
                 "demos.enabled",
                 "dreamerv3 learns from its own experience only (its world model and actor-critic have no demonstration batches)".into(),
+            );
+        }
+        if d.enabled && self.method.kind == MethodKind::Tdmpc2 {
+            c.fail(
+                "demos.enabled",
+                "tdmpc2 learns from its own experience only (its model has no demonstration batches)".into(),
             );
         }
         c.finish()
