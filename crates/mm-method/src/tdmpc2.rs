@@ -222,7 +222,7 @@ impl Policy for TdMpc2Agent {
             let h = self.model.config().horizon;
             if self.settings.plan {
                 for (i, &slot) in slots.iter().enumerate() {
-                    let zi = z[i * l..(i + 1) * l].to_vec();
+                    let zi = &z[i * l..(i + 1) * l];
                     // The model's draws (policy samples, value members) from
                     // a generator of their own, seeded from the acting one.
                     let mut plan_rng = ChaCha8Rng::seed_from_u64(self.act_rng.random());
@@ -230,7 +230,7 @@ impl Policy for TdMpc2Agent {
                     let action = &mut out[i * ad..(i + 1) * ad];
                     let outcome = {
                         let mut planner =
-                            LatentPlanner::new(&self.model, zi.clone(), &mut plan_rng)?;
+                            LatentPlanner::new(&self.model, zi.to_vec(), &mut plan_rng)?;
                         self.mppi
                             .plan(
                                 &mut planner,
@@ -244,7 +244,7 @@ impl Policy for TdMpc2Agent {
                     };
                     if outcome == MppiOutcome::NotFinite {
                         self.timing.not_finite += 1;
-                        let a = self.model.policy_actions(&zi, 1, None)?;
+                        let a = self.model.policy_actions(zi, 1, None)?;
                         action.copy_from_slice(&a);
                         warm.fill(0.0);
                     }

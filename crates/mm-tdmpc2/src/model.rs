@@ -1020,12 +1020,6 @@ impl TdMpc2 {
         self.q_target.clone_from(&self.q.params);
     }
 
-    /// A generator derived from the model's, for acting (`stream` names
-    /// the use).
-    pub fn rng_for(&self, seed: u64, stream: u64) -> ChaCha8Rng {
-        ChaCha8Rng::seed_from_u64(mm_core::derive_seed(seed, &[0x7d3d, stream]))
-    }
-
     /// Draws a uniform action in `[-1, 1]` per dimension (the seed steps).
     pub fn random_action(rng: &mut impl Rng, out: &mut [f32]) {
         for v in out {
