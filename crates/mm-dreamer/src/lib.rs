@@ -710,26 +710,8 @@ impl ActorCritic {
             "a Dreamer actor-critic checkpoint",
             &self.config,
         )?;
-        let bad = |why: String| {
-            Error::Nn(mm_nn::Error::Checkpoint {
-                path: path.display().to_string(),
-                why,
-            })
-        };
         let take = |name: &str, len: usize| -> Result<Vec<f32>> {
-            let Some((_, values)) = ck.tensors.get(name) else {
-                return Err(bad(format!("no tensor {name}")));
-            };
-            if values.len() != len {
-                return Err(bad(format!(
-                    "tensor {name} has {} values, this actor-critic {len}",
-                    values.len()
-                )));
-            }
-            if values.iter().any(|v| !v.is_finite()) {
-                return Err(bad(format!("tensor {name} holds non-finite values")));
-            }
-            Ok(values.clone())
+            Ok(ck.flat_tensor(name, len, "actor-critic", path)?)
         };
         let actor = take("actor", self.actor.params.len())?;
         let critic = take("critic", self.critic.params.len())?;

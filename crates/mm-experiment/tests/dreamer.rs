@@ -4,49 +4,23 @@
 //! checkpoint folder of another method is refused.
 #![expect(clippy::unwrap_used, reason = "tests")]
 
-use std::path::Path;
+mod common;
 
-use mm_experiment::{
-    ExperimentConfig, SeedDirs, Selection, evaluate_checkpoint, resolve, train_dreamer_seed,
-    train_sac_seed,
-};
-
-fn dirs(dir: &Path) -> SeedDirs<'_> {
-    SeedDirs {
-        run: dir,
-        demos: dir,
-    }
-}
+use common::{dirs, resumed_equals_whole};
+use mm_experiment::{ExperimentConfig, evaluate_checkpoint, train_dreamer_seed, train_sac_seed};
 
 fn tiny(method: &str) -> ExperimentConfig {
-    let overrides = [
-        "train.env_steps=600",
-        "train.num_envs=2",
-        "train.eval_every=300",
-        "train.eval_episodes=1",
-        "eval.episodes=2",
-        "sac.warmup_steps=200",
-        "rssm.deter=32",
-        "rssm.hidden=32",
-        "rssm.stoch=4",
-        "rssm.classes=4",
-        "dreamer.width=16",
-        "dreamer.warmup_steps=200",
-        "dreamer.max_starts=8",
-        // The smoke profile's 2 x 8 windows: (600 - 200) * 0.8 / 16 = 20
-        // learning steps.
-        "dreamer.train_ratio=0.8",
-    ];
-    resolve(
-        &Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs"),
-        &Selection {
-            scene: "cross-room".into(),
-            method: method.into(),
-            profile: "smoke".into(),
-            overrides: overrides.iter().map(|s| (*s).to_owned()).collect(),
-        },
+    common::tiny(
+        method,
+        &[
+            "dreamer.width=16",
+            "dreamer.warmup_steps=200",
+            "dreamer.max_starts=8",
+            // The smoke profile's 2 x 8 windows: (600 - 200) * 0.8 / 16 = 20
+            // learning steps.
+            "dreamer.train_ratio=0.8",
+        ],
     )
-    .unwrap()
     .config
 }
 
@@ -98,33 +72,11 @@ fn dreamer_trains_saves_and_evaluates_its_networks_again() {
 
 #[test]
 fn a_resumed_dreamer_run_equals_the_uninterrupted_one() {
-    let config = tiny("dreamerv3");
-    let whole_dir = tempfile::tempdir().unwrap();
-    let whole = train_dreamer_seed(&config, 3, dirs(whole_dir.path()), false, |_| {}).unwrap();
-    let dir = tempfile::tempdir().unwrap();
-    let mut evaluations = 0;
-    let stopped = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-        train_dreamer_seed(&config, 3, dirs(dir.path()), false, |p| {
-            if matches!(p, mm_experiment::train::Progress::Evaluated(_)) {
-                evaluations += 1;
-                assert!(evaluations < 2, "stopped at the second evaluation");
-            }
-        })
-    }));
-    assert!(stopped.is_err());
-    let resumed = train_dreamer_seed(&config, 3, dirs(dir.path()), true, |_| {}).unwrap();
-    assert_eq!(resumed.resumed_from, Some(300));
-    assert_eq!(resumed.curve, whole.curve);
-    assert_eq!(resumed.final_metrics, whole.final_metrics);
-    assert_eq!(resumed.timing.wm_steps, whole.timing.wm_steps);
-    for file in ["rssm.safetensors", "dreamer.safetensors"] {
-        let read = |d: &Path| mm_nn::checkpoint::Checkpoint::read(&d.join(file)).unwrap();
-        let (a, b) = (read(dir.path()), read(whole_dir.path()));
-        assert!(
-            a.tensors == b.tensors && a.metadata == b.metadata,
-            "{file} differs"
-        );
-    }
+    resumed_equals_whole(
+        |c, s, d, r, p| train_dreamer_seed(c, s, d, r, p),
+        &tiny("dreamerv3"),
+        &["rssm.safetensors", "dreamer.safetensors"],
+    );
 }
 
 #[test]

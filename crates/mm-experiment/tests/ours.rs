@@ -3,50 +3,24 @@
 //! checkpoints are written, and a seed's run is reproducible.
 #![expect(clippy::unwrap_used, reason = "tests")]
 
+mod common;
+
 use std::path::Path;
 
-use mm_experiment::{ResolvedConfig, SeedDirs, Selection, TrainedSeed, resolve, train_ours_seed};
-
-/// A run in `dir` (its demonstration cache folder beside it, unused here).
-fn dirs(dir: &std::path::Path) -> SeedDirs<'_> {
-    SeedDirs {
-        run: dir,
-        demos: dir,
-    }
-}
-
-fn configs() -> std::path::PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs")
-}
+use common::{configs, dirs, resumed_equals_whole};
+use mm_experiment::{ResolvedConfig, TrainedSeed, train_ours_seed};
 
 fn tiny(method: &str) -> ResolvedConfig {
-    let overrides = [
-        "train.env_steps=600",
-        "train.num_envs=2",
-        "train.eval_every=300",
-        "train.eval_episodes=1",
-        "eval.episodes=2",
-        "sac.warmup_steps=200",
-        "rssm.deter=32",
-        "rssm.hidden=32",
-        "rssm.stoch=4",
-        "rssm.classes=4",
-        "rssm.updates_per_step=0.05",
-        "planner.horizon_end=3",
-        "planner.horizon_eval=2",
-        "planner.train_plan_fraction=0.5",
-        "planner.imagination=\"latent\"",
-    ];
-    resolve(
-        &configs(),
-        &Selection {
-            scene: "cross-room".into(),
-            method: method.into(),
-            profile: "smoke".into(),
-            overrides: overrides.iter().map(|s| (*s).to_owned()).collect(),
-        },
+    common::tiny(
+        method,
+        &[
+            "rssm.updates_per_step=0.05",
+            "planner.horizon_end=3",
+            "planner.horizon_eval=2",
+            "planner.train_plan_fraction=0.5",
+            "planner.imagination=\"latent\"",
+        ],
     )
-    .unwrap()
 }
 
 fn run(method: &str, dir: &Path) -> TrainedSeed {
@@ -91,73 +65,10 @@ fn the_mpfp_switches_turn_planning_off_where_they_say() {
 /// same training episodes, the same final evaluation and networks.
 #[test]
 fn a_resumed_run_equals_the_uninterrupted_one() {
-    let config = tiny("ours").config;
-    let whole_dir = tempfile::tempdir().unwrap();
-    let whole = train_ours_seed(&config, 3, dirs(whole_dir.path()), false, |_| {}).unwrap();
-
-    let dir = tempfile::tempdir().unwrap();
-    let mut evaluations = 0;
-    let stopped = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-        train_ours_seed(&config, 3, dirs(dir.path()), false, |p| {
-            if matches!(p, mm_experiment::train::Progress::Evaluated(_)) {
-                evaluations += 1;
-                assert!(evaluations < 2, "stopped at the second evaluation");
-            }
-        })
-    }));
-    assert!(stopped.is_err());
-    assert!(dir.path().join(mm_experiment::RESUME_FILE).is_file());
-    let mut reports = Vec::new();
-    let resumed = train_ours_seed(&config, 3, dirs(dir.path()), true, |p| {
-        if reports.len() < 2 {
-            reports.push(p.clone());
-        }
-    })
-    .unwrap();
-    // It restarted from the first evaluation's step, not from zero, and
-    // said so before its first step.
-    assert_eq!(resumed.resumed_from, Some(300));
-    assert!(matches!(
-        reports.first(),
-        Some(mm_experiment::train::Progress::Resumed {
-            env_steps: 300,
-            latest: Some(_),
-            ..
-        })
-    ));
-    assert!(matches!(
-        reports.get(1),
-        Some(mm_experiment::train::Progress::Steps {
-            env_steps: 301..,
-            ..
-        })
-    ));
-    // The curve with each point's training statistics: the first point's
-    // read back from the resume file, the later ones computed after it.
-    assert!(whole.curve.iter().all(|c| !c.training.is_empty()));
-    assert_eq!(resumed.curve, whole.curve);
-    assert_eq!(resumed.training_episodes, whole.training_episodes);
-    assert!(!whole.training_episodes.is_empty());
-    assert_eq!(resumed.final_metrics, whole.final_metrics);
-    assert_eq!(resumed.timing.wm_steps, whole.timing.wm_steps);
-    for file in ["sac.safetensors", "rssm.safetensors"] {
-        let read = |d: &Path| mm_nn::checkpoint::Checkpoint::read(&d.join(file)).unwrap();
-        // Compared as content (the files' metadata order is a hash map's).
-        let (a, b) = (read(dir.path()), read(whole_dir.path()));
-        assert!(
-            a.tensors == b.tensors && a.metadata == b.metadata,
-            "{file} differs"
-        );
-    }
-
-    // A resume file that is not one is refused, naming it.
-    std::fs::write(dir.path().join(mm_experiment::RESUME_FILE), b"garbage").unwrap();
-    let e = train_ours_seed(&config, 3, dirs(dir.path()), true, |_| {})
-        .unwrap_err()
-        .to_string();
-    assert!(
-        e.contains(mm_experiment::RESUME_FILE) && e.contains("delete it"),
-        "{e}"
+    resumed_equals_whole(
+        |c, s, d, r, p| train_ours_seed(c, s, d, r, p),
+        &tiny("ours").config,
+        &["sac.safetensors", "rssm.safetensors"],
     );
 }
 

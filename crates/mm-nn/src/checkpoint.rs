@@ -308,6 +308,29 @@ impl Checkpoint {
         }))
     }
 
+    /// The values of the flat tensor `name`, read from `path`, which must
+    /// hold `len` finite values (`what` names the model in the error: "this
+    /// model has 12"). Refused, naming the tensor: missing, another
+    /// length, a non-finite value.
+    pub fn flat_tensor(&self, name: &str, len: usize, what: &str, path: &Path) -> Result<Vec<f32>> {
+        let Some((_, values)) = self.tensors.get(name) else {
+            return Err(self.error(path, format!("no tensor {name}")));
+        };
+        if values.len() != len {
+            return Err(self.error(
+                path,
+                format!(
+                    "tensor {name} has {} values, this {what} {len}",
+                    values.len()
+                ),
+            ));
+        }
+        if values.iter().any(|v| !v.is_finite()) {
+            return Err(self.error(path, format!("tensor {name} holds non-finite values")));
+        }
+        Ok(values.clone())
+    }
+
     fn error(&self, path: &Path, why: String) -> Error {
         Error::Checkpoint {
             path: path.display().to_string(),
@@ -346,6 +369,31 @@ mod tests {
         let mut again = Checkpoint::new();
         again.add_module("net", &loaded);
         assert_eq!(again.tensors, ck.tensors);
+    }
+
+    #[test]
+    fn a_flat_tensor_is_read_only_when_present_of_its_length_and_finite() {
+        let mut ck = Checkpoint::new();
+        ck.tensors
+            .insert("w".to_owned(), (vec![3], vec![1.0, 2.0, 3.0]));
+        ck.tensors
+            .insert("bad".to_owned(), (vec![2], vec![1.0, f32::NAN]));
+        let path = Path::new("model.safetensors");
+        assert_eq!(
+            ck.flat_tensor("w", 3, "model", path).expect("w"),
+            [1.0, 2.0, 3.0]
+        );
+        for (name, len, says) in [
+            ("none", 3, "no tensor none"),
+            ("w", 4, "tensor w has 3 values, this model 4"),
+            ("bad", 2, "tensor bad holds non-finite values"),
+        ] {
+            let e = ck
+                .flat_tensor(name, len, "model", path)
+                .expect_err(name)
+                .to_string();
+            assert!(e.contains(says) && e.contains("model.safetensors"), "{e}");
+        }
     }
 
     #[test]
