@@ -305,6 +305,7 @@ impl Agent for TdMpc2Agent {
                 ("consistency", f64::from(r.consistency)),
                 ("reward_loss", f64::from(r.reward_loss)),
                 ("value_loss", f64::from(r.value_loss)),
+                ("termination_loss", f64::from(r.termination_loss)),
                 ("pi_loss", f64::from(r.pi_loss)),
                 ("td_target", f64::from(r.td_target)),
                 ("value_scale", f64::from(r.scale)),

@@ -17,9 +17,12 @@
 //!   from two random target members at the policy's next action), each
 //!   step weighted by `rho^t` (0.5); the policy maximises the mean of two
 //!   random members scaled by a running 5-95% range, with an entropy bonus.
+//! - With `episodic` (an environment that terminates), a **termination
+//!   head** on the predicted next latents (binary cross-entropy, weight 1).
 //! - **Acting**: MPPI in the latent ([`mm_planner::Mppi`]) scoring
 //!   sequences by discounted predicted rewards plus the policy's value at
-//!   the horizon, or the policy prior alone.
+//!   the horizon, both stopped after a predicted termination, or the
+//!   policy prior alone.
 //!
 //! Every network runs on `mm-nn`'s CPU path ([`mm_nn::cpu::NormedMlpLayout`],
 //! [`mm_nn::cpu::Ensemble`]) with gradients written out here by hand and
@@ -146,6 +149,21 @@ pub struct TdMpc2Config {
     pub gamma: f32,
     /// Sub-trajectory length of the losses and planning horizon (3).
     pub horizon: usize,
+    /// Terminations (`episodic`, off in the reference's `config.yaml`,
+    /// which refuses to train on an environment that terminates without
+    /// it: `trainer/online_trainer.py`): a termination head on the
+    /// predicted next latents, trained by binary cross-entropy, and plans
+    /// whose rewards and value stop after a predicted termination
+    /// (`tdmpc2.py`, `_estimate_value`).
+    #[serde(default)]
+    pub episodic: bool,
+    /// The termination loss's weight (`termination_coef: 1`).
+    #[serde(default = "one")]
+    pub termination_coef: f32,
+}
+
+fn one() -> f32 {
+    1.0
 }
 
 impl TdMpc2Config {
@@ -179,6 +197,8 @@ impl TdMpc2Config {
             log_std_max: 2.0,
             gamma: discount(episode_length),
             horizon: 3,
+            episodic: false,
+            termination_coef: 1.0,
         }
     }
 
@@ -229,6 +249,7 @@ impl TdMpc2Config {
             ("reward_coef", self.reward_coef),
             ("value_coef", self.value_coef),
             ("entropy_coef", self.entropy_coef),
+            ("termination_coef", self.termination_coef),
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 return bad(format!("{name} must be finite and non-negative"));

@@ -46,6 +46,8 @@ pub struct UpdateReport {
     pub reward_loss: f32,
     /// Mean value cross-entropy (per member).
     pub value_loss: f32,
+    /// Mean termination cross-entropy (0 unless `episodic`).
+    pub termination_loss: f32,
     /// The policy's loss.
     pub pi_loss: f32,
     /// Mean value target.
@@ -60,16 +62,26 @@ pub struct UpdateReport {
 #[derive(Debug, Clone)]
 pub(crate) struct ModelPass {
     /// `consistency_coef * consistency + reward_coef * reward_loss +
-    /// value_coef * value_loss`.
+    /// termination_coef * termination_loss + value_coef * value_loss`.
     pub(crate) loss: f32,
     pub(crate) consistency: f32,
     pub(crate) reward_loss: f32,
     pub(crate) value_loss: f32,
+    pub(crate) termination_loss: f32,
     pub(crate) td_mean: f32,
     /// The rollout's latents `z_0 ..= z_h`, `[batch, latent]` each.
     pub(crate) zs: Vec<Vec<f32>>,
     /// Gradients of the encoder, dynamics, reward head and Q-functions.
     pub(crate) grads: [Vec<f32>; 4],
+    /// Gradient of the termination head (empty unless `episodic`).
+    pub(crate) term_grads: Vec<f32>,
+}
+
+/// The termination head (`episodic` only): a latent to one logit.
+#[derive(Debug, Clone)]
+struct TermHead {
+    layout: NormedMlpLayout,
+    net: Net,
 }
 
 /// One network: layout, parameters, gradients and optimiser.
@@ -187,6 +199,7 @@ pub struct TdMpc2 {
     q_target: Vec<f32>,
     policy: NormedMlpLayout,
     pi: Net,
+    termination: Option<TermHead>,
     twohot: TwoHot,
     /// The running 5-95% range of the policy's values (starts at 1).
     scale: f32,
@@ -212,6 +225,10 @@ fn softmax(logits: &[f32], out: &mut [f32]) {
         total += *o;
     }
     out.iter_mut().for_each(|o| *o /= total);
+}
+
+fn sigmoid(x: f32) -> f32 {
+    1.0 / (1.0 + (-x).exp())
 }
 
 /// The reference's percentile with linear interpolation (`RunningScale`).
@@ -312,6 +329,25 @@ impl TdMpc2 {
         let mut pi = Net::new(pl, c.lr, 1e-5)?;
         policy.init(&mut pi.params, false, &mut rng)?;
 
+        // Drawn last, so that the other networks start the same either way.
+        let termination = if c.episodic {
+            let mut tl = Layout::default();
+            let layout = NormedMlpLayout::new(
+                l,
+                &[m, m],
+                1,
+                NormedHead::Linear,
+                0.0,
+                "termination",
+                &mut tl,
+            )?;
+            let mut net = Net::new(tl, c.lr, 1e-8)?;
+            layout.init(&mut net.params, false, &mut rng)?;
+            Some(TermHead { layout, net })
+        } else {
+            None
+        };
+
         Ok(Self {
             twohot: TwoHot::new(c.bins, c.vmin, c.vmax),
             config,
@@ -326,6 +362,7 @@ impl TdMpc2 {
             q_target,
             policy,
             pi,
+            termination,
             scale: 1.0,
             updates: 0,
             rng,
@@ -388,6 +425,19 @@ impl TdMpc2 {
             .chunks_exact(c.bins)
             .map(|r| self.twohot.mean_of_logits(r))
             .collect())
+    }
+
+    /// The predicted probabilities that the transitions into `rows`
+    /// latents ended their episodes; `None` unless `episodic`.
+    pub fn terminations(&self, z: &[f32], rows: usize) -> Result<Option<Vec<f32>>> {
+        let Some(head) = &self.termination else {
+            return Ok(None);
+        };
+        check_len("latents", rows * self.config.latent_dim, z.len())?;
+        let mut t = NormedMlpTape::default();
+        head.layout
+            .forward(&head.net.params, z, rows, None, &mut t)?;
+        Ok(Some(t.output().iter().map(|&x| sigmoid(x)).collect()))
     }
 
     /// The policy's actions on `rows` latents: samples drawn from `rng`,
@@ -483,6 +533,7 @@ impl TdMpc2 {
         let norm = pass
             .grads
             .iter()
+            .chain([&pass.term_grads])
             .map(|g| g.iter().map(|v| v * v).sum::<f32>())
             .sum::<f32>()
             .sqrt();
@@ -496,6 +547,10 @@ impl TdMpc2 {
         self.dyn_net.step("tdmpc2 dynamics", clip)?;
         self.rew.step("tdmpc2 reward", clip)?;
         self.q.step("tdmpc2 Q-functions", clip)?;
+        if let Some(head) = &mut self.termination {
+            head.net.grads = pass.term_grads;
+            head.net.step("tdmpc2 termination", clip)?;
+        }
         // The policy on every latent of the rollout (detached, as computed
         // before the model's step, as the reference does).
         let z = pass.zs.concat();
@@ -512,6 +567,7 @@ impl TdMpc2 {
             consistency: pass.consistency,
             reward_loss: pass.reward_loss,
             value_loss: pass.value_loss,
+            termination_loss: pass.termination_loss,
             pi_loss,
             td_target: pass.td_mean,
             scale: self.scale,
@@ -520,7 +576,8 @@ impl TdMpc2 {
     }
 
     /// The model's losses on `batch` and their gradients for the encoder,
-    /// the dynamics, the reward head and the Q-functions (the encoded next
+    /// the dynamics, the reward head, the Q-functions and the termination
+    /// head (the encoded next
     /// observations and the TD targets held constant, as the reference's
     /// `no_grad` does); dropout and the policy's samples from `rng`.
     pub(crate) fn model_objective(
@@ -618,6 +675,31 @@ impl TdMpc2 {
             zs.push(z);
         }
         consistency /= h as f32;
+
+        // Terminations predicted from z_1 ..= z_h (the reference's
+        // `termination(zs[1:])`, a plain mean: no rho), and the gradient
+        // they send into those latents.
+        let (mut termination_loss, mut term_grads, mut d_term) = (0.0f32, Vec::new(), Vec::new());
+        if let Some(head) = &self.termination {
+            let znext = zs[1..].concat();
+            let mut tape = NormedMlpTape::default();
+            head.layout
+                .forward(&head.net.params, &znext, h * b, None, &mut tape)?;
+            let mut dlogit = vec![0.0; h * b];
+            for (r, (&x, d)) in tape.output().iter().zip(&mut dlogit).enumerate() {
+                let (y, w) = (terminals[r], valid[r] / (b * h) as f32);
+                termination_loss += w * (x.max(0.0) - x * y + (-x.abs()).exp().ln_1p());
+                *d = c.termination_coef * w * (sigmoid(x) - y);
+            }
+            term_grads = vec![0.0; head.net.params.len()];
+            head.layout.backward(
+                &head.net.params,
+                Some(&mut term_grads),
+                &mut tape,
+                &dlogit,
+                Some(&mut d_term),
+            )?;
+        }
 
         // Reward and value predictions at z_0 .. z_{h-1}.
         let mut zin = Vec::with_capacity(h * b * l);
@@ -721,8 +803,15 @@ impl TdMpc2 {
                 }
             }
         };
+        // d loss / d z_{t+1} from the termination head, added in place.
+        let term_grad = |t: usize, out: &mut [f32]| {
+            if let Some(d) = d_term.get(t * b * l..(t + 1) * b * l) {
+                out.iter_mut().zip(d).for_each(|(o, v)| *o += v);
+            }
+        };
         let mut dz = vec![0.0; b * l];
         consistency_grad(h - 1, &zs[h], &mut dz);
+        term_grad(h - 1, &mut dz);
         let mut dx = Vec::new();
         for t in (0..h).rev() {
             self.dynamics.backward(
@@ -740,6 +829,7 @@ impl TdMpc2 {
             }
             if t > 0 {
                 consistency_grad(t - 1, &zs[t], &mut prev);
+                term_grad(t - 1, &mut prev);
             }
             dz = prev;
         }
@@ -748,13 +838,16 @@ impl TdMpc2 {
         Ok(ModelPass {
             loss: c.consistency_coef * consistency
                 + c.reward_coef * reward_loss
+                + c.termination_coef * termination_loss
                 + c.value_coef * value_loss,
             consistency,
             reward_loss,
             value_loss,
+            termination_loss,
             td_mean: td.iter().sum::<f32>() / td.len() as f32,
             zs,
             grads: [g_enc, g_dyn, g_rew, g_q],
+            term_grads,
         })
     }
 
@@ -892,24 +985,35 @@ impl TdMpc2 {
         Ok((loss, grads, scale))
     }
 
-    fn nets(&self) -> [(&'static str, &Net); 5] {
-        [
+    /// Every network by name (the termination head last, when there is
+    /// one).
+    fn nets(&self) -> Vec<(&'static str, &Net)> {
+        let mut nets = vec![
             ("encoder", &self.enc),
             ("dynamics", &self.dyn_net),
             ("reward", &self.rew),
             ("q", &self.q),
             ("pi", &self.pi),
-        ]
+        ];
+        nets.extend(self.termination.as_ref().map(|t| ("termination", &t.net)));
+        nets
     }
 
-    fn nets_mut(&mut self) -> [(&'static str, &mut Net); 5] {
-        [
+    /// See [`TdMpc2::nets`].
+    fn nets_mut(&mut self) -> Vec<(&'static str, &mut Net)> {
+        let mut nets = vec![
             ("encoder", &mut self.enc),
             ("dynamics", &mut self.dyn_net),
             ("reward", &mut self.rew),
             ("q", &mut self.q),
             ("pi", &mut self.pi),
-        ]
+        ];
+        nets.extend(
+            self.termination
+                .as_mut()
+                .map(|t| ("termination", &mut t.net)),
+        );
+        nets
     }
 
     /// Writes every network, the target Q-functions and the value scale to
@@ -948,26 +1052,8 @@ impl TdMpc2 {
             "a TD-MPC2 checkpoint",
             &self.config,
         )?;
-        let bad = |why: String| {
-            Error::Nn(mm_nn::Error::Checkpoint {
-                path: path.display().to_string(),
-                why,
-            })
-        };
         let take = |name: &str, len: usize| -> Result<Vec<f32>> {
-            let Some((_, values)) = ck.tensors.get(name) else {
-                return Err(bad(format!("no tensor {name}")));
-            };
-            if values.len() != len {
-                return Err(bad(format!(
-                    "tensor {name} has {} values, this model {len}",
-                    values.len()
-                )));
-            }
-            if values.iter().any(|v| !v.is_finite()) {
-                return Err(bad(format!("tensor {name} holds non-finite values")));
-            }
-            Ok(values.clone())
+            Ok(ck.flat_tensor(name, len, "model", path)?)
         };
         let mut loaded = Vec::new();
         for (name, net) in self.nets() {
@@ -983,28 +1069,17 @@ impl TdMpc2 {
         Ok(())
     }
 
-    /// Parameters of net `i` (encoder, dynamics, reward, Q-functions, policy).
+    /// Parameters of net `i` (encoder, dynamics, reward, Q-functions,
+    /// policy, termination head).
     #[cfg(test)]
     pub(crate) fn params(&self, i: usize) -> &[f32] {
-        match i {
-            0 => &self.enc.params,
-            1 => &self.dyn_net.params,
-            2 => &self.rew.params,
-            3 => &self.q.params,
-            _ => &self.pi.params,
-        }
+        &self.nets()[i].1.params
     }
 
     /// See [`TdMpc2::params`].
     #[cfg(test)]
     pub(crate) fn params_mut(&mut self, i: usize) -> &mut [f32] {
-        match i {
-            0 => &mut self.enc.params,
-            1 => &mut self.dyn_net.params,
-            2 => &mut self.rew.params,
-            3 => &mut self.q.params,
-            _ => &mut self.pi.params,
-        }
+        self.nets_mut().swap_remove(i).1.params.as_mut_slice()
     }
 
     /// Adds uniform noise of `spread` to every parameter (the zero-started
@@ -1012,8 +1087,8 @@ impl TdMpc2 {
     #[cfg(test)]
     pub(crate) fn perturb_heads(&mut self, spread: f32, seed: u64) {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        for i in 0..5 {
-            for v in self.params_mut(i) {
+        for (_, net) in self.nets_mut() {
+            for v in &mut net.params {
                 *v += rng.random_range(-spread..spread);
             }
         }

@@ -48,6 +48,12 @@ pub struct TdMpc2Params {
     /// from the episode length, [`crate::discount`]; the experiment
     /// platform uses `sac.gamma`, every learner's discount there).
     pub gamma: f32,
+    /// A termination head and plans that stop at a predicted termination
+    /// (the reference's `episodic`). On here, unlike the reference's
+    /// default: the scenes end episodes in terminal states (a collision),
+    /// and the reference refuses to train on terminations without it
+    /// (`trainer/online_trainer.py`).
+    pub episodic: bool,
 }
 
 impl Default for TdMpc2Params {
@@ -70,6 +76,7 @@ impl Default for TdMpc2Params {
             policy_samples: m.policy_samples,
             elites: m.elites,
             gamma: 0.0,
+            episodic: true,
         }
     }
 }
@@ -143,6 +150,7 @@ impl TdMpc2Params {
             num_q: self.num_q,
             lr: self.lr,
             horizon: self.horizon,
+            episodic: self.episodic,
             gamma: if self.gamma > 0.0 {
                 self.gamma
             } else {
@@ -179,6 +187,7 @@ mod tests {
             (512, 512, 5, 3)
         );
         assert!((m.gamma - 0.99).abs() < 1e-6, "{}", m.gamma);
+        assert!(m.episodic && !TdMpc2Config::reference(3, 1, 200).episodic);
         assert!(m.validate().is_ok());
         assert!(p.mppi().validate().is_ok());
         let fixed = TdMpc2Params {

@@ -1,5 +1,6 @@
-//! Planning in the latent: the reference's `_estimate_value` and its
-//! policy rollouts, as an `mm_planner::SequenceValue` for MPPI.
+//! Planning in the latent: the reference's `_estimate_value` (with its
+//! episodic terminations) and its policy rollouts, as an
+//! `mm_planner::SequenceValue` for MPPI.
 
 use mm_planner::SequenceValue;
 use rand_chacha::ChaCha8Rng;
@@ -44,20 +45,31 @@ impl SequenceValue for LatentPlanner<'_> {
         let gamma = m.config().gamma;
         let mut z = self.repeated(count);
         out[..count].fill(0.0);
+        // 0.0 once a sequence has (by the termination head) ended: the
+        // reference counts a step's reward if no earlier step terminated,
+        // and the value at the horizon if none did.
+        let mut alive = vec![1.0f32; count];
         let mut discount = 1.0f32;
         for t in 0..horizon {
             let a = &actions[t * count * ad..(t + 1) * count * ad];
             let r = m.rewards(&z, a, count)?;
             z = m.next(&z, a, count)?;
-            for (o, rv) in out.iter_mut().zip(&r) {
-                *o += discount * rv;
+            for ((o, rv), live) in out.iter_mut().zip(&r).zip(&alive) {
+                *o += discount * live * rv;
             }
             discount *= gamma;
+            if let Some(p) = m.terminations(&z, count)? {
+                for (live, pv) in alive.iter_mut().zip(p) {
+                    if pv > 0.5 {
+                        *live = 0.0;
+                    }
+                }
+            }
         }
         let a = m.policy_actions(&z, count, Some(&mut *self.rng))?;
         let v = m.value(&z, &a, count, self.rng)?;
-        for (o, vv) in out.iter_mut().zip(&v) {
-            *o += discount * vv;
+        for ((o, vv), live) in out.iter_mut().zip(&v).zip(&alive) {
+            *o += discount * live * vv;
         }
         Ok(())
     }

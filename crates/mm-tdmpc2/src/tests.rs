@@ -122,6 +122,92 @@ fn model_gradients_match_finite_differences() {
 }
 
 #[test]
+fn termination_gradients_match_finite_differences() {
+    let c = TdMpc2Config {
+        episodic: true,
+        termination_coef: 1.5,
+        ..small()
+    };
+    let b = 4;
+    let mut d = data(&c, b, 4);
+    d.terminals[2 * c.horizon - 1] = 1.0;
+    let loss = |m: &TdMpc2| {
+        let mut rng = ChaCha8Rng::seed_from_u64(12);
+        m.model_objective(&batch(&d, b), &mut rng).unwrap().loss
+    };
+    let mut model = TdMpc2::new(c.clone(), 0).unwrap();
+    model.perturb_heads(0.3, 2);
+    let mut rng = ChaCha8Rng::seed_from_u64(12);
+    let pass = model.model_objective(&batch(&d, b), &mut rng).unwrap();
+    assert!(pass.termination_loss > 0.0, "{}", pass.termination_loss);
+    fd_check("termination head", &model, 5, &pass.term_grads, &loss);
+    fd_check(
+        "dynamics with terminations",
+        &model,
+        1,
+        &pass.grads[1],
+        &loss,
+    );
+    // The termination loss alone reaches the encoder through the rollout
+    // (no held-constant target in it).
+    let alone = TdMpc2Config {
+        consistency_coef: 0.0,
+        value_coef: 0.0,
+        reward_coef: 0.0,
+        ..c
+    };
+    let mut model = TdMpc2::new(alone, 0).unwrap();
+    model.perturb_heads(0.3, 2);
+    let mut rng = ChaCha8Rng::seed_from_u64(12);
+    let pass = model.model_objective(&batch(&d, b), &mut rng).unwrap();
+    assert!((pass.loss - 1.5 * pass.termination_loss).abs() < 1e-6);
+    fd_check("encoder by terminations", &model, 0, &pass.grads[0], &loss);
+    fd_check("dynamics by terminations", &model, 1, &pass.grads[1], &loss);
+}
+
+#[test]
+fn a_predicted_termination_stops_a_plans_rewards_and_value() {
+    use mm_planner::SequenceValue as _;
+    let plain = TdMpc2::new(small(), 3).unwrap();
+    let mut episodic = TdMpc2::new(
+        TdMpc2Config {
+            episodic: true,
+            ..small()
+        },
+        3,
+    )
+    .unwrap();
+    // The termination head is drawn last: the other networks are the same.
+    let z = plain.encode(&[], &[0.1, 0.2, 0.3], 1).unwrap();
+    assert_eq!(z, episodic.encode(&[], &[0.1, 0.2, 0.3], 1).unwrap());
+    assert!(plain.terminations(&z, 1).unwrap().is_none());
+    let (h, n) = (3, 4);
+    let mut rng = ChaCha8Rng::seed_from_u64(6);
+    let actions: Vec<f32> = (0..h * n * 2)
+        .map(|_| rng.random_range(-1.0..1.0))
+        .collect();
+    let values = |m: &TdMpc2| {
+        let mut rng = ChaCha8Rng::seed_from_u64(8);
+        let mut out = vec![0.0; n];
+        LatentPlanner::new(m, z.clone(), &mut rng)
+            .unwrap()
+            .values(&actions, h, n, &mut out)
+            .unwrap();
+        out
+    };
+    // The head's output bias (its last parameter): never, then always.
+    *episodic.params_mut(5).last_mut().unwrap() = -100.0;
+    assert_eq!(values(&plain), values(&episodic));
+    *episodic.params_mut(5).last_mut().unwrap() = 100.0;
+    let p = episodic.terminations(&z, 1).unwrap().unwrap();
+    assert!(p[0] > 0.99, "{p:?}");
+    // Only the first step's reward counts.
+    let zn: Vec<f32> = (0..n).flat_map(|_| z.clone()).collect();
+    let first = episodic.rewards(&zn, &actions[..n * 2], n).unwrap();
+    assert_eq!(values(&episodic), first);
+}
+
+#[test]
 fn policy_gradient_matches_finite_differences() {
     let c = small();
     let mut model = TdMpc2::new(c.clone(), 0).unwrap();
@@ -297,6 +383,24 @@ fn save_load_and_resume_state_round_trip_and_refuse_what_does_not_fit() {
     assert!(e.contains("tdmpc2.safetensors"), "{e}");
     // A missing file too.
     assert!(fresh.load(&dir.path().join("none.safetensors")).is_err());
+    // With a termination head: saved, loaded, and refused by a model
+    // without one.
+    let ec = TdMpc2Config {
+        episodic: true,
+        ..c.clone()
+    };
+    let mut e = TdMpc2::new(ec.clone(), 1).unwrap();
+    e.update(&batch(&d, b)).unwrap();
+    let epath = dir.path().join("episodic.safetensors");
+    e.save(&epath).unwrap();
+    let mut e2 = TdMpc2::new(ec, 4).unwrap();
+    e2.load(&epath).unwrap();
+    let ez = e.encode(&[], &z, 1).unwrap();
+    assert_eq!(
+        e.terminations(&ez, 1).unwrap(),
+        e2.terminations(&ez, 1).unwrap()
+    );
+    assert!(fresh.load(&epath).is_err());
     // The resume state continues bit for bit.
     let mut state = mm_core::State::new();
     a.save_state("m", &mut state).unwrap();
