@@ -10,18 +10,7 @@ use common::{dirs, resumed_equals_whole};
 use mm_experiment::{ExperimentConfig, evaluate_checkpoint, train_dreamer_seed, train_sac_seed};
 
 fn tiny(method: &str) -> ExperimentConfig {
-    common::tiny(
-        method,
-        &[
-            "dreamer.width=16",
-            "dreamer.warmup_steps=200",
-            "dreamer.max_starts=8",
-            // The smoke profile's 2 x 8 windows: (600 - 200) * 0.8 / 16 = 20
-            // learning steps.
-            "dreamer.train_ratio=0.8",
-        ],
-    )
-    .config
+    common::tiny(method, &[]).config
 }
 
 #[test]

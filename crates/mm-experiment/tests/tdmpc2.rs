@@ -13,10 +13,6 @@ fn tiny(method: &str) -> mm_experiment::ExperimentConfig {
     common::tiny(
         method,
         &[
-            "dreamer.width=16",
-            "dreamer.warmup_steps=200",
-            "dreamer.max_starts=8",
-            "dreamer.train_ratio=0.8",
             "tdmpc2.latent_dim=16",
             "tdmpc2.mlp_dim=16",
             "tdmpc2.enc_dim=16",

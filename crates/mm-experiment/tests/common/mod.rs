@@ -22,8 +22,8 @@ pub(crate) fn configs() -> PathBuf {
 }
 
 /// `method` on cross-room, smoke profile, at a budget of 600 steps (two
-/// curve points of one episode, two test episodes, a small world model),
-/// then `extra` overrides.
+/// curve points of one episode, two test episodes, a small world model;
+/// for `dreamerv3` a small actor-critic too), then `extra` overrides.
 pub(crate) fn tiny(method: &str, extra: &[&str]) -> ResolvedConfig {
     let base = [
         "train.env_steps=600",
@@ -43,11 +43,29 @@ pub(crate) fn tiny(method: &str, extra: &[&str]) -> ResolvedConfig {
             scene: "cross-room".into(),
             method: method.into(),
             profile: "smoke".into(),
-            overrides: base.iter().chain(extra).map(|s| (*s).to_owned()).collect(),
+            overrides: base
+                .iter()
+                .chain(if method == "dreamerv3" {
+                    &DREAMER[..]
+                } else {
+                    &[]
+                })
+                .chain(extra)
+                .map(|s| (*s).to_owned())
+                .collect(),
         },
     )
     .unwrap()
 }
+
+/// Dreamer's learner at the tiny budget: the smoke profile's 2 x 8
+/// windows, (600 - 200) * 0.8 / 16 = 20 learning steps.
+const DREAMER: [&str; 4] = [
+    "dreamer.width=16",
+    "dreamer.warmup_steps=200",
+    "dreamer.max_starts=8",
+    "dreamer.train_ratio=0.8",
+];
 
 /// A learner's training entry (`train_ours_seed` and its siblings).
 pub(crate) type Train = fn(
