@@ -79,8 +79,7 @@ impl Norm {
     fn apply(&self, x: &mut [f32]) {
         let w = self.gamma.len();
         for row in x.chunks_exact_mut(w) {
-            let mean = row.iter().sum::<f32>() / w as f32;
-            let var = row.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / w as f32;
+            let (mean, var) = mm_nn::cpu::mean_var(row);
             let inv = 1.0 / (var + 1e-5).sqrt();
             for ((v, g), b) in row.iter_mut().zip(&self.gamma).zip(&self.beta) {
                 *v = (*v - mean) * inv * g + b;

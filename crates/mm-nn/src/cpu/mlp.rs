@@ -161,6 +161,31 @@ fn act_grad(a: Activation, x: f32, y: f32) -> f32 {
     }
 }
 
+/// The sum of `f` over `row` in eight lanes, added pairwise at the end:
+/// a sequential float sum cannot be reordered, so the compiler would not
+/// vectorise it.
+#[inline]
+fn lane_sum(row: &[f32], f: impl Fn(f32) -> f32) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let mut chunks = row.chunks_exact(8);
+    for c in &mut chunks {
+        for (a, &v) in acc.iter_mut().zip(c) {
+            *a += f(v);
+        }
+    }
+    let tail: f32 = chunks.remainder().iter().map(|&v| f(v)).sum();
+    ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7])) + tail
+}
+
+/// The mean and the biased variance of `row` (LayerNorm's statistics),
+/// summed in vector lanes.
+pub fn mean_var(row: &[f32]) -> (f32, f32) {
+    let n = row.len().max(1) as f32;
+    let mean = lane_sum(row, |v| v) / n;
+    let var = lane_sum(row, |v| (v - mean) * (v - mean)) / n;
+    (mean, var)
+}
+
 /// LayerNorm of each `n.width`-wide row of `pre` in place (then times the
 /// scale plus the shift), keeping the normalised values and `1 / std`.
 pub(crate) fn norm_forward(
@@ -171,18 +196,36 @@ pub(crate) fn norm_forward(
     rstd: &mut Vec<f32>,
 ) {
     normed.clear();
+    normed.resize(pre.len(), 0.0);
     rstd.clear();
     let (gamma, beta) = (&params[n.gamma.clone()], &params[n.beta.clone()]);
-    for row in pre.chunks_exact_mut(n.width) {
-        let mean = row.iter().sum::<f32>() / n.width as f32;
-        let var = row.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / n.width as f32;
+    for (row, nrow) in pre
+        .chunks_exact_mut(n.width)
+        .zip(normed.chunks_exact_mut(n.width))
+    {
+        let (mean, var) = mean_var(row);
         let r = 1.0 / (var + LN_EPSILON).sqrt();
         rstd.push(r);
-        for ((v, g), b) in row.iter_mut().zip(gamma).zip(beta) {
-            let xhat = (*v - mean) * r;
-            normed.push(xhat);
-            *v = xhat * g + b;
+        for (((v, xh), g), b) in row.iter_mut().zip(nrow).zip(gamma).zip(beta) {
+            *xh = (*v - mean) * r;
+            *v = *xh * g + b;
         }
+    }
+}
+
+/// The disjoint sub-slices `a` and `b` of `v` (`a` before or after `b`).
+fn split_pair<'a>(
+    v: &'a mut [f32],
+    a: &std::ops::Range<usize>,
+    b: &std::ops::Range<usize>,
+) -> (&'a mut [f32], &'a mut [f32]) {
+    if a.end <= b.start {
+        let (lo, hi) = v.split_at_mut(b.start);
+        (&mut lo[a.clone()], &mut hi[..b.len()])
+    } else {
+        let (lo, hi) = v.split_at_mut(a.start);
+        let bb = &mut lo[b.clone()];
+        (&mut hi[..a.len()], bb)
     }
 }
 
@@ -199,10 +242,13 @@ pub(crate) fn norm_backward(
 ) {
     let gamma = &params[n.gamma.clone()];
     if let Some(grads) = grads {
+        let (dgamma, dbeta) = split_pair(grads, &n.gamma, &n.beta);
         for (grow, xrow) in g.chunks_exact(n.width).zip(normed.chunks_exact(n.width)) {
-            for (j, (&gv, &xh)) in grow.iter().zip(xrow).enumerate() {
-                grads[n.gamma.start + j] += gv * xh;
-                grads[n.beta.start + j] += gv;
+            for (((dg, db), &gv), &xh) in
+                dgamma.iter_mut().zip(dbeta.iter_mut()).zip(grow).zip(xrow)
+            {
+                *dg += gv * xh;
+                *db += gv;
             }
         }
     }
@@ -213,15 +259,27 @@ pub(crate) fn norm_backward(
         .zip(normed.chunks_exact(n.width))
         .zip(rstd)
     {
-        let mut mean_d = 0.0;
-        let mut mean_dx = 0.0;
-        for ((gv, &xh), &ga) in grow.iter_mut().zip(xrow).zip(gamma) {
+        for (gv, &ga) in grow.iter_mut().zip(gamma) {
             *gv *= ga;
-            mean_d += *gv;
-            mean_dx += *gv * xh;
         }
-        mean_d /= w;
-        mean_dx /= w;
+        let mean_d = lane_sum(grow, |v| v) / w;
+        let mut acc = [0.0f32; 8];
+        let (mut gc, mut xc) = (grow.chunks_exact(8), xrow.chunks_exact(8));
+        for (a8, b8) in (&mut gc).zip(&mut xc) {
+            for ((a, &gv), &xh) in acc.iter_mut().zip(a8).zip(b8) {
+                *a += gv * xh;
+            }
+        }
+        let tail: f32 = gc
+            .remainder()
+            .iter()
+            .zip(xc.remainder())
+            .map(|(a, b)| a * b)
+            .sum();
+        let mean_dx = (((acc[0] + acc[4]) + (acc[1] + acc[5]))
+            + ((acc[2] + acc[6]) + (acc[3] + acc[7]))
+            + tail)
+            / w;
         for (gv, &xh) in grow.iter_mut().zip(xrow) {
             *gv = r * (*gv - mean_d - xh * mean_dx);
         }
@@ -540,5 +598,37 @@ impl NormLinearLayout {
         l.input_grad(params, &g, rows, dx);
         tape.grad = g;
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::mean_var;
+
+    /// The lane sums agree with a sequential sum in f64 on rows that do and
+    /// do not fill whole lanes.
+    #[test]
+    fn mean_var_matches_a_sequential_sum() {
+        for n in [1usize, 5, 8, 13, 64, 129] {
+            let row: Vec<f32> = (0..n)
+                .map(|i| ((i * 37 % 11) as f32 - 4.0) * 0.37)
+                .collect();
+            let mean = row.iter().map(|&v| f64::from(v)).sum::<f64>() / n as f64;
+            let var = row
+                .iter()
+                .map(|&v| (f64::from(v) - mean).powi(2))
+                .sum::<f64>()
+                / n as f64;
+            let (m, v) = mean_var(&row);
+            assert!(
+                (f64::from(m) - mean).abs() < 1e-5,
+                "{n}: {m} against {mean}"
+            );
+            assert!(
+                (f64::from(v) - var).abs() < 1e-4 * var.max(1.0),
+                "{n}: {v} against {var}"
+            );
+        }
+        assert_eq!(mean_var(&[]), (0.0, 0.0));
     }
 }
