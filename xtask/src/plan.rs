@@ -150,6 +150,9 @@ fn execute_logged(p: &PlannedRun, total: usize) -> Result<FinishedRun> {
                     ),
                 );
             }
+            Progress::TrainingEpisodes(episodes) => {
+                say(&bar, training_episodes_line(episodes));
+            }
             Progress::Evaluated(point) => {
                 let m = curve_metrics(&point.metrics, criterion);
                 latest_tcr = Some(m[0].1);
@@ -209,6 +212,27 @@ fn execute_logged(p: &PlannedRun, total: usize) -> Result<FinishedRun> {
         }
     }
     Ok(outcome.run().clone())
+}
+
+/// The training episodes since the last curve point, summarised: their
+/// share that reached every goal of their task, the goals reached, the
+/// undiscounted return and the length (on the training tasks, which with
+/// `env.train_task = "segments"` are single goals, and with exploration).
+fn training_episodes_line(episodes: &[mm_core::EpisodeMetrics]) -> String {
+    if episodes.is_empty() {
+        return "  training episodes since the last point: none ended".to_owned();
+    }
+    let n = episodes.len() as f64;
+    let mean =
+        |f: &dyn Fn(&mm_core::EpisodeMetrics) -> f64| episodes.iter().map(f).sum::<f64>() / n;
+    format!(
+        "  training episodes since the last point: {}, completed {:.0}%, goals {:.0}%, return {:.1}, steps {:.0}",
+        episodes.len(),
+        100.0 * mean(&|e| f64::from(u8::from(e.completed))),
+        100.0 * mean(&|e| e.goal_share()),
+        mean(&|e| e.episode_return),
+        mean(&|e| f64::from(e.steps)),
+    )
 }
 
 /// A training run's status beside its bar (and in its progress file).

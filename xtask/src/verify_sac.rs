@@ -71,7 +71,7 @@ fn pendulum_check(
     for seed in 0..SEEDS {
         let (curve, about) = run(seed, &mut |p| match p {
             Progress::Steps { .. } => bar.inc(1),
-            Progress::Resumed { .. } => {}
+            Progress::Resumed { .. } | Progress::TrainingEpisodes(_) => {}
             Progress::Evaluated(point) => {
                 let msg = format!(
                     "seed {seed}: return {:.0} at {} steps",

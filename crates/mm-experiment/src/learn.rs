@@ -99,7 +99,14 @@ trait Learner: Agent + Resumable {
     fn timing(&self) -> Timing {
         Timing::default()
     }
-    /// Demonstrations to learn from beside the agent's own experience.
+    /// The learner's name where it learns from its own experience only
+    /// (`demos.enabled` is refused before any demonstration is recorded);
+    /// `None` where it takes [`Learner::set_demonstrations`].
+    fn own_experience_only(&self) -> Option<&'static str> {
+        None
+    }
+    /// Demonstrations to learn from beside the agent's own experience
+    /// (called only where [`Learner::own_experience_only`] is `None`).
     fn set_demonstrations(&mut self, demos: mm_replay::Store) -> mm_core::Result<()>;
 }
 
@@ -140,12 +147,13 @@ impl Learner for OursAgent {
 }
 
 impl Learner for DreamerAgent {
+    fn own_experience_only(&self) -> Option<&'static str> {
+        Some("dreamerv3")
+    }
     fn set_demonstrations(&mut self, _demos: mm_replay::Store) -> mm_core::Result<()> {
-        Err(mm_core::Error::other(ConfigError::Invalid {
-            source_name: "method".into(),
-            key: "demos.enabled".into(),
-            message: "dreamerv3 learns from its own experience only".into(),
-        }))
+        Err(mm_core::Error::Other(
+            "dreamerv3 takes no demonstrations".into(),
+        ))
     }
     fn checkpoint(&self, dir: &Path) -> mm_core::Result<()> {
         self.save(dir)
@@ -172,12 +180,13 @@ impl Learner for DreamerAgent {
 }
 
 impl Learner for TdMpc2Agent {
+    fn own_experience_only(&self) -> Option<&'static str> {
+        Some("tdmpc2")
+    }
     fn set_demonstrations(&mut self, _demos: mm_replay::Store) -> mm_core::Result<()> {
-        Err(mm_core::Error::other(ConfigError::Invalid {
-            source_name: "method".into(),
-            key: "demos.enabled".into(),
-            message: "tdmpc2 learns from its own experience only".into(),
-        }))
+        Err(mm_core::Error::Other(
+            "tdmpc2 takes no demonstrations".into(),
+        ))
     }
     fn checkpoint(&self, dir: &Path) -> mm_core::Result<()> {
         self.save(dir)
@@ -384,12 +393,6 @@ pub fn train_tdmpc2_seed(
     resume: bool,
     progress: impl FnMut(&Progress),
 ) -> Result<TrainedSeed> {
-    if config.demos.enabled {
-        return Err(invalid(
-            "demos.enabled",
-            "tdmpc2 learns from its own experience only",
-        ));
-    }
     let mut agent = tdmpc2_agent(config, seed)?;
     run_seed(config, seed, dirs, resume, &mut agent, progress)
 }
@@ -404,12 +407,6 @@ pub fn train_dreamer_seed(
     resume: bool,
     progress: impl FnMut(&Progress),
 ) -> Result<TrainedSeed> {
-    if config.demos.enabled {
-        return Err(invalid(
-            "demos.enabled",
-            "dreamerv3 learns from its own experience only",
-        ));
-    }
     let mut agent = dreamer_agent(config, seed)?;
     run_seed(config, seed, dirs, resume, &mut agent, progress)
 }
@@ -634,6 +631,12 @@ fn run_seed<A: Learner>(
     // Demonstrations are not part of the resume state: they are the
     // cache's, the same before and after an interruption.
     if config.demos.enabled {
+        if let Some(name) = agent.own_experience_only() {
+            return Err(invalid(
+                "demos.enabled",
+                format!("{name} learns from its own experience only"),
+            ));
+        }
         let demos = crate::demos::load_or_record(config, dirs.demos)?;
         agent
             .set_demonstrations(demos)

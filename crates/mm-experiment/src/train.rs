@@ -90,6 +90,10 @@ pub enum Progress {
         /// Statistics of the latest updates.
         stats: UpdateStats,
     },
+    /// Before each evaluation: the metrics of the training episodes that
+    /// ended since the previous one, in order (what the acting policy,
+    /// exploration included, achieved on the training tasks).
+    TrainingEpisodes(Vec<EpisodeMetrics>),
     /// An evaluation finished.
     Evaluated(CurvePoint),
     /// The loop resumed from a saved state, before its first step: where
@@ -473,6 +477,11 @@ where
             stats,
         });
         if ls.env_steps >= ls.next_eval || ls.env_steps >= plan.env_steps {
+            let since = ls.curve.last().map_or(0, |p| p.env_steps);
+            let first = ls.finished.partition_point(|e| e.env_steps <= since);
+            progress(&Progress::TrainingEpisodes(
+                ls.finished[first..].iter().map(|e| e.metrics).collect(),
+            ));
             let point = CurvePoint {
                 env_steps: ls.env_steps,
                 episodes: ls.episodes,

@@ -66,16 +66,17 @@ impl ExperimentConfig {
         if let Some(a) = d.bc_alpha {
             c.positive("demos.bc_alpha", f64::from(a));
         }
-        if d.enabled && self.method.kind == MethodKind::Dreamerv3 {
+        let own_only = match self.method.kind {
+            MethodKind::Dreamerv3 => {
+                Some("dreamerv3 (its world model and actor-critic have no demonstration batches)")
+            }
+            MethodKind::Tdmpc2 => Some("tdmpc2 (its model has no demonstration batches)"),
+            _ => None,
+        };
+        if let Some(what) = own_only.filter(|_| d.enabled) {
             c.fail(
                 "demos.enabled",
-                "dreamerv3 learns from its own experience only (its world model and actor-critic have no demonstration batches)".into(),
-            );
-        }
-        if d.enabled && self.method.kind == MethodKind::Tdmpc2 {
-            c.fail(
-                "demos.enabled",
-                "tdmpc2 learns from its own experience only (its model has no demonstration batches)".into(),
+                format!("{what} learns from its own experience only"),
             );
         }
         c.finish()

@@ -84,7 +84,22 @@ pub(crate) type Train = fn(
 /// `files`; and that a resume file that is not one is refused, naming it.
 pub(crate) fn resumed_equals_whole(train: Train, config: &ExperimentConfig, files: &[&str]) {
     let whole_dir = tempfile::tempdir().unwrap();
-    let whole = train(config, 3, dirs(whole_dir.path()), false, &mut |_| {}).unwrap();
+    // The training episodes reported before each evaluation: together,
+    // every training episode, each report right before its evaluation.
+    let (mut reported, mut last) = (Vec::new(), None);
+    let whole = train(config, 3, dirs(whole_dir.path()), false, &mut |p| {
+        if let Progress::Evaluated(_) = p {
+            assert!(
+                matches!(last, Some(Progress::TrainingEpisodes(_))),
+                "{last:?}"
+            );
+        }
+        if let Progress::TrainingEpisodes(e) = p {
+            reported.extend_from_slice(e);
+        }
+        last = Some(p.clone());
+    })
+    .unwrap();
     let dir = tempfile::tempdir().unwrap();
     let mut evaluations = 0;
     let stopped = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
@@ -118,6 +133,8 @@ pub(crate) fn resumed_equals_whole(train: Train, config: &ExperimentConfig, file
         "{first_reports:?}"
     );
     assert!(!whole.training_episodes.is_empty());
+    let ended: Vec<_> = whole.training_episodes.iter().map(|e| e.metrics).collect();
+    assert_eq!(reported, ended);
     assert!(whole.curve.iter().all(|c| !c.training.is_empty()));
     assert_eq!(resumed.curve, whole.curve);
     assert_eq!(resumed.training_episodes, whole.training_episodes);

@@ -174,6 +174,31 @@ fn lane_sum(row: &[f32], f: impl Fn(f32) -> f32) -> f32 {
         }
     }
     let tail: f32 = chunks.remainder().iter().map(|&v| f(v)).sum();
+    lanes_total(&acc, tail)
+}
+
+/// The dot product of `a` and `b` in eight lanes, in [`lane_sum`]'s order.
+#[inline]
+fn lane_dot(a: &[f32], b: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let (mut ac, mut bc) = (a.chunks_exact(8), b.chunks_exact(8));
+    for (a8, b8) in (&mut ac).zip(&mut bc) {
+        for ((s, &x), &y) in acc.iter_mut().zip(a8).zip(b8) {
+            *s += x * y;
+        }
+    }
+    let tail: f32 = ac
+        .remainder()
+        .iter()
+        .zip(bc.remainder())
+        .map(|(x, y)| x * y)
+        .sum();
+    lanes_total(&acc, tail)
+}
+
+/// Eight lanes' partial sums added pairwise, then the tail's.
+#[inline]
+fn lanes_total(acc: &[f32; 8], tail: f32) -> f32 {
     ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7])) + tail
 }
 
@@ -263,23 +288,7 @@ pub(crate) fn norm_backward(
             *gv *= ga;
         }
         let mean_d = lane_sum(grow, |v| v) / w;
-        let mut acc = [0.0f32; 8];
-        let (mut gc, mut xc) = (grow.chunks_exact(8), xrow.chunks_exact(8));
-        for (a8, b8) in (&mut gc).zip(&mut xc) {
-            for ((a, &gv), &xh) in acc.iter_mut().zip(a8).zip(b8) {
-                *a += gv * xh;
-            }
-        }
-        let tail: f32 = gc
-            .remainder()
-            .iter()
-            .zip(xc.remainder())
-            .map(|(a, b)| a * b)
-            .sum();
-        let mean_dx = (((acc[0] + acc[4]) + (acc[1] + acc[5]))
-            + ((acc[2] + acc[6]) + (acc[3] + acc[7]))
-            + tail)
-            / w;
+        let mean_dx = lane_dot(grow, xrow) / w;
         for (gv, &xh) in grow.iter_mut().zip(xrow) {
             *gv = r * (*gv - mean_d - xh * mean_dx);
         }
