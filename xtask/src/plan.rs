@@ -151,7 +151,10 @@ fn execute_logged(p: &PlannedRun, total: usize) -> Result<FinishedRun> {
                 );
             }
             Progress::TrainingEpisodes(episodes) => {
-                say(&bar, training_episodes_line(episodes));
+                say(
+                    &bar,
+                    training_episodes_line(episodes, c.env.train_failure_threshold),
+                );
             }
             Progress::Evaluated(point) => {
                 let m = curve_metrics(&point.metrics, criterion);
@@ -215,23 +218,24 @@ fn execute_logged(p: &PlannedRun, total: usize) -> Result<FinishedRun> {
 }
 
 /// The training episodes since the last curve point, summarised: their
-/// share that reached every goal of their task, the goals reached, the
-/// undiscounted return and the length (on the training tasks, which with
+/// TCR at `train_threshold` (`env.train_failure_threshold`, beyond which a
+/// training episode is truncated), the goals reached, the undiscounted
+/// return and the length (on the training tasks, which with
 /// `env.train_task = "segments"` are single goals, and with exploration).
-fn training_episodes_line(episodes: &[mm_core::EpisodeMetrics]) -> String {
+fn training_episodes_line(episodes: &[mm_core::EpisodeMetrics], train_threshold: u32) -> String {
     if episodes.is_empty() {
         return "  training episodes since the last point: none ended".to_owned();
     }
-    let n = episodes.len() as f64;
-    let mean =
-        |f: &dyn Fn(&mm_core::EpisodeMetrics) -> f64| episodes.iter().map(f).sum::<f64>() / n;
+    let s = mm_core::SeedMetrics::from_episodes(
+        episodes,
+        TcrCriterion {
+            failure_threshold: train_threshold,
+        },
+    );
+    let steps = episodes.iter().map(|e| f64::from(e.steps)).sum::<f64>() / s.episodes as f64;
     format!(
-        "  training episodes since the last point: {}, completed {:.0}%, goals {:.0}%, return {:.1}, steps {:.0}",
-        episodes.len(),
-        100.0 * mean(&|e| f64::from(u8::from(e.completed))),
-        100.0 * mean(&|e| e.goal_share()),
-        mean(&|e| e.episode_return),
-        mean(&|e| f64::from(e.steps)),
+        "  training episodes since the last point: {}, TCR {:.0}%, goals {:.0}%, return {:.1}, steps {steps:.0}",
+        s.episodes, s.tcr, s.goal_rate, s.mean_return,
     )
 }
 

@@ -106,8 +106,13 @@ trait Learner: Agent + Resumable {
         None
     }
     /// Demonstrations to learn from beside the agent's own experience
-    /// (called only where [`Learner::own_experience_only`] is `None`).
-    fn set_demonstrations(&mut self, demos: mm_replay::Store) -> mm_core::Result<()>;
+    /// (called only where [`Learner::own_experience_only`] is `None`; the
+    /// default refuses them).
+    fn set_demonstrations(&mut self, _demos: mm_replay::Store) -> mm_core::Result<()> {
+        Err(mm_core::Error::Other(
+            "this learner takes no demonstrations".into(),
+        ))
+    }
 }
 
 impl Learner for SacAgent {
@@ -150,11 +155,6 @@ impl Learner for DreamerAgent {
     fn own_experience_only(&self) -> Option<&'static str> {
         Some("dreamerv3")
     }
-    fn set_demonstrations(&mut self, _demos: mm_replay::Store) -> mm_core::Result<()> {
-        Err(mm_core::Error::Other(
-            "dreamerv3 takes no demonstrations".into(),
-        ))
-    }
     fn checkpoint(&self, dir: &Path) -> mm_core::Result<()> {
         self.save(dir)
     }
@@ -182,11 +182,6 @@ impl Learner for DreamerAgent {
 impl Learner for TdMpc2Agent {
     fn own_experience_only(&self) -> Option<&'static str> {
         Some("tdmpc2")
-    }
-    fn set_demonstrations(&mut self, _demos: mm_replay::Store) -> mm_core::Result<()> {
-        Err(mm_core::Error::Other(
-            "tdmpc2 takes no demonstrations".into(),
-        ))
     }
     fn checkpoint(&self, dir: &Path) -> mm_core::Result<()> {
         self.save(dir)
