@@ -8,10 +8,13 @@ use mm_core::{EpisodeMetrics, TcrCriterion};
 use crate::runs::{RunSpec, RunStatus, config_hash, episodes_jsonl, read_record, write_atomic};
 use crate::{ConfigError, Result, evaluate_checkpoint, is_scripted};
 
-/// The planner's settings that act in evaluation (the search itself and the
-/// evaluation horizon); `planner.train`, the training horizon and the share
-/// of training steps that plan shape only what was trained.
-pub const EVAL_PLANNER_KEYS: [&str; 12] = [
+/// The planners' settings that act in evaluation: `ours`'s CEM (the search
+/// itself and the evaluation horizon; `planner.train`, the training horizon
+/// and the share of training steps that plan shape only what was trained)
+/// and TD-MPC2's MPPI (whether it plans or its policy prior acts, and the
+/// search's budget: with the networks fixed they change only how the
+/// evaluation acts, though a training run also acts by them).
+pub const EVAL_PLANNER_KEYS: [&str; 17] = [
     "planner.eval",
     "planner.candidates",
     "planner.elites",
@@ -24,6 +27,11 @@ pub const EVAL_PLANNER_KEYS: [&str; 12] = [
     "planner.actor_candidate",
     "planner.trust_margin",
     "planner.batch_envs",
+    "tdmpc2.plan",
+    "tdmpc2.iterations",
+    "tdmpc2.samples",
+    "tdmpc2.policy_samples",
+    "tdmpc2.elites",
 ];
 
 /// Whether `--set` override `o` (`KEY=VALUE`) changes only the evaluation.
@@ -75,7 +83,7 @@ pub(crate) fn resolve_for_evaluation(
     };
     if let Some(o) = overrides.iter().find(|o| !evaluation_setting(o)) {
         return Err(refuse(format!(
-            "--set {o}: only evaluation settings can change without retraining: eval.* and the planner's {}",
+            "--set {o}: only evaluation settings can change without retraining: eval.* and the planners' {}",
             EVAL_PLANNER_KEYS.join(", ")
         )));
     }
@@ -146,4 +154,30 @@ pub fn reevaluate_run(configs: &Path, dir: &Path, overrides: &[String]) -> Resul
         },
         written,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::evaluation_setting;
+
+    #[test]
+    fn only_settings_that_act_in_evaluation_are_evaluation_settings() {
+        for ok in [
+            "eval.action_repeat=3",
+            "planner.init=rollout",
+            "tdmpc2.plan=false",
+            " tdmpc2.samples = 64",
+        ] {
+            assert!(evaluation_setting(ok), "{ok}");
+        }
+        for trained in [
+            "sac.tau=0.1",
+            "planner.train=false",
+            "tdmpc2.updates_per_step=1",
+            "tdmpc2.latent_dim=32",
+            "evaluation.x=1",
+        ] {
+            assert!(!evaluation_setting(trained), "{trained}");
+        }
+    }
 }

@@ -48,6 +48,12 @@ fn tdmpc2_trains_plans_saves_and_evaluates_its_model_again() {
     let again = evaluate_checkpoint(&config, 3, dir.path()).unwrap();
     assert_eq!(again.len(), t.final_metrics.len());
     assert_eq!(again, evaluate_checkpoint(&config, 3, dir.path()).unwrap());
+    // The same networks, the policy prior acting without MPPI.
+    let mut prior = config.clone();
+    prior.tdmpc2.plan = false;
+    let unplanned = evaluate_checkpoint(&prior, 3, dir.path()).unwrap();
+    assert_eq!(unplanned.len(), again.len());
+    assert_ne!(unplanned, again);
 
     // Another method's folder is refused, naming whose it is, both ways.
     let e = evaluate_checkpoint(&tiny("dreamerv3"), 3, dir.path())
@@ -68,6 +74,20 @@ fn tdmpc2_trains_plans_saves_and_evaluates_its_model_again() {
         e.contains("holds a checkpoint of `dreamerv3`") && e.contains("not of `tdmpc2`"),
         "{e}"
     );
+}
+
+/// A checkpoint evaluated again (`xtask evaluate`, `transfer`) acts as the
+/// agent that wrote it: by its networks from the first step, not by the
+/// random seed actions of an agent that has not updated. With the policy
+/// prior acting (its mean, no MPPI draws) the episodes are the run's own.
+#[test]
+fn a_loaded_tdmpc2_checkpoint_acts_as_the_agent_that_saved_it() {
+    let mut config = tiny("tdmpc2");
+    config.tdmpc2.plan = false;
+    let dir = tempfile::tempdir().unwrap();
+    let t = train_tdmpc2_seed(&config, 3, dirs(dir.path()), false, |_| {}).unwrap();
+    let again = evaluate_checkpoint(&config, 3, dir.path()).unwrap();
+    assert_eq!(again, t.final_metrics);
 }
 
 #[test]

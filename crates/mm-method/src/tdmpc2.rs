@@ -73,6 +73,9 @@ pub struct TdMpc2Agent {
     maps: Vec<f32>,
     timing: TdMpc2Timing,
     last: Option<mm_tdmpc2::UpdateReport>,
+    /// Networks loaded from a checkpoint ([`TdMpc2Agent::load`]): they act
+    /// even though this agent has neither updated nor seen its seed steps.
+    loaded: bool,
 }
 
 impl TdMpc2Agent {
@@ -129,6 +132,7 @@ impl TdMpc2Agent {
             maps: Vec::new(),
             timing: TdMpc2Timing::default(),
             last: None,
+            loaded: false,
         })
     }
 
@@ -167,11 +171,13 @@ impl TdMpc2Agent {
 
     /// Loads what [`TdMpc2Agent::save`] wrote into `dir` (refused, naming
     /// the file and why, for a missing file or one of another kind or
-    /// config). The warm starts begin afresh.
+    /// config). The warm starts begin afresh, and the loaded networks act
+    /// from the first step (no random seed steps).
     pub fn load(&mut self, dir: &std::path::Path) -> mm_core::Result<()> {
         self.model.load(&dir.join(MODEL_FILE))?;
         self.first.fill(true);
         self.stash.1.fill(true);
+        self.loaded = true;
         Ok(())
     }
 
@@ -212,7 +218,7 @@ impl Policy for TdMpc2Agent {
         check_slots(slots, self.first.len())?;
         check_batch(obs.len(), slots.len(), out.len(), ad)?;
         let seeding = !self.evaluating && self.experience.observed() < self.settings.seed_steps;
-        if seeding || self.model.updates() == 0 {
+        if !self.loaded && (seeding || self.model.updates() == 0) {
             TdMpc2::random_action(&mut self.act_rng, out);
         } else {
             let t = Instant::now();
