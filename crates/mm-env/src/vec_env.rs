@@ -68,6 +68,85 @@ impl<E: Env> ParVecEnv<E> {
     pub fn envs_mut(&mut self) -> &mut [E] {
         &mut self.envs
     }
+
+    /// Replays environment `index`'s episode in progress from its reset
+    /// (as [`Resumable::load_state`] does), calling `before_step(env, t)`
+    /// before its step `t`: a controller that reads the environment (the
+    /// scripted oracle) rebuilds the memory it had when it drove those
+    /// steps. The environment must arrive where it is now; it is an error
+    /// otherwise, and for an index out of range.
+    pub fn replay_episode(
+        &mut self,
+        index: usize,
+        before_step: impl FnMut(&mut E, usize),
+    ) -> Result<()> {
+        let count = self.envs.len();
+        let (Some(env), Some(last)) = (self.envs.get_mut(index), self.last.get(index)) else {
+            return Err(mm_core::Error::OutOfRange {
+                what: "replayed environment index",
+                value: format!("{index} of {count}"),
+                allowed: "below the number of environments",
+            });
+        };
+        let start = episode_seed(self.seed, index, self.episodes[index]);
+        let obs = replay(
+            env,
+            index,
+            start,
+            &self.actions[index],
+            &self.repeats[index],
+            self.repeat,
+            "replay",
+            before_step,
+        )?;
+        if last.as_ref().is_some_and(|l| *l != obs) {
+            return Err(replay_error(
+                format!("replay.actions.{index}"),
+                format!(
+                    "replaying environment {index} arrives at another observation than its own"
+                ),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Resets `env` (environment `i` of a vector) with `seed` and steps it
+/// through `actions` at their `repeats`, calling `before_step` before each
+/// step; then sets the vector's `repeat`. Returns the last observation; an
+/// episode that ends during the replay is an error.
+#[expect(clippy::too_many_arguments, reason = "one replay, its parts named")]
+fn replay<E: Env>(
+    env: &mut E,
+    i: usize,
+    seed: u64,
+    actions: &[f32],
+    repeats: &[u32],
+    repeat: (u32, f32),
+    prefix: &str,
+    mut before_step: impl FnMut(&mut E, usize),
+) -> Result<Observation> {
+    let dim = env.spec().action.dim;
+    env.set_action_repeat(repeats.first().copied().unwrap_or(repeat.0), repeat.1)?;
+    let mut obs = env.reset(seed)?;
+    let n = actions.len() / dim;
+    for (t, a) in actions.chunks_exact(dim).enumerate() {
+        env.set_action_repeat(repeats[t], repeat.1)?;
+        before_step(env, t);
+        let step = env.step(a)?;
+        if step.done() {
+            return Err(replay_error(
+                key(prefix, &format!("actions.{i}")),
+                format!(
+                    "replaying environment {i}: its episode ended after {} of {n} steps",
+                    t + 1
+                ),
+            ));
+        }
+        obs = step.obs;
+    }
+    env.set_action_repeat(repeat.0, repeat.1)?;
+    Ok(obs)
 }
 
 impl<E: Env> VecEnv for ParVecEnv<E> {
@@ -227,25 +306,17 @@ impl<E: Env> Resumable for ParVecEnv<E> {
                 .par_iter_mut()
                 .enumerate()
                 .map(|(i, env)| {
-                    env.set_action_repeat(repeats[i].first().copied().unwrap_or(repeat.0), repeat.1)?;
-                    let mut obs = env.reset(episode_seed(seed, i, episodes[i]))?;
-                    let n = actions[i].len() / dim;
-                    for (t, a) in actions[i].chunks_exact(dim).enumerate() {
-                        env.set_action_repeat(repeats[i][t], repeat.1)?;
-                        let step = env.step(a)?;
-                        if step.done() {
-                            return Err(replay_error(
-                                key(prefix, &format!("actions.{i}")),
-                                format!(
-                                    "replaying environment {i}: its episode ended after {} of {n} steps",
-                                    t + 1
-                                ),
-                            ));
-                        }
-                        obs = step.obs;
-                    }
-                    env.set_action_repeat(repeat.0, repeat.1)?;
-                    Ok(obs)
+                    let start = episode_seed(seed, i, episodes[i]);
+                    replay(
+                        env,
+                        i,
+                        start,
+                        &actions[i],
+                        &repeats[i],
+                        repeat,
+                        prefix,
+                        |_, _| {},
+                    )
                 })
                 .collect()
         });
@@ -288,6 +359,30 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("number of environments"), "{e}");
+    }
+
+    /// An episode in progress is replayed from its reset, the hook called
+    /// before each of its steps, and the vector steps on as before; an
+    /// index out of range is an error.
+    #[test]
+    fn an_episode_in_progress_is_replayed_with_a_hook_per_step() {
+        let mut a = ParVecEnv::new(vec![Pendulum::default(); 3], 5, 1).unwrap();
+        let mut b = ParVecEnv::new(vec![Pendulum::default(); 3], 5, 1).unwrap();
+        a.reset().unwrap();
+        b.reset().unwrap();
+        for t in 0..230 {
+            a.step(&actions(t)).unwrap();
+            b.step(&actions(t)).unwrap();
+        }
+        // 230 steps: the first 200-step episode ended, 30 of the next done.
+        let mut seen = Vec::new();
+        a.replay_episode(1, |_, t| seen.push(t)).unwrap();
+        assert_eq!(seen, (0..30).collect::<Vec<_>>());
+        for t in 230..260 {
+            assert_eq!(a.step(&actions(t)).unwrap(), b.step(&actions(t)).unwrap());
+        }
+        let e = a.replay_episode(3, |_, _| {}).unwrap_err().to_string();
+        assert!(e.contains("replayed environment index"), "{e}");
     }
 
     /// Saved in the middle of episodes (after the first ones ended) and

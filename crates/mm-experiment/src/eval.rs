@@ -3,7 +3,6 @@
 //! disjoint from every training seed.
 
 use mm_core::{Env, EpisodeMetrics, derive_seed};
-use mm_env::MmEnv;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -54,32 +53,17 @@ pub fn evaluate_scripted(
             ),
         });
     }
-    let env_error = |e: mm_env::Error| ConfigError::Invalid {
-        source_name: "env".into(),
-        key: "env".into(),
-        message: e.to_string(),
-    };
     // Fail early on a bad configuration, before any thread starts.
-    MmEnv::new(
-        config.env.clone(),
-        config.scene.clone(),
-        config.eval.failure_threshold,
-    )
-    .map_err(env_error)?;
+    crate::learn::make_env(config)?;
     let mut out = Vec::with_capacity(config.run.seeds);
     for s in 0..config.run.seeds as u64 {
         let seed = config.run.first_seed + s;
         let episodes: Vec<std::result::Result<EpisodeMetrics, String>> = (0..config.eval.episodes
             as u64)
             .into_par_iter()
+            // Each action held `eval.action_repeat` periods, as the learners'.
             .map_init(
-                || {
-                    MmEnv::new(
-                        config.env.clone(),
-                        config.scene.clone(),
-                        config.eval.failure_threshold,
-                    )
-                },
+                || crate::learn::make_env(config),
                 |env, e| {
                     let env = env.as_mut().map_err(|e| e.to_string())?;
                     let episode_seed = eval_episode_seed(seed, e);
@@ -108,4 +92,25 @@ pub fn evaluate_scripted(
         })?);
     }
     Ok(out)
+}
+
+#[cfg(test)]
+#[expect(clippy::unwrap_used, reason = "tests")]
+mod tests {
+    use super::*;
+
+    /// The scripted controllers hold each action `eval.action_repeat`
+    /// periods, as the learners do (the setting was ignored for them).
+    #[test]
+    fn scripted_evaluation_holds_actions_for_the_evaluation_repeat() {
+        let mut config = ExperimentConfig::default();
+        config.method.kind = MethodKind::Random;
+        config.run.seeds = 1;
+        config.eval.episodes = 2;
+        let once = evaluate_scripted(&config, &|| ()).unwrap();
+        config.eval.action_repeat = 4;
+        let held = evaluate_scripted(&config, &|| ()).unwrap();
+        let steps = |m: &[Vec<EpisodeMetrics>]| m[0].iter().map(|e| e.steps).collect::<Vec<_>>();
+        assert_ne!(steps(&once), steps(&held));
+    }
 }

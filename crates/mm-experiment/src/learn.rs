@@ -608,6 +608,55 @@ fn load_resume<A: Learner>(
     Ok((ls, (t, e)))
 }
 
+/// The scripted oracle as the roll-ins' guide ([`crate::train::JumpStart`]):
+/// it reads the training environment's simulator state, as when it records
+/// demonstrations.
+struct OracleGuide;
+
+impl crate::train::Guide<ParVecEnv<MmEnv>> for OracleGuide {
+    fn act(
+        &mut self,
+        env: &mut ParVecEnv<MmEnv>,
+        index: usize,
+        out: &mut [f32],
+    ) -> mm_core::Result<()> {
+        let envs = env.envs_mut();
+        let count = envs.len();
+        let e = envs.get_mut(index).ok_or(mm_core::Error::OutOfRange {
+            what: "guided environment index",
+            value: format!("{index} of {count}"),
+            allowed: "below the number of training environments",
+        })?;
+        let a = e.oracle_action();
+        if out.len() != a.len() {
+            return Err(mm_core::Error::Shape {
+                what: "guided action",
+                expected: a.len(),
+                got: out.len(),
+            });
+        }
+        out.copy_from_slice(&a);
+        Ok(())
+    }
+
+    /// The oracle keeps a memory within an episode (its schedule, its A*
+    /// path, when it last planned), which a resumed environment has lost:
+    /// replaying the episode with the oracle queried before each step it
+    /// drove rebuilds it, so a resumed run acts as the uninterrupted one.
+    fn resume(
+        &mut self,
+        env: &mut ParVecEnv<MmEnv>,
+        index: usize,
+        guided: u32,
+    ) -> mm_core::Result<()> {
+        env.replay_episode(index, |e, t| {
+            if t < guided as usize {
+                e.oracle_action();
+            }
+        })
+    }
+}
+
 /// The seed loop every learning method shares: train on a vector of
 /// environments with evaluations, a checkpoint of the networks and a
 /// resume file every `train.eval_every` steps, then the final evaluation.
@@ -689,6 +738,13 @@ fn run_seed<A: Learner>(
     let mut saved_at: Option<u64> = resumed_from;
     let eval_time = std::cell::Cell::new(before.1);
     let wall_before = before.0 + before.1;
+    let js = &config.jump_start;
+    let jump_start = js.enabled.then(|| crate::train::JumpStart {
+        max_steps: js.max_steps,
+        anneal_steps: js.anneal_steps,
+        seed: derive_seed(seed, &[0x6a73]),
+    });
+    let mut oracle = OracleGuide;
     let done = train_resumable(
         agent,
         &mut vec_env,
@@ -699,8 +755,10 @@ fn run_seed<A: Learner>(
                 schedule: config.env.frame_skip,
                 discount: config.sac.gamma,
             },
+            jump_start,
         },
         from,
+        jump_start.map(|_| &mut oracle as &mut dyn crate::train::Guide<ParVecEnv<MmEnv>>),
         |agent| {
             let (metrics, spent) = evaluate_learner(agent, &mut eval_envs, &curve_seeds);
             eval_time.set(eval_time.get() + spent);

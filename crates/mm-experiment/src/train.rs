@@ -172,6 +172,66 @@ pub struct TrainPlan {
     /// How many control periods each action is held, over training
     /// (frame skip; off by default). Steps count the policy's actions.
     pub action_repeat: ActionRepeat,
+    /// Roll-ins by a [`Guide`] at the start of each training episode (off
+    /// by default; [`train_resumable`] then needs a guide).
+    pub jump_start: Option<JumpStart>,
+}
+
+/// Jump-start RL's roll-ins (Uchendu et al. 2023, random switching): the
+/// guide acts for the first `h` steps of each training episode, `h` drawn
+/// uniformly from `0..=h_max` when the episode starts, `h_max` falling
+/// linearly from `max_steps` at step 0 to 0 at `anneal_steps`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct JumpStart {
+    /// The longest roll-in at the first step (the agent's steps).
+    pub max_steps: u32,
+    /// Environment steps after which no episode is guided.
+    pub anneal_steps: u64,
+    /// The seed of the roll-in lengths.
+    pub seed: u64,
+}
+
+/// Domain separator of the roll-in lengths' seeds.
+const JUMP_START_DOMAIN: u64 = 0x6a75_6d70; // "jump"
+
+impl JumpStart {
+    /// The longest roll-in of an episode starting at `env_steps`.
+    pub fn max_at(&self, env_steps: u64) -> u32 {
+        if env_steps >= self.anneal_steps {
+            return 0;
+        }
+        let left = (self.anneal_steps - env_steps) as f64 / self.anneal_steps as f64;
+        (f64::from(self.max_steps) * left).round() as u32
+    }
+
+    /// The roll-in of the episode that environment `env` starts at
+    /// `env_steps`: a function of the two (and the seed), so a resumed
+    /// loop draws what the uninterrupted one would.
+    pub fn draw(&self, env_steps: u64, env: usize) -> u32 {
+        let max = self.max_at(env_steps);
+        if max == 0 {
+            return 0;
+        }
+        let r = derive_seed(self.seed, &[JUMP_START_DOMAIN, env_steps, env as u64]);
+        (r % (u64::from(max) + 1)) as u32
+    }
+}
+
+/// What drives the roll-ins of [`TrainPlan::jump_start`]: an action for
+/// environment `index` of the vector in its current state (for example the
+/// scripted oracle, which reads the simulator's state).
+pub trait Guide<V: ?Sized> {
+    /// Writes the guide's action for environment `index` into `out`.
+    fn act(&mut self, env: &mut V, index: usize, out: &mut [f32]) -> mm_core::Result<()>;
+
+    /// After a resume, before the loop's first step: environment `index`
+    /// is in an episode whose first `guided` steps this guide drove and
+    /// whose roll-in goes on, so a guide with a memory rebuilds it here
+    /// (a memoryless guide, the default, has nothing to do).
+    fn resume(&mut self, env: &mut V, index: usize, guided: u32) -> mm_core::Result<()> {
+        let _ = (env, index, guided);
+        Ok(())
+    }
 }
 
 /// A frame-skip curriculum ([`mm_env::FrameSkip`]) and the discount of the
@@ -220,6 +280,11 @@ pub struct LoopState {
     pub finished: Vec<TrainingEpisode>,
     /// The environments' current observations.
     pub obs: ObsBatch,
+    /// Per environment, the guided steps left in its episode and those
+    /// done in it (empty when the plan has no roll-ins).
+    pub guide_left: Vec<u32>,
+    /// See [`LoopState::guide_left`].
+    pub guide_done: Vec<u32>,
 }
 
 impl LoopState {
@@ -263,6 +328,17 @@ impl LoopState {
         state.put_metrics(&key(prefix, "finished"), &metrics);
         let obs: Vec<Observation> = (0..self.obs.len()).map(|i| self.obs.get(i)).collect();
         state.put_observations(&key(prefix, "obs"), &obs);
+        for (name, values) in [
+            ("guide_left", &self.guide_left),
+            ("guide_done", &self.guide_done),
+        ] {
+            if !values.is_empty() {
+                state.put(
+                    key(prefix, name),
+                    Array::U64(values.iter().map(|&g| u64::from(g)).collect()),
+                );
+            }
+        }
     }
 
     /// The loop's state [`LoopState::save_state`] wrote under `prefix`, for
@@ -307,6 +383,23 @@ impl LoopState {
         for o in &observations {
             obs.push(o)?;
         }
+        let guide = |name: &str| -> mm_core::Result<Vec<u32>> {
+            let guide_key = key(prefix, name);
+            if !state.contains(&guide_key) {
+                return Ok(Vec::new());
+            }
+            let g = state.u64s(&guide_key)?;
+            check_len(&guide_key, g.len(), obs.len())?;
+            g.iter()
+                .map(|&g| {
+                    u32::try_from(g).map_err(|_| mm_core::Error::State {
+                        key: guide_key.clone(),
+                        why: format!("{g} guided steps do not fit in 32 bits"),
+                    })
+                })
+                .collect()
+        };
+        let (guide_left, guide_done) = (guide("guide_left")?, guide("guide_done")?);
         Ok(Self {
             env_steps: state.u64(&key(prefix, "env_steps"))?,
             episodes: state.u64(&key(prefix, "episodes"))?,
@@ -314,6 +407,8 @@ impl LoopState {
             curve,
             finished,
             obs,
+            guide_left,
+            guide_done,
         })
     }
 }
@@ -368,7 +463,16 @@ where
     A: Agent + ?Sized,
     V: VecEnv + ?Sized,
 {
-    let done = train_resumable(agent, env, plan, None, evaluate, |_, _, _| Ok(()), progress)?;
+    let done = train_resumable(
+        agent,
+        env,
+        plan,
+        None,
+        None,
+        evaluate,
+        |_, _, _| Ok(()),
+        progress,
+    )?;
     Ok(done.curve)
 }
 
@@ -376,12 +480,17 @@ where
 /// agent, the environments and the loop's state (to save them); with
 /// `resume`, the loop continues from a saved state, the agent and the
 /// environments having been restored to the same checkpoint by the caller.
+/// With [`TrainPlan::jump_start`], `guide` drives each episode's roll-in
+/// (an error without one); the share of guided steps is in each curve
+/// point's `training` statistics (`guided_share`).
 /// Returns the loop's final state (the curve and every training episode).
+#[allow(clippy::too_many_arguments)]
 pub fn train_resumable<A, V>(
     agent: &mut A,
     env: &mut V,
     plan: TrainPlan,
     resume: Option<LoopState>,
+    mut guide: Option<&mut dyn Guide<V>>,
     mut evaluate: impl FnMut(&mut A) -> mm_core::Result<Vec<EpisodeMetrics>>,
     mut checkpoint: impl FnMut(&A, &V, &LoopState) -> mm_core::Result<()>,
     mut progress: impl FnMut(&Progress),
@@ -392,6 +501,11 @@ where
 {
     let spec = env.spec();
     let n = env.num_envs();
+    if plan.jump_start.is_some() && guide.is_none() {
+        return Err(mm_core::Error::Other(
+            "the plan has jump-start roll-ins but the loop was given no guide".into(),
+        ));
+    }
     let mut ls = match resume {
         Some(ls) => {
             if ls.obs.len() != n {
@@ -418,9 +532,33 @@ where
                 curve: Vec::new(),
                 finished: Vec::new(),
                 obs,
+                guide_left: plan
+                    .jump_start
+                    .map_or_else(Vec::new, |js| (0..n).map(|i| js.draw(0, i)).collect()),
+                guide_done: plan.jump_start.map_or_else(Vec::new, |_| vec![0; n]),
             }
         }
     };
+    if plan.jump_start.is_some() {
+        for got in [ls.guide_left.len(), ls.guide_done.len()] {
+            if got != n {
+                return Err(mm_core::Error::Shape {
+                    what: "resumed roll-ins (one per environment)",
+                    expected: n,
+                    got,
+                });
+            }
+        }
+        // A resumed guide rebuilds its memory of the roll-ins in progress.
+        if let Some(g) = guide.as_deref_mut() {
+            for i in 0..n {
+                if ls.guide_left[i] > 0 && ls.guide_done[i] > 0 {
+                    g.resume(env, i, ls.guide_done[i])?;
+                }
+            }
+        }
+    }
+    let (mut guided, mut stepped) = (0u64, 0u64);
     let mut actions = vec![0.0; n * spec.action.dim];
     let mut transitions = Vec::with_capacity(n);
     let mut repeat = None;
@@ -434,6 +572,18 @@ where
             repeat = Some(now);
         }
         agent.act(&ls.obs, ActMode::Stochastic, &mut actions)?;
+        if let Some(g) = guide.as_deref_mut() {
+            let d = spec.action.dim;
+            for i in 0..n {
+                if ls.guide_left[i] > 0 {
+                    g.act(env, i, &mut actions[i * d..(i + 1) * d])?;
+                    ls.guide_left[i] -= 1;
+                    ls.guide_done[i] += 1;
+                    guided += 1;
+                }
+            }
+        }
+        stepped += n as u64;
         let vs = env.step(&actions)?;
         transitions.clear();
         for i in 0..n {
@@ -467,6 +617,12 @@ where
         let finished: Vec<usize> = (0..n).filter(|&i| vs.finished[i].is_some()).collect();
         if !finished.is_empty() {
             agent.begin_episodes(&finished)?;
+            if let Some(js) = plan.jump_start {
+                for &i in &finished {
+                    ls.guide_left[i] = js.draw(ls.env_steps, i);
+                    ls.guide_done[i] = 0;
+                }
+            }
         }
         let stats = agent.update(ls.env_steps)?;
         since_eval.add(&stats);
@@ -482,11 +638,16 @@ where
             progress(&Progress::TrainingEpisodes(
                 ls.finished[first..].iter().map(|e| e.metrics).collect(),
             ));
+            let mut training = since_eval.take();
+            if plan.jump_start.is_some() {
+                training.push(("guided_share".into(), guided as f64 / stepped.max(1) as f64));
+                (guided, stepped) = (0, 0);
+            }
             let point = CurvePoint {
                 env_steps: ls.env_steps,
                 episodes: ls.episodes,
                 metrics: evaluate(agent)?,
-                training: since_eval.take(),
+                training,
             };
             progress(&Progress::Evaluated(point.clone()));
             ls.curve.push(point);

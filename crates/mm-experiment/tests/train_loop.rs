@@ -5,7 +5,9 @@
 use mm_core::{
     ActMode, Agent, ObsBatch, Pendulum, Policy, Result, SequentialVecEnv, Transition, UpdateStats,
 };
-use mm_experiment::train::{Progress, TrainPlan, evaluate_policy, train};
+use mm_experiment::train::{
+    Guide, JumpStart, Progress, TrainPlan, evaluate_policy, train, train_resumable,
+};
 
 /// Constant torque; counts what it saw; its update fails from `fail_at`
 /// environment steps on.
@@ -148,4 +150,145 @@ fn an_update_error_stops_training_and_is_reported() {
     // checkpoint); nothing after the failure.
     assert_eq!(evals, 1);
     assert_eq!(agent.observed, 600);
+}
+
+/// Records every transition's environment, action and episode end.
+struct Recorder {
+    torque: f32,
+    seen: Vec<(usize, f32, bool)>,
+}
+
+impl Policy for Recorder {
+    fn act(&mut self, obs: &ObsBatch, _mode: ActMode, out: &mut [f32]) -> Result<()> {
+        assert_eq!(out.len(), obs.len());
+        out.fill(self.torque);
+        Ok(())
+    }
+}
+
+impl Agent for Recorder {
+    fn observe(&mut self, transitions: &[Transition]) -> Result<()> {
+        self.seen.extend(
+            transitions
+                .iter()
+                .map(|t| (t.env_index, t.action[0], t.terminated || t.truncated)),
+        );
+        Ok(())
+    }
+    fn update(&mut self, _env_steps: u64) -> Result<UpdateStats> {
+        Ok(Vec::new())
+    }
+}
+
+/// A guide that pushes with its own constant torque.
+struct Push(f32);
+
+impl<V: ?Sized> Guide<V> for Push {
+    fn act(&mut self, _env: &mut V, _index: usize, out: &mut [f32]) -> Result<()> {
+        out.fill(self.0);
+        Ok(())
+    }
+}
+
+#[test]
+fn jump_start_guides_a_drawn_prefix_of_each_episode_and_anneals_to_none() {
+    // Pendulum episodes last 200 steps; 4 environments in lockstep end
+    // theirs together every 800 environment steps.
+    let js = JumpStart {
+        max_steps: 150,
+        anneal_steps: 2_400,
+        seed: 9,
+    };
+    let plan = TrainPlan {
+        env_steps: 4_000,
+        eval_every: 1_000,
+        jump_start: Some(js),
+        ..TrainPlan::default()
+    };
+    let mut agent = Recorder {
+        torque: 0.5,
+        seen: Vec::new(),
+    };
+    let mut vec_env = SequentialVecEnv::new(envs(4), 3);
+    let mut guide = Push(-0.25);
+    let mut shares = Vec::new();
+    train_resumable(
+        &mut agent,
+        &mut vec_env,
+        plan,
+        None,
+        Some(&mut guide),
+        |_| Ok(Vec::new()),
+        |_, _, _| Ok(()),
+        |p| {
+            if let Progress::Evaluated(point) = p {
+                let share = point.training.iter().find(|(n, _)| n == "guided_share");
+                shares.push(share.expect("the guided share is reported").1);
+            }
+        },
+    )
+    .expect("trains");
+    let mut total_guided = 0;
+    for env in 0..4 {
+        let actions: Vec<(f32, bool)> = agent
+            .seen
+            .iter()
+            .filter(|s| s.0 == env)
+            .map(|s| (s.1, s.2))
+            .collect();
+        let mut start = 0;
+        let mut episode = 0u64;
+        while start < actions.len() {
+            let len = actions[start..]
+                .iter()
+                .position(|a| a.1)
+                .map_or(actions.len() - start, |p| p + 1);
+            let episode_actions = &actions[start..start + len];
+            let guided = episode_actions.iter().take_while(|a| a.0 == -0.25).count();
+            // The episode starting at environment step 800 e is guided for
+            // the length drawn then, and never again after its prefix.
+            let expected = js.draw(800 * episode, env) as usize;
+            assert_eq!(guided, expected.min(len), "env {env}, episode {episode}");
+            assert!(episode_actions[guided..].iter().all(|a| a.0 == 0.5));
+            total_guided += guided;
+            start += len;
+            episode += 1;
+        }
+        assert_eq!(episode, 5, "five episodes of 200 steps per environment");
+    }
+    assert!(total_guided > 0, "some steps are guided");
+    assert_eq!(js.max_at(2_400), 0);
+    assert_eq!(js.max_at(0), 150);
+    // Four evaluations; none guides after the roll-ins have annealed.
+    assert_eq!(shares.len(), 4);
+    assert!(shares[0] > 0.0 && shares[3] == 0.0, "{shares:?}");
+    let sum: f64 = shares.iter().sum::<f64>() * 1_000.0;
+    assert!(
+        (sum - total_guided as f64).abs() < 1e-6,
+        "{sum} against {total_guided}"
+    );
+}
+
+#[test]
+fn jump_start_without_a_guide_is_refused() {
+    let mut agent = Recorder {
+        torque: 0.5,
+        seen: Vec::new(),
+    };
+    let mut vec_env = SequentialVecEnv::new(envs(2), 3);
+    let plan = TrainPlan {
+        env_steps: 100,
+        eval_every: 100,
+        jump_start: Some(JumpStart {
+            max_steps: 10,
+            anneal_steps: 100,
+            seed: 1,
+        }),
+        ..TrainPlan::default()
+    };
+    let err = train(&mut agent, &mut vec_env, plan, |_| Ok(Vec::new()), |_| {})
+        .expect_err("refused")
+        .to_string();
+    assert!(err.contains("no guide"), "{err}");
+    assert!(agent.seen.is_empty(), "nothing stepped");
 }

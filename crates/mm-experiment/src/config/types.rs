@@ -45,6 +45,46 @@ pub struct ExperimentConfig {
     /// their hash.
     #[serde(skip_serializing_if = "TdMpc2Config::is_default")]
     pub tdmpc2: TdMpc2Config,
+    /// Jump-start roll-ins by the scripted oracle (beyond the paper). Not
+    /// written when off, so that other runs' folders keep their hash.
+    #[serde(skip_serializing_if = "JumpStartConfig::is_off")]
+    pub jump_start: JumpStartConfig,
+}
+
+/// Jump-start RL's roll-ins (Uchendu et al. 2023, its random-switching
+/// variant), beyond the paper: the scripted oracle drives the first `h`
+/// steps of each training episode and the learner the rest, `h` drawn
+/// uniformly from `0..=h_max` per episode, `h_max` falling linearly from
+/// `max_steps` at the first step to 0 at `anneal_steps`. The learner
+/// learns from every transition, the oracle's included; evaluation is
+/// never guided.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct JumpStartConfig {
+    /// Guide the training episodes' first steps.
+    pub enabled: bool,
+    /// The longest roll-in at the first step, in the learner's steps (each
+    /// held for the frame skip's periods).
+    pub max_steps: u32,
+    /// Environment steps after which no episode is guided.
+    pub anneal_steps: u64,
+}
+
+impl JumpStartConfig {
+    /// Whether roll-ins are off (the default).
+    pub fn is_off(&self) -> bool {
+        !self.enabled
+    }
+}
+
+impl Default for JumpStartConfig {
+    fn default() -> Self {
+        Self {
+            enabled: false,
+            max_steps: 100,
+            anneal_steps: 150_000,
+        }
+    }
 }
 
 /// Learning from the scripted oracle's demonstrations, beyond the paper:

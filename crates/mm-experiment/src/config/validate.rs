@@ -79,6 +79,19 @@ impl ExperimentConfig {
                 format!("{what} learns from its own experience only"),
             );
         }
+        let j = &self.jump_start;
+        if j.enabled {
+            c.range("jump_start.max_steps", j.max_steps, 1, 100_000);
+            c.at_least_one("jump_start.anneal_steps", j.anneal_steps);
+            if self.method.kind != MethodKind::N2m2 {
+                c.fail(
+                    "jump_start.enabled",
+                    "roll-ins need a method without a filtered belief (n2m2): the others filter \
+                     their belief with the actions they chose, not the oracle's"
+                        .into(),
+                );
+            }
+        }
         c.finish()
     }
 }
@@ -129,6 +142,20 @@ mod tests {
             },
             "demos.enabled",
             "own experience",
+        );
+        check(
+            &|c| c.jump_start.enabled = true,
+            "jump_start.enabled",
+            "filtered belief",
+        );
+        check(
+            &|c| {
+                c.method.kind = MethodKind::N2m2;
+                c.jump_start.enabled = true;
+                c.jump_start.max_steps = 0;
+            },
+            "jump_start.max_steps",
+            "allowed [1, 100000]",
         );
         check(
             &|c| c.dreamer.lambda = 2.0,
