@@ -9,6 +9,12 @@ mod common;
 use common::{dirs, resumed_equals_whole, tiny};
 use mm_experiment::train_sac_seed;
 
+/// Seed 3 of `config` in a fresh folder.
+fn run(config: &mm_experiment::ExperimentConfig) -> mm_experiment::TrainedSeed {
+    let dir = tempfile::tempdir().unwrap();
+    train_sac_seed(config, 3, dirs(dir.path()), false, |_| {}).unwrap()
+}
+
 fn guided_shares(t: &mm_experiment::TrainedSeed) -> Vec<f64> {
     t.curve
         .iter()
@@ -33,8 +39,7 @@ const JUMP: [&str; 3] = [
 #[test]
 fn the_oracle_rolls_in_until_the_schedule_ends_and_changes_what_is_learned() {
     let config = tiny("n2m2", &JUMP).config;
-    let dir = tempfile::tempdir().unwrap();
-    let guided = train_sac_seed(&config, 3, dirs(dir.path()), false, |_| {}).unwrap();
+    let guided = run(&config);
     let shares = guided_shares(&guided);
     // Roll-ins only before the first point (at 300 steps): its share is
     // positive, the second's zero.
@@ -43,14 +48,7 @@ fn the_oracle_rolls_in_until_the_schedule_ends_and_changes_what_is_learned() {
     assert_eq!(shares[1], 0.0, "{shares:?}");
     // Without roll-ins nothing is reported and the run differs.
     let plain = tiny("n2m2", &[]).config;
-    let unguided = train_sac_seed(
-        &plain,
-        3,
-        dirs(tempfile::tempdir().unwrap().path()),
-        false,
-        |_| {},
-    )
-    .unwrap();
+    let unguided = run(&plain);
     assert!(
         unguided
             .curve
@@ -59,14 +57,7 @@ fn the_oracle_rolls_in_until_the_schedule_ends_and_changes_what_is_learned() {
     );
     assert_ne!(guided.curve, unguided.curve);
     // The same seed gives the same guided run.
-    let again = train_sac_seed(
-        &config,
-        3,
-        dirs(tempfile::tempdir().unwrap().path()),
-        false,
-        |_| {},
-    )
-    .unwrap();
+    let again = run(&config);
     assert_eq!(again.curve, guided.curve);
     assert_eq!(again.final_metrics, guided.final_metrics);
 }
