@@ -115,8 +115,41 @@ pub fn record_demonstrations(config: &ExperimentConfig) -> Result<Vec<Episode>> 
 /// atomically). A cache file whose recorded key differs from `config`'s
 /// (another scene or simulator configuration, a file renamed or copied),
 /// or that cannot be read, is an error naming it; it is never reused.
+///
+/// Runs started together share one recording: each holds an exclusive
+/// lock on `<cache file>.lock` while it looks for the cache and, when
+/// there is none, records it, so the others wait and then read it. The
+/// lock is the operating system's (released when its process ends, so a
+/// killed run leaves none behind).
 pub fn load_or_record(config: &ExperimentConfig, cache_dir: &Path) -> Result<Store> {
     let path = demo_cache_path(config, cache_dir)?;
+    std::fs::create_dir_all(cache_dir).map_err(|e| ConfigError::Run {
+        dir: cache_dir.to_path_buf(),
+        message: format!("cannot create the demonstration cache folder: {e}"),
+    })?;
+    let lock_path = path.with_extension("safetensors.lock");
+    let lock_error = |e: std::io::Error| ConfigError::Run {
+        dir: lock_path.clone(),
+        message: format!("cannot lock the demonstration cache: {e}"),
+    };
+    let lock = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(&lock_path)
+        .map_err(lock_error)?;
+    if lock.try_lock().is_err() {
+        tracing::info!(file = %path.display(), "waiting for another run recording the demonstrations");
+        lock.lock().map_err(lock_error)?;
+    }
+    let store = read_or_record(config, &path)?;
+    drop(lock);
+    Ok(store)
+}
+
+/// [`load_or_record`]'s work once it holds the cache's lock.
+fn read_or_record(config: &ExperimentConfig, path: &Path) -> Result<Store> {
+    let path = path.to_path_buf();
     let key = demo_key(config)?;
     let refuse = |message: String| ConfigError::Run {
         dir: path.clone(),
@@ -166,10 +199,6 @@ pub fn load_or_record(config: &ExperimentConfig, cache_dir: &Path) -> Result<Sto
         mm_core::state::key("demos", "transitions"),
         transitions as u64,
     );
-    std::fs::create_dir_all(cache_dir).map_err(|e| ConfigError::Run {
-        dir: cache_dir.to_path_buf(),
-        message: format!("cannot create the demonstration cache folder: {e}"),
-    })?;
     let meta = std::collections::BTreeMap::from([
         ("kind".to_owned(), "mm-experiment-demos".to_owned()),
         ("key".to_owned(), key),
@@ -249,5 +278,26 @@ mod tests {
         // A file that is not a cache is refused too.
         std::fs::write(&other_path, b"not safetensors").expect("write");
         assert!(load_or_record(&other, dir.path()).is_err());
+    }
+
+    #[test]
+    fn a_run_waits_for_the_one_recording_the_cache() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let c = small();
+        let path = demo_cache_path(&c, dir.path()).expect("path");
+        // Another run holds the lock (it is recording)...
+        let held =
+            std::fs::File::create(path.with_extension("safetensors.lock")).expect("lock file");
+        held.lock().expect("lock");
+        let waiting = {
+            let (c, dir) = (c.clone(), dir.path().to_path_buf());
+            std::thread::spawn(move || load_or_record(&c, &dir).map(|s| s.len()))
+        };
+        std::thread::sleep(std::time::Duration::from_millis(300));
+        // ...so this one neither records nor finishes until it lets go.
+        assert!(!waiting.is_finished() && !path.exists());
+        drop(held);
+        let len = waiting.join().expect("thread").expect("recorded");
+        assert!(len > 0 && path.exists());
     }
 }
