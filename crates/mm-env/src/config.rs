@@ -271,6 +271,17 @@ pub struct EnvConfig {
     /// Not written when empty, so that older run folders keep their hash.
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub plan_lookahead: Vec<u32>,
+    /// Beyond the paper and N^2M^2: the base footprint's clearance along
+    /// this many rays, appended to the state vector (0, the default: none).
+    /// Ray `i` leaves the base's centre at `2 pi i / n` from its heading
+    /// (counter-clockwise); its value is the free distance from the
+    /// footprint's edge to the first obstacle, door or mover along it,
+    /// divided by the local map's half width (`map_side * map_resolution /
+    /// 2`) and clamped to [0, 1]: a planar range finder, the clearance the
+    /// local map shows at a resolution the convolutions lose. Not written
+    /// when 0, so that older run folders keep their hash.
+    #[serde(skip_serializing_if = "is_zero_u32")]
+    pub clearance_rays: u32,
     /// Step limit as a multiple of the EE path's nominal duration.
     pub step_limit_factor: f32,
     /// Reward weights.
@@ -372,6 +383,7 @@ impl Default for EnvConfig {
             train_chain_share: 0.0,
             train_segment_weights: SegmentWeights::default(),
             plan_lookahead: Vec::new(),
+            clearance_rays: 0,
             step_limit_factor: 3.0,
             reward: RewardConfig::default(),
             frame_skip: FrameSkip::default(),
@@ -426,14 +438,22 @@ impl SegmentWeights {
 impl EnvConfig {
     /// The state vector's length: [`STATE_DIM`](crate::STATE_DIM) plus 9
     /// values per pose of [`plan_lookahead`](Self::plan_lookahead), plus
-    /// the action repeat when [`frame_skip`](Self::frame_skip) observes it.
+    /// one per ray of [`clearance_rays`](Self::clearance_rays), plus the
+    /// action repeat when [`frame_skip`](Self::frame_skip) observes it.
     pub fn state_dim(&self) -> usize {
-        crate::STATE_DIM + 9 * self.plan_lookahead.len() + usize::from(self.frame_skip.observed())
+        crate::STATE_DIM
+            + 9 * self.plan_lookahead.len()
+            + self.clearance_rays as usize
+            + usize::from(self.frame_skip.observed())
     }
 }
 
 fn is_zero(v: &f32) -> bool {
     *v == 0.0
+}
+
+fn is_zero_u32(v: &u32) -> bool {
+    *v == 0
 }
 
 /// A checker's first violation as this crate's error.
@@ -488,6 +508,7 @@ impl EnvConfig {
         for &k in &self.plan_lookahead {
             c.range("env.plan_lookahead", k, 1, 1000);
         }
+        c.range("env.clearance_rays", self.clearance_rays, 0, 360);
         let w = &self.train_segment_weights;
         for (key, v) in [
             ("env.train_segment_weights.pick", w.pick),

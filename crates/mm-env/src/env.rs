@@ -28,6 +28,8 @@
 //! | 29-37 | current goal pose |
 //! | 38-40 | vector from the achieved EE position to the goal |
 //! | 41- | with `env.plan_lookahead`: the plan's pose that many steps ahead, 9 values each |
+//! | then | with `env.clearance_rays`: the footprint's clearance along each ray, over the map's half width |
+//! | last | with an observed frame skip: the action repeat / 10 |
 //!
 //! # Reward
 //! `-collision * [collided] - ik_failure * [IK failed] - ee_gap * min((d /
@@ -502,11 +504,37 @@ impl MmEnv {
             let pose = self.plan.ahead(&self.scene.goals, &self.scene.world, k);
             push_pose(&mut state, &pose);
         }
+        if c.clearance_rays > 0 {
+            self.push_clearance(&mut state);
+        }
         if c.frame_skip.observed() {
             state.push(self.repeat as f32 / 10.0);
         }
         debug_assert_eq!(state.len(), self.state_dim());
         Observation { map, state }
+    }
+}
+
+impl MmEnv {
+    /// `env.clearance_rays` values: the free distance from the footprint's
+    /// edge to the first obstacle along each ray from the base's centre,
+    /// over the local map's half width, clamped to [0, 1].
+    fn push_clearance(&self, state: &mut Vec<f32>) {
+        let c = &self.config;
+        let range = 0.5 * c.map_side as f64 * f64::from(c.map_resolution);
+        let fp = footprint_rect(&self.base, self.footprint());
+        let n = c.clearance_rays;
+        for i in 0..n {
+            let local = std::f64::consts::TAU * f64::from(i) / f64::from(n);
+            let (ls, lc) = local.sin_cos();
+            let support = fp.support_along(lc, ls);
+            let (s, co) = (self.base.yaw + local).sin_cos();
+            let hit =
+                self.scene
+                    .world
+                    .ray_distance([self.base.x, self.base.y], [co, s], support + range);
+            state.push(((hit - support) / range).clamp(0.0, 1.0) as f32);
+        }
     }
 }
 

@@ -68,6 +68,20 @@ impl Rect {
     /// Whether the closed segment `a`-`b` meets the closed rectangle (slab
     /// test in the rectangle's frame).
     pub fn intersects_segment(&self, a: [f64; 2], b: [f64; 2]) -> bool {
+        self.clip_segment(a, b).is_some()
+    }
+
+    /// The distance along the ray from `origin` in the unit direction `dir`
+    /// at which it enters the closed rectangle, if it does within `max`
+    /// (0 when `origin` lies inside).
+    pub fn ray_entry(&self, origin: [f64; 2], dir: [f64; 2], max: f64) -> Option<f64> {
+        let end = [origin[0] + max * dir[0], origin[1] + max * dir[1]];
+        self.clip_segment(origin, end).map(|(t0, _)| t0 * max)
+    }
+
+    /// The parameters `0 <= t0 <= t1 <= 1` of the part of the segment
+    /// `a`-`b` inside the closed rectangle (slab test in its frame).
+    fn clip_segment(&self, a: [f64; 2], b: [f64; 2]) -> Option<(f64, f64)> {
         let (s, c) = self.yaw.sin_cos();
         let local = |p: [f64; 2]| {
             let (dx, dy) = (p[0] - self.cx, p[1] - self.cy);
@@ -79,7 +93,7 @@ impl Rect {
             let d = end - start;
             if d.abs() < 1e-15 {
                 if start.abs() > half {
-                    return false;
+                    return None;
                 }
                 continue;
             }
@@ -90,10 +104,23 @@ impl Rect {
             t0 = t0.max(lo);
             t1 = t1.min(hi);
             if t0 > t1 {
-                return false;
+                return None;
             }
         }
-        true
+        Some((t0, t1))
+    }
+
+    /// The distance from the centre to the boundary along the unit
+    /// direction `(cos, sin)` given in the rectangle's own frame.
+    pub fn support_along(&self, cos: f64, sin: f64) -> f64 {
+        let along = |half: f64, v: f64| {
+            if v.abs() < 1e-12 {
+                f64::INFINITY
+            } else {
+                half / v.abs()
+            }
+        };
+        along(self.hx, cos).min(along(self.hy, sin))
     }
 
     /// Radius of the circumscribed circle.
@@ -264,6 +291,31 @@ mod tests {
                 (blo - ahi).max(alo - bhi)
             })
             .fold(f64::NEG_INFINITY, f64::max)
+    }
+
+    #[test]
+    fn ray_entry_and_support() {
+        let r = Rect::new(3.0, 0.0, 2.0, 1.0, 0.0);
+        assert_eq!(r.ray_entry([0.0, 0.0], [1.0, 0.0], 10.0), Some(2.0));
+        assert_eq!(r.ray_entry([0.0, 0.0], [1.0, 0.0], 1.5), None, "beyond max");
+        assert_eq!(r.ray_entry([0.0, 0.0], [-1.0, 0.0], 10.0), None, "behind");
+        assert_eq!(
+            r.ray_entry([3.0, 0.0], [0.0, 1.0], 10.0),
+            Some(0.0),
+            "inside"
+        );
+        // Turned by 90 degrees the rectangle is 1 m wide along x.
+        let t = Rect::new(3.0, 0.0, 2.0, 1.0, std::f64::consts::FRAC_PI_2);
+        let hit = t.ray_entry([0.0, 0.0], [1.0, 0.0], 10.0).expect("hit");
+        assert!((hit - 2.5).abs() < 1e-12, "{hit}");
+        // A 2 x 1 rectangle's boundary from its centre.
+        assert!((r.support_along(1.0, 0.0) - 1.0).abs() < 1e-12);
+        assert!((r.support_along(0.0, -1.0) - 0.5).abs() < 1e-12);
+        let d = std::f64::consts::FRAC_1_SQRT_2;
+        assert!(
+            (r.support_along(d, d) - 0.5 / d).abs() < 1e-12,
+            "the long side's corner is farther"
+        );
     }
 
     #[test]

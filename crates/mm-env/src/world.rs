@@ -208,6 +208,37 @@ impl World {
         self.statics.iter().any(|o| footprint.intersects(&o.rect))
     }
 
+    /// The distance from `origin` along the unit direction `dir` to the first
+    /// occupied point (an obstacle, the door, a mover or the bounds), at
+    /// most `max` (0 when `origin` is occupied): a noiseless planar range
+    /// finder.
+    pub fn ray_distance(&self, origin: [f64; 2], dir: [f64; 2], max: f64) -> f64 {
+        let (x0, y0, x1, y1) = self.bounds;
+        let mut best = max;
+        for (o, d, lo, hi) in [(origin[0], dir[0], x0, x1), (origin[1], dir[1], y0, y1)] {
+            if o < lo || o > hi {
+                return 0.0;
+            }
+            if d > 1e-15 {
+                best = best.min((hi - o) / d);
+            } else if d < -1e-15 {
+                best = best.min((lo - o) / d);
+            }
+        }
+        let rects = self
+            .statics
+            .iter()
+            .map(|o| o.rect)
+            .chain(self.door.map(|d| d.panel()))
+            .chain(self.movers.iter().map(|m| m.rect));
+        for r in rects {
+            if let Some(t) = r.ray_entry(origin, dir, best) {
+                best = best.min(t);
+            }
+        }
+        best
+    }
+
     /// Moves the movers by one step of `dt`, reflecting a velocity component
     /// when the move would leave the bounds, hit a static obstacle or enter
     /// `robot` (the base footprint). Returns whether a mover bounced off the
@@ -352,6 +383,22 @@ mod tests {
                 height: 1.0,
             }],
         }
+    }
+
+    #[test]
+    fn ray_distance_to_bounds_obstacles_and_movers() {
+        let w = world();
+        let close = |a: f64, b: f64| (a - b).abs() < 1e-9;
+        // To the bounds, capped at max.
+        assert!(close(w.ray_distance([8.0, 6.0], [1.0, 0.0], 10.0), 2.0));
+        assert!(close(w.ray_distance([8.0, 6.0], [0.0, -1.0], 1.0), 1.0));
+        // To the mover's near side (x = 1.8), and to the box.
+        assert!(close(w.ray_distance([0.5, 2.0], [1.0, 0.0], 10.0), 1.3));
+        let to_box = w.ray_distance([5.0, 0.5], [0.0, 1.0], 10.0);
+        assert!(to_box > 1.5 && to_box < 3.0, "{to_box}");
+        // Occupied or outside: 0.
+        assert_eq!(w.ray_distance([5.0, 4.0], [1.0, 0.0], 10.0), 0.0);
+        assert_eq!(w.ray_distance([-1.0, 4.0], [1.0, 0.0], 10.0), 0.0);
     }
 
     #[test]

@@ -246,6 +246,50 @@ fn the_plan_lookahead_shows_the_poses_the_plan_will_ask_for() {
 }
 
 #[test]
+fn clearance_rays_measure_the_free_distance_around_the_footprint() {
+    let config = EnvConfig {
+        clearance_rays: 8,
+        ..EnvConfig::default()
+    };
+    assert_eq!(config.state_dim(), mm_env::STATE_DIM + 8);
+    let mut e = MmEnv::new(config.clone(), SceneConfig::default(), 20).expect("valid");
+    assert_eq!(e.spec().obs.state_dim, mm_env::STATE_DIM + 8);
+    let range = 0.5 * config.map_side as f64 * f64::from(config.map_resolution);
+    for seed in 0..5 {
+        let obs = e.reset(seed).expect("reset");
+        let rays = &obs.state[mm_env::STATE_DIM..];
+        assert!(rays.iter().all(|v| (0.0..=1.0).contains(v)), "{rays:?}");
+        // Each ray against the world's own range finder, from the footprint's edge.
+        let base = e.base();
+        let (l, w) = e.footprint();
+        for (i, &v) in rays.iter().enumerate() {
+            let a = std::f64::consts::TAU * i as f64 / 8.0;
+            let support = (0.5 * l / a.cos().abs()).min(0.5 * w / a.sin().abs());
+            let (s, c) = (base.yaw + a).sin_cos();
+            let hit = e
+                .scene()
+                .world
+                .ray_distance([base.x, base.y], [c, s], support + range);
+            let want = ((hit - support) / range).clamp(0.0, 1.0) as f32;
+            assert!(
+                (v - want).abs() < 1e-6,
+                "seed {seed} ray {i}: {v} != {want}"
+            );
+        }
+        // The scene is a room: some ray sees a wall or an obstacle.
+        assert!(rays.iter().any(|&v| v < 1.0), "seed {seed}: {rays:?}");
+    }
+    let bad = EnvConfig {
+        clearance_rays: 361,
+        ..EnvConfig::default()
+    };
+    let err = bad.validate().expect_err("too many rays");
+    assert!(err.to_string().contains("env.clearance_rays"), "{err}");
+    let text = serde_json::to_string(&EnvConfig::default()).expect("serialises");
+    assert!(!text.contains("clearance_rays"), "{text}");
+}
+
+#[test]
 fn segment_weights_draw_the_kinds_of_goal_in_proportion() {
     let with = |w: SegmentWeights| EnvConfig {
         train_task: TrainTask::Segments,
