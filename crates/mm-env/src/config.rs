@@ -132,6 +132,30 @@ pub enum ArmOnFailure {
     Hold,
 }
 
+/// What the base does when its commanded motion would overlap an obstacle.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum BaseOnCollision {
+    /// The base stays where it was (a rigid obstacle; this simulator's
+    /// reading since the first session). The collision is counted.
+    #[default]
+    Block,
+    /// The base moves as commanded and the overlap is counted as a
+    /// collision: N^2M^2's analytical world, whose base always goes to the
+    /// commanded pose (mobile-rl `src/robot_env.cpp`, `RobotEnv::step`,
+    /// `setWorldJoint(desired_base_tf)` "irrespective of the world") and
+    /// whose collision is the footprint's overlap with the local map after
+    /// the move (`scripts/modulation/envs/combined_env.py`,
+    /// `_local_map_in_collision`). Only the failure threshold stops it.
+    Pass,
+}
+
+impl BaseOnCollision {
+    fn is_block(&self) -> bool {
+        *self == Self::Block
+    }
+}
+
 /// What a training episode is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "kebab-case")]
@@ -231,6 +255,10 @@ pub struct EnvConfig {
     pub rotation_gap: RotationGap,
     /// What the arm does when IK has no exact solution.
     pub arm_on_failure: ArmOnFailure,
+    /// What the base does when its command would collide. Not written when
+    /// `block` (the default), so that older run folders keep their hash.
+    #[serde(skip_serializing_if = "BaseOnCollision::is_block")]
+    pub base_on_collision: BaseOnCollision,
     /// A goal is reached within this position error, m.
     pub goal_tolerance_m: f32,
     /// A goal is reached within this rotation gap (`rotation_gap`'s units).
@@ -374,6 +402,7 @@ impl Default for EnvConfig {
             subgoal_pause: 2.0,
             rotation_gap: RotationGap::Quaternion,
             arm_on_failure: ArmOnFailure::BestEffort,
+            base_on_collision: BaseOnCollision::Block,
             goal_tolerance_m: 0.025,
             goal_tolerance_rot: 0.05,
             ik_tolerance_m: 0.1,

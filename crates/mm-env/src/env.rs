@@ -48,7 +48,7 @@ use mm_core::{ActionSpec, EnvSpec, EpisodeMetrics, ObsSpec, Observation, Step, S
 use mm_kinematics::{BasePose, FallbackSettings, JOINTS, MobileManipulator};
 use nalgebra::{Isometry3, UnitQuaternion, Vector3};
 
-use crate::config::{ArmOnFailure, EnvConfig, SceneConfig, TrainTask};
+use crate::config::{ArmOnFailure, BaseOnCollision, EnvConfig, SceneConfig, TrainTask};
 use crate::motion::{GoalKind, MotionGenerator, MotionParams};
 use crate::scene::{Scene, base_candidates, footprint_rect, generate, reachable_from};
 use crate::{Error, Result};
@@ -659,14 +659,14 @@ impl MmEnv {
         let world = &mut self.scene.world;
         let mover_contact = world.step_movers(dt, Some(&footprint_rect(&self.base, fp)));
 
-        // Base: a unicycle arc; a colliding command leaves the base in place.
+        // Base: a unicycle arc; a colliding command leaves the base in place
+        // (`block`) or moves it into the overlap (`pass`, N^2M^2's).
         let v = f64::from(action[0]) * f64::from(c.max_linear_speed);
         let w = f64::from(action[1]) * f64::from(c.max_angular_speed);
         let moved = unicycle(&self.base, v, w, dt);
-        let mut collision = mover_contact;
-        if world.collides(&footprint_rect(&moved, fp)) {
-            collision = true;
-        } else {
+        let overlaps = world.collides(&footprint_rect(&moved, fp));
+        let collision = mover_contact || overlaps;
+        if !overlaps || c.base_on_collision == BaseOnCollision::Pass {
             self.base = moved;
         }
 

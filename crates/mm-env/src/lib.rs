@@ -27,8 +27,8 @@ mod world;
 
 pub use astar::Grid;
 pub use config::{
-    ArmOnFailure, EnvConfig, FrameSkip, Layout, RewardConfig, RotationGap, SceneConfig,
-    SegmentWeights, TrainTask,
+    ArmOnFailure, BaseOnCollision, EnvConfig, FrameSkip, Layout, RewardConfig, RotationGap,
+    SceneConfig, SegmentWeights, TrainTask,
 };
 pub use env::{
     MmEnv, STATE_DIM, STATE_LAYOUT, TaskState, TraceStep, record_oracle_with_bursts, run_episode,

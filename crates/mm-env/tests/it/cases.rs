@@ -246,6 +246,54 @@ fn the_plan_lookahead_shows_the_poses_the_plan_will_ask_for() {
 }
 
 #[test]
+fn a_colliding_base_stays_when_blocked_and_moves_on_when_it_passes() {
+    use mm_env::BaseOnCollision;
+    // Full speed ahead from the start until the first collision.
+    let drive = |mode: BaseOnCollision| {
+        let config = EnvConfig {
+            base_on_collision: mode,
+            ..EnvConfig::default()
+        };
+        let mut e = MmEnv::new(config, SceneConfig::default(), 1000).expect("valid");
+        e.reset(0).expect("reset");
+        for t in 0..400 {
+            let before = e.base();
+            let step = e.step(&[1.0, 0.0]).expect("step");
+            if step.info.collision {
+                return (t, before, e.base(), e);
+            }
+            assert!(
+                !step.done(),
+                "{mode:?}: the episode ended before a collision"
+            );
+        }
+        panic!("{mode:?}: no collision in 400 steps at full speed");
+    };
+    let (t_block, before_block, after_block, _) = drive(BaseOnCollision::Block);
+    let (t_pass, before_pass, after_pass, mut passing) = drive(BaseOnCollision::Pass);
+    // The same motion up to the first collision...
+    assert_eq!((t_block, before_block), (t_pass, before_pass));
+    // ...where the blocked base stays and the passing one overlaps the obstacle.
+    assert_eq!(after_block, before_block);
+    assert_ne!(after_pass, before_pass);
+    let fp = mm_env::footprint_rect(&after_pass, passing.footprint());
+    assert!(passing.scene().world.collides(&fp));
+    // Driving on, the passing base keeps moving and every overlap is counted.
+    let mut collisions = 1;
+    for _ in 0..5 {
+        let before = passing.base();
+        let step = passing.step(&[1.0, 0.0]).expect("step");
+        assert_ne!(passing.base(), before);
+        collisions += u32::from(step.info.collision);
+    }
+    assert!(collisions >= 2, "{collisions}");
+    let text = serde_json::to_string(&EnvConfig::default()).expect("serialises");
+    assert!(!text.contains("base_on_collision"), "{text}");
+    let pass: EnvConfig = serde_json::from_str(r#"{"base_on_collision": "pass"}"#).expect("parses");
+    assert_eq!(pass.base_on_collision, BaseOnCollision::Pass);
+}
+
+#[test]
 fn clearance_rays_measure_the_free_distance_around_the_footprint() {
     let config = EnvConfig {
         clearance_rays: 8,
