@@ -150,12 +150,6 @@ pub enum BaseOnCollision {
     Pass,
 }
 
-impl BaseOnCollision {
-    fn is_block(&self) -> bool {
-        *self == Self::Block
-    }
-}
-
 /// What a training episode is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "kebab-case")]
@@ -257,7 +251,7 @@ pub struct EnvConfig {
     pub arm_on_failure: ArmOnFailure,
     /// What the base does when its command would collide. Not written when
     /// `block` (the default), so that older run folders keep their hash.
-    #[serde(skip_serializing_if = "BaseOnCollision::is_block")]
+    #[serde(skip_serializing_if = "is_default")]
     pub base_on_collision: BaseOnCollision,
     /// A goal is reached within this position error, m.
     pub goal_tolerance_m: f32,
@@ -280,7 +274,7 @@ pub struct EnvConfig {
     /// start where the policy's own earlier phases leave the robot, not
     /// from the segments' drawn poses. Not written when 0, so that runs
     /// from before this key keep their configuration's hash.
-    #[serde(skip_serializing_if = "is_zero")]
+    #[serde(skip_serializing_if = "is_default")]
     pub train_chain_share: f32,
     /// With `train_task = "segments"`, the relative weight with which each
     /// kind of goal is drawn as a segment (all 1: uniform over the chain's
@@ -308,7 +302,7 @@ pub struct EnvConfig {
     /// 2`) and clamped to [0, 1]: a planar range finder, the clearance the
     /// local map shows at a resolution the convolutions lose. Not written
     /// when 0, so that older run folders keep their hash.
-    #[serde(skip_serializing_if = "is_zero_u32")]
+    #[serde(skip_serializing_if = "is_default")]
     pub clearance_rays: u32,
     /// Step limit as a multiple of the EE path's nominal duration.
     pub step_limit_factor: f32,
@@ -477,12 +471,9 @@ impl EnvConfig {
     }
 }
 
-fn is_zero(v: &f32) -> bool {
-    *v == 0.0
-}
-
-fn is_zero_u32(v: &u32) -> bool {
-    *v == 0
+/// Whether `v` is its type's default (a key not written at its default).
+fn is_default<T: Default + PartialEq>(v: &T) -> bool {
+    *v == T::default()
 }
 
 /// A checker's first violation as this crate's error.
