@@ -35,17 +35,33 @@ pub fn demo_key(config: &ExperimentConfig) -> Result<String> {
         recording_version: u32,
         episodes: usize,
         failure_threshold: u32,
+        /// Periods each action is held and the discount of their rewards
+        /// (not written at one period, the recording before them).
+        #[serde(skip_serializing_if = "Option::is_none")]
+        repeat: Option<(u32, f32)>,
         scene: &'a mm_env::SceneConfig,
         env: &'a mm_env::EnvConfig,
     }
+    let (periods, discount) = demo_repeat(config);
     toml::to_string(&Key {
         recording_version: RECORDING_VERSION,
         episodes: config.demos.episodes,
         failure_threshold: config.eval.failure_threshold,
+        repeat: (periods > 1).then_some((periods, discount)),
         scene: &config.scene,
         env: &config.env,
     })
     .map_err(|e| invalid(format!("cannot describe the demonstrations: {e}")))
+}
+
+/// The control periods each demonstrated action is held
+/// (`demos.repeat`) and the discount of their rewards (the agent's, as in
+/// its own repeated steps).
+fn demo_repeat(config: &ExperimentConfig) -> (u32, f32) {
+    (
+        config.demos.repeat.periods(&config.env.frame_skip),
+        config.sac.gamma,
+    )
 }
 
 /// The cache file of `config`'s demonstrations under `cache_dir`:
@@ -77,15 +93,20 @@ fn store_config(config: &ExperimentConfig, transitions: usize) -> StoreConfig {
 }
 
 /// Records `config.demos.episodes` oracle episodes of the scene (in
-/// parallel; the result does not depend on the number of threads).
+/// parallel; the result does not depend on the number of threads), each
+/// action held for `demos.repeat`'s periods.
 pub fn record_demonstrations(config: &ExperimentConfig) -> Result<Vec<Episode>> {
+    let (periods, discount) = demo_repeat(config);
     let make = || {
-        MmEnv::new(
+        let mut env = MmEnv::new(
             config.env.clone(),
             config.scene.clone(),
             config.eval.failure_threshold,
         )
-        .map_err(|e| invalid(e.to_string()))
+        .map_err(|e| invalid(e.to_string()))?;
+        env.set_action_repeat(periods, discount)
+            .map_err(|e| invalid(e.to_string()))?;
+        Ok::<_, ConfigError>(env)
     };
     make()?;
     (0..config.demos.episodes as u64)
@@ -241,6 +262,7 @@ fn first_difference(recorded: &str, now: &str) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::DemoRepeat;
 
     fn small() -> ExperimentConfig {
         let mut c = ExperimentConfig::default();
@@ -278,6 +300,42 @@ mod tests {
         // A file that is not a cache is refused too.
         std::fs::write(&other_path, b"not safetensors").expect("write");
         assert!(load_or_record(&other, dir.path()).is_err());
+    }
+
+    #[test]
+    fn demonstrations_hold_their_actions_for_the_training_end_repeat() {
+        let mut c = small();
+        c.demos.episodes = 1;
+        c.env.frame_skip = mm_env::FrameSkip {
+            max: 8,
+            min: 3,
+            anneal_steps: 200_000,
+            observe: true,
+        };
+        let once = record_demonstrations(&c).expect("recorded");
+        let key_once = demo_key(&c).expect("key");
+        c.demos.repeat = DemoRepeat::TrainingEnd;
+        let held = record_demonstrations(&c).expect("recorded");
+        // Every step but an episode's last (which may end early) covers
+        // three periods, and the state shows the repeat as training does.
+        let steps = &held[0].infos;
+        assert!(steps.len() > 1);
+        assert!(steps[..steps.len() - 1].iter().all(|i| i.periods == 3));
+        let shown = *held[0].observations[1].state.last().expect("state");
+        assert!((shown - 0.3).abs() < 1e-6, "{shown}");
+        assert!(once[0].infos.iter().all(|i| i.periods == 1));
+        let shown = *once[0].observations[1].state.last().expect("state");
+        assert!((shown - 0.1).abs() < 1e-6, "{shown}");
+        // The held recording is another cache.
+        let key_held = demo_key(&c).expect("key");
+        assert_ne!(key_once, key_held);
+        assert!(key_held.contains("repeat"), "{key_held}");
+        // Without frame skip the training ends at one period: the same
+        // recording and cache as `period`.
+        c.env.frame_skip = mm_env::FrameSkip::default();
+        let key = demo_key(&c).expect("key");
+        c.demos.repeat = DemoRepeat::Period;
+        assert_eq!(key, demo_key(&c).expect("key"));
     }
 
     #[test]

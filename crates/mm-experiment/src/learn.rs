@@ -828,6 +828,10 @@ fn run_seed<A: Learner>(
     // The result's networks: the last, or the best evaluation's. Selecting,
     // the last networks are kept in `last/` with their own final evaluation
     // (`last/episodes.jsonl`), so each run measures the switch side by side.
+    // When the best evaluation is the last one, the two are the same
+    // networks, and their one final evaluation serves both (for `ours` a
+    // final evaluation plans at every step: minutes, not seconds).
+    let mut reused: Option<(Vec<EpisodeMetrics>, std::time::Duration)> = None;
     let selected = match select {
         CheckpointSelect::Last => None,
         CheckpointSelect::Best => {
@@ -844,16 +848,25 @@ fn run_seed<A: Learner>(
                 .checkpoint(&last_dir)
                 .map_err(|e| failed("cannot keep the last networks", &e))?;
             let (last, spent) = evaluate_learner(agent, &mut eval_envs, &final_seeds);
-            eval_time.set(eval_time.get() + spent);
             let last = last.map_err(|e| invalid("evaluation", e))?;
             crate::runs::write_atomic(
                 &last_dir.join("episodes.jsonl"),
                 crate::runs::episodes_jsonl(seed, &last).as_bytes(),
             )?;
-            agent
-                .restore(&best_dir)
-                .map_err(|e| failed(&format!("cannot load {}", best_dir.display()), &e))?;
             let last_tcr = crate::curve_metrics(&last, criterion)[0].1;
+            if done.curve.last().map(|p| p.env_steps) == Some(at) {
+                tracing::info!(
+                    seed,
+                    env_steps = at,
+                    "the best evaluation is the last: its networks' final evaluation is the last networks'"
+                );
+                reused = Some((last, spent));
+            } else {
+                eval_time.set(eval_time.get() + spent);
+                agent
+                    .restore(&best_dir)
+                    .map_err(|e| failed(&format!("cannot load {}", best_dir.display()), &e))?;
+            }
             tracing::info!(
                 seed,
                 env_steps = at,
@@ -866,10 +879,23 @@ fn run_seed<A: Learner>(
             Some(at)
         }
     };
-    let trained = wall_before + started.elapsed();
     let eval_time = eval_time.get();
-    let (final_metrics, final_eval) = evaluate_learner(agent, &mut eval_envs, &final_seeds);
-    let final_metrics = final_metrics.map_err(|e| invalid("evaluation", e))?;
+    let (final_metrics, final_eval, trained) = match reused {
+        Some((metrics, spent)) => (
+            metrics,
+            spent,
+            (wall_before + started.elapsed()).saturating_sub(spent),
+        ),
+        None => {
+            let trained = wall_before + started.elapsed();
+            let (metrics, spent) = evaluate_learner(agent, &mut eval_envs, &final_seeds);
+            (
+                metrics.map_err(|e| invalid("evaluation", e))?,
+                spent,
+                trained,
+            )
+        }
+    };
     tracing::info!(
         seed,
         episodes = final_metrics.len(),

@@ -149,6 +149,32 @@ fn the_best_checkpoint_is_selected_on_validation_episodes_and_evaluated() {
     }
 }
 
+/// When the best evaluation is the last one (here the only one), the
+/// selected networks are the last, and their final evaluation is the last
+/// networks' one, the same as evaluating the run's checkpoint again.
+#[test]
+fn a_best_evaluation_at_the_end_serves_as_both_final_evaluations() {
+    let mut config = selecting("best");
+    config.train.eval_every = config.train.env_steps;
+    let dir = tempfile::tempdir().unwrap();
+    let best = mm_experiment::train_sac_seed(&config, 3, dirs(dir.path()), false, |_| {}).unwrap();
+    assert_eq!(best.curve.len(), 1);
+    assert_eq!(best.selected, Some(config.train.env_steps));
+    let run = dir.path();
+    let last_dir = run.join(mm_experiment::LAST_DIR);
+    assert!(same_networks(run, &last_dir));
+    let lines = std::fs::read_to_string(last_dir.join("episodes.jsonl")).unwrap();
+    assert_eq!(lines.lines().count(), best.final_metrics.len());
+    assert_eq!(
+        mm_experiment::evaluate_checkpoint(&config, 3, run).unwrap(),
+        best.final_metrics
+    );
+    assert_eq!(
+        mm_experiment::evaluate_checkpoint(&config, 3, &last_dir).unwrap(),
+        best.final_metrics
+    );
+}
+
 /// A selecting run interrupted after its second evaluation resumes to the
 /// same selection and final evaluation as the uninterrupted one.
 #[test]

@@ -106,6 +106,42 @@ pub struct DemoConfig {
     /// gap between its mean action and the demonstrated one (TD3+BC: 2.5).
     /// Unset: none (RLPD).
     pub bc_alpha: Option<f32>,
+    /// How long the oracle holds each demonstrated action. Not written
+    /// when `period`, so that older run folders keep their hash.
+    #[serde(skip_serializing_if = "DemoRepeat::is_period")]
+    pub repeat: DemoRepeat,
+}
+
+/// How long each of the oracle's demonstrated actions is held, so that
+/// the demonstrations can show the action repeat the agent's own
+/// experience shows (under `env.frame_skip` the state vector carries the
+/// repeat, so demonstrations at another repeat sit in a part of the state
+/// space the agent's own steps never visit).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum DemoRepeat {
+    /// One control period, the evaluation's rate (the recording before
+    /// 2026-12-22).
+    #[default]
+    Period,
+    /// The repeat training ends at (`env.frame_skip`'s last, its `min`;
+    /// one period without frame skip), the rewards summed with the
+    /// agent's discount as in its own repeated steps.
+    TrainingEnd,
+}
+
+impl DemoRepeat {
+    fn is_period(&self) -> bool {
+        *self == DemoRepeat::Period
+    }
+
+    /// Control periods each demonstrated action is held under `frame_skip`.
+    pub fn periods(self, frame_skip: &mm_env::FrameSkip) -> u32 {
+        match self {
+            DemoRepeat::Period => 1,
+            DemoRepeat::TrainingEnd => frame_skip.at(u64::MAX),
+        }
+    }
 }
 
 impl Default for DemoConfig {
@@ -115,6 +151,7 @@ impl Default for DemoConfig {
             episodes: 200,
             fraction: 0.5,
             bc_alpha: None,
+            repeat: DemoRepeat::Period,
         }
     }
 }
