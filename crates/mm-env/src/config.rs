@@ -363,6 +363,12 @@ impl FrameSkip {
         !self.is_off() && self.observe
     }
 
+    /// The repeat training ends at (`min` once annealed, `max` held
+    /// without an anneal, 1 when off).
+    pub fn last(&self) -> u32 {
+        self.at(u64::MAX)
+    }
+
     /// The repeat at training step `step` (N^2M^2's
     /// `frame_skip_curriculum_fn`).
     pub fn at(&self, step: u64) -> u32 {

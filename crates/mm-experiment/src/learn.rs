@@ -831,7 +831,7 @@ fn run_seed<A: Learner>(
     // When the best evaluation is the last one, the two are the same
     // networks, and their one final evaluation serves both (for `ours` a
     // final evaluation plans at every step: minutes, not seconds).
-    let mut reused: Option<(Vec<EpisodeMetrics>, std::time::Duration)> = None;
+    let mut reused: Option<(Vec<EpisodeMetrics>, Duration)> = None;
     let selected = match select {
         CheckpointSelect::Last => None,
         CheckpointSelect::Best => {
@@ -879,21 +879,15 @@ fn run_seed<A: Learner>(
             Some(at)
         }
     };
+    // A reused evaluation is the final one: its time is not training's.
+    let reused_time = reused.as_ref().map_or(Duration::ZERO, |(_, spent)| *spent);
+    let trained = (wall_before + started.elapsed()).saturating_sub(reused_time);
     let eval_time = eval_time.get();
-    let (final_metrics, final_eval, trained) = match reused {
-        Some((metrics, spent)) => (
-            metrics,
-            spent,
-            (wall_before + started.elapsed()).saturating_sub(spent),
-        ),
+    let (final_metrics, final_eval) = match reused {
+        Some(done) => done,
         None => {
-            let trained = wall_before + started.elapsed();
             let (metrics, spent) = evaluate_learner(agent, &mut eval_envs, &final_seeds);
-            (
-                metrics.map_err(|e| invalid("evaluation", e))?,
-                spent,
-                trained,
-            )
+            (metrics.map_err(|e| invalid("evaluation", e))?, spent)
         }
     };
     tracing::info!(

@@ -114,6 +114,14 @@ fn frame_skip_repeats_observes_and_resumes_identically() {
     };
     assert_eq!(floored.at(50), 3);
     assert_eq!(floored.at(1_000), 2, "held at the floor");
+    // Where training ends: the floor, `max` without an anneal, 1 when off.
+    assert_eq!((config.frame_skip.last(), floored.last()), (1, 2));
+    let held = mm_env::FrameSkip {
+        anneal_steps: 0,
+        ..floored
+    };
+    assert_eq!(held.last(), 4);
+    assert_eq!(mm_env::FrameSkip::default().last(), 1);
     let plain = MmEnv::new(EnvConfig::default(), scene(Layout::CrossRoom), 20).expect("env");
     let mut skipping = MmEnv::new(config.clone(), scene(Layout::CrossRoom), 20).expect("env");
     assert_eq!(

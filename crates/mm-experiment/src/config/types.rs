@@ -124,8 +124,8 @@ pub enum DemoRepeat {
     /// 2026-12-22).
     #[default]
     Period,
-    /// The repeat training ends at (`env.frame_skip`'s last, its `min`;
-    /// one period without frame skip), the rewards summed with the
+    /// The repeat training ends at ([`mm_env::FrameSkip::last`]: its
+    /// `min`; one period without frame skip), the rewards summed with the
     /// agent's discount as in its own repeated steps.
     TrainingEnd,
 }
@@ -139,7 +139,7 @@ impl DemoRepeat {
     pub fn periods(self, frame_skip: &mm_env::FrameSkip) -> u32 {
         match self {
             DemoRepeat::Period => 1,
-            DemoRepeat::TrainingEnd => frame_skip.at(u64::MAX),
+            DemoRepeat::TrainingEnd => frame_skip.last(),
         }
     }
 }
