@@ -71,6 +71,7 @@ pub fn sac_agent_config(config: &ExperimentConfig) -> Result<SacAgentConfig> {
         mm_sac::DemoMix {
             fraction: f64::from(config.demos.fraction),
             bc_alpha: config.demos.bc_alpha,
+            bc_q_filter: config.demos.q_filter,
         }
     } else {
         mm_sac::DemoMix::default()

@@ -35,6 +35,7 @@ pub fn pendulum_sac() -> SacAgentConfig {
             critic_layer_norm: false,
             state_input: mm_sac::StateInput::Raw,
             bc_alpha: None,
+            bc_q_filter: false,
         },
         batch_size: 256,
         replay_size: 100_000,

@@ -45,6 +45,7 @@ fn agent() -> Sac {
             critic_layer_norm: false,
             state_input: mm_sac::StateInput::Raw,
             bc_alpha: None,
+            bc_q_filter: false,
         },
         0,
         Backend::Cpu,

@@ -39,6 +39,7 @@ fn config(channels: [usize; 3]) -> SacConfig {
         critic_layer_norm: false,
         state_input: mm_sac::StateInput::Raw,
         bc_alpha: None,
+        bc_q_filter: false,
     }
 }
 

@@ -183,6 +183,7 @@ impl SacLearner {
     ) -> Result<UpdateStats> {
         let due = self.updates_due(env_steps);
         let mut sums = [0.0f64; 5];
+        let mut bc_kept = (0.0f64, 0u32);
         let mut done = 0u32;
         let n_step = NStep {
             n: self.config.n_step,
@@ -215,20 +216,30 @@ impl SacLearner {
             {
                 *s += f64::from(v);
             }
+            if let Some(k) = r.bc_kept {
+                bc_kept.0 += f64::from(k);
+                bc_kept.1 += 1;
+            }
             done += 1;
         }
         if done == 0 {
             return Ok(Vec::new());
         }
         let mean = |i: usize| sums[i] / f64::from(done);
-        Ok(vec![
+        let mut stats = vec![
             ("updates", f64::from(done)),
             ("critic_loss", mean(0)),
             ("actor_loss", mean(1)),
             ("alpha", mean(2)),
             ("entropy", mean(3)),
             ("q_mean", mean(4)),
-        ])
+        ];
+        // The share of demonstration rows the cloning term cloned (below 1
+        // only with the Q-filter).
+        if bc_kept.1 > 0 {
+            stats.push(("bc_kept", bc_kept.0 / f64::from(bc_kept.1)));
+        }
+        Ok(stats)
     }
 
     /// The networks, optimisers and update count under `prefix`.

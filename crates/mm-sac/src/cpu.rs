@@ -414,6 +414,26 @@ impl CpuSac {
             .forward(&self.actor, x.maps, x.states, n, &mut w.actor_enc)?;
         an.head
             .forward(&self.actor, w.actor_enc.output(), n, &mut w.actor_head)?;
+        // Q-filter (Nair et al. 2018): min Q(o, a_demo) on the demonstration
+        // rows under the updated critic, compared below with min Q(o, a_pi).
+        let rows = x.demo_rows.clone();
+        let q_demo: Vec<f32> = if cfg.bc_alpha.is_some() && cfg.bc_q_filter && !rows.is_empty() {
+            let m = rows.len();
+            concat(
+                &w.critic_enc.output()[rows.start * f..rows.end * f],
+                f,
+                &x.actions[rows.start * d..rows.end * d],
+                d,
+                &mut w.q_in,
+            );
+            cn.q1.forward(&self.critic, &w.q_in, m, &mut w.q1)?;
+            cn.q2.forward(&self.critic, &w.q_in, m, &mut w.q2)?;
+            (0..m)
+                .map(|i| w.q1.output()[i].min(w.q2.output()[i]))
+                .collect()
+        } else {
+            Vec::new()
+        };
         squash(w.actor_head.output(), x.noise_pi, d, &mut w.sample);
         concat(w.critic_enc.output(), f, &w.sample.action, d, &mut w.q_in);
         cn.q1.forward(&self.critic, &w.q_in, n, &mut w.q1)?;
@@ -428,6 +448,7 @@ impl CpuSac {
         // (tanh(mu) - a_demo)^2, the coefficient held constant; `dmu` is
         // its gradient on the rows' means, added after `squash_backward`.
         let mut dmu = Vec::new();
+        let mut bc_kept = None;
         if let Some(bc_alpha) = cfg.bc_alpha
             && !x.demo_rows.is_empty()
         {
@@ -436,15 +457,26 @@ impl CpuSac {
             let head = w.actor_head.output();
             let m = (x.demo_rows.len() * d) as f32;
             let mut loss = 0.0f32;
-            for r in x.demo_rows.clone() {
+            let mut kept = 0usize;
+            for (k, r) in x.demo_rows.clone().enumerate() {
+                // Without the filter every row is cloned; with it, a row
+                // whose demonstrated action the critic does not rank above
+                // the policy's own sample adds nothing (its gradient 0).
+                let keep = q_demo.is_empty() || q_demo[k] > q1[r].min(q2[r]);
+                kept += usize::from(keep);
                 for j in 0..d {
                     let t = head[r * 2 * d + j].tanh();
                     let e = t - x.actions[r * d + j];
-                    loss += e * e;
-                    dmu.push(coef * 2.0 * e * (1.0 - t * t) / m);
+                    if keep {
+                        loss += e * e;
+                        dmu.push(coef * 2.0 * e * (1.0 - t * t) / m);
+                    } else {
+                        dmu.push(0.0);
+                    }
                 }
             }
             actor_loss += coef * loss / m;
+            bc_kept = Some(kept as f32 / x.demo_rows.len() as f32);
         }
         if !actor_loss.is_finite() {
             return Err(mm_nn::Error::NotFinite {
@@ -504,6 +536,7 @@ impl CpuSac {
             alpha: self.log_alpha.exp(),
             entropy: -mean_lp,
             q_mean,
+            bc_kept,
         })
     }
 }

@@ -118,6 +118,9 @@ pub struct DemoMix {
     pub fraction: f64,
     /// TD3+BC's cloning weight on the demonstration rows, if any.
     pub bc_alpha: Option<f32>,
+    /// Nair et al.'s Q-filter on the cloning term
+    /// ([`crate::SacConfig::bc_q_filter`]).
+    pub bc_q_filter: bool,
 }
 
 impl SacParams {
@@ -190,6 +193,7 @@ impl SacParams {
                 critic_layer_norm: self.critic_layer_norm,
                 state_input: self.state_input,
                 bc_alpha: demos.bc_alpha,
+                bc_q_filter: demos.bc_q_filter,
             },
             batch_size: self.batch_size,
             replay_size: self.replay_size,

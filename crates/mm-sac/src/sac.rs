@@ -124,6 +124,14 @@ pub struct SacConfig {
     /// (TD3+BC: 2.5). `None`: no such term (SAC, RLPD).
     #[serde(default)]
     pub bc_alpha: Option<f32>,
+    /// Nair et al. (2018)'s Q-filter on the cloning term: a demonstration
+    /// row is cloned only where the updated critic ranks its action above
+    /// the policy's own sample, `min Q(o, a_demo) > min Q(o, a_pi)`, so
+    /// the actor copies a demonstrator only where, by its own critic, the
+    /// demonstrated action beats what it would do (the rows left out still
+    /// count in the mean). Needs `bc_alpha`; not written when off.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub bc_q_filter: bool,
 }
 
 impl SacConfig {
@@ -149,6 +157,11 @@ impl SacConfig {
             && !(a.is_finite() && a > 0.0)
         {
             return bad("bc_alpha (must be positive)", f64::from(a));
+        }
+        if self.bc_q_filter && self.bc_alpha.is_none() {
+            return Err(Error::Config(
+                "bc_q_filter filters the cloning term: it needs bc_alpha".into(),
+            ));
         }
         if self.target_entropy.is_some_and(|t| !t.is_finite()) {
             return Err(Error::Config("target_entropy is not finite".into()));
@@ -202,6 +215,9 @@ pub struct UpdateReport {
     pub entropy: f32,
     /// Mean `Q1` on the batch.
     pub q_mean: f32,
+    /// Share of the demonstration rows the cloning term cloned (1 without
+    /// [`SacConfig::bc_q_filter`]); `None` without a cloning term or rows.
+    pub bc_kept: Option<f32>,
 }
 
 /// Which implementation does the work, with what it needs: with
@@ -516,15 +532,31 @@ impl Sac {
         let noise = self.noise(n, &dev);
         let head = actor.forward(o_m, o_s);
         let pi = squashed_gaussian(head.clone(), noise);
-        let (q1, q2) = critic.heads(features, pi.action);
+        let (q1, q2) = critic.heads(features.clone(), pi.action);
         let q = q1.min_pair(q2);
         let mut actor_loss = (pi.log_prob.clone() * alpha_value - q.clone()).mean();
+        let mut bc_kept = None;
         if let (Some(bc_alpha), false) = (self.config.bc_alpha, demo_rows.is_empty()) {
             // TD3+BC (the CPU path's comment): the coefficient is a constant.
-            let coef = scalar(q.abs().mean().detach()) / bc_alpha;
+            let coef = scalar(q.clone().abs().mean().detach()) / bc_alpha;
             let mean = head.slice([demo_rows.clone(), 0..ad]).tanh();
-            let demo = act.slice([demo_rows, 0..ad]);
-            actor_loss = actor_loss + (mean - demo).powf_scalar(2.0).mean() * coef;
+            let demo = act.slice([demo_rows.clone(), 0..ad]);
+            let mut sq = (mean - demo.clone()).powf_scalar(2.0);
+            if self.config.bc_q_filter {
+                // Nair et al.'s Q-filter (the CPU path's comment).
+                let rows = demo_rows.clone();
+                let width = features.dims()[1];
+                let (d1, d2) = critic.heads(features.slice([rows.clone(), 0..width]), demo);
+                let q_demo = d1.min_pair(d2).detach();
+                let keep = q_demo
+                    .greater(q.clone().slice([rows, 0..1]).detach())
+                    .float();
+                bc_kept = Some(scalar(keep.clone().mean()));
+                sq = sq * keep;
+            } else {
+                bc_kept = Some(1.0);
+            }
+            actor_loss = actor_loss + sq.mean() * coef;
         }
         let actor_loss_value = scalar(actor_loss.clone().detach());
         if !actor_loss_value.is_finite() {
@@ -568,6 +600,7 @@ impl Sac {
             alpha,
             entropy,
             q_mean,
+            bc_kept,
         })
     }
 

@@ -201,6 +201,79 @@ fn cpu_and_burn_backends_agree_with_behaviour_cloning() {
     backends_agree_with_demonstrations(cfg, 1.0, 12..20);
 }
 
+/// The same with the Q-filter on the cloning term: both paths clone the
+/// same rows (the demonstrated actions here are the batch's random ones,
+/// so the critic ranks some above the policy's sample and some below).
+#[test]
+fn cpu_and_burn_backends_agree_with_a_q_filtered_cloning_term() {
+    let cfg = SacConfig {
+        bc_alpha: Some(0.5),
+        bc_q_filter: true,
+        hidden: vec![16, 8],
+        ..config()
+    };
+    backends_agree_with_demonstrations(cfg, 1.0, 4..20);
+}
+
+/// A demonstrator whose action the rewards show to be bad: cloned
+/// without the Q-filter, the actor goes to it; with the filter the critic
+/// ranks it below the actor's own action, the rows stop being cloned and
+/// the actor goes where the rewards are.
+#[test]
+fn the_q_filter_stops_cloning_a_demonstrated_action_the_critic_ranks_lower() {
+    let (good, bad) = ([0.5f32, -0.3], [-0.7f32, 0.6]);
+    let reward = |a: &[f32]| -((a[0] - good[0]).powi(2) + (a[1] - good[1]).powi(2));
+    let run = |q_filter: bool| {
+        let cfg = SacConfig {
+            bc_alpha: Some(0.5),
+            bc_q_filter: q_filter,
+            gamma: 0.0,
+            ..config()
+        };
+        let mut sac = Sac::new(cfg, 8).expect("sac");
+        let mut b = batch(32, 3);
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        // Rows 0..16: the agent's own actions, spread over the range;
+        // rows 16..32: the demonstrator's bad action.
+        for (i, a) in b.actions.chunks_exact_mut(2).enumerate() {
+            if i < 16 {
+                a[0] = rng.random_range(-1.0..1.0);
+                a[1] = rng.random_range(-1.0..1.0);
+            } else {
+                a.copy_from_slice(&bad);
+            }
+        }
+        b.rewards = b.actions.chunks_exact(2).map(reward).collect();
+        let mut kept = None;
+        for _ in 0..400 {
+            kept = sac
+                .update_with_demonstrations(&b, 16..32)
+                .expect("update")
+                .bc_kept;
+        }
+        let mut maps = Vec::new();
+        b.unpack_maps(&b.maps, &mut maps);
+        let head = sac
+            .policy_head(&maps[..b.map_cells], &b.states[..3])
+            .expect("head");
+        let out = [head[0].tanh(), head[1].tanh()];
+        let dist = |t: [f32; 2]| ((out[0] - t[0]).powi(2) + (out[1] - t[1]).powi(2)).sqrt();
+        (dist(good), dist(bad), kept.expect("a cloning term"))
+    };
+    let (to_good, to_bad, kept) = run(true);
+    assert!(
+        to_good < to_bad,
+        "filtered: {to_good} from the good action, {to_bad} from the bad one"
+    );
+    assert!(kept < 0.2, "filtered: {kept} of the bad rows still cloned");
+    let (to_good, to_bad, kept) = run(false);
+    assert!(
+        to_bad < to_good,
+        "unfiltered: {to_good} from the good action, {to_bad} from the bad one"
+    );
+    assert_eq!(kept, 1.0);
+}
+
 /// Behaviour cloning pulls the actor's deterministic action to the
 /// demonstrated one; without it the same updates leave it elsewhere.
 #[test]
@@ -308,6 +381,7 @@ fn backends_agree_with_demonstrations(
                 "step {step} {what}: {c} vs {w}"
             );
         }
+        assert_eq!(rc.bc_kept, rb.bc_kept, "step {step}: the rows cloned");
     }
     let mut rng = ChaCha8Rng::seed_from_u64(4);
     let maps: Vec<f32> = (0..5 * 144)

@@ -110,6 +110,12 @@ pub struct DemoConfig {
     /// when `period`, so that older run folders keep their hash.
     #[serde(skip_serializing_if = "DemoRepeat::is_period")]
     pub repeat: DemoRepeat,
+    /// Nair et al. (2018)'s Q-filter on the cloning term: a demonstrated
+    /// action is cloned only where SAC's critic ranks it above the
+    /// policy's own (`mm_sac::SacConfig::bc_q_filter`). Needs `bc_alpha`.
+    /// Not written when off, so that older run folders keep their hash.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub q_filter: bool,
 }
 
 /// How long each of the oracle's demonstrated actions is held, so that
@@ -151,6 +157,7 @@ impl Default for DemoConfig {
             episodes: 200,
             fraction: 0.5,
             bc_alpha: None,
+            q_filter: false,
             repeat: DemoRepeat::Period,
         }
     }

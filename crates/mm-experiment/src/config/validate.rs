@@ -66,6 +66,12 @@ impl ExperimentConfig {
         if let Some(a) = d.bc_alpha {
             c.positive("demos.bc_alpha", f64::from(a));
         }
+        if d.q_filter && d.bc_alpha.is_none() {
+            c.fail(
+                "demos.q_filter",
+                "filters the cloning term: set demos.bc_alpha".into(),
+            );
+        }
         let own_only = match self.method.kind {
             MethodKind::Dreamerv3 => {
                 Some("dreamerv3 (its world model and actor-critic have no demonstration batches)")
@@ -130,6 +136,11 @@ mod tests {
         check(&|c| c.sac.lr_end = 1e-3, "sac.lr_end", "out of range");
         check(&|c| c.run.seeds = 0, "run.seeds", "allowed [1, 1000]");
         check(&|c| c.demos.bc_alpha = Some(-1.0), "demos.bc_alpha", "> 0");
+        check(
+            &|c| c.demos.q_filter = true,
+            "demos.q_filter",
+            "set demos.bc_alpha",
+        );
         check(
             &|c| c.planner.trust_margin = Some(1.0),
             "planner.trust_margin",

@@ -33,6 +33,7 @@ pub(crate) fn config() -> SacConfig {
         critic_layer_norm: false,
         state_input: mm_sac::StateInput::Raw,
         bc_alpha: None,
+        bc_q_filter: false,
     }
 }
 
