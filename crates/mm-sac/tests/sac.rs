@@ -201,6 +201,17 @@ fn cpu_and_burn_backends_agree_with_behaviour_cloning() {
     backends_agree_with_demonstrations(cfg, 1.0, 12..20);
 }
 
+/// The actor's deterministic action, `tanh(mu)`, on the batch's first
+/// observation.
+fn first_mean_action(sac: &mut Sac, b: &mm_replay::TransitionBatch) -> [f32; 2] {
+    let mut maps = Vec::new();
+    b.unpack_maps(&b.maps, &mut maps);
+    let head = sac
+        .policy_head(&maps[..b.map_cells], &b.states[..3])
+        .expect("head");
+    [head[0].tanh(), head[1].tanh()]
+}
+
 /// The same with the Q-filter on the cloning term: both paths clone the
 /// same rows (the demonstrated actions here are the batch's random ones,
 /// so the critic ranks some above the policy's sample and some below).
@@ -251,12 +262,7 @@ fn the_q_filter_stops_cloning_a_demonstrated_action_the_critic_ranks_lower() {
                 .expect("update")
                 .bc_kept;
         }
-        let mut maps = Vec::new();
-        b.unpack_maps(&b.maps, &mut maps);
-        let head = sac
-            .policy_head(&maps[..b.map_cells], &b.states[..3])
-            .expect("head");
-        let out = [head[0].tanh(), head[1].tanh()];
+        let out = first_mean_action(&mut sac, &b);
         let dist = |t: [f32; 2]| ((out[0] - t[0]).powi(2) + (out[1] - t[1]).powi(2)).sqrt();
         (dist(good), dist(bad), kept.expect("a cloning term"))
     };
@@ -292,12 +298,7 @@ fn behaviour_cloning_pulls_the_actor_to_the_demonstrations() {
         for _ in 0..300 {
             sac.update_with_demonstrations(&b, 0..32).expect("update");
         }
-        let mut maps = Vec::new();
-        b.unpack_maps(&b.maps, &mut maps);
-        let head = sac
-            .policy_head(&maps[..b.map_cells], &b.states[..3])
-            .expect("head");
-        let out = [head[0].tanh(), head[1].tanh()];
+        let out = first_mean_action(&mut sac, &b);
         ((out[0] - demo[0]).powi(2) + (out[1] - demo[1]).powi(2)).sqrt()
     };
     let (cloned, free) = (run(Some(0.05)), run(None));
