@@ -100,6 +100,7 @@ fn tiny_sac() -> mm_sac::Sac {
         critic_layer_norm: false,
         state_input: mm_sac::StateInput::Raw,
         bc_alpha: None,
+        bc_q_filter: false,
     };
     mm_sac::Sac::new(config, 7).expect("valid config")
 }
