@@ -96,6 +96,9 @@ trait Learner: Agent + Resumable {
     fn observed_steps(&self) -> u64;
     /// Switches to the evaluation stream and back (stateful agents).
     fn set_evaluating(&mut self, _on: bool) {}
+    /// Whether evaluation episodes plan (`ours`'s CEM; the other learners
+    /// have no such switch).
+    fn set_plan_eval(&mut self, _on: bool) {}
     /// Where the time went.
     fn timing(&self) -> Timing {
         Timing::default()
@@ -146,6 +149,9 @@ impl Learner for OursAgent {
     }
     fn set_evaluating(&mut self, on: bool) {
         OursAgent::set_evaluating(self, on);
+    }
+    fn set_plan_eval(&mut self, on: bool) {
+        OursAgent::set_plan_eval(self, on);
     }
     fn timing(&self) -> Timing {
         OursAgent::timing(self)
@@ -746,6 +752,10 @@ fn run_seed<A: Learner>(
         seed: derive_seed(seed, &[0x6a73]),
     });
     let mut oracle = OracleGuide;
+    // The validation episodes plan where `planner.validate` says; the final
+    // evaluations below where `planner.eval` does.
+    let planner = &config.planner;
+    agent.set_plan_eval(planner.eval && planner.validate);
     let done = train_resumable(
         agent,
         &mut vec_env,
@@ -823,6 +833,7 @@ fn run_seed<A: Learner>(
         };
         invalid("training", format!("{e}; {kept}"))
     })?;
+    agent.set_plan_eval(planner.eval);
     let final_seeds: Vec<u64> = (0..config.eval.episodes as u64)
         .map(|e| eval_episode_seed(seed, e))
         .collect();

@@ -59,6 +59,28 @@ fn the_mpfp_switches_turn_planning_off_where_they_say() {
     assert_eq!(no_train.timing.wm_steps, 20);
 }
 
+/// `planner.validate = false`: the curve's validation episodes act with the
+/// actor alone, exactly as where evaluation never plans, and the final
+/// evaluation still plans.
+#[test]
+fn validating_without_planning_plans_in_the_final_evaluation_only() {
+    let train = |validate: bool, eval: bool| {
+        let mut config = tiny("ours-no-mpfp-train").config;
+        config.planner.validate = validate;
+        config.planner.eval = eval;
+        let dir = tempfile::tempdir().unwrap();
+        train_ours_seed(&config, 3, dirs(dir.path()), false, |_| {}).unwrap()
+    };
+    let unplanned = train(false, true);
+    let never = train(true, false);
+    let always = train(true, true);
+    assert_eq!(unplanned.curve, never.curve);
+    assert_eq!(never.timing.plans, 0);
+    assert!(unplanned.timing.plans > 0);
+    assert!(unplanned.timing.plans < always.timing.plans);
+    assert!(unplanned.timing.planning_eval > std::time::Duration::ZERO);
+}
+
 /// A run stopped after its first checkpoint (here by a panic at the second
 /// evaluation, before anything of it is saved) and resumed from its resume
 /// file ends exactly where the uninterrupted run ends: the same curve, the

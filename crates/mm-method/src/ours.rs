@@ -209,6 +209,14 @@ impl OursAgent {
         self.evaluating = on;
     }
 
+    /// Whether evaluation episodes plan from now on (`planner.eval` at
+    /// construction): the seed loop turns it off for the validation
+    /// episodes of `planner.validate = false` and back on for the final
+    /// evaluation. Training is untouched.
+    pub fn set_plan_eval(&mut self, on: bool) {
+        self.settings.plan_eval = on;
+    }
+
     /// Writes SAC's networks to `<dir>/sac.safetensors` and the world
     /// model's to `<dir>/rssm.safetensors` (each atomically).
     pub fn save(&self, dir: &Path) -> mm_core::Result<()> {

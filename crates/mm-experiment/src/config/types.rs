@@ -356,6 +356,14 @@ pub struct PlannerConfig {
     pub train: bool,
     /// Plan while evaluating (off: "w/o MPFP in eval").
     pub eval: bool,
+    /// Plan in the validation episodes that trace the curve and choose the
+    /// result's networks (`train.select = "best"`) too, where `eval` plans;
+    /// off, the actor alone acts there and only the final evaluation plans
+    /// (a validation point then costs an `n2m2` one; docs/RESULTS.md,
+    /// "Validating without planning"). Absent: on, so that older runs keep
+    /// their hash.
+    #[serde(skip_serializing_if = "is_true")]
+    pub validate: bool,
     /// Candidate sequences L (paper: 50).
     pub candidates: usize,
     /// Elites K (paper: 10).
@@ -412,6 +420,10 @@ fn is_false(v: &bool) -> bool {
     !*v
 }
 
+fn is_true(v: &bool) -> bool {
+    *v
+}
+
 impl Default for PlannerConfig {
     /// The paper's planner (L = 50, K = 10, H from 1 to 8, 8 in
     /// evaluation) at [`mm_planner::CemConfig::default`]'s iterations and
@@ -425,6 +437,7 @@ impl Default for PlannerConfig {
         Self {
             train: true,
             eval: true,
+            validate: true,
             candidates: cem.candidates,
             elites: cem.elites,
             iterations: cem.iterations,
