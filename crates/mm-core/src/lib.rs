@@ -48,7 +48,7 @@ pub use obs::{ObsBatch, ObsSpec, Observation};
 pub use params::{Checker, Violation};
 pub use pendulum::{PENDULUM_STEPS, Pendulum};
 pub use record::{Episode, Transition};
-pub use seed::derive_seed;
+pub use seed::{ForkableRng, derive_seed};
 pub use state::{Resumable, State};
 pub use table::{ResultsRow, ResultsTable};
 

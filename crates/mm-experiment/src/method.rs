@@ -64,5 +64,6 @@ pub fn ours_settings(config: &ExperimentConfig) -> OursSettings {
         rssm_updates_per_step: f64::from(config.rssm.updates_per_step),
         warmup_steps: config.sac.warmup_steps,
         imagination: p.imagination,
+        own_eval_noise: p.own_eval_noise,
     }
 }

@@ -81,6 +81,36 @@ fn validating_without_planning_plans_in_the_final_evaluation_only() {
     assert!(unplanned.timing.planning_eval > std::time::Duration::ZERO);
 }
 
+/// `planner.own_eval_noise`: evaluation plans on noise of its own, so what
+/// training does is the same whether the curve's validation plans or not,
+/// and evaluating the saved networks replays the run's final evaluation.
+/// On the shared stream (off) a planned validation moves training's later
+/// plans.
+#[test]
+fn own_evaluation_noise_leaves_training_alone_and_replays_the_final_evaluation() {
+    let train = |own: bool, validate: bool| {
+        let mut config = tiny("ours").config;
+        config.planner.own_eval_noise = own;
+        config.planner.validate = validate;
+        let dir = tempfile::tempdir().unwrap();
+        let t = train_ours_seed(&config, 3, dirs(dir.path()), false, |_| {}).unwrap();
+        let replay = mm_experiment::evaluate_checkpoint(&config, 3, dir.path()).unwrap();
+        (t, replay)
+    };
+    let (own_planned, replay) = train(true, true);
+    let (own_actor, _) = train(true, false);
+    assert_eq!(own_planned.training_episodes, own_actor.training_episodes);
+    assert_ne!(own_planned.curve, own_actor.curve, "validation differs");
+    assert_eq!(own_planned.final_metrics, own_actor.final_metrics);
+    assert_eq!(replay, own_planned.final_metrics);
+    let (shared_planned, _) = train(false, true);
+    let (shared_actor, _) = train(false, false);
+    assert_ne!(
+        shared_planned.training_episodes, shared_actor.training_episodes,
+        "on the shared stream a planned validation moves training"
+    );
+}
+
 /// A run stopped after its first checkpoint (here by a panic at the second
 /// evaluation, before anything of it is saved) and resumed from its resume
 /// file ends exactly where the uninterrupted run ends: the same curve, the

@@ -43,6 +43,12 @@ pub struct OursSettings {
     /// How imagined steps get their latent (paper equation 7's decode and
     /// re-encode, or Dreamer's prior).
     pub imagination: mm_rssm::ImaginationMode,
+    /// Evaluation episodes plan with noise of their own, drawn afresh from
+    /// the run's seed at the start of every evaluation (`planner.own_eval_noise`):
+    /// evaluating then never moves the training's plans, and evaluating a
+    /// run's saved networks replays its final evaluation. Off, they draw on
+    /// the training's stream.
+    pub own_eval_noise: bool,
 }
 
 /// Where the time of a run went (wall clock, since the agent was made).
@@ -111,6 +117,8 @@ pub struct OursAgent {
     env_steps: u64,
     plan_rng: ChaCha8Rng,
     window_rng: ChaCha8Rng,
+    /// The seed of every evaluation's own planning noise.
+    eval_noise_seed: u64,
     timing: Timing,
     scratch: Vec<f32>,
 }
@@ -144,6 +152,7 @@ impl OursAgent {
             env_steps: 0,
             plan_rng: ChaCha8Rng::seed_from_u64(mm_core::derive_seed(seed, &[0x91a7])),
             window_rng: ChaCha8Rng::seed_from_u64(mm_core::derive_seed(seed, &[0x3d0c])),
+            eval_noise_seed: mm_core::derive_seed(seed, &[0xe7a1]),
             timing: Timing::default(),
             scratch: Vec::new(),
         }
@@ -200,13 +209,28 @@ impl OursAgent {
 
     /// Switches between the training and the evaluation stream of episodes
     /// (each keeps its own beliefs); planning follows `planner.eval` while
-    /// evaluating and `planner.train` otherwise.
+    /// evaluating and `planner.train` otherwise. With
+    /// [`OursSettings::own_eval_noise`] each switch to evaluating restarts
+    /// the evaluation's noise (the planner's samples and the world model's
+    /// latent samples) from its seed, and the switch back resumes the
+    /// training's where it was.
     pub fn set_evaluating(&mut self, on: bool) {
         if on == self.evaluating {
             return;
         }
         self.stash.swap(&mut self.wm, &mut self.prev);
         self.evaluating = on;
+        if self.settings.own_eval_noise {
+            if on {
+                self.cem.fork(self.eval_noise_seed);
+                self.wm
+                    .model
+                    .fork_noise(mm_core::derive_seed(self.eval_noise_seed, &[1]));
+            } else {
+                self.cem.rejoin();
+                self.wm.model.rejoin_noise();
+            }
+        }
     }
 
     /// Whether evaluation episodes plan from now on (`planner.eval` at

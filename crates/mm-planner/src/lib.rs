@@ -42,8 +42,6 @@ pub mod toy;
 pub use mppi::{Mppi, MppiConfig, MppiOutcome, SequenceValue};
 
 use mm_core::{ActMode, ActionDistribution, Imagination, ObsBatch, Policy, QFunction, WorldModel};
-use rand::SeedableRng as _;
-use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution as _, StandardNormal};
 use serde::{Deserialize, Serialize};
 
@@ -323,7 +321,7 @@ fn check_inputs(horizon: usize, shapes: [(&'static str, usize, usize); 2]) -> Re
 pub struct Cem {
     config: CemConfig,
     action_dim: usize,
-    rng: ChaCha8Rng,
+    rng: mm_core::ForkableRng,
     mean: Vec<f32>,
     std: Vec<f32>,
     samples: Vec<f32>,
@@ -345,7 +343,7 @@ impl Cem {
         Ok(Self {
             config,
             action_dim,
-            rng: ChaCha8Rng::seed_from_u64(seed),
+            rng: mm_core::ForkableRng::seed_from_u64(seed),
             mean: Vec::new(),
             std: Vec::new(),
             samples: Vec::new(),
@@ -355,6 +353,21 @@ impl Cem {
             elites: Vec::new(),
             actor_sequence: Vec::new(),
         })
+    }
+
+    /// Draws the samples of the plans from now on from a generator seeded
+    /// with `seed`, the main stream parked untouched until
+    /// [`Cem::rejoin`] (for example an evaluation's own noise, so that
+    /// evaluating never moves the training's plans). Forking again
+    /// restarts the forked stream and keeps the main one parked.
+    pub fn fork(&mut self, seed: u64) {
+        self.rng.fork(seed);
+    }
+
+    /// Back to the main stream where [`Cem::fork`] parked it (nothing to
+    /// do when no fork is open).
+    pub fn rejoin(&mut self) {
+        self.rng.rejoin();
     }
 
     /// The settings.
@@ -404,7 +417,7 @@ impl Cem {
                     continue;
                 }
                 for j in 0..width {
-                    let z: f32 = StandardNormal.sample(&mut self.rng);
+                    let z: f32 = StandardNormal.sample(self.rng.current());
                     self.samples[c * width + j] = (self.mean[j] + self.std[j] * z).clamp(-1.0, 1.0);
                 }
             }
@@ -502,7 +515,7 @@ impl Cem {
                         continue;
                     }
                     for z in &mut block[c * width..(c + 1) * width] {
-                        *z = StandardNormal.sample(&mut self.rng);
+                        *z = StandardNormal.sample(self.rng.current());
                     }
                 }
             }
@@ -743,15 +756,17 @@ impl Cem {
 }
 
 /// A plan is a function of the models and the generator's position (the
-/// sampling buffers are scratch), so the generator is the whole state.
+/// sampling buffers are scratch), so the generator is the whole state: the
+/// main stream's, parked or not (a fork is an evaluation's, restarted from
+/// its seed).
 impl mm_core::Resumable for Cem {
     fn save_state(&self, prefix: &str, state: &mut mm_core::State) -> mm_core::Result<()> {
-        state.put_rng(&mm_core::state::key(prefix, "rng"), &self.rng);
+        state.put_rng(&mm_core::state::key(prefix, "rng"), self.rng.main());
         Ok(())
     }
 
     fn load_state(&mut self, prefix: &str, state: &mm_core::State) -> mm_core::Result<()> {
-        self.rng = state.rng(&mm_core::state::key(prefix, "rng"))?;
+        self.rng = mm_core::ForkableRng::from_main(state.rng(&mm_core::state::key(prefix, "rng"))?);
         Ok(())
     }
 }

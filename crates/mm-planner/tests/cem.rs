@@ -63,6 +63,48 @@ fn planning_is_deterministic_for_a_seed() {
 }
 
 #[test]
+fn a_fork_draws_its_own_noise_and_leaves_the_main_stream_where_it_was() {
+    let config = CemConfig::default();
+    let toy = || Toy::new(vec![0.0, 0.3]);
+    let step = |cem: &mut Cem| {
+        let mut out = [0.0];
+        let outcome = cem.plan_env(&mut toy(), &mut Idle, 1, &real(0.3), 4, &mut out);
+        assert_eq!(outcome.unwrap(), PlanOutcome::Planned);
+        out[0]
+    };
+    // The main stream alone: three plans.
+    let mut plain = Cem::new(config, 1, 7).unwrap();
+    let main: Vec<f32> = (0..3).map(|_| step(&mut plain)).collect();
+    // The same with forks between them: the main plans do not move, and
+    // every fork from one seed plans the same, wherever it opens.
+    let mut forked = Cem::new(config, 1, 7).unwrap();
+    let mut got = vec![step(&mut forked)];
+    forked.fork(99);
+    let first_fork = [step(&mut forked), step(&mut forked)];
+    forked.rejoin();
+    got.push(step(&mut forked));
+    forked.fork(99);
+    forked.fork(99);
+    let second_fork = [step(&mut forked), step(&mut forked)];
+    forked.rejoin();
+    forked.rejoin();
+    got.push(step(&mut forked));
+    assert_eq!(got, main);
+    assert_eq!(first_fork, second_fork);
+    assert_ne!(first_fork[0], main[1], "the fork draws other noise");
+    // A checkpoint written inside a fork holds the main stream.
+    let mut a = Cem::new(config, 1, 7).unwrap();
+    step(&mut a);
+    a.fork(5);
+    step(&mut a);
+    let mut state = mm_core::state::State::new();
+    mm_core::state::Resumable::save_state(&a, "cem", &mut state).unwrap();
+    let mut b = Cem::new(config, 1, 0).unwrap();
+    mm_core::state::Resumable::load_state(&mut b, "cem", &state).unwrap();
+    assert_eq!(step(&mut b), main[1]);
+}
+
+#[test]
 fn elites_are_the_best_scores_best_first_ties_by_index() {
     let mut out = Vec::new();
     top_k(&[0.1, 3.0, -1.0, 3.0, 2.0], 3, &mut out);

@@ -157,7 +157,9 @@ pub struct WorldModel {
     /// The inference copy, refreshed after training.
     infer: Option<RssmNet>,
     opt: Optimizer,
-    rng: ChaCha8Rng,
+    /// Parameters' initialisation, training's samples and the latent
+    /// samples of filtering and imagination ([`WorldModel::fork_noise`]).
+    rng: mm_core::ForkableRng,
     twohot: TwoHot,
     device: Device,
     train_device: Device,
@@ -249,7 +251,7 @@ impl WorldModel {
             infer: None,
             net: Some(net),
             opt,
-            rng,
+            rng: mm_core::ForkableRng::from_main(rng),
             device: mm_nn::device(),
             train_device,
             steps: 0,
@@ -288,6 +290,20 @@ impl WorldModel {
         &self.config
     }
 
+    /// Draws the latent samples (of filtering, imagination and training)
+    /// from a stream seeded with `seed` until [`WorldModel::rejoin_noise`],
+    /// the model's own stream parked where it was: an evaluation's own
+    /// noise, so that evaluating never moves what training draws next. A
+    /// checkpoint holds the parked stream.
+    pub fn fork_noise(&mut self, seed: u64) {
+        self.rng.fork(seed);
+    }
+
+    /// Back to the model's own stream ([`WorldModel::fork_noise`]).
+    pub fn rejoin_noise(&mut self) {
+        self.rng.rejoin();
+    }
+
     /// Training steps taken.
     pub fn steps(&self) -> u64 {
         self.steps
@@ -324,7 +340,7 @@ impl WorldModel {
                     return Err(not_built());
                 };
                 let mut k = CpuKernels::new(&self.config, fast, &mut self.scratch);
-                f(&mut k, &mut self.rng)
+                f(&mut k, self.rng.current())
             }
             Inference::Burn => {
                 let net = self.infer().clone();
@@ -334,7 +350,7 @@ impl WorldModel {
                     twohot: &self.twohot,
                     device: self.device.clone(),
                 };
-                f(&mut k, &mut self.rng)
+                f(&mut k, self.rng.current())
             }
         }
     }
@@ -495,7 +511,7 @@ impl WorldModel {
                 .reshape([b, c.encoder.output]);
             let prior = unimix_probs(net.prior_logits(h.clone()).reshape([b, s, k]), c.unimix);
             let post = unimix_probs(net.post_logits(h.clone(), e).reshape([b, s, k]), c.unimix);
-            let z_t = straight_through(post.clone(), &mut self.rng);
+            let z_t = straight_through(post.clone(), self.rng.current());
             hs.push(h.clone());
             zs.push(z_t.clone());
             posts.push(post);
@@ -603,7 +619,7 @@ impl WorldModel {
         let Some(cpu) = self.cpu.as_mut() else {
             unreachable!("just built")
         };
-        let losses = cpu.loss_and_grads(&self.config, targets, &mut self.rng)?;
+        let losses = cpu.loss_and_grads(&self.config, targets, self.rng.current())?;
         if !losses.total.is_finite() {
             return Err(Error::NotFinite {
                 what: format!("the world-model loss ({})", losses.total),
@@ -936,7 +952,7 @@ impl mm_core::Resumable for WorldModel {
         if let Some(cpu) = &self.cpu {
             cpu.adam.save_state(&key(prefix, "cpu_opt"), state);
         }
-        state.put_rng(&key(prefix, "rng"), &self.rng);
+        state.put_rng(&key(prefix, "rng"), self.rng.main());
         state.put_u64(key(prefix, "steps"), self.steps);
         Ok(())
     }
@@ -945,7 +961,7 @@ impl mm_core::Resumable for WorldModel {
         use mm_core::state::key;
         let net = mm_nn::state::load_module(state, &key(prefix, "net"), self.net().clone())?;
         let net = self.opt.load_state(&key(prefix, "opt"), net, state)?;
-        self.rng = state.rng(&key(prefix, "rng"))?;
+        self.rng = mm_core::ForkableRng::from_main(state.rng(&key(prefix, "rng"))?);
         self.steps = state.u64(&key(prefix, "steps"))?;
         // The CPU path's moments, when it had taken steps: its trainer is
         // rebuilt from the restored networks.

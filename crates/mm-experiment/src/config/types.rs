@@ -364,6 +364,15 @@ pub struct PlannerConfig {
     /// their hash.
     #[serde(skip_serializing_if = "is_true")]
     pub validate: bool,
+    /// Plan the evaluation episodes with noise of their own, restarted from
+    /// the run's seed at every evaluation, instead of the training's stream:
+    /// an evaluation (a curve point, with planning or without) then never
+    /// changes what training does next, and `cargo xtask evaluate` on the
+    /// saved networks replays the run's final evaluation. Absent: off (the
+    /// shared stream every `ours` row so far was made with), so that older
+    /// runs keep their hash.
+    #[serde(skip_serializing_if = "is_false")]
+    pub own_eval_noise: bool,
     /// Candidate sequences L (paper: 50).
     pub candidates: usize,
     /// Elites K (paper: 10).
@@ -438,6 +447,7 @@ impl Default for PlannerConfig {
             train: true,
             eval: true,
             validate: true,
+            own_eval_noise: false,
             candidates: cem.candidates,
             elites: cem.elites,
             iterations: cem.iterations,
