@@ -24,7 +24,12 @@ fn tiny(method: &str) -> ResolvedConfig {
 }
 
 fn run(method: &str, dir: &Path) -> TrainedSeed {
-    train_ours_seed(&tiny(method).config, 3, dirs(dir), false, |_| {}).unwrap()
+    run_config(&tiny(method).config, dir)
+}
+
+/// Seed 3 of `config`, its folder `dir`.
+fn run_config(config: &mm_experiment::ExperimentConfig, dir: &Path) -> TrainedSeed {
+    train_ours_seed(config, 3, dirs(dir), false, |_| {}).unwrap()
 }
 
 #[test]
@@ -68,8 +73,7 @@ fn validating_without_planning_plans_in_the_final_evaluation_only() {
         let mut config = tiny("ours-no-mpfp-train").config;
         config.planner.validate = validate;
         config.planner.eval = eval;
-        let dir = tempfile::tempdir().unwrap();
-        train_ours_seed(&config, 3, dirs(dir.path()), false, |_| {}).unwrap()
+        run_config(&config, tempfile::tempdir().unwrap().path())
     };
     let unplanned = train(false, true);
     let never = train(true, false);
@@ -93,7 +97,7 @@ fn own_evaluation_noise_leaves_training_alone_and_replays_the_final_evaluation()
         config.planner.own_eval_noise = own;
         config.planner.validate = validate;
         let dir = tempfile::tempdir().unwrap();
-        let t = train_ours_seed(&config, 3, dirs(dir.path()), false, |_| {}).unwrap();
+        let t = run_config(&config, dir.path());
         let replay = mm_experiment::evaluate_checkpoint(&config, 3, dir.path()).unwrap();
         (t, replay)
     };
