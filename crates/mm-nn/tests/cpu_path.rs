@@ -4,8 +4,9 @@
 use burn::module::{Module, ModuleMapper, Param};
 use burn::tensor::{Gradients, Tensor, TensorData};
 use mm_nn::cpu::{
-    Adam, EncoderLayout, EncoderTape, Layout, MapDecoderCpu, MlpLayout, MlpTape, encoder_from_burn,
-    encoder_to_burn, mlp_from_burn, mlp_to_burn,
+    Adam, EncoderLayout, EncoderTape, Layout, MapDecoderCpu, MapDecoderLayout, MapDecoderTape,
+    MlpLayout, MlpTape, encoder_from_burn, encoder_to_burn, map_decoder_from_burn,
+    map_decoder_to_burn, mlp_from_burn, mlp_to_burn,
 };
 use mm_nn::{
     Activation, ClipNorm, LrSchedule, MapDecoder, MapDecoderConfig, MapEncoder, MapEncoderConfig,
@@ -172,6 +173,90 @@ fn map_decoder_forward_matches_burn() {
         cpu.forward(&x, rows, &mut got).expect("forward");
         assert_close(&format!("side {side}: logits"), &got, &want, 1e-5);
         assert!(cpu.forward(&x[1..], rows, &mut got).is_err(), "short input");
+    }
+}
+
+/// The training layout of the transposed-convolution decoder: logits,
+/// every parameter's gradient and the features' gradient equal burn's
+/// autodiff, over sides that crop differently and a row count that leaves
+/// a partial chunk; the round trip leaves burn's parameters as they were.
+#[test]
+fn map_decoder_training_pass_matches_burn() {
+    for side in [30, 28, 13] {
+        let device = mm_nn::train_device();
+        let cfg = MapDecoderConfig {
+            input: 11,
+            map_side: side,
+            channels: [5, 3],
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(60 + side as u64);
+        let dec: MapDecoder = init_params(cfg.init(&device).expect("config"), &mut rng);
+        let dec = dec.map(&mut Perturb(&mut rng));
+        // 37 rows: two full chunks of 16 and a partial one.
+        let rows = 37;
+        let x = uniform(rows * cfg.input, &mut rng);
+        let dy = uniform(rows * side * side, &mut rng);
+        let xt = tensor(&x, cfg.input, &device).require_grad();
+        let out = dec.forward(xt.clone());
+        let want_out = to_vec(out.clone());
+        let grads = (out * tensor(&dy, side * side, &device)).sum().backward();
+        let want_dx = xt.grad(&grads).map(to_vec).unwrap_or_default();
+
+        let mut layout = Layout::default();
+        let lay = MapDecoderLayout::new(&cfg, "map_conv", &mut layout).expect("layout");
+        assert_eq!(
+            (lay.input(), lay.side(), lay.output()),
+            (11, side, side * side)
+        );
+        let mut params = vec![0.0; layout.len];
+        map_decoder_from_burn(&dec, &lay, &mut params).expect("from burn");
+        let mut tape = MapDecoderTape::default();
+        lay.forward(&params, &x, rows, &mut tape).expect("forward");
+        assert_close(
+            &format!("side {side}: logits"),
+            tape.output(),
+            &want_out,
+            1e-5,
+        );
+        let mut g = vec![0.0; layout.len];
+        let mut dx = Vec::new();
+        lay.backward(&params, &mut g, &mut tape, &dy, &mut dx)
+            .expect("backward");
+        assert_close(
+            &format!("side {side}: features' gradient"),
+            &dx,
+            &want_dx,
+            1e-4,
+        );
+        let mut want_g = vec![0.0; layout.len];
+        map_decoder_from_burn(&gradient_module(dec.clone(), &grads), &lay, &mut want_g)
+            .expect("gradients");
+        for slot in &layout.slots {
+            assert_close(
+                &format!("side {side}: gradient of {}", slot.name),
+                &g[slot.range.clone()],
+                &want_g[slot.range.clone()],
+                1e-4,
+            );
+        }
+        let back = map_decoder_to_burn(dec.clone(), &lay, &params);
+        assert_eq!(flat_params(&back), flat_params(&dec), "round trip");
+
+        // Bad lengths are shape errors; a decoder of another size is refused.
+        assert!(lay.forward(&params, &x[1..], rows, &mut tape).is_err());
+        assert!(
+            lay.backward(&params, &mut g, &mut tape, &dy[1..], &mut dx)
+                .is_err()
+        );
+        let other = MapDecoderConfig {
+            map_side: side + 1,
+            ..cfg.clone()
+        };
+        let mut other_layout = Layout::default();
+        let other_lay =
+            MapDecoderLayout::new(&other, "map_conv", &mut other_layout).expect("layout");
+        let mut out = vec![0.0; other_layout.len];
+        assert!(map_decoder_from_burn(&dec, &other_lay, &mut out).is_err());
     }
 }
 

@@ -144,6 +144,13 @@ fn bench_train(c: &mut Criterion) {
             16,
         ),
         (
+            "16x32/conv/cpu",
+            &defaults,
+            MapDecoderKind::Conv,
+            TrainEngine::Cpu,
+            16,
+        ),
+        (
             "16x32/mlp/cpu",
             &defaults,
             MapDecoderKind::Mlp,
@@ -161,6 +168,13 @@ fn bench_train(c: &mut Criterion) {
             "profile-8x32/mlp/cpu",
             &profile,
             MapDecoderKind::Mlp,
+            TrainEngine::Cpu,
+            8,
+        ),
+        (
+            "profile-8x32/conv/cpu",
+            &profile,
+            MapDecoderKind::Conv,
             TrainEngine::Cpu,
             8,
         ),

@@ -28,7 +28,7 @@ pub enum TrainEngine {
     #[default]
     Burn,
     /// `mm-nn`'s CPU kernels with a hand-written backward pass through
-    /// time (tested equal to burn's gradients; the MLP map decoder only).
+    /// time (tested equal to burn's gradients; both map decoders).
     Cpu,
 }
 
@@ -221,12 +221,6 @@ impl RssmConfig {
         }
         if self.map_decoder == MapDecoderKind::Conv {
             self.conv_decoder().validate()?;
-            if self.train_engine == TrainEngine::Cpu {
-                return bad(
-                    "train_engine = \"cpu\" supports map_decoder = \"mlp\" only (the \
-                     transposed-convolution decoder has no CPU backward pass; train it on burn)",
-                );
-            }
         }
         if self.reward_bins < 2 {
             return bad("reward_bins must be at least 2");

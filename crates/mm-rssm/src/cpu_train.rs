@@ -10,15 +10,15 @@
 //! step, so checkpoints, the burn inference path and the CPU inference copy
 //! all see them.
 //!
-//! Supported: the MLP map decoder; the transposed-convolution decoder has
-//! no CPU backward pass yet and is refused with a configuration error.
+//! Both map decoders: the MLP and the transposed-convolution one
+//! (`mm_nn::cpu::MapDecoderLayout`).
 //!
 //! [`WorldModel::train_step`]: crate::WorldModel::train_step
 
 use mm_nn::cpu::{
-    Adam, EncoderLayout, EncoderTape, Layout, MlpLayout, MlpTape, NormLinearLayout, NormLinearTape,
-    encoder_from_burn, encoder_to_burn, mlp_from_burn, mlp_to_burn, norm_linear_from_burn,
-    norm_linear_to_burn,
+    Adam, EncoderLayout, EncoderTape, Layout, MapDecoderLayout, MapDecoderTape, MlpLayout, MlpTape,
+    NormLinearLayout, NormLinearTape, encoder_from_burn, encoder_to_burn, map_decoder_from_burn,
+    map_decoder_to_burn, mlp_from_burn, mlp_to_burn, norm_linear_from_burn, norm_linear_to_burn,
 };
 use mm_nn::{MlpConfig, OptimizerConfig};
 use rand::Rng;
@@ -26,7 +26,7 @@ use rand::Rng;
 use crate::dist::sample_one_hot;
 use crate::model::{RssmNet, head_config as head};
 use crate::world_model::Belief;
-use crate::{Error, MapDecoderKind, Result, RssmConfig, TrainStats};
+use crate::{Error, Result, RssmConfig, TrainStats};
 use mm_replay::WindowBatch;
 
 /// Per-row targets and weights of one window batch, window-major
@@ -153,7 +153,7 @@ pub(crate) struct CpuTrainer {
     gru: NormLinearLayout,
     prior: MlpLayout,
     post: MlpLayout,
-    map_dec: MlpLayout,
+    map_dec: MapHead,
     state_dec: MlpLayout,
     reward_dec: MlpLayout,
     cont_dec: MlpLayout,
@@ -183,26 +183,62 @@ struct Tapes {
     prior: MlpTape,
     prior_soft: Vec<f32>,
     prior_probs: Vec<f32>,
-    map_dec: MlpTape,
+    map_dec: MapHeadTape,
     state_dec: MlpTape,
     reward_dec: MlpTape,
     cont_dec: MlpTape,
+}
+
+/// The map decoder of either design, on the flat parameters.
+#[derive(Debug)]
+enum MapHead {
+    Mlp(MlpLayout),
+    Conv(MapDecoderLayout),
+}
+
+/// What a [`MapHead`]'s forward pass keeps.
+#[derive(Debug, Default)]
+struct MapHeadTape {
+    mlp: MlpTape,
+    conv: MapDecoderTape,
+}
+
+impl MapHead {
+    fn forward(&self, p: &[f32], feat: &[f32], rows: usize, t: &mut MapHeadTape) -> Result<()> {
+        match self {
+            Self::Mlp(m) => m.forward(p, feat, rows, &mut t.mlp)?,
+            Self::Conv(c) => c.forward(p, feat, rows, &mut t.conv)?,
+        }
+        Ok(())
+    }
+
+    fn output<'a>(&self, t: &'a MapHeadTape) -> &'a [f32] {
+        match self {
+            Self::Mlp(_) => t.mlp.output(),
+            Self::Conv(_) => t.conv.output(),
+        }
+    }
+
+    fn backward(
+        &self,
+        p: &[f32],
+        g: &mut [f32],
+        t: &mut MapHeadTape,
+        dy: &[f32],
+        dx: &mut Vec<f32>,
+    ) -> Result<()> {
+        match self {
+            Self::Mlp(m) => m.backward(p, Some(g), &mut t.mlp, dy, Some(dx))?,
+            Self::Conv(c) => c.backward(p, g, &mut t.conv, dy, dx)?,
+        }
+        Ok(())
+    }
 }
 
 impl CpuTrainer {
     /// The layers of `config`, their parameters copied from `net`, and a
     /// fresh Adam with `opt`'s settings.
     pub(crate) fn new(config: &RssmConfig, net: &RssmNet, opt: OptimizerConfig) -> Result<Self> {
-        let (map_dec, map_conv) = (&net.map_dec, &net.map_conv);
-        let Some(map_mlp) = map_dec.as_ref().filter(|_| map_conv.is_none()) else {
-            return Err(Error::Config(
-                "the world model's CPU training path supports the MLP map decoder only \
-                 (rssm.map_decoder = \"mlp\"); the transposed-convolution decoder trains on burn \
-                 (rssm.train_engine = \"burn\")"
-                    .into(),
-            ));
-        };
-        debug_assert_eq!(config.map_decoder, MapDecoderKind::Mlp);
         let (d, h, f, sf) = (
             config.deter,
             config.hidden,
@@ -224,17 +260,43 @@ impl CpuTrainer {
         let mut mlp = |cfg: MlpConfig, name: &str| MlpLayout::new(&cfg, false, name, &mut layout);
         let prior = mlp(head(d, &[h], sf), "prior")?;
         let post = mlp(head(d + embed, &[h], sf), "post")?;
-        let map_dec = mlp(head(f, &[h, h], config.map_cells()), "map_dec")?;
+        // The MLP decoder keeps its place in the layout (resume files'
+        // optimiser moments follow it); the convolutional one comes last.
+        let map_mlp = match &net.map_dec {
+            Some(_) => Some(mlp(head(f, &[h, h], config.map_cells()), "map_dec")?),
+            None => None,
+        };
         let state_dec = mlp(head(f, &[h, h], config.encoder.state_dim), "state_dec")?;
         let reward_dec = mlp(head(f, &[h, h], config.reward_bins), "reward_dec")?;
         let cont_dec = mlp(head(f, &[h, h], 1), "cont_dec")?;
+        let map_dec = match (map_mlp, &net.map_conv) {
+            (Some(l), None) => MapHead::Mlp(l),
+            (None, Some(_)) => MapHead::Conv(MapDecoderLayout::new(
+                &config.conv_decoder(),
+                "map_conv",
+                &mut layout,
+            )?),
+            _ => {
+                return Err(Error::Config(
+                    "the world model has no map decoder, or two".into(),
+                ));
+            }
+        };
         let mut params = vec![0.0; layout.len];
         encoder_from_burn(&net.encoder, &enc, &mut params)?;
         norm_linear_from_burn(&net.img_in, &net.img_in_norm, &img_in, &mut params)?;
         norm_linear_from_burn(&net.gru, &net.gru_norm, &gru, &mut params)?;
         mlp_from_burn(&net.prior, &prior, &mut params)?;
         mlp_from_burn(&net.post, &post, &mut params)?;
-        mlp_from_burn(map_mlp, &map_dec, &mut params)?;
+        let missing = || Error::Config("the world model's map decoder is missing".into());
+        match &map_dec {
+            MapHead::Mlp(l) => {
+                mlp_from_burn(net.map_dec.as_ref().ok_or_else(missing)?, l, &mut params)?
+            }
+            MapHead::Conv(l) => {
+                map_decoder_from_burn(net.map_conv.as_ref().ok_or_else(missing)?, l, &mut params)?;
+            }
+        }
         mlp_from_burn(&net.state_dec, &state_dec, &mut params)?;
         mlp_from_burn(&net.reward_dec, &reward_dec, &mut params)?;
         mlp_from_burn(&net.cont_dec, &cont_dec, &mut params)?;
@@ -265,7 +327,10 @@ impl CpuTrainer {
         (net.gru, net.gru_norm) = norm_linear_to_burn(net.gru, net.gru_norm, &self.gru, p);
         net.prior = mlp_to_burn(net.prior, &self.prior, p);
         net.post = mlp_to_burn(net.post, &self.post, p);
-        net.map_dec = net.map_dec.map(|m| mlp_to_burn(m, &self.map_dec, p));
+        match &self.map_dec {
+            MapHead::Mlp(l) => net.map_dec = net.map_dec.map(|m| mlp_to_burn(m, l, p)),
+            MapHead::Conv(l) => net.map_conv = net.map_conv.map(|c| map_decoder_to_burn(c, l, p)),
+        }
         net.state_dec = mlp_to_burn(net.state_dec, &self.state_dec, p);
         net.reward_dec = mlp_to_burn(net.reward_dec, &self.reward_dec, p);
         net.cont_dec = mlp_to_burn(net.cont_dec, &self.cont_dec, p);
@@ -426,7 +491,7 @@ impl CpuTrainer {
         for row in 0..n {
             let dps = tg.mask[row] / tg.real;
             let dpred = dps * sc.prediction;
-            let l = &t.map_dec.output()[row * cells..][..cells];
+            let l = &self.map_dec.output(&t.map_dec)[row * cells..][..cells];
             let y = &tg.maps[row * cells..][..cells];
             let mut map = 0.0;
             for ((&l, &y), g) in l.iter().zip(y).zip(&mut dmap[row * cells..][..cells]) {
@@ -480,8 +545,12 @@ impl CpuTrainer {
         let g = &mut self.grads;
         let mut dfeat = vec![0.0; n * f];
         let mut dx = Vec::new();
+        self.map_dec
+            .backward(p, &mut g[..], &mut t.map_dec, &dmap, &mut dx)?;
+        for (a, v) in dfeat.iter_mut().zip(&dx) {
+            *a += v;
+        }
         for (net, tape, dy) in [
-            (&self.map_dec, &mut t.map_dec, &dmap),
             (&self.state_dec, &mut t.state_dec, &dstate),
             (&self.reward_dec, &mut t.reward_dec, &dreward),
             (&self.cont_dec, &mut t.cont_dec, &dcont),

@@ -54,8 +54,8 @@ pub struct RssmParams {
     /// Gradient clipping by global norm.
     pub grad_clip: f32,
     /// Which implementation takes the training steps: `burn` (the
-    /// default, every decoder) or `cpu` (`mm-nn`'s kernels, the `mlp` map
-    /// decoder; see [`TrainEngine`]).
+    /// default) or `cpu` (`mm-nn`'s kernels); both train either map
+    /// decoder (see [`TrainEngine`]).
     #[serde(skip_serializing_if = "TrainEngine::is_burn")]
     pub train_engine: TrainEngine,
 }
@@ -115,14 +115,6 @@ impl RssmParams {
         c.range("rssm.free_bits", self.free_bits, 0.0, 1e3);
         c.range("rssm.unimix", self.unimix, 0.0, 1.0);
         c.positive("rssm.grad_clip", f64::from(self.grad_clip));
-        if self.train_engine == TrainEngine::Cpu && self.map_decoder != MapDecoderKind::Mlp {
-            c.fail(
-                "rssm.train_engine",
-                "\"cpu\" trains the \"mlp\" map decoder only (set rssm.map_decoder = \"mlp\" \
-                 or rssm.train_engine = \"burn\")"
-                    .into(),
-            );
-        }
         c.finish()
     }
 
@@ -184,15 +176,13 @@ mod tests {
     }
 
     #[test]
-    fn the_cpu_engine_needs_the_mlp_decoder_and_burn_is_left_out_of_files() {
+    fn the_cpu_engine_trains_either_decoder_and_burn_is_left_out_of_files() {
         let cpu = RssmParams {
             train_engine: TrainEngine::Cpu,
             ..RssmParams::default()
         };
-        assert_eq!(
-            cpu.validate().expect_err("conv decoder").key,
-            "rssm.train_engine"
-        );
+        assert_eq!(cpu.map_decoder, MapDecoderKind::Conv);
+        assert_eq!(cpu.validate(), Ok(()));
         let ok = RssmParams {
             map_decoder: MapDecoderKind::Mlp,
             ..cpu

@@ -691,14 +691,14 @@ fn filtered_reconstruction_matches_the_training_loss() {
 /// linear in the gradient (epsilon and learning rate 1e4, no clipping:
 /// `delta = -g / (1 + |g| / 1e4)`), so that one step's parameter change
 /// compares the two paths' gradients.
-fn linear_step_config(engine: TrainEngine) -> RssmConfig {
+fn linear_step_config(engine: TrainEngine, decoder: MapDecoderKind) -> RssmConfig {
     RssmConfig {
         lr: LrSchedule::constant(1e4),
         epsilon: 1e4,
         grad_clip: None,
         free_bits: 0.5,
         train_engine: engine,
-        ..config_with(MapDecoderKind::Mlp)
+        ..config_with(decoder)
     }
 }
 
@@ -716,12 +716,18 @@ fn padded_batch() -> WindowBatch {
 #[test]
 fn cpu_training_equals_burn() {
     let dir = tempfile::tempdir().unwrap();
-    for (which, b) in [
-        ("full windows", batch(8)),
-        ("padded windows", padded_batch()),
+    for (which, b, decoder) in [
+        ("full windows", batch(8), MapDecoderKind::Mlp),
+        ("padded windows", padded_batch(), MapDecoderKind::Mlp),
+        ("conv decoder, full windows", batch(8), MapDecoderKind::Conv),
+        (
+            "conv decoder, padded windows",
+            padded_batch(),
+            MapDecoderKind::Conv,
+        ),
     ] {
-        let mut burn = WorldModel::new(linear_step_config(TrainEngine::Burn), 11).unwrap();
-        let mut cpu = WorldModel::new(linear_step_config(TrainEngine::Cpu), 11).unwrap();
+        let mut burn = WorldModel::new(linear_step_config(TrainEngine::Burn, decoder), 11).unwrap();
+        let mut cpu = WorldModel::new(linear_step_config(TrainEngine::Cpu, decoder), 11).unwrap();
         let before = params(&burn, &dir.path().join("before.safetensors"));
         assert_eq!(before, params(&cpu, &dir.path().join("same.safetensors")));
         let sb = burn.train_step(&b).unwrap();
@@ -765,9 +771,15 @@ fn cpu_training_equals_burn() {
 
 #[test]
 fn cpu_training_tracks_burn_over_steps_and_resumes() {
+    for decoder in DECODERS {
+        tracks_burn_and_resumes(decoder);
+    }
+}
+
+fn tracks_burn_and_resumes(decoder: MapDecoderKind) {
     let config = |engine| RssmConfig {
         train_engine: engine,
-        ..config_with(MapDecoderKind::Mlp)
+        ..config_with(decoder)
     };
     let mut burn = WorldModel::new(config(TrainEngine::Burn), 4).unwrap();
     let mut cpu = WorldModel::new(config(TrainEngine::Cpu), 4).unwrap();
@@ -779,7 +791,12 @@ fn cpu_training_tracks_burn_over_steps_and_resumes() {
         s.sample_windows(4, &mut rng, &mut b).unwrap();
         let lb = burn.train_step(&b).unwrap().loss;
         let lc = cpu.train_step(&b).unwrap().loss;
-        close(&format!("loss at step {step}"), &[lc], &[lb], 1e-3);
+        close(
+            &format!("{decoder:?}: loss at step {step}"),
+            &[lc],
+            &[lb],
+            1e-3,
+        );
         if step == 2 {
             mm_core::Resumable::save_state(&cpu, "wm", &mut state).unwrap();
         }
@@ -794,19 +811,9 @@ fn cpu_training_tracks_burn_over_steps_and_resumes() {
         let l = again.train_step(&b).unwrap().loss;
         if step > 2 {
             let lr = resumed.train_step(&b).unwrap().loss;
-            assert_eq!(l, lr, "step {step} after resuming");
+            assert_eq!(l, lr, "{decoder:?}: step {step} after resuming");
         }
     }
-}
-
-#[test]
-fn the_cpu_engine_refuses_the_conv_decoder() {
-    let c = RssmConfig {
-        train_engine: TrainEngine::Cpu,
-        ..config_with(MapDecoderKind::Conv)
-    };
-    let e = WorldModel::new(c, 0).unwrap_err();
-    assert!(e.to_string().contains("map_decoder = \"mlp\""), "{e}");
 }
 
 /// A policy on the model's features (Dreamer V3's actor) sees the start's

@@ -5,9 +5,10 @@ use burn::nn::conv::Conv2d;
 use burn::nn::{LayerNorm, Linear};
 use burn::tensor::{Tensor, TensorData};
 
+use super::decoder::MapDecoderLayout;
 use super::encoder::{ConvSlots, EncoderLayout};
 use super::mlp::{LinearSlots, MlpLayout, NormLinearLayout, NormSlots};
-use crate::{Error, MapEncoder, Mlp, Result};
+use crate::{Error, MapDecoder, MapEncoder, Mlp, Result};
 
 /// A parameter's values on the host.
 pub(super) fn values<const D: usize>(p: &Param<Tensor<D>>) -> Vec<f32> {
@@ -239,4 +240,57 @@ pub fn encoder_to_burn(
     }
     encoder.mlp = mlp;
     encoder
+}
+
+/// Copies `decoder`'s parameters into `out` at `layout`'s places (burn's
+/// transposed-convolution weights `[c_in, c_out, k, k]` are the flat
+/// layout's order already). A decoder of other sizes is refused.
+pub fn map_decoder_from_burn(
+    decoder: &MapDecoder,
+    layout: &MapDecoderLayout,
+    out: &mut [f32],
+) -> Result<()> {
+    check("map decoder side", decoder.map_side, layout.side())?;
+    linear_from(&decoder.dense, &layout.dense, out)?;
+    norm_from(&decoder.norm, &layout.norm, out)?;
+    check(
+        "map decoder transposed convolutions",
+        decoder.deconvs.len(),
+        layout.deconvs.len(),
+    )?;
+    for (d, s) in decoder.deconvs.iter().zip(&layout.deconvs) {
+        let w = values(&d.weight);
+        check("transposed convolution weight", w.len(), s.weight.len())?;
+        out[s.weight.clone()].copy_from_slice(&w);
+        match &d.bias {
+            Some(b) => {
+                let b = values(b);
+                check("transposed convolution bias", b.len(), s.bias.len())?;
+                out[s.bias.clone()].copy_from_slice(&b);
+            }
+            None => out[s.bias.clone()].fill(0.0),
+        }
+    }
+    Ok(())
+}
+
+/// `decoder` with its parameters replaced by those in `params`.
+pub fn map_decoder_to_burn(
+    mut decoder: MapDecoder,
+    layout: &MapDecoderLayout,
+    params: &[f32],
+) -> MapDecoder {
+    decoder.dense = linear_to(decoder.dense, &layout.dense, params);
+    decoder.norm = norm_to(decoder.norm, &layout.norm, params);
+    decoder.deconvs = decoder
+        .deconvs
+        .into_iter()
+        .zip(&layout.deconvs)
+        .map(|(mut d, s)| {
+            d.weight = replace(d.weight, params[s.weight.clone()].to_vec());
+            d.bias = d.bias.map(|b| replace(b, params[s.bias.clone()].to_vec()));
+            d
+        })
+        .collect();
+    decoder
 }

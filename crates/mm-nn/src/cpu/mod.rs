@@ -18,8 +18,8 @@
 //! summed in a fixed order: results do not depend on the thread count.
 //! Supported: ReLU, SiLU and tanh MLPs with or without LayerNorm, a
 //! linear layer with its LayerNorm ([`NormLinearLayout`], the world
-//! model's GRU), the map encoder, and the forward pass of the map decoder
-//! ([`MapDecoderCpu`]), TD-MPC2's simplicial normalisation ([`simnorm`],
+//! model's GRU), the map encoder, the map decoder (its inference copy
+//! [`MapDecoderCpu`], and [`MapDecoderLayout`] for training), TD-MPC2's simplicial normalisation ([`simnorm`],
 //! [`simnorm_backward`]); anything else is refused by the constructors
 //! with [`Error::Config`](crate::Error::Config).
 
@@ -36,10 +36,10 @@ use std::ops::Range;
 
 pub use adam::Adam;
 pub use convert::{
-    encoder_from_burn, encoder_to_burn, mlp_from_burn, mlp_to_burn, norm_linear_from_burn,
-    norm_linear_to_burn,
+    encoder_from_burn, encoder_to_burn, map_decoder_from_burn, map_decoder_to_burn, mlp_from_burn,
+    mlp_to_burn, norm_linear_from_burn, norm_linear_to_burn,
 };
-pub use decoder::MapDecoderCpu;
+pub use decoder::{MapDecoderCpu, MapDecoderLayout, MapDecoderTape};
 pub use encoder::{EncoderLayout, EncoderTape};
 pub use gemm::matmul;
 pub use mlp::{MlpLayout, MlpTape, NormLinearLayout, NormLinearTape, mean_var};
