@@ -34,19 +34,29 @@ fn check(what: &str, got: usize, expected: usize) -> Result<()> {
     }
 }
 
+/// Copies a bias into `out[range]` (zeros for a layer without one).
+fn bias_from(
+    what: &str,
+    b: Option<&Param<Tensor<1>>>,
+    range: &std::ops::Range<usize>,
+    out: &mut [f32],
+) -> Result<()> {
+    match b {
+        Some(b) => {
+            let b = values(b);
+            check(what, b.len(), range.len())?;
+            out[range.clone()].copy_from_slice(&b);
+        }
+        None => out[range.clone()].fill(0.0),
+    }
+    Ok(())
+}
+
 fn linear_from(l: &Linear, s: &LinearSlots, out: &mut [f32]) -> Result<()> {
     let w = values(&l.weight);
     check("linear weight", w.len(), s.weight.len())?;
     out[s.weight.clone()].copy_from_slice(&w);
-    match &l.bias {
-        Some(b) => {
-            let b = values(b);
-            check("linear bias", b.len(), s.bias.len())?;
-            out[s.bias.clone()].copy_from_slice(&b);
-        }
-        None => out[s.bias.clone()].fill(0.0),
-    }
-    Ok(())
+    bias_from("linear bias", l.bias.as_ref(), &s.bias, out)
 }
 
 fn linear_to(mut l: Linear, s: &LinearSlots, params: &[f32]) -> Linear {
@@ -72,15 +82,7 @@ fn norm_from(n: &LayerNorm, s: &NormSlots, out: &mut [f32]) -> Result<()> {
     let gamma = values(&n.gamma);
     check("LayerNorm scale", gamma.len(), s.width)?;
     out[s.gamma.clone()].copy_from_slice(&gamma);
-    match &n.beta {
-        Some(b) => {
-            let b = values(b);
-            check("LayerNorm shift", b.len(), s.width)?;
-            out[s.beta.clone()].copy_from_slice(&b);
-        }
-        None => out[s.beta.clone()].fill(0.0),
-    }
-    Ok(())
+    bias_from("LayerNorm shift", n.beta.as_ref(), &s.beta, out)
 }
 
 fn norm_to(mut n: LayerNorm, s: &NormSlots, params: &[f32]) -> LayerNorm {
@@ -152,15 +154,7 @@ fn conv_from(c: &Conv2d, s: &ConvSlots, out: &mut [f32]) -> Result<()> {
             flat[row * s.c_out + co] = w[conv_index(s, row, co)];
         }
     }
-    match &c.bias {
-        Some(b) => {
-            let b = values(b);
-            check("convolution bias", b.len(), s.bias.len())?;
-            out[s.bias.clone()].copy_from_slice(&b);
-        }
-        None => out[s.bias.clone()].fill(0.0),
-    }
-    Ok(())
+    bias_from("convolution bias", c.bias.as_ref(), &s.bias, out)
 }
 
 fn conv_to(mut c: Conv2d, s: &ConvSlots, params: &[f32]) -> Conv2d {
@@ -262,14 +256,7 @@ pub fn map_decoder_from_burn(
         let w = values(&d.weight);
         check("transposed convolution weight", w.len(), s.weight.len())?;
         out[s.weight.clone()].copy_from_slice(&w);
-        match &d.bias {
-            Some(b) => {
-                let b = values(b);
-                check("transposed convolution bias", b.len(), s.bias.len())?;
-                out[s.bias.clone()].copy_from_slice(&b);
-            }
-            None => out[s.bias.clone()].fill(0.0),
-        }
+        bias_from("transposed convolution bias", d.bias.as_ref(), &s.bias, out)?;
     }
     Ok(())
 }
