@@ -19,10 +19,10 @@ use rayon::prelude::*;
 
 use super::convert::values;
 use super::gemm::matmul;
-use super::mlp::{LinearSlots, NormSlots, norm_backward, norm_forward};
+use super::mlp::{LinearSlots, NormSlots, act, act_grad, norm_backward, norm_forward};
 use super::{Layout, expect_at_least, expect_len};
 use crate::decoder::DECONV_KERNEL;
-use crate::{MapDecoder, MapDecoderConfig, Result};
+use crate::{Activation, MapDecoder, MapDecoderConfig, Result};
 
 /// Rows decoded together: each chunk's columns (`c1 * 16` x `rows * b * b`)
 /// stay in cache.
@@ -49,6 +49,7 @@ impl Deconv {
         cols: &mut Vec<f32>,
         out: &mut Vec<f32>,
     ) {
+        out.resize(self.c_out * rows * 4 * side * side, 0.0);
         deconv_forward(
             &self.w,
             &self.b,
@@ -64,7 +65,8 @@ impl Deconv {
 
 /// One 4x4 stride-2 padding-1 transposed convolution with weights `w`
 /// `[c_in, c_out * k * k]` and bias `b` `[c_out]`: `x` `[c_in, rows, side,
-/// side]` -> `out` `[c_out, rows, 2 side, 2 side]`; `cols` is scratch.
+/// side]` -> `out` `[c_out, rows, 2 side, 2 side]` (overwritten); `cols`
+/// is scratch.
 #[allow(clippy::too_many_arguments)]
 fn deconv_forward(
     w: &[f32],
@@ -74,7 +76,7 @@ fn deconv_forward(
     rows: usize,
     side: usize,
     cols: &mut Vec<f32>,
-    out: &mut Vec<f32>,
+    out: &mut [f32],
 ) {
     let k = DECONV_KERNEL;
     let (p_in, o_side) = (rows * side * side, 2 * side);
@@ -82,9 +84,8 @@ fn deconv_forward(
     cols.resize(m * p_in, 0.0);
     matmul(cols, w, x, [m, c_in, p_in], true, false, false, false);
     let plane = rows * o_side * o_side;
-    out.clear();
-    for &b in b {
-        out.extend(std::iter::repeat_n(b, plane));
+    for (dst, &b) in out.chunks_exact_mut(plane).zip(b) {
+        dst.fill(b);
     }
     for co in 0..c_out {
         let dst = &mut out[co * plane..(co + 1) * plane];
@@ -116,7 +117,7 @@ fn deconv_forward(
 /// The backward pass of [`deconv_forward`] for the output gradient `dout`
 /// `[c_out, rows, 2 side, 2 side]` of the pass whose input was `x`: the
 /// weights' and the bias's gradients added into `dw` and `db`, the input
-/// gradient written to `dx` when given (`[c_in, rows, side, side]`). The
+/// gradient written to `dx` (`[c_in, rows, side, side]`). The
 /// scatter's transpose is a gather: `cols` holds, for every input cell and
 /// kernel offset, the output gradient the cell's contribution landed on.
 #[allow(clippy::too_many_arguments)]
@@ -130,7 +131,7 @@ fn deconv_backward(
     cols: &mut Vec<f32>,
     dw: &mut [f32],
     db: &mut [f32],
-    dx: Option<&mut Vec<f32>>,
+    dx: &mut Vec<f32>,
 ) {
     let k = DECONV_KERNEL;
     let (p_in, o_side) = (rows * side * side, 2 * side);
@@ -165,11 +166,9 @@ fn deconv_backward(
     }
     // dW [c_in, m] += x [c_in, p_in] cols^T; dx [c_in, p_in] = W cols.
     matmul(dw, x, cols, [c_in, p_in, m], false, true, true, true);
-    if let Some(dx) = dx {
-        dx.clear();
-        dx.resize(c_in * p_in, 0.0);
-        matmul(dx, w, cols, [c_in, m, p_in], false, false, false, true);
-    }
+    dx.clear();
+    dx.resize(c_in * p_in, 0.0);
+    matmul(dx, w, cols, [c_in, m, p_in], false, false, false, true);
 }
 
 /// Scratch of one chunk.
@@ -278,7 +277,7 @@ impl MapDecoderCpu {
             let inv = 1.0 / (var + 1e-5).sqrt();
             for ((v, g), be) in row.iter_mut().zip(&self.gamma).zip(&self.beta) {
                 let y = (*v - mean) * inv * g + be;
-                *v = y / (1.0 + (-y).exp());
+                *v = act(Activation::Silu, y);
             }
         }
         out.resize(rows * s * s, 0.0);
@@ -301,7 +300,7 @@ impl MapDecoderCpu {
                     let [d0, d1] = &self.deconvs;
                     d0.forward(&buf.x, r, b, &mut buf.cols, &mut buf.mid);
                     for v in &mut buf.mid {
-                        *v /= 1.0 + (-*v).exp();
+                        *v = act(Activation::Silu, *v);
                     }
                     d1.forward(&buf.mid, r, 2 * b, &mut buf.cols, &mut buf.top);
                     // [1, r, 4b, 4b] -> crop -> [r, s, s].
@@ -368,7 +367,6 @@ pub struct MapDecoderTape {
     mid: Vec<f32>,
     out: Vec<f32>,
     cols: Vec<f32>,
-    chunk: Vec<f32>,
     top: Vec<f32>,
     grad: Vec<f32>,
     grad_mid: Vec<f32>,
@@ -380,11 +378,6 @@ impl MapDecoderTape {
     pub fn output(&self) -> &[f32] {
         &self.out
     }
-}
-
-fn silu_grad(v: f32) -> f32 {
-    let s = 1.0 / (1.0 + (-v).exp());
-    s * (1.0 + v * (1.0 - s))
 }
 
 impl MapDecoderLayout {
@@ -498,7 +491,7 @@ impl MapDecoderLayout {
                         .iter_mut()
                         .zip(&src[c * plane..][..plane])
                     {
-                        *d = v / (1.0 + (-v).exp());
+                        *d = act(Activation::Silu, v);
                     }
                 }
             }
@@ -520,15 +513,15 @@ impl MapDecoderLayout {
                 r,
                 b,
                 &mut tape.cols,
-                &mut tape.chunk,
+                &mut tape.mid_pre[r0 * mid_len..][..r * mid_len],
             );
-            tape.mid_pre[r0 * mid_len..][..r * mid_len].copy_from_slice(&tape.chunk);
             for (m, &v) in tape.mid[r0 * mid_len..][..r * mid_len]
                 .iter_mut()
-                .zip(&tape.chunk)
+                .zip(&tape.mid_pre[r0 * mid_len..][..r * mid_len])
             {
-                *m = v / (1.0 + (-v).exp());
+                *m = act(Activation::Silu, v);
             }
+            tape.top.resize(r * top_side * top_side, 0.0);
             deconv_forward(
                 &params[d1.weight.clone()],
                 &params[d1.bias.clone()],
@@ -607,13 +600,13 @@ impl MapDecoderLayout {
                 &mut tape.cols,
                 dw1,
                 db1,
-                Some(&mut dmid),
+                &mut dmid,
             );
             for (d, &v) in dmid
                 .iter_mut()
                 .zip(&tape.mid_pre[r0 * mid_len..][..r * mid_len])
             {
-                *d *= silu_grad(v);
+                *d *= act_grad(Activation::Silu, v, 0.0);
             }
             let (dw0, db0) = split_weight_bias(grads, d0);
             deconv_backward(
@@ -626,7 +619,7 @@ impl MapDecoderLayout {
                 &mut tape.cols,
                 dw0,
                 db0,
-                Some(&mut dx0),
+                &mut dx0,
             );
             // [c0, r, b, b] -> [r, c0, b, b], through SiLU.
             for row in 0..r {
@@ -639,7 +632,7 @@ impl MapDecoderLayout {
                         .zip(src)
                         .zip(&pre[c * plane..][..plane])
                     {
-                        *d = v * silu_grad(p);
+                        *d = v * act_grad(Activation::Silu, p, 0.0);
                     }
                 }
             }

@@ -141,7 +141,7 @@ impl MlpTape {
     }
 }
 
-fn act(a: Activation, x: f32) -> f32 {
+pub(crate) fn act(a: Activation, x: f32) -> f32 {
     match a {
         Activation::Relu => x.max(0.0),
         Activation::Silu => x / (1.0 + (-x).exp()),
@@ -149,8 +149,9 @@ fn act(a: Activation, x: f32) -> f32 {
     }
 }
 
-/// `d act(x) / dx` from the pre-activation `x` and the activation `y`.
-fn act_grad(a: Activation, x: f32, y: f32) -> f32 {
+/// `d act(x) / dx` from the pre-activation `x` and the activation `y`
+/// (read by tanh only).
+pub(crate) fn act_grad(a: Activation, x: f32, y: f32) -> f32 {
     match a {
         Activation::Relu => f32::from(u8::from(x > 0.0)),
         Activation::Silu => {
