@@ -28,7 +28,7 @@
 pub mod params;
 pub mod returns;
 
-use mm_nn::cpu::{Adam, Layout, MlpLayout, MlpTape, polyak_flat};
+use mm_nn::cpu::{Adam, Layout, MlpLayout, MlpTape, polyak_flat, sigmoid};
 use mm_nn::{Activation, ClipNorm, LrSchedule, MlpConfig, OptimizerConfig, TwoHot};
 use rand::{Rng, RngExt as _};
 use rand_distr::{Distribution as _, StandardNormal};
@@ -369,10 +369,6 @@ pub struct ActorCritic {
 
 /// `log(2 pi) / 2`.
 const HALF_LOG_TAU: f32 = 0.918_938_5;
-
-fn sigmoid(x: f32) -> f32 {
-    1.0 / (1.0 + (-x).exp())
-}
 
 impl ActorCritic {
     /// Fresh networks from `rng`; the slow critic starts equal to the

@@ -19,6 +19,7 @@ use mm_nn::cpu::{
     Adam, EncoderLayout, EncoderTape, Layout, MapDecoderLayout, MapDecoderTape, MlpLayout, MlpTape,
     NormLinearLayout, NormLinearTape, encoder_from_burn, encoder_to_burn, map_decoder_from_burn,
     map_decoder_to_burn, mlp_from_burn, mlp_to_burn, norm_linear_from_burn, norm_linear_to_burn,
+    sigmoid,
 };
 use mm_nn::{MlpConfig, OptimizerConfig};
 use rand::Rng;
@@ -89,10 +90,6 @@ impl Losses {
             posterior: None,
         }
     }
-}
-
-fn sigmoid(v: f32) -> f32 {
-    1.0 / (1.0 + (-v).exp())
 }
 
 /// `log(1 + e^x)`, stably.

@@ -10,7 +10,9 @@
 use burn::module::Param;
 use burn::nn::{LayerNorm, Linear};
 use burn::tensor::Tensor;
-use mm_nn::cpu::{EncoderLayout, EncoderTape, Layout, MapDecoderCpu, encoder_from_burn, matmul};
+use mm_nn::cpu::{
+    EncoderLayout, EncoderTape, Layout, MapDecoderCpu, encoder_from_burn, matmul, sigmoid, silu,
+};
 use mm_nn::{Mlp, TwoHot};
 
 use crate::model::RssmNet;
@@ -86,14 +88,6 @@ impl Norm {
             }
         }
     }
-}
-
-fn silu(v: f32) -> f32 {
-    v / (1.0 + (-v).exp())
-}
-
-fn sigmoid(v: f32) -> f32 {
-    1.0 / (1.0 + (-v).exp())
 }
 
 /// An `mm_nn::Mlp` with LayerNorm and SiLU after every hidden layer.

@@ -2,7 +2,7 @@
 
 use mm_nn::cpu::{
     Adam, EncoderLayout, EncoderTape, Ensemble, Layout, NormedHead, NormedMlpLayout, NormedMlpTape,
-    polyak_flat,
+    polyak_flat, sigmoid,
 };
 use mm_nn::{ClipNorm, LrSchedule, OptimizerConfig, TwoHot};
 use rand::seq::index::sample;
@@ -225,10 +225,6 @@ fn softmax(logits: &[f32], out: &mut [f32]) {
         total += *o;
     }
     out.iter_mut().for_each(|o| *o /= total);
-}
-
-fn sigmoid(x: f32) -> f32 {
-    1.0 / (1.0 + (-x).exp())
 }
 
 /// The reference's percentile with linear interpolation (`RunningScale`).

@@ -17,7 +17,7 @@ use std::ops::Range;
 
 use rayon::prelude::*;
 
-use super::convert::values;
+use super::convert::map_decoder_from_burn;
 use super::gemm::matmul;
 use super::mlp::{LinearSlots, NormSlots, act, act_grad, norm_backward, norm_forward};
 use super::{Layout, expect_at_least, expect_len};
@@ -27,41 +27,6 @@ use crate::{Activation, MapDecoder, MapDecoderConfig, Result};
 /// Rows decoded together: each chunk's columns (`c1 * 16` x `rows * b * b`)
 /// stay in cache.
 const CHUNK: usize = 8;
-
-/// One 4x4 stride-2 padding-1 transposed convolution.
-#[derive(Debug, Clone)]
-struct Deconv {
-    /// `[c_in, c_out * k * k]` (burn's `[c_in, c_out, k, k]`).
-    w: Vec<f32>,
-    b: Vec<f32>,
-    c_in: usize,
-    c_out: usize,
-}
-
-impl Deconv {
-    /// `x` `[c_in, rows, side, side]` -> `out` `[c_out, rows, 2 side, 2
-    /// side]`; `cols` is scratch.
-    fn forward(
-        &self,
-        x: &[f32],
-        rows: usize,
-        side: usize,
-        cols: &mut Vec<f32>,
-        out: &mut Vec<f32>,
-    ) {
-        out.resize(self.c_out * rows * 4 * side * side, 0.0);
-        deconv_forward(
-            &self.w,
-            &self.b,
-            [self.c_in, self.c_out],
-            x,
-            rows,
-            side,
-            cols,
-            out,
-        );
-    }
-}
 
 /// One 4x4 stride-2 padding-1 transposed convolution with weights `w`
 /// `[c_in, c_out * k * k]` and bias `b` `[c_out]`: `x` `[c_in, rows, side,
@@ -171,7 +136,7 @@ fn deconv_backward(
     matmul(dx, w, cols, [c_in, m, p_in], false, false, false, true);
 }
 
-/// Scratch of one chunk.
+/// Scratch of one inference chunk.
 #[derive(Debug, Default)]
 struct Buffers {
     x: Vec<f32>,
@@ -180,141 +145,110 @@ struct Buffers {
     cols: Vec<f32>,
 }
 
-thread_local! {
-    static BUFFERS: std::cell::RefCell<Buffers> = std::cell::RefCell::default();
-    static DENSE: std::cell::RefCell<Vec<f32>> = std::cell::RefCell::default();
+/// Scratch of an inference pass's dense layer and LayerNorm (all rows).
+#[derive(Debug, Default)]
+struct DenseBuffers {
+    pre: Vec<f32>,
+    normed: Vec<f32>,
+    rstd: Vec<f32>,
 }
 
-/// [`MapDecoder`](crate::MapDecoder)'s parameters, copied out, and its
-/// forward pass.
+thread_local! {
+    static BUFFERS: std::cell::RefCell<Buffers> = std::cell::RefCell::default();
+    static DENSE: std::cell::RefCell<DenseBuffers> = std::cell::RefCell::default();
+}
+
+/// [`MapDecoder`](crate::MapDecoder)'s parameters, copied out into a
+/// [`MapDecoderLayout`], and its forward pass for inference (chunks of
+/// rows on rayon's threads).
 #[derive(Debug, Clone)]
 pub struct MapDecoderCpu {
-    dense_w: Vec<f32>,
-    dense_b: Vec<f32>,
-    gamma: Vec<f32>,
-    beta: Vec<f32>,
-    deconvs: [Deconv; 2],
-    input: usize,
-    side: usize,
-    base: usize,
-    crop: usize,
+    layout: MapDecoderLayout,
+    params: Vec<f32>,
 }
 
 impl MapDecoderCpu {
-    /// A copy of `decoder`'s parameters.
+    /// A copy of `decoder`'s parameters. Refused: a decoder whose
+    /// transposed convolutions are not two 4x4, stride-2, padding-1 ones,
+    /// or whose grid does not follow from its sizes.
     pub fn from_burn(decoder: &MapDecoder) -> Result<Self> {
-        let [input, _] = decoder.dense.weight.val().dims();
-        let deconv = |i: usize| -> Result<Deconv> {
-            let d = decoder.deconvs.get(i).ok_or_else(|| {
-                crate::Error::Config(format!("map decoder: transposed convolution {i} missing"))
-            })?;
-            let [c_in, c_out, kh, kw] = d.weight.val().dims();
+        let config_err = |m: String| crate::Error::Config(format!("map decoder: {m}"));
+        if decoder.deconvs.len() != 2 {
+            return Err(config_err(format!(
+                "{} transposed convolutions, expected 2",
+                decoder.deconvs.len()
+            )));
+        }
+        let mut channels = [0; 2];
+        for (i, d) in decoder.deconvs.iter().enumerate() {
+            let [c_in, _, kh, kw] = d.weight.val().dims();
             if [kh, kw] != [DECONV_KERNEL; 2] || d.stride != [2, 2] || d.padding != [1, 1] {
-                return Err(crate::Error::Config(format!(
-                    "map decoder: transposed convolution {i} is not 4x4, stride 2, padding 1"
+                return Err(config_err(format!(
+                    "transposed convolution {i} is not 4x4, stride 2, padding 1"
                 )));
             }
-            Ok(Deconv {
-                w: values(&d.weight),
-                b: d.bias.as_ref().map_or_else(|| vec![0.0; c_out], values),
-                c_in,
-                c_out,
-            })
-        };
-        let gamma = values(&decoder.norm.gamma);
-        Ok(Self {
-            dense_w: values(&decoder.dense.weight),
-            dense_b: decoder
-                .dense
-                .bias
-                .as_ref()
-                .map_or_else(|| vec![0.0; gamma.len()], values),
-            beta: decoder
-                .norm
-                .beta
-                .as_ref()
-                .map_or_else(|| vec![0.0; gamma.len()], values),
-            gamma,
-            deconvs: [deconv(0)?, deconv(1)?],
+            channels[i] = c_in;
+        }
+        let [input, _] = decoder.dense.weight.val().dims();
+        let config = MapDecoderConfig {
             input,
-            side: decoder.map_side,
-            base: decoder.base_side,
-            crop: decoder.crop,
-        })
+            map_side: decoder.map_side,
+            channels,
+        };
+        let mut slots = Layout::default();
+        let layout = MapDecoderLayout::new(&config, "map_decoder", &mut slots)?;
+        if (layout.base, layout.crop) != (decoder.base_side, decoder.crop) {
+            return Err(config_err(format!(
+                "base grid {} cropped by {} for a {} x {} map, expected {} and {}",
+                decoder.base_side,
+                decoder.crop,
+                decoder.map_side,
+                decoder.map_side,
+                layout.base,
+                layout.crop
+            )));
+        }
+        let mut params = vec![0.0; slots.len];
+        map_decoder_from_burn(decoder, &layout, &mut params)?;
+        Ok(Self { layout, params })
     }
 
     /// Features in.
     pub fn input(&self) -> usize {
-        self.input
+        self.layout.input()
     }
 
     /// Logits `[rows, side * side]` of features `[rows, input]` into `out`
     /// (wrong lengths are a shape error).
     pub fn forward(&self, features: &[f32], rows: usize, out: &mut Vec<f32>) -> Result<()> {
-        expect_len("map decoder features", features.len(), rows * self.input)?;
-        let (b, s) = (self.base, self.side);
-        let grid = self.gamma.len();
-        // Dense layer, LayerNorm and SiLU over all rows at once (into this
-        // thread's buffer, given back at the end: no allocation once warm).
-        let mut dense = DENSE.with_borrow_mut(std::mem::take);
-        dense.clear();
-        for _ in 0..rows {
-            dense.extend_from_slice(&self.dense_b);
-        }
-        matmul(
-            &mut dense,
-            features,
-            &self.dense_w,
-            [rows, self.input, grid],
-            false,
-            false,
-            true,
-            false,
-        );
-        for row in dense.chunks_exact_mut(grid) {
-            let mean = row.iter().sum::<f32>() / grid as f32;
-            let var = row.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / grid as f32;
-            let inv = 1.0 / (var + 1e-5).sqrt();
-            for ((v, g), be) in row.iter_mut().zip(&self.gamma).zip(&self.beta) {
-                let y = (*v - mean) * inv * g + be;
-                *v = act(Activation::Silu, y);
+        self.layout.infer(&self.params, features, rows, out)
+    }
+}
+
+/// `src` `[r, c, plane]` (rows of the dense layer's output) into `dst`
+/// `[c, r, plane]` through SiLU: the transposed convolutions' channel-major
+/// input.
+fn silu_channel_major(src: &[f32], r: usize, c: usize, plane: usize, dst: &mut [f32]) {
+    let grid = c * plane;
+    for (row, src) in src.chunks_exact(grid).take(r).enumerate() {
+        for ch in 0..c {
+            for (d, &v) in dst[(ch * r + row) * plane..][..plane]
+                .iter_mut()
+                .zip(&src[ch * plane..][..plane])
+            {
+                *d = act(Activation::Silu, v);
             }
         }
-        out.resize(rows * s * s, 0.0);
-        let c0 = self.deconvs[0].c_in;
-        dense
-            .par_chunks(CHUNK * grid)
-            .zip(out.par_chunks_mut(CHUNK * s * s))
-            .for_each(|(dense, out)| {
-                BUFFERS.with_borrow_mut(|buf| {
-                    let r = dense.len() / grid;
-                    // [r, c0, b, b] -> [c0, r, b, b].
-                    buf.x.resize(grid * r, 0.0);
-                    let plane = b * b;
-                    for (row, src) in dense.chunks_exact(grid).enumerate() {
-                        for c in 0..c0 {
-                            buf.x[(c * r + row) * plane..][..plane]
-                                .copy_from_slice(&src[c * plane..][..plane]);
-                        }
-                    }
-                    let [d0, d1] = &self.deconvs;
-                    d0.forward(&buf.x, r, b, &mut buf.cols, &mut buf.mid);
-                    for v in &mut buf.mid {
-                        *v = act(Activation::Silu, *v);
-                    }
-                    d1.forward(&buf.mid, r, 2 * b, &mut buf.cols, &mut buf.top);
-                    // [1, r, 4b, 4b] -> crop -> [r, s, s].
-                    let (t, o) = (4 * b, self.crop);
-                    for (row, dst) in out.chunks_exact_mut(s * s).enumerate() {
-                        for y in 0..s {
-                            dst[y * s..][..s]
-                                .copy_from_slice(&buf.top[(row * t + y + o) * t + o..][..s]);
-                        }
-                    }
-                });
-            });
-        DENSE.with_borrow_mut(|d| *d = dense);
-        Ok(())
+    }
+}
+
+/// The last convolution's output `top` `[r, t, t]` cropped by `o` cells
+/// at the top and the left into `out` `[r, s, s]`.
+fn crop_into(top: &[f32], r: usize, t: usize, s: usize, o: usize, out: &mut [f32]) {
+    for (row, dst) in out.chunks_exact_mut(s * s).take(r).enumerate() {
+        for y in 0..s {
+            dst[y * s..][..s].copy_from_slice(&top[(row * t + y + o) * t + o..][..s]);
+        }
     }
 }
 
@@ -483,18 +417,13 @@ impl MapDecoderLayout {
         tape.x0.clear();
         tape.x0.resize(rows * grid, 0.0);
         for (r0, r) in Self::chunks(rows) {
-            let dst = &mut tape.x0[r0 * grid..][..r * grid];
-            for row in 0..r {
-                let src = &tape.pre[(r0 + row) * grid..][..grid];
-                for c in 0..c0 {
-                    for (d, &v) in dst[(c * r + row) * plane..][..plane]
-                        .iter_mut()
-                        .zip(&src[c * plane..][..plane])
-                    {
-                        *d = act(Activation::Silu, v);
-                    }
-                }
-            }
+            silu_channel_major(
+                &tape.pre[r0 * grid..][..r * grid],
+                r,
+                c0,
+                plane,
+                &mut tape.x0[r0 * grid..][..r * grid],
+            );
         }
         let mid_len = d0.c_out * 4 * plane;
         let top_side = 4 * b;
@@ -533,14 +462,81 @@ impl MapDecoderLayout {
                 &mut tape.top,
             );
             // [1, r, 4b, 4b] -> crop -> [r, s, s].
-            for row in 0..r {
-                let dst = &mut tape.out[(r0 + row) * s * s..][..s * s];
-                for y in 0..s {
-                    dst[y * s..][..s]
-                        .copy_from_slice(&tape.top[(row * top_side + y + o) * top_side + o..][..s]);
-                }
-            }
+            crop_into(
+                &tape.top,
+                r,
+                top_side,
+                s,
+                o,
+                &mut tape.out[r0 * s * s..][..r * s * s],
+            );
         }
+        Ok(())
+    }
+
+    /// Logits `[rows, side * side]` of `rows` rows of `features` into
+    /// `out`, keeping nothing for a backward pass: the dense layer and its
+    /// LayerNorm over all rows, then chunks of rows through the
+    /// transposed convolutions on rayon's threads, each writing its own
+    /// rows (the result does not depend on the thread count). Wrong
+    /// lengths are a shape error.
+    pub fn infer(
+        &self,
+        params: &[f32],
+        features: &[f32],
+        rows: usize,
+        out: &mut Vec<f32>,
+    ) -> Result<()> {
+        expect_len("map decoder features", features.len(), rows * self.input())?;
+        expect_at_least("map decoder parameters", params.len(), self.params_end())?;
+        let (b, s, o) = (self.base, self.side, self.crop);
+        let (grid, plane) = (self.norm.width, b * b);
+        let [d0, d1] = &self.deconvs;
+        // This thread's buffers, given back at the end: no allocation once
+        // warm.
+        let mut dense = DENSE.with_borrow_mut(std::mem::take);
+        self.dense.forward(params, features, rows, &mut dense.pre);
+        let DenseBuffers { pre, normed, rstd } = &mut dense;
+        norm_forward(&self.norm, params, pre, normed, rstd);
+        out.resize(rows * s * s, 0.0);
+        dense
+            .pre
+            .par_chunks(CHUNK * grid)
+            .zip(out.par_chunks_mut(CHUNK * s * s))
+            .for_each(|(pre, out)| {
+                BUFFERS.with_borrow_mut(|buf| {
+                    let r = pre.len() / grid;
+                    buf.x.resize(r * grid, 0.0);
+                    silu_channel_major(pre, r, d0.c_in, plane, &mut buf.x);
+                    buf.mid.resize(r * d0.c_out * 4 * plane, 0.0);
+                    deconv_forward(
+                        &params[d0.weight.clone()],
+                        &params[d0.bias.clone()],
+                        [d0.c_in, d0.c_out],
+                        &buf.x,
+                        r,
+                        b,
+                        &mut buf.cols,
+                        &mut buf.mid,
+                    );
+                    for v in &mut buf.mid {
+                        *v = act(Activation::Silu, *v);
+                    }
+                    buf.top.resize(r * 16 * plane, 0.0);
+                    deconv_forward(
+                        &params[d1.weight.clone()],
+                        &params[d1.bias.clone()],
+                        [d1.c_in, d1.c_out],
+                        &buf.mid,
+                        r,
+                        2 * b,
+                        &mut buf.cols,
+                        &mut buf.top,
+                    );
+                    crop_into(&buf.top, r, 4 * b, s, o, out);
+                });
+            });
+        DENSE.with_borrow_mut(|d| *d = dense);
         Ok(())
     }
 

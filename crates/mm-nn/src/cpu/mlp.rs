@@ -141,10 +141,20 @@ impl MlpTape {
     }
 }
 
+/// The logistic function `1 / (1 + e^-x)`.
+pub fn sigmoid(x: f32) -> f32 {
+    1.0 / (1.0 + (-x).exp())
+}
+
+/// SiLU, `x sigmoid(x)` (computed as `x / (1 + e^-x)`).
+pub fn silu(x: f32) -> f32 {
+    x / (1.0 + (-x).exp())
+}
+
 pub(crate) fn act(a: Activation, x: f32) -> f32 {
     match a {
         Activation::Relu => x.max(0.0),
-        Activation::Silu => x / (1.0 + (-x).exp()),
+        Activation::Silu => silu(x),
         Activation::Tanh => x.tanh(),
     }
 }
@@ -155,7 +165,7 @@ pub(crate) fn act_grad(a: Activation, x: f32, y: f32) -> f32 {
     match a {
         Activation::Relu => f32::from(u8::from(x > 0.0)),
         Activation::Silu => {
-            let s = 1.0 / (1.0 + (-x).exp());
+            let s = sigmoid(x);
             s * (1.0 + x * (1.0 - s))
         }
         Activation::Tanh => 1.0 - y * y,

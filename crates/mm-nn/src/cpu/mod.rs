@@ -42,7 +42,7 @@ pub use convert::{
 pub use decoder::{MapDecoderCpu, MapDecoderLayout, MapDecoderTape};
 pub use encoder::{EncoderLayout, EncoderTape};
 pub use gemm::matmul;
-pub use mlp::{MlpLayout, MlpTape, NormLinearLayout, NormLinearTape, mean_var};
+pub use mlp::{MlpLayout, MlpTape, NormLinearLayout, NormLinearTape, mean_var, sigmoid, silu};
 pub use normed::{Ensemble, NormedHead, NormedMlpLayout, NormedMlpTape, mish, mish_grad};
 pub use simnorm::{simnorm, simnorm_backward};
 
