@@ -132,12 +132,30 @@ fn seed_runs(c: &Common, scene: &str, method: &str, from: Option<&str>) -> Resul
             overrides: overrides.clone(),
             seed: run.first_seed + s,
             from: from.map(str::to_owned),
+            evaluates: r.config.method.evaluates.clone(),
         })
         .collect())
 }
 
+/// `runs` with the runs whose checkpoints they read added where missing
+/// (an evaluation variant's method; transfer adds its training runs
+/// itself), those first, each once, otherwise in order.
+fn with_sources(runs: Vec<RunSpec>) -> Vec<RunSpec> {
+    let mut out: Vec<RunSpec> = Vec::with_capacity(runs.len());
+    for r in runs.iter().filter(|r| r.source().is_none()).cloned().chain(
+        runs.iter()
+            .filter_map(RunSpec::source)
+            .chain(runs.iter().filter(|r| r.source().is_some()).cloned()),
+    ) {
+        if !out.contains(&r) {
+            out.push(r);
+        }
+    }
+    out
+}
+
 fn plan_and_run(c: &Common, name: &str, runs: Vec<RunSpec>) -> Result<ExitCode> {
-    let plan = Plan::new(&c.configs, &c.out, runs)?;
+    let plan = Plan::new(&c.configs, &c.out, with_sources(runs))?;
     let path = c.out.join("plans").join(format!("{name}.jsonl"));
     if let Some(done) = run_plan(&plan, &path, &c.exec)? {
         report_runs(&c.out, name, done)?;

@@ -248,7 +248,7 @@ fn status_line(episodes: u64, latest_tcr: Option<f64>) -> String {
 /// What a run's progress counts: environment steps for a run that
 /// trains, evaluation episodes for one that only evaluates.
 fn run_length(p: &PlannedRun, c: &mm_experiment::ExperimentConfig) -> (u64, &'static str) {
-    let trained = c.method.kind.is_learned() && p.run.from.is_none();
+    let trained = c.method.kind.is_learned() && p.run.source().is_none();
     if trained {
         (c.train.env_steps, "steps")
     } else {

@@ -85,10 +85,14 @@ pub fn execute(
         wall_s: None,
         selected_env_steps: None,
     };
-    // A transfer run checks its source before it marks its own folder.
+    // A run that evaluates another's checkpoints (a transfer run, an
+    // evaluation variant) checks its source before it marks its own folder.
     let source_dir = match run.source() {
         Some(source) => {
             let r = source.resolve(&planned.configs)?;
+            if let Some(variant) = run.variant_on_source_scene() {
+                crate::runs::check_evaluation_variant(&variant.resolve(&planned.configs)?, &r)?;
+            }
             let sdir = source.dir(&planned.out);
             match run_state(&sdir, &config_hash(&r))? {
                 RunState::Done(_) => {}
@@ -96,9 +100,10 @@ pub fn execute(
                     return Err(ConfigError::Run {
                         dir: sdir,
                         message: format!(
-                            "{} is not finished: train it first (`cargo xtask experiment {}`)",
+                            "{} is not finished: train it first (`cargo xtask experiment {} --method {}`)",
                             source.label(),
-                            source.scene
+                            source.scene,
+                            source.method
                         ),
                     });
                 }
@@ -106,7 +111,7 @@ pub fn execute(
             if !c.method.kind.is_learned() {
                 return Err(ConfigError::Run {
                     dir: sdir,
-                    message: format!("`{}` has no checkpoints to transfer", run.method),
+                    message: format!("`{}` has no checkpoints to evaluate", run.method),
                 });
             }
             Some(sdir)

@@ -35,7 +35,7 @@ pub const EVAL_PLANNER_KEYS: [&str; 17] = [
 ];
 
 /// Whether `--set` override `o` (`KEY=VALUE`) changes only the evaluation.
-fn evaluation_setting(o: &str) -> bool {
+pub(crate) fn evaluation_setting(o: &str) -> bool {
     let key = o.split('=').next().unwrap_or_default().trim();
     key.starts_with("eval.") || EVAL_PLANNER_KEYS.contains(&key)
 }
@@ -92,9 +92,9 @@ pub(crate) fn resolve_for_evaluation(
         return Err(refuse("the run has not finished".into()));
     }
     let spec = record.run;
-    if spec.from.is_some() {
+    if spec.source().is_some() {
         return Err(refuse(
-            "a transfer run: evaluate the run it was trained in".into(),
+            "a run that evaluates another run's networks (a transfer run or an evaluation variant): evaluate the run they were trained in".into(),
         ));
     }
     let resolved = spec.resolve(configs)?;

@@ -53,6 +53,10 @@ pub struct RunSpec {
     /// Transfer: the scene the checkpoints were trained on.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub from: Option<String>,
+    /// An evaluation variant (`method.evaluates` of its method file): the
+    /// method whose checkpoints it evaluates.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub evaluates: Option<String>,
 }
 
 impl RunSpec {
@@ -75,11 +79,32 @@ impl RunSpec {
         resolve(configs, &self.selection_on(&self.scene))
     }
 
-    /// The run whose checkpoints a transfer run evaluates (the same method,
-    /// profile, overrides and seed on the `from` scene).
+    /// The run whose checkpoints this one evaluates instead of training:
+    /// for a transfer run the same method, profile, overrides and seed on
+    /// the `from` scene; for an evaluation variant the method it evaluates
+    /// (on the `from` scene for a transferred variant).
     pub fn source(&self) -> Option<RunSpec> {
-        self.from.as_ref().map(|from| RunSpec {
-            scene: from.clone(),
+        if self.from.is_none() && self.evaluates.is_none() {
+            return None;
+        }
+        Some(RunSpec {
+            scene: self.from.clone().unwrap_or_else(|| self.scene.clone()),
+            method: self
+                .evaluates
+                .clone()
+                .unwrap_or_else(|| self.method.clone()),
+            from: None,
+            evaluates: None,
+            ..self.clone()
+        })
+    }
+
+    /// For an evaluation variant, its own configuration on the scene its
+    /// source trained on (what [`check_evaluation_variant`] compares with
+    /// the source's).
+    pub fn variant_on_source_scene(&self) -> Option<RunSpec> {
+        self.evaluates.as_ref().map(|_| RunSpec {
+            scene: self.from.clone().unwrap_or_else(|| self.scene.clone()),
             from: None,
             ..self.clone()
         })
@@ -102,6 +127,84 @@ impl RunSpec {
                 self.scene, self.method, self.seed
             ),
             None => format!("{} / {} / seed {}", self.scene, self.method, self.seed),
+        }
+    }
+}
+
+/// Checks that an evaluation variant's configuration (`variant`, resolved
+/// on its source's scene) differs from that of the method it evaluates
+/// (`source`) only in evaluation settings, `eval.*` and the planner's
+/// evaluation keys, so that evaluating the source's networks is what
+/// training the variant would have given. Anything else that differs is
+/// an error naming the keys.
+pub fn check_evaluation_variant(variant: &ResolvedConfig, source: &ResolvedConfig) -> Result<()> {
+    let bad = |message: String| ConfigError::Invalid {
+        source_name: format!("configs/methods/{}.toml", variant.method),
+        key: "method.evaluates".into(),
+        message,
+    };
+    if variant.config.method.kind != source.config.method.kind {
+        return Err(bad(format!(
+            "`{}` is a {:?} method and `{}` a {:?} one: a variant evaluates networks of its own kind",
+            variant.method, variant.config.method.kind, source.method, source.config.method.kind
+        )));
+    }
+    if source.config.method.evaluates.is_some() {
+        return Err(bad(format!(
+            "`{}` is itself an evaluation variant: name the method that trains",
+            source.method
+        )));
+    }
+    let flat = |r: &ResolvedConfig| -> Result<std::collections::BTreeMap<String, toml::Value>> {
+        let value = toml::Value::try_from(&r.config)
+            .map_err(|e| bad(format!("cannot compare configurations: {e}")))?;
+        let mut out = std::collections::BTreeMap::new();
+        flatten("", &value, &mut out);
+        Ok(out)
+    };
+    let (v, s) = (flat(variant)?, flat(source)?);
+    let differing: Vec<&str> = v
+        .keys()
+        .chain(s.keys())
+        .map(String::as_str)
+        .filter(|k| *k != "method.evaluates" && v.get(*k) != s.get(*k))
+        .filter(|k| !crate::reevaluate::evaluation_setting(k))
+        .collect::<std::collections::BTreeSet<_>>()
+        .into_iter()
+        .collect();
+    if differing.is_empty() {
+        Ok(())
+    } else {
+        Err(bad(format!(
+            "`{}` evaluates `{}`'s networks, so its configuration may differ from `{}`'s only in evaluation settings (eval.* and the planner's {}); it also differs in {}",
+            variant.method,
+            source.method,
+            source.method,
+            crate::reevaluate::EVAL_PLANNER_KEYS.join(", "),
+            differing.join(", ")
+        )))
+    }
+}
+
+/// `value`'s leaves under dotted keys (`planner.eval`); arrays are leaves.
+fn flatten(
+    prefix: &str,
+    value: &toml::Value,
+    out: &mut std::collections::BTreeMap<String, toml::Value>,
+) {
+    match value {
+        toml::Value::Table(t) => {
+            for (k, v) in t {
+                let key = if prefix.is_empty() {
+                    k.clone()
+                } else {
+                    format!("{prefix}.{k}")
+                };
+                flatten(&key, v, out);
+            }
+        }
+        other => {
+            out.insert(prefix.to_owned(), other.clone());
         }
     }
 }
@@ -605,11 +708,11 @@ impl Plan {
     }
 
     /// The order a plan executes in when its runs go in parallel: the
-    /// training runs, then the transfer runs that read their checkpoints
-    /// (indices into `runs`, in plan order).
+    /// training runs, then the runs that read their checkpoints (transfer
+    /// runs and evaluation variants; indices into `runs`, in plan order).
     pub fn waves(&self) -> Vec<Vec<usize>> {
         let (train, transfer): (Vec<usize>, Vec<usize>) =
-            (0..self.runs.len()).partition(|&i| self.runs[i].run.from.is_none());
+            (0..self.runs.len()).partition(|&i| self.runs[i].run.source().is_none());
         [train, transfer]
             .into_iter()
             .filter(|w| !w.is_empty())
@@ -722,6 +825,7 @@ mod tests {
             overrides: vec![],
             seed,
             from: None,
+            evaluates: None,
         }
     }
 
@@ -740,6 +844,44 @@ mod tests {
         );
         assert_eq!(t.label(), "cross-room -> home-scene / ours / seed 2");
         assert_eq!(t.source(), Some(s));
+    }
+
+    #[test]
+    fn an_evaluation_variant_reads_its_methods_run_and_may_differ_only_in_evaluation() {
+        let v = RunSpec {
+            evaluates: Some("ours".into()),
+            ..spec("ours-no-mpfp-eval", 1)
+        };
+        assert_eq!(v.source(), Some(spec("ours", 1)));
+        assert_eq!(
+            v.dir(Path::new("r")),
+            Path::new("r/cross-room/ours-no-mpfp-eval/seed-1")
+        );
+        let t = RunSpec {
+            scene: "home-scene".into(),
+            from: Some("cross-room".into()),
+            ..v.clone()
+        };
+        assert_eq!(t.source(), Some(spec("ours", 1)));
+        assert_eq!(t.variant_on_source_scene(), Some(v.clone()));
+        let resolve = |s: &RunSpec| s.resolve(&configs()).expect("resolve");
+        let ours = resolve(&spec("ours", 1));
+        check_evaluation_variant(&resolve(&v), &ours).expect("differs in planner.eval only");
+        let mut planned_fewer = v.clone();
+        planned_fewer.overrides.push("planner.candidates=8".into());
+        planned_fewer.overrides.push("eval.episodes=7".into());
+        check_evaluation_variant(&resolve(&planned_fewer), &ours).expect("evaluation settings");
+        let mut trained_otherwise = v.clone();
+        trained_otherwise.overrides.push("rssm.lr=0.001".into());
+        trained_otherwise.overrides.push("sac.batch_size=16".into());
+        let err = check_evaluation_variant(&resolve(&trained_otherwise), &ours)
+            .expect_err("training differs")
+            .to_string();
+        assert!(err.contains("rssm.lr, sac.batch_size"), "{err}");
+        let err = check_evaluation_variant(&resolve(&v), &resolve(&spec("n2m2", 1)))
+            .expect_err("another kind")
+            .to_string();
+        assert!(err.contains("of its own kind"), "{err}");
     }
 
     #[test]

@@ -270,6 +270,7 @@ fn a_finished_run_is_evaluated_again_under_other_settings_and_bad_requests_are_r
         overrides: vec!["eval.episodes=3".into(), "env.frame_skip.max=3".into()],
         seed: 0,
         from: None,
+        evaluates: None,
     };
     let plan = Plan::new(&configs(), out.path(), vec![spec]).unwrap();
     let planned = &plan.runs[0];
@@ -340,6 +341,7 @@ fn plan_check_rolls_the_candidates_out_in_the_simulator_and_refuses_what_does_no
         ],
         seed: 0,
         from: None,
+        evaluates: None,
     };
     let plan = Plan::new(&configs(), out.path(), vec![spec("ours"), spec("n2m2")]).unwrap();
     for planned in &plan.runs {
@@ -376,4 +378,81 @@ fn plan_check_rolls_the_candidates_out_in_the_simulator_and_refuses_what_does_no
         .unwrap_err()
         .to_string();
     assert!(err.contains("does not plan"), "{err}");
+}
+
+/// `ours-no-mpfp-eval` (`method.evaluates = "ours"`) trains nothing: it
+/// evaluates `ours`'s networks of the same seed without planning, exactly
+/// what evaluating that run again with `planner.eval=false` gives; before
+/// `ours` has trained, or when its configuration differs from `ours`'s in
+/// anything but evaluation settings, it is refused with the reason.
+#[test]
+fn an_evaluation_variant_evaluates_its_methods_networks_and_refuses_a_different_training() {
+    use mm_experiment::{Plan, RunSpec, execute, reevaluate_run, runs::load_run};
+    let out = tempfile::tempdir().unwrap();
+    let spec = |method: &str, evaluates: Option<&str>| RunSpec {
+        scene: "cross-room".into(),
+        method: method.into(),
+        profile: "smoke".into(),
+        overrides: vec![
+            "eval.episodes=2".into(),
+            "train.env_steps=600".into(),
+            "train.eval_every=600".into(),
+            "train.eval_episodes=1".into(),
+            "run.seeds=1".into(),
+        ],
+        seed: 0,
+        from: None,
+        evaluates: evaluates.map(str::to_owned),
+    };
+    let variant = spec("ours-no-mpfp-eval", Some("ours"));
+    assert_eq!(variant.source(), Some(spec("ours", None)));
+
+    // A variant whose method file trains otherwise than `ours` (here:
+    // `ours-no-mpfp-eval` with another target rate): refused, naming the
+    // key. (`--set` overrides apply to the variant and its source alike.)
+    let copy = tempfile::tempdir().unwrap();
+    for kind in ["scenes", "methods", "profiles"] {
+        std::fs::create_dir_all(copy.path().join(kind)).unwrap();
+        for e in std::fs::read_dir(configs().join(kind)).unwrap() {
+            let p = e.unwrap().path();
+            std::fs::copy(&p, copy.path().join(kind).join(p.file_name().unwrap())).unwrap();
+        }
+    }
+    let text = std::fs::read_to_string(configs().join("methods/ours-no-mpfp-eval.toml")).unwrap();
+    std::fs::write(
+        copy.path().join("methods/ours-other-tau.toml"),
+        format!("{text}\n[sac]\ntau = 0.1\n"),
+    )
+    .unwrap();
+    let other = spec("ours-other-tau", Some("ours"));
+    let plan = Plan::new(copy.path(), out.path(), vec![other]).unwrap();
+    let err = execute(&plan.runs[0], None, &mut |_| {}, &|| {})
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("sac.tau") && err.contains("evaluates `ours`"),
+        "{err}"
+    );
+
+    let plan = Plan::new(&configs(), out.path(), vec![variant, spec("ours", None)]).unwrap();
+    assert_eq!(plan.waves(), vec![vec![1], vec![0]]);
+    let err = execute(&plan.runs[0], None, &mut |_| {}, &|| {})
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("is not finished"), "{err}");
+    execute(&plan.runs[1], None, &mut |_| {}, &|| {}).unwrap();
+    execute(&plan.runs[0], None, &mut |_| {}, &|| {}).unwrap();
+    let got = load_run(&plan.runs[0].dir()).unwrap();
+    let want = reevaluate_run(
+        &configs(),
+        &plan.runs[1].dir(),
+        &["planner.eval=false".into()],
+    )
+    .unwrap();
+    assert_eq!(got.episodes.len(), 2);
+    assert_eq!(got.episodes, want.episodes);
+    assert!(
+        !plan.runs[0].dir().join("sac.safetensors").exists(),
+        "the variant trained networks of its own"
+    );
 }

@@ -248,6 +248,20 @@ pub fn resolve(root: &Path, selection: &Selection) -> Result<ResolvedConfig> {
         config = check(&source_name, &merged)?;
         sources.push(source_name);
     }
+    if let Some(other) = &config.method.evaluates {
+        let bad = |message: String| ConfigError::Invalid {
+            source_name: sources.join(" + "),
+            key: "method.evaluates".into(),
+            message,
+        };
+        if *other == selection.method {
+            return Err(bad(format!(
+                "`{other}` names the method itself: an evaluation variant evaluates another method's networks"
+            )));
+        }
+        layer_path(root, "method", "methods", other)
+            .map_err(|e| bad(format!("the method it evaluates: {e}")))?;
+    }
     Ok(ResolvedConfig {
         scene: selection.scene.clone(),
         method: selection.method.clone(),
@@ -331,6 +345,37 @@ mod tests {
         let msg = e.to_string();
         assert_eq!(msg.lines().count(), 1, "one line: {msg}");
         msg
+    }
+
+    #[test]
+    fn an_evaluation_variant_names_another_existing_method() {
+        let dir = root();
+        for (name, evaluates) in [("self", "self"), ("dangling", "nowhere"), ("fine", "ours")] {
+            std::fs::write(
+                dir.path().join(format!("methods/{name}.toml")),
+                format!("[method]\nkind = \"ours\"\nevaluates = \"{evaluates}\"\n"),
+            )
+            .expect("write");
+        }
+        let sel = |method: &str| Selection {
+            scene: "cross-room".into(),
+            method: method.into(),
+            profile: "smoke".into(),
+            overrides: vec![],
+        };
+        let err = resolve(dir.path(), &sel("self"))
+            .expect_err("refused")
+            .to_string();
+        assert!(err.contains("names the method itself"), "{err}");
+        let err = resolve(dir.path(), &sel("dangling"))
+            .expect_err("refused")
+            .to_string();
+        assert!(
+            err.contains("method.evaluates") && err.contains("nowhere"),
+            "{err}"
+        );
+        let ok = resolve(dir.path(), &sel("fine")).expect("resolves");
+        assert_eq!(ok.config.method.evaluates.as_deref(), Some("ours"));
     }
 
     #[test]

@@ -232,6 +232,15 @@ impl MethodKind {
 pub struct MethodConfig {
     /// The algorithm.
     pub kind: MethodKind,
+    /// An evaluation variant: the method (a `configs/methods` name) whose
+    /// networks this one evaluates, on the same scene, profile and seed,
+    /// instead of training its own. Its configuration may differ from that
+    /// method's only in evaluation settings (`eval.*` and the planner's
+    /// evaluation keys), which is checked before it runs, so the variant
+    /// and its method are compared on the same networks. `ours-no-mpfp-eval`
+    /// evaluates `ours`'s networks without planning.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub evaluates: Option<String>,
 }
 
 /// Training budget.
