@@ -139,14 +139,14 @@ fn seed_runs(c: &Common, scene: &str, method: &str, from: Option<&str>) -> Resul
 
 /// `runs` with the runs whose checkpoints they read added where missing
 /// (an evaluation variant's method; transfer adds its training runs
-/// itself), those first, each once, otherwise in order.
+/// itself): the runs that train, then the sources not among them, then
+/// the runs that read checkpoints, each once, otherwise in order.
 fn with_sources(runs: Vec<RunSpec>) -> Vec<RunSpec> {
-    let mut out: Vec<RunSpec> = Vec::with_capacity(runs.len());
-    for r in runs.iter().filter(|r| r.source().is_none()).cloned().chain(
-        runs.iter()
-            .filter_map(RunSpec::source)
-            .chain(runs.iter().filter(|r| r.source().is_some()).cloned()),
-    ) {
+    let (readers, trainers): (Vec<RunSpec>, Vec<RunSpec>) =
+        runs.into_iter().partition(|r| r.source().is_some());
+    let sources: Vec<RunSpec> = readers.iter().filter_map(RunSpec::source).collect();
+    let mut out: Vec<RunSpec> = Vec::with_capacity(trainers.len() + readers.len());
+    for r in trainers.into_iter().chain(sources).chain(readers) {
         if !out.contains(&r) {
             out.push(r);
         }

@@ -88,7 +88,7 @@ impl RunSpec {
             return None;
         }
         Some(RunSpec {
-            scene: self.from.clone().unwrap_or_else(|| self.scene.clone()),
+            scene: self.source_scene(),
             method: self
                 .evaluates
                 .clone()
@@ -104,10 +104,15 @@ impl RunSpec {
     /// the source's).
     pub fn variant_on_source_scene(&self) -> Option<RunSpec> {
         self.evaluates.as_ref().map(|_| RunSpec {
-            scene: self.from.clone().unwrap_or_else(|| self.scene.clone()),
+            scene: self.source_scene(),
             from: None,
             ..self.clone()
         })
+    }
+
+    /// The scene the networks this run uses are trained on.
+    fn source_scene(&self) -> String {
+        self.from.clone().unwrap_or_else(|| self.scene.clone())
     }
 
     /// The run's folder under `out`.

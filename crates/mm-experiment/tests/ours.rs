@@ -326,23 +326,9 @@ fn a_finished_run_is_evaluated_again_under_other_settings_and_bad_requests_are_r
 
 #[test]
 fn plan_check_rolls_the_candidates_out_in_the_simulator_and_refuses_what_does_not_plan() {
-    use mm_experiment::{Plan, PlanCheckBudget, RunSpec, execute, plan_check};
+    use mm_experiment::{Plan, PlanCheckBudget, execute, plan_check};
     let out = tempfile::tempdir().unwrap();
-    let spec = |method: &str| RunSpec {
-        scene: "cross-room".into(),
-        method: method.into(),
-        profile: "smoke".into(),
-        overrides: vec![
-            "eval.episodes=1".into(),
-            "train.env_steps=600".into(),
-            "train.eval_every=600".into(),
-            "train.eval_episodes=1".into(),
-            "run.seeds=1".into(),
-        ],
-        seed: 0,
-        from: None,
-        evaluates: None,
-    };
+    let spec = |method: &str| smoke_spec(method, None, 1);
     let plan = Plan::new(&configs(), out.path(), vec![spec("ours"), spec("n2m2")]).unwrap();
     for planned in &plan.runs {
         execute(planned, None, &mut |_| {}, &|| {}).unwrap();
@@ -387,23 +373,9 @@ fn plan_check_rolls_the_candidates_out_in_the_simulator_and_refuses_what_does_no
 /// anything but evaluation settings, it is refused with the reason.
 #[test]
 fn an_evaluation_variant_evaluates_its_methods_networks_and_refuses_a_different_training() {
-    use mm_experiment::{Plan, RunSpec, execute, reevaluate_run, runs::load_run};
+    use mm_experiment::{Plan, execute, reevaluate_run, runs::load_run};
     let out = tempfile::tempdir().unwrap();
-    let spec = |method: &str, evaluates: Option<&str>| RunSpec {
-        scene: "cross-room".into(),
-        method: method.into(),
-        profile: "smoke".into(),
-        overrides: vec![
-            "eval.episodes=2".into(),
-            "train.env_steps=600".into(),
-            "train.eval_every=600".into(),
-            "train.eval_episodes=1".into(),
-            "run.seeds=1".into(),
-        ],
-        seed: 0,
-        from: None,
-        evaluates: evaluates.map(str::to_owned),
-    };
+    let spec = |method: &str, evaluates: Option<&str>| smoke_spec(method, evaluates, 2);
     let variant = spec("ours-no-mpfp-eval", Some("ours"));
     assert_eq!(variant.source(), Some(spec("ours", None)));
 
@@ -455,4 +427,28 @@ fn an_evaluation_variant_evaluates_its_methods_networks_and_refuses_a_different_
         !plan.runs[0].dir().join("sac.safetensors").exists(),
         "the variant trained networks of its own"
     );
+}
+
+/// Seed 0 of `method` on cross-room at the smoke profile, trained 600
+/// steps with one curve point, tested on `test_episodes` episodes.
+fn smoke_spec(
+    method: &str,
+    evaluates: Option<&str>,
+    test_episodes: usize,
+) -> mm_experiment::RunSpec {
+    mm_experiment::RunSpec {
+        scene: "cross-room".into(),
+        method: method.into(),
+        profile: "smoke".into(),
+        overrides: vec![
+            format!("eval.episodes={test_episodes}"),
+            "train.env_steps=600".into(),
+            "train.eval_every=600".into(),
+            "train.eval_episodes=1".into(),
+            "run.seeds=1".into(),
+        ],
+        seed: 0,
+        from: None,
+        evaluates: evaluates.map(str::to_owned),
+    }
 }

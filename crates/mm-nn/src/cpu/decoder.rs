@@ -262,6 +262,60 @@ pub(crate) struct DeconvSlots {
     pub(crate) c_out: usize,
 }
 
+impl DeconvSlots {
+    /// [`deconv_forward`] with this convolution's weights and bias in
+    /// `params`.
+    fn forward(
+        &self,
+        params: &[f32],
+        x: &[f32],
+        rows: usize,
+        side: usize,
+        cols: &mut Vec<f32>,
+        out: &mut [f32],
+    ) {
+        deconv_forward(
+            &params[self.weight.clone()],
+            &params[self.bias.clone()],
+            [self.c_in, self.c_out],
+            x,
+            rows,
+            side,
+            cols,
+            out,
+        );
+    }
+
+    /// [`deconv_backward`] with this convolution's weights in `params`,
+    /// its gradients added into their slots of `grads`.
+    #[allow(clippy::too_many_arguments)]
+    fn backward(
+        &self,
+        params: &[f32],
+        grads: &mut [f32],
+        x: &[f32],
+        rows: usize,
+        side: usize,
+        dout: &[f32],
+        cols: &mut Vec<f32>,
+        dx: &mut Vec<f32>,
+    ) {
+        let (dw, db) = split_weight_bias(grads, self);
+        deconv_backward(
+            &params[self.weight.clone()],
+            [self.c_in, self.c_out],
+            x,
+            rows,
+            side,
+            dout,
+            cols,
+            dw,
+            db,
+            dx,
+        );
+    }
+}
+
 /// Rows a training pass takes through the transposed convolutions
 /// together: each chunk's columns (`c1 * 16` x `rows * b * b`) stay near
 /// the cache, and the chunks run one after the other, so the weights'
@@ -434,10 +488,8 @@ impl MapDecoderLayout {
         tape.out.clear();
         tape.out.resize(rows * s * s, 0.0);
         for (r0, r) in Self::chunks(rows) {
-            deconv_forward(
-                &params[d0.weight.clone()],
-                &params[d0.bias.clone()],
-                [d0.c_in, d0.c_out],
+            d0.forward(
+                params,
                 &tape.x0[r0 * grid..][..r * grid],
                 r,
                 b,
@@ -451,10 +503,8 @@ impl MapDecoderLayout {
                 *m = act(Activation::Silu, v);
             }
             tape.top.resize(r * top_side * top_side, 0.0);
-            deconv_forward(
-                &params[d1.weight.clone()],
-                &params[d1.bias.clone()],
-                [d1.c_in, d1.c_out],
+            d1.forward(
+                params,
                 &tape.mid[r0 * mid_len..][..r * mid_len],
                 r,
                 2 * b,
@@ -509,30 +559,12 @@ impl MapDecoderLayout {
                     buf.x.resize(r * grid, 0.0);
                     silu_channel_major(pre, r, d0.c_in, plane, &mut buf.x);
                     buf.mid.resize(r * d0.c_out * 4 * plane, 0.0);
-                    deconv_forward(
-                        &params[d0.weight.clone()],
-                        &params[d0.bias.clone()],
-                        [d0.c_in, d0.c_out],
-                        &buf.x,
-                        r,
-                        b,
-                        &mut buf.cols,
-                        &mut buf.mid,
-                    );
+                    d0.forward(params, &buf.x, r, b, &mut buf.cols, &mut buf.mid);
                     for v in &mut buf.mid {
                         *v = act(Activation::Silu, *v);
                     }
                     buf.top.resize(r * 16 * plane, 0.0);
-                    deconv_forward(
-                        &params[d1.weight.clone()],
-                        &params[d1.bias.clone()],
-                        [d1.c_in, d1.c_out],
-                        &buf.mid,
-                        r,
-                        2 * b,
-                        &mut buf.cols,
-                        &mut buf.top,
-                    );
+                    d1.forward(params, &buf.mid, r, 2 * b, &mut buf.cols, &mut buf.top);
                     crop_into(&buf.top, r, 4 * b, s, o, out);
                 });
             });
@@ -585,17 +617,14 @@ impl MapDecoderLayout {
                         .copy_from_slice(&src[y * s..][..s]);
                 }
             }
-            let (dw1, db1) = split_weight_bias(grads, d1);
-            deconv_backward(
-                &params[d1.weight.clone()],
-                [d1.c_in, d1.c_out],
+            d1.backward(
+                params,
+                grads,
                 &tape.mid[r0 * mid_len..][..r * mid_len],
                 r,
                 2 * b,
                 &top,
                 &mut tape.cols,
-                dw1,
-                db1,
                 &mut dmid,
             );
             for (d, &v) in dmid
@@ -604,17 +633,14 @@ impl MapDecoderLayout {
             {
                 *d *= act_grad(Activation::Silu, v, 0.0);
             }
-            let (dw0, db0) = split_weight_bias(grads, d0);
-            deconv_backward(
-                &params[d0.weight.clone()],
-                [d0.c_in, d0.c_out],
+            d0.backward(
+                params,
+                grads,
                 &tape.x0[r0 * grid..][..r * grid],
                 r,
                 b,
                 &dmid,
                 &mut tape.cols,
-                dw0,
-                db0,
                 &mut dx0,
             );
             // [c0, r, b, b] -> [r, c0, b, b], through SiLU.
