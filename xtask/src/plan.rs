@@ -448,6 +448,12 @@ pub(crate) struct RunArgs {
     /// JOB_COMPLETION_INDEX.
     #[arg(long)]
     index: Option<usize>,
+    /// Count the index within this wave of the plan (0: the training runs,
+    /// 1: the runs that read their checkpoints) instead of over the whole
+    /// plan: a scheduler runs each wave as its own array, the second after
+    /// the first (`xtask emit`).
+    #[arg(long)]
+    wave: Option<usize>,
     /// Resolve against this config folder instead of the plan's (a cluster
     /// node where the checkout lives elsewhere).
     #[arg(long)]
@@ -464,8 +470,16 @@ pub(crate) fn run(args: &RunArgs) -> Result<ExitCode> {
         (Some(i), _) | (None, Some(i)) => i,
         (None, None) => bail!(
             "which run? give --index I (0 to {}) or run as an array job (SLURM_ARRAY_TASK_ID, JOB_COMPLETION_INDEX)",
-            plan.runs.len() - 1
+            args.wave
+                .and_then(|w| plan.waves().get(w).map(Vec::len))
+                .unwrap_or(plan.runs.len())
+                .saturating_sub(1)
         ),
+    };
+    let index = match args.wave {
+        None => index,
+        Some(w) => wave_index(&plan, w, index)
+            .with_context(|| format!("in plan {}", args.plan.display()))?,
     };
     let mut p = plan.get(index, &args.plan)?.clone();
     if let Some(c) = &args.configs {
@@ -476,6 +490,30 @@ pub(crate) fn run(args: &RunArgs) -> Result<ExitCode> {
     }
     execute_one(&p, plan.runs.len())?;
     Ok(ExitCode::SUCCESS)
+}
+
+/// The plan index of the `i`-th run of wave `wave`, or an error naming
+/// the plan's waves and their sizes.
+fn wave_index(plan: &Plan, wave: usize, i: usize) -> Result<usize> {
+    let waves = plan.waves();
+    let Some(runs) = waves.get(wave) else {
+        bail!(
+            "wave {wave} is outside the plan (it has {} waves, of {} runs)",
+            waves.len(),
+            waves
+                .iter()
+                .map(|w| w.len().to_string())
+                .collect::<Vec<_>>()
+                .join(" and ")
+        );
+    };
+    runs.get(i).copied().with_context(|| {
+        format!(
+            "index {i} is outside wave {wave} (it has {} runs, indices 0 to {})",
+            runs.len(),
+            runs.len().saturating_sub(1)
+        )
+    })
 }
 
 #[derive(Debug, clap::Args)]
@@ -507,68 +545,185 @@ pub(crate) struct EmitArgs {
     hours: usize,
 }
 
-/// An sbatch script running plan `plan_path` as a job array, one task per
-/// planned run.
-pub(crate) fn slurm_script(plan: &Plan, plan_path: &Path, exe: &Path, a: &EmitArgs) -> String {
-    let n = plan.runs.len();
-    let throttle = if a.parallel > 0 {
-        format!("%{}", a.parallel)
+/// SLURM's array range of `n` tasks, with the `%N` throttle.
+fn slurm_array(n: usize, parallel: usize) -> String {
+    let throttle = if parallel > 0 {
+        format!("%{parallel}")
     } else {
         String::new()
     };
-    let out = plan.runs.first().map(|p| p.out.clone()).unwrap_or_default();
-    let stem = plan_path
+    format!("0-{}{throttle}", n.saturating_sub(1))
+}
+
+/// The stem of the plan's file name, for job names.
+fn plan_stem(plan_path: &Path) -> String {
+    plan_path
         .file_stem()
-        .map_or_else(|| "plan".into(), |s| s.to_string_lossy().into_owned());
-    format!(
+        .map_or_else(|| "plan".into(), |s| s.to_string_lossy().into_owned())
+}
+
+/// The files running plan `plan_path` on SLURM: an sbatch script at
+/// `script` that is a job array with one task per planned run, and for a
+/// plan of more than one wave (training runs, then the runs that read
+/// their checkpoints) a submission script beside it that submits each
+/// wave as an array of the script after the wave before it succeeded.
+pub(crate) fn slurm_files(
+    plan: &Plan,
+    plan_path: &Path,
+    exe: &Path,
+    a: &EmitArgs,
+    script: &Path,
+) -> Vec<(PathBuf, String)> {
+    let n = plan.runs.len();
+    let waves = plan.waves();
+    let out = plan.runs.first().map(|p| p.out.clone()).unwrap_or_default();
+    let stem = plan_stem(plan_path);
+    let submit = script.with_extension("submit.sh");
+    let (head, array, wave_arg) = if waves.len() <= 1 {
+        (
+            format!(
+                "# planned run ({n} runs). Each task runs exactly its run; a run already done\n\
+                 # is skipped, so resubmitting the script is safe. Submit with `sbatch {{this}}`."
+            ),
+            format!("#SBATCH --array={}\n", slurm_array(n, a.parallel)),
+            String::new(),
+        )
+    } else {
+        let sizes = waves
+            .iter()
+            .map(|w| w.len().to_string())
+            .collect::<Vec<_>>()
+            .join(" + ");
+        (
+            format!(
+                "# planned run ({n} runs in {} waves of {sizes}: the training runs, then the\n\
+                 # runs that read their checkpoints). The argument is the wave, the array\n\
+                 # task the run within it; a run already done is skipped, so resubmitting\n\
+                 # is safe. Submit with `bash {}`: each wave after the one\n\
+                 # before it succeeded (a reader started early would find its source\n\
+                 # unfinished).",
+                waves.len(),
+                submit.display()
+            ),
+            String::new(),
+            " --wave \"${1:?the wave (0, 1, ...): submit with the .submit.sh beside this script}\""
+                .to_owned(),
+        )
+    };
+    let job = format!(
         r#"#!/bin/bash
 # Written by `cargo xtask emit slurm --plan {plan}`: one array task per
-# planned run ({n} runs). Each task runs exactly its run; a run already done
-# is skipped, so resubmitting the script is safe. Submit with `sbatch {{this}}`.
+{head}
 #SBATCH --job-name=sg-mm-{stem}
-#SBATCH --array=0-{last}{throttle}
-#SBATCH --cpus-per-task={cpus}
+{array}#SBATCH --cpus-per-task={cpus}
 #SBATCH --mem={mem}G
 #SBATCH --time={hours}:00:00
 #SBATCH --output={out}/slurm/%A_%a.log
 set -euo pipefail
 export RAYON_NUM_THREADS="${{SLURM_CPUS_PER_TASK:-{cpus}}}"
-exec "${{XTASK:-{exe}}}" run --plan "{plan}"
+exec "${{XTASK:-{exe}}}" run --plan "{plan}"{wave_arg}
 "#,
         plan = plan_path.display(),
-        last = n.saturating_sub(1),
         cpus = a.cpus,
         mem = a.mem_gib,
         hours = a.hours,
         out = out.display(),
         exe = exe.display(),
-    )
+    );
+    let mut files = vec![(script.to_owned(), job)];
+    if waves.len() > 1 {
+        let mut text = format!(
+            "#!/bin/bash\n\
+             # Written by `cargo xtask emit slurm --plan {plan}`: submits the plan's\n\
+             # {w} waves, each an array of {script} after the wave before it\n\
+             # succeeded (afterok).\n\
+             set -euo pipefail\n\
+             script=\"${{SBATCH_SCRIPT:-{script}}}\"\n",
+            plan = plan_path.display(),
+            w = waves.len(),
+            script = script.display(),
+        );
+        for (w, runs) in waves.iter().enumerate() {
+            let after = if w == 0 {
+                String::new()
+            } else {
+                format!(" --dependency=afterok:${{wave{}%%;*}}", w - 1)
+            };
+            text.push_str(&format!(
+                "wave{w}=$(sbatch --parsable{after} --array={} \"$script\" {w})\n\
+                 echo \"wave {w} ({} runs): job $wave{w}\"\n",
+                slurm_array(runs.len(), a.parallel),
+                runs.len()
+            ));
+        }
+        files.push((submit, text));
+    }
+    files
 }
 
 /// A Kubernetes Indexed Job running plan `plan_path`, one completion per
 /// planned run; the output folder is a persistent volume claim mounted at
-/// the plan's output path.
-pub(crate) fn k8s_manifest(plan: &Plan, plan_path: &Path, a: &EmitArgs) -> String {
+/// the plan's output path. A plan of more than one wave (training runs,
+/// then the runs that read their checkpoints) is one Job per wave,
+/// labelled with its wave, to apply one after the other.
+pub(crate) fn k8s_manifest(plan: &Plan, plan_path: &Path, a: &EmitArgs, manifest: &Path) -> String {
     let n = plan.runs.len();
+    let waves = plan.waves();
     let out = plan.runs.first().map(|p| p.out.clone()).unwrap_or_default();
-    let stem = plan_path
-        .file_stem()
-        .map_or_else(|| "plan".into(), |s| s.to_string_lossy().into_owned())
+    let stem = plan_stem(plan_path)
         .to_lowercase()
         .replace(|c: char| !c.is_ascii_alphanumeric(), "-");
-    let parallelism = if a.parallel > 0 { a.parallel.min(n) } else { n };
-    format!(
-        r#"# Written by `cargo xtask emit k8s --plan {plan}`: an Indexed Job with one
-# completion per planned run ({n} runs); each pod runs exactly the run of its
-# JOB_COMPLETION_INDEX, and a run already done is skipped. The image must hold
-# `xtask` on its PATH and the plan's config folder; the plan and the runs live
-# on the volume claim `sg-mm-runs`, mounted at the plan's output folder.
-apiVersion: batch/v1
+    let mut text = format!(
+        "# Written by `cargo xtask emit k8s --plan {plan}`: an Indexed Job with one\n\
+         # completion per planned run ({n} runs); each pod runs exactly the run of its\n\
+         # JOB_COMPLETION_INDEX, and a run already done is skipped. The image must hold\n\
+         # `xtask` on its PATH and the plan's config folder; the plan and the runs live\n\
+         # on the volume claim `sg-mm-runs`, mounted at the plan's output folder.\n",
+        plan = plan_path.display(),
+    );
+    if waves.len() > 1 {
+        text.push_str(&format!(
+            "# The plan has {} waves (the training runs, then the runs that read their\n\
+             # checkpoints), one Job each: apply each after the one before it completed\n\
+             # (a reader started early would find its source unfinished):\n",
+            waves.len()
+        ));
+        for w in 0..waves.len() {
+            if w > 0 {
+                text.push_str(&format!(
+                    "#   kubectl wait --for=condition=complete --timeout=-1s job -l sg-mm/wave={}\n",
+                    w - 1
+                ));
+            }
+            text.push_str(&format!(
+                "#   kubectl apply -f {} -l sg-mm/wave={w}\n",
+                manifest.display()
+            ));
+        }
+    }
+    for (w, runs) in waves.iter().enumerate() {
+        let (name, wave_arg) = if waves.len() > 1 {
+            (
+                format!("sg-mm-{stem}-wave-{w}"),
+                format!(", \"--wave\", \"{w}\""),
+            )
+        } else {
+            (format!("sg-mm-{stem}"), String::new())
+        };
+        let m = runs.len();
+        let parallelism = if a.parallel > 0 { a.parallel.min(m) } else { m };
+        if w > 0 {
+            text.push_str("---\n");
+        }
+        text.push_str(&format!(
+            r#"apiVersion: batch/v1
 kind: Job
 metadata:
-  name: sg-mm-{stem}
+  name: {name}
+  labels:
+    sg-mm/wave: "{w}"
 spec:
-  completions: {n}
+  completions: {m}
   parallelism: {parallelism}
   completionMode: Indexed
   backoffLimitPerIndex: 2
@@ -578,7 +733,7 @@ spec:
       containers:
         - name: run
           image: {image}
-          command: ["xtask", "run", "--plan", "{plan}"]
+          command: ["xtask", "run", "--plan", "{plan}"{wave_arg}]
           env:
             - name: RAYON_NUM_THREADS
               value: "{cpus}"
@@ -596,32 +751,40 @@ spec:
           persistentVolumeClaim:
             claimName: sg-mm-runs
 "#,
-        plan = plan_path.display(),
-        image = a.image,
-        cpus = a.cpus,
-        mem = a.mem_gib,
-        out = out.display(),
-    )
+            plan = plan_path.display(),
+            image = a.image,
+            cpus = a.cpus,
+            mem = a.mem_gib,
+            out = out.display(),
+        ));
+    }
+    text
 }
 
 /// `xtask emit slurm|k8s --plan P`.
 pub(crate) fn emit(args: &EmitArgs) -> Result<ExitCode> {
     let plan = Plan::read(&args.plan)?;
     let plan_path = std::path::absolute(&args.plan)?;
-    let (text, ext) = match args.target.as_str() {
-        "slurm" => {
-            let exe = std::env::current_exe().context("finding this program")?;
-            (slurm_script(&plan, &plan_path, &exe, args), "sbatch")
-        }
-        "k8s" => (k8s_manifest(&plan, &plan_path, args), "k8s.yaml"),
+    let ext = match args.target.as_str() {
+        "slurm" => "sbatch",
+        "k8s" => "k8s.yaml",
         other => bail!("unknown emit target `{other}` (available: slurm, k8s)"),
     };
     let output = args
         .output
         .clone()
         .unwrap_or_else(|| plan_path.with_extension(ext));
-    mm_experiment::runs::write_atomic(&output, text.as_bytes())?;
-    println!("{}", output.display());
+    let files = if ext == "sbatch" {
+        let exe = std::env::current_exe().context("finding this program")?;
+        slurm_files(&plan, &plan_path, &exe, args, &output)
+    } else {
+        let text = k8s_manifest(&plan, &plan_path, args, &output);
+        vec![(output, text)]
+    };
+    for (path, text) in files {
+        mm_experiment::runs::write_atomic(&path, text.as_bytes())?;
+        println!("{}", path.display());
+    }
     Ok(ExitCode::SUCCESS)
 }
 

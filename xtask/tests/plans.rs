@@ -235,6 +235,108 @@ fn one_run_by_index_from_the_flag_slurm_or_kubernetes() {
 }
 
 #[test]
+fn a_plan_of_two_waves_runs_its_readers_after_its_trainings_on_a_cluster() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().to_str().expect("utf-8");
+    ok(&xtask(
+        &[
+            "transfer",
+            "--from",
+            "cross-room",
+            "--to",
+            "home-scene",
+            "--method",
+            "n2m2",
+            "--profile",
+            "smoke",
+            "--seeds",
+            "1",
+            "--out",
+            out,
+            "--plan-only",
+        ],
+        &[],
+    ));
+    let plan = dir.path().join("plans/transfer-cross-room.jsonl");
+    let plan_s = plan.to_str().expect("utf-8");
+
+    // Waves and indices within them: clear errors naming the sizes.
+    let o = xtask(
+        &["run", "--plan", plan_s, "--wave", "2", "--index", "0"],
+        &[],
+    );
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("wave 2 is outside the plan (it has 2 waves, of 1 and 1 runs)"),
+        "{}",
+        stderr(&o)
+    );
+    let o = xtask(
+        &["run", "--plan", plan_s, "--wave", "1", "--index", "1"],
+        &[],
+    );
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("index 1 is outside wave 1 (it has 1 runs, indices 0 to 0)"),
+        "{}",
+        stderr(&o)
+    );
+    // Task 0 of wave 1 is the transfer run (plan index 1): refused while
+    // its source has not trained, no run record written.
+    let o = xtask(
+        &["run", "--plan", plan_s, "--wave", "1"],
+        &[("JOB_COMPLETION_INDEX", "0")],
+    );
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("is not finished: train it first"),
+        "{}",
+        stderr(&o)
+    );
+    assert!(
+        !run_json(dir.path(), "transfer/cross-room/home-scene/n2m2/seed-0").exists(),
+        "a refused run wrote its record"
+    );
+
+    // SLURM: the job script takes the wave; the submission script submits
+    // wave 1 after wave 0 succeeded.
+    let o = xtask(&["emit", "slurm", "--plan", plan_s, "--parallel", "4"], &[]);
+    ok(&o);
+    let sbatch = std::fs::read_to_string(plan.with_extension("sbatch")).expect("sbatch");
+    assert!(!sbatch.contains("#SBATCH --array"), "{sbatch}");
+    assert!(sbatch.contains(" --wave \"${1:?"), "{sbatch}");
+    let submit = std::fs::read_to_string(plan.with_extension("submit.sh")).expect("submit");
+    assert!(
+        submit.contains("wave0=$(sbatch --parsable --array=0-0%4 \"$script\" 0)"),
+        "{submit}"
+    );
+    assert!(
+        submit.contains(
+            "wave1=$(sbatch --parsable --dependency=afterok:${wave0%%;*} --array=0-0%4 \"$script\" 1)"
+        ),
+        "{submit}"
+    );
+    assert!(
+        String::from_utf8_lossy(&o.stdout).contains("submit.sh"),
+        "emit names both files"
+    );
+    // Kubernetes: one Indexed Job per wave, labelled, the second's pods
+    // counting within it.
+    ok(&xtask(&["emit", "k8s", "--plan", plan_s], &[]));
+    let job = std::fs::read_to_string(plan.with_extension("k8s.yaml")).expect("manifest");
+    assert_eq!(job.matches("kind: Job").count(), 2, "{job}");
+    for line in [
+        "name: sg-mm-transfer-cross-room-wave-0",
+        "name: sg-mm-transfer-cross-room-wave-1",
+        "sg-mm/wave: \"1\"",
+        "\"--wave\", \"1\"]",
+        "kubectl wait --for=condition=complete --timeout=-1s job -l sg-mm/wave=0",
+    ] {
+        assert!(job.contains(line), "{line}: {job}");
+    }
+}
+
+#[test]
 fn a_plan_whose_configs_changed_is_refused() {
     let dir = tempfile::tempdir().expect("tempdir");
     let configs = dir.path().join("configs");
