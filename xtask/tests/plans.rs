@@ -234,65 +234,62 @@ fn one_run_by_index_from_the_flag_slurm_or_kubernetes() {
     );
 }
 
+/// `transfer` of `n2m2` from cross-room to home-scene, one seed of the
+/// smoke profile, into `out`.
+fn smoke_transfer(out: &str) -> [&str; 13] {
+    [
+        "transfer",
+        "--from",
+        "cross-room",
+        "--to",
+        "home-scene",
+        "--method",
+        "n2m2",
+        "--profile",
+        "smoke",
+        "--seeds",
+        "1",
+        "--out",
+        out,
+    ]
+}
+
 #[test]
 fn a_plan_of_two_waves_runs_its_readers_after_its_trainings_on_a_cluster() {
     let dir = tempfile::tempdir().expect("tempdir");
     let out = dir.path().to_str().expect("utf-8");
-    ok(&xtask(
-        &[
-            "transfer",
-            "--from",
-            "cross-room",
-            "--to",
-            "home-scene",
-            "--method",
-            "n2m2",
-            "--profile",
-            "smoke",
-            "--seeds",
-            "1",
-            "--out",
-            out,
-            "--plan-only",
-        ],
-        &[],
-    ));
+    let mut args = smoke_transfer(out).to_vec();
+    args.push("--plan-only");
+    ok(&xtask(&args, &[]));
     let plan = dir.path().join("plans/transfer-cross-room.jsonl");
     let plan_s = plan.to_str().expect("utf-8");
 
-    // Waves and indices within them: clear errors naming the sizes.
-    let o = xtask(
-        &["run", "--plan", plan_s, "--wave", "2", "--index", "0"],
-        &[],
-    );
-    assert!(!o.status.success());
-    assert!(
-        stderr(&o).contains("wave 2 is outside the plan (it has 2 waves, of 1 and 1 runs)"),
-        "{}",
-        stderr(&o)
-    );
-    let o = xtask(
-        &["run", "--plan", plan_s, "--wave", "1", "--index", "1"],
-        &[],
-    );
-    assert!(!o.status.success());
-    assert!(
-        stderr(&o).contains("index 1 is outside wave 1 (it has 1 runs, indices 0 to 0)"),
-        "{}",
-        stderr(&o)
-    );
-    // Task 0 of wave 1 is the transfer run (plan index 1): refused while
-    // its source has not trained, no run record written.
-    let o = xtask(
-        &["run", "--plan", plan_s, "--wave", "1"],
-        &[("JOB_COMPLETION_INDEX", "0")],
-    );
-    assert!(!o.status.success());
-    assert!(
-        stderr(&o).contains("is not finished: train it first"),
-        "{}",
-        stderr(&o)
-    );
+    // Waves and indices within them: clear errors naming the sizes; task 0
+    // of wave 1 is the transfer run (plan index 1), refused while its
+    // source has not trained, with no run record written.
+    for (flags, env, error) in [
+        (
+            &["--wave", "2", "--index", "0"][..],
+            &[][..],
+            "wave 2 is outside the plan (it has 2 waves, of 1 and 1 runs)",
+        ),
+        (
+            &["--wave", "1", "--index", "1"],
+            &[],
+            "index 1 is outside wave 1 (it has 1 runs, indices 0 to 0)",
+        ),
+        (
+            &["--wave", "1"],
+            &[("JOB_COMPLETION_INDEX", "0")],
+            "is not finished: train it first",
+        ),
+    ] {
+        let mut args = vec!["run", "--plan", plan_s];
+        args.extend_from_slice(flags);
+        let o = xtask(&args, env);
+        assert!(!o.status.success(), "{flags:?}");
+        assert!(stderr(&o).contains(error), "{flags:?}: {}", stderr(&o));
+    }
     assert!(
         !run_json(dir.path(), "transfer/cross-room/home-scene/n2m2/seed-0").exists(),
         "a refused run wrote its record"
@@ -383,21 +380,7 @@ fn a_plan_whose_configs_changed_is_refused() {
 fn transfer_evaluates_checkpoints_and_names_a_bad_one() {
     let dir = tempfile::tempdir().expect("tempdir");
     let out = dir.path().to_str().expect("utf-8");
-    let args = [
-        "transfer",
-        "--from",
-        "cross-room",
-        "--to",
-        "home-scene",
-        "--method",
-        "n2m2",
-        "--profile",
-        "smoke",
-        "--seeds",
-        "1",
-        "--out",
-        out,
-    ];
+    let args = smoke_transfer(out);
     ok(&xtask(&args, &[]));
     let target = dir
         .path()
