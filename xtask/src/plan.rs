@@ -765,21 +765,22 @@ spec:
 pub(crate) fn emit(args: &EmitArgs) -> Result<ExitCode> {
     let plan = Plan::read(&args.plan)?;
     let plan_path = std::path::absolute(&args.plan)?;
-    let ext = match args.target.as_str() {
-        "slurm" => "sbatch",
-        "k8s" => "k8s.yaml",
-        other => bail!("unknown emit target `{other}` (available: slurm, k8s)"),
+    let output = |ext: &str| {
+        args.output
+            .clone()
+            .unwrap_or_else(|| plan_path.with_extension(ext))
     };
-    let output = args
-        .output
-        .clone()
-        .unwrap_or_else(|| plan_path.with_extension(ext));
-    let files = if ext == "sbatch" {
-        let exe = std::env::current_exe().context("finding this program")?;
-        slurm_files(&plan, &plan_path, &exe, args, &output)
-    } else {
-        let text = k8s_manifest(&plan, &plan_path, args, &output);
-        vec![(output, text)]
+    let files = match args.target.as_str() {
+        "slurm" => {
+            let exe = std::env::current_exe().context("finding this program")?;
+            slurm_files(&plan, &plan_path, &exe, args, &output("sbatch"))
+        }
+        "k8s" => {
+            let output = output("k8s.yaml");
+            let text = k8s_manifest(&plan, &plan_path, args, &output);
+            vec![(output, text)]
+        }
+        other => bail!("unknown emit target `{other}` (available: slurm, k8s)"),
     };
     for (path, text) in files {
         mm_experiment::runs::write_atomic(&path, text.as_bytes())?;
