@@ -14,7 +14,7 @@ use crate::eval::{eval_episode_seed, validation_episode_seed};
 use crate::train::{
     CurvePoint, LoopState, Progress, TrainPlan, TrainingEpisode, evaluate_policy, train_resumable,
 };
-use crate::{CheckpointSelect, ConfigError, ExperimentConfig, MethodKind, Result};
+use crate::{CheckpointSelect, ConfigError, ExperimentConfig, LastTest, MethodKind, Result};
 
 /// What one trained seed produced.
 #[derive(Debug, Clone, PartialEq)]
@@ -859,14 +859,22 @@ fn run_seed<A: Learner>(
             agent
                 .checkpoint(&last_dir)
                 .map_err(|e| failed("cannot keep the last networks", &e))?;
+            let best_is_last = done.curve.last().map(|p| p.env_steps) == Some(at);
+            // `train.last_test = "actor"`: the last networks, when they are
+            // not the result, are tested by the actor alone.
+            let last_by_actor = !best_is_last && config.train.last_test == LastTest::Actor;
+            if last_by_actor {
+                agent.set_plan_eval(false);
+            }
             let (last, spent) = evaluate_learner(agent, &mut eval_envs, &final_seeds);
+            agent.set_plan_eval(planner.eval);
             let last = last.map_err(|e| invalid("evaluation", e))?;
             crate::runs::write_atomic(
                 &last_dir.join("episodes.jsonl"),
                 crate::runs::episodes_jsonl(seed, &last).as_bytes(),
             )?;
             let last_tcr = crate::curve_metrics(&last, criterion)[0].1;
-            if done.curve.last().map(|p| p.env_steps) == Some(at) {
+            if best_is_last {
                 tracing::info!(
                     seed,
                     env_steps = at,
@@ -885,6 +893,7 @@ fn run_seed<A: Learner>(
                 validation_tcr = score.tcr,
                 validation_goals = score.goals,
                 last_tcr,
+                last_by_actor,
                 "selected the best evaluation's networks; the last networks' final evaluation is in {}",
                 last_dir.display()
             );

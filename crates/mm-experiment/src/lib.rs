@@ -22,9 +22,9 @@ pub mod train;
 
 pub use config::{
     AesConfig, CheckpointSelect, DemoConfig, DemoRepeat, DreamerConfig, EncoderConfig, EnvConfig,
-    EvalConfig, ExperimentConfig, ImaginationMode, Layout, MethodConfig, MethodKind, PlanInit,
-    PlannerConfig, ResolvedConfig, RewardConfig, RssmConfig, RunConfig, SacConfig, SceneConfig,
-    Selection, TdMpc2Config, TrainConfig, available, resolve,
+    EvalConfig, ExperimentConfig, ImaginationMode, LastTest, Layout, MethodConfig, MethodKind,
+    PlanInit, PlannerConfig, ResolvedConfig, RewardConfig, RssmConfig, RunConfig, SacConfig,
+    SceneConfig, Selection, TdMpc2Config, TrainConfig, available, resolve,
 };
 pub use error::{ConfigError, Result};
 pub use eval::{eval_episode_seed, evaluate_scripted, is_scripted, validation_episode_seed};

@@ -172,7 +172,9 @@ pub fn check_evaluation_variant(variant: &ResolvedConfig, source: &ResolvedConfi
         .keys()
         .chain(s.keys())
         .map(String::as_str)
-        .filter(|k| *k != "method.evaluates" && v.get(*k) != s.get(*k))
+        // How the source's last networks were tested is its evaluation
+        // setting, not its training.
+        .filter(|k| !matches!(*k, "method.evaluates" | "train.last_test") && v.get(*k) != s.get(*k))
         .filter(|k| !crate::reevaluate::evaluation_setting(k))
         .collect::<std::collections::BTreeSet<_>>()
         .into_iter()
@@ -181,7 +183,7 @@ pub fn check_evaluation_variant(variant: &ResolvedConfig, source: &ResolvedConfi
         Ok(())
     } else {
         Err(bad(format!(
-            "`{}` evaluates `{}`'s networks, so its configuration may differ from `{}`'s only in evaluation settings (eval.* and the planner's {}); it also differs in {}",
+            "`{}` evaluates `{}`'s networks, so its configuration may differ from `{}`'s only in evaluation settings (eval.*, train.last_test and the planner's {}); it also differs in {}",
             variant.method,
             source.method,
             source.method,

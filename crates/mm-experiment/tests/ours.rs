@@ -128,6 +128,56 @@ fn a_resumed_run_equals_the_uninterrupted_one() {
     );
 }
 
+/// `train.last_test = "actor"`: a selecting `ours` run whose best
+/// evaluation is not its last tests the last networks by the actor alone
+/// (what `evaluate` with `planner.eval = false` gives on them), and its
+/// result is still the selected networks' planned test.
+#[test]
+fn a_selecting_run_tests_its_last_networks_by_the_actor_alone_where_asked() {
+    let mut config = tiny("ours").config;
+    config.train.eval_every = 200;
+    config.train.eval_episodes = 2;
+    config.train.select = mm_experiment::CheckpointSelect::Best;
+    config.train.last_test = mm_experiment::LastTest::Actor;
+    let dir = tempfile::tempdir().unwrap();
+    let run = run_config(&config, dir.path());
+    assert_ne!(
+        run.selected,
+        Some(config.train.env_steps),
+        "the case under test: the best evaluation is not the last"
+    );
+    // The result is the selected networks' planned test (evaluation draws
+    // its own noise, so the last networks' test before it does not move it).
+    assert_eq!(
+        mm_experiment::evaluate_checkpoint(&config, 3, dir.path()).unwrap(),
+        run.final_metrics
+    );
+    let last_dir = dir.path().join(mm_experiment::LAST_DIR);
+    let written: Vec<serde_json::Value> = std::fs::read_to_string(last_dir.join("episodes.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| {
+            // A line is the episode's metrics and its seed, index and
+            // `perfect` beside them.
+            let mut v: serde_json::Value = serde_json::from_str(l).unwrap();
+            let line = v.as_object_mut().unwrap();
+            for key in ["seed", "episode", "perfect"] {
+                line.remove(key);
+            }
+            v
+        })
+        .collect();
+    let as_json = |m: Vec<mm_core::EpisodeMetrics>| -> Vec<serde_json::Value> {
+        m.iter().map(|m| serde_json::to_value(m).unwrap()).collect()
+    };
+    let mut unplanned = config.clone();
+    unplanned.planner.eval = false;
+    let by_actor = mm_experiment::evaluate_checkpoint(&unplanned, 3, &last_dir).unwrap();
+    assert_eq!(written, as_json(by_actor));
+    let by_plan = mm_experiment::evaluate_checkpoint(&config, 3, &last_dir).unwrap();
+    assert_ne!(written, as_json(by_plan), "planning moves these episodes");
+}
+
 /// The tiny config with `train.select = "best"` (four evaluations).
 fn selecting(select: &str) -> mm_experiment::ExperimentConfig {
     let mut config = tiny("n2m2").config;

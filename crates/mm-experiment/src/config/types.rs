@@ -235,7 +235,7 @@ pub struct MethodConfig {
     /// An evaluation variant: the method (a `configs/methods` name) whose
     /// networks this one evaluates, on the same scene, profile and seed,
     /// instead of training its own. Its configuration may differ from that
-    /// method's only in evaluation settings (`eval.*` and the planner's
+    /// method's only in evaluation settings (`eval.*`, `train.last_test` and the planner's
     /// evaluation keys), which is checked before it runs, so the variant
     /// and its method are compared on the same networks. `ours-no-mpfp-eval`
     /// evaluates `ours`'s networks without planning.
@@ -260,6 +260,32 @@ pub struct TrainConfig {
     /// on validation episodes disjoint from the final evaluation's.
     #[serde(skip_serializing_if = "CheckpointSelect::is_last")]
     pub select: CheckpointSelect,
+    /// How the last networks are tested beside the selected ones
+    /// (`select = "best"`, when the best evaluation is not the last): as the
+    /// selected networks are, or by the actor alone (for a method that plans
+    /// in evaluation, seconds instead of a planned test's minutes). Absent:
+    /// as the selected.
+    #[serde(skip_serializing_if = "LastTest::is_as_selected")]
+    pub last_test: LastTest,
+}
+
+/// How a selecting run tests its last networks (`train.last_test`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum LastTest {
+    /// The selected networks' protocol (for `ours`, planned).
+    #[default]
+    AsSelected,
+    /// The actor alone, whatever `planner.eval` says: the selection's gain
+    /// then reads against the selected networks' actor alone
+    /// (`xtask evaluate <run> --set planner.eval=false`, seconds).
+    Actor,
+}
+
+impl LastTest {
+    fn is_as_selected(&self) -> bool {
+        *self == Self::AsSelected
+    }
 }
 
 /// Which of a run's checkpoints becomes its result (`train.select`).
@@ -291,6 +317,7 @@ impl Default for TrainConfig {
             eval_every: 100_000,
             eval_episodes: 20,
             select: CheckpointSelect::Last,
+            last_test: LastTest::AsSelected,
         }
     }
 }
