@@ -5,8 +5,8 @@ use std::time::Instant;
 use mm_core::EpisodeMetrics;
 
 use crate::runs::{
-    FinishedRun, PlannedRun, RunFiles, RunRecord, RunState, RunStatus, config_hash, load_run,
-    run_state, write_finished, write_record,
+    FinishedRun, PlannedRun, RunFiles, RunLock, RunRecord, RunState, RunStatus, config_hash,
+    load_run, run_state, write_finished, write_record,
 };
 use crate::train::Progress;
 use crate::{
@@ -67,12 +67,6 @@ pub fn execute(
             true
         }
     };
-    tracing::info!(
-        run = %planned.run.label(),
-        hash = %planned.config_hash,
-        dir = %dir.display(),
-        "run started"
-    );
     let run = &planned.run;
     let c = &resolved.config;
     let started = Instant::now();
@@ -118,6 +112,14 @@ pub fn execute(
         }
         None => None,
     };
+    // One process per run folder, until this function returns.
+    let _lock = RunLock::acquire(&dir)?;
+    tracing::info!(
+        run = %planned.run.label(),
+        hash = %planned.config_hash,
+        dir = %dir.display(),
+        "run started"
+    );
     write_record(&dir, &record)?;
     let (episodes, trained): (Vec<EpisodeMetrics>, Option<TrainedSeed>) =
         if let Some(sdir) = &source_dir {

@@ -286,6 +286,145 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     std::fs::rename(&tmp, path).map_err(io)
 }
 
+/// The file that marks a run folder as taken by a running process.
+pub const LOCK_FILE: &str = "run.lock";
+
+/// A lock not refreshed for this long is stale: its process is gone (a
+/// held lock is touched every [`LOCK_HEARTBEAT`]).
+pub const LOCK_STALE: std::time::Duration = std::time::Duration::from_secs(300);
+/// How often a held lock is touched.
+const LOCK_HEARTBEAT: std::time::Duration = std::time::Duration::from_secs(30);
+
+/// A run folder held by this process (`run.lock`: its pid and host): two
+/// processes on one folder would interleave their checkpoints and records.
+/// While held, a thread touches the file every 30 s; it is removed when the
+/// lock is dropped, also on a panic. A lock left by a killed process is
+/// taken over when that process is provably gone (same host, no such pid)
+/// or the file has not been touched for [`LOCK_STALE`] (another machine,
+/// a new container); a live one is refused with a message naming the file.
+#[derive(Debug)]
+pub(crate) struct RunLock {
+    path: PathBuf,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    heartbeat: Option<std::thread::JoinHandle<()>>,
+}
+
+/// This machine's host name, for a lock's owner.
+fn host_name() -> String {
+    std::fs::read_to_string("/proc/sys/kernel/hostname")
+        .ok()
+        .or_else(|| std::env::var("HOSTNAME").ok())
+        .map(|h| h.trim().to_owned())
+        .filter(|h| !h.is_empty())
+        .unwrap_or_else(|| "unknown".to_owned())
+}
+
+/// Whether process `pid` runs on this machine (where `/proc` says so;
+/// elsewhere assumed alive, so a lock is never taken from a live run).
+fn process_alive(pid: u32) -> bool {
+    let proc = Path::new("/proc");
+    !proc.is_dir() || proc.join(pid.to_string()).exists()
+}
+
+impl RunLock {
+    /// Takes `dir`'s lock, creating the folder if needed.
+    pub(crate) fn acquire(dir: &Path) -> Result<Self> {
+        let path = dir.join(LOCK_FILE);
+        let refuse = |message: String| ConfigError::Run {
+            dir: dir.to_owned(),
+            message,
+        };
+        std::fs::create_dir_all(dir)
+            .map_err(|e| refuse(format!("cannot create the run folder: {e}")))?;
+        let host = host_name();
+        let me = format!("{} {host}\n", std::process::id());
+        for _ in 0..2 {
+            match std::fs::OpenOptions::new()
+                .write(true)
+                .create_new(true)
+                .open(&path)
+            {
+                Ok(mut f) => {
+                    use std::io::Write as _;
+                    f.write_all(me.as_bytes())
+                        .map_err(|e| refuse(format!("cannot write {LOCK_FILE}: {e}")))?;
+                    return Ok(Self::held(path));
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+                    let text = std::fs::read_to_string(&path).unwrap_or_default();
+                    let mut words = text.split_whitespace();
+                    let owner = words.next().and_then(|w| w.parse::<u32>().ok());
+                    let owner_host = words.next().unwrap_or_default().to_owned();
+                    let idle = std::fs::metadata(&path)
+                        .and_then(|m| m.modified())
+                        .ok()
+                        .and_then(|t| t.elapsed().ok())
+                        .unwrap_or_default();
+                    let gone = owner.is_some_and(|pid| owner_host == host && !process_alive(pid));
+                    if gone || idle >= LOCK_STALE {
+                        tracing::warn!(lock = %path.display(), owner = %text.trim(), idle_s = idle.as_secs(), "taking over the lock of a process that is gone");
+                        std::fs::remove_file(&path).map_err(|e| {
+                            refuse(format!("cannot remove the stale {LOCK_FILE}: {e}"))
+                        })?;
+                        continue;
+                    }
+                    let who = match owner {
+                        Some(pid) => format!("pid {pid} on {owner_host}"),
+                        None => format!("`{}`", text.trim()),
+                    };
+                    return Err(refuse(format!(
+                        "another process ({who}) is running this run: {} was touched {} s ago; wait for it to end (a lock untouched for {} s is taken over), or delete the file if no process runs this run",
+                        path.display(),
+                        idle.as_secs(),
+                        LOCK_STALE.as_secs()
+                    )));
+                }
+                Err(e) => return Err(refuse(format!("cannot create {LOCK_FILE}: {e}"))),
+            }
+        }
+        Err(refuse(format!(
+            "{} came back while it was being taken over: another process is starting this run",
+            path.display()
+        )))
+    }
+
+    /// The lock at `path`, just created, with its heartbeat running.
+    fn held(path: PathBuf) -> Self {
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let (flag, file) = (stop.clone(), path.clone());
+        let heartbeat = std::thread::Builder::new()
+            .name("run-lock".into())
+            .spawn(move || {
+                while !flag.load(std::sync::atomic::Ordering::Acquire) {
+                    std::thread::park_timeout(LOCK_HEARTBEAT);
+                    if flag.load(std::sync::atomic::Ordering::Acquire) {
+                        break;
+                    }
+                    if let Ok(f) = std::fs::OpenOptions::new().write(true).open(&file) {
+                        let _ = f.set_modified(std::time::SystemTime::now());
+                    }
+                }
+            })
+            .ok();
+        Self {
+            path,
+            stop,
+            heartbeat,
+        }
+    }
+}
+
+impl Drop for RunLock {
+    fn drop(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::Release);
+        if let Some(h) = self.heartbeat.take() {
+            h.thread().unpark();
+            let _ = h.join();
+        }
+        let _ = std::fs::remove_file(&self.path);
+    }
+}
+
 /// A running run's progress, `<run folder>/progress.json`: written by the
 /// process executing the run (at most about once a second), read by
 /// whoever watches it (`experiment --jobs N` draws a bar per child from
@@ -970,6 +1109,47 @@ mod tests {
         assert!(Plan::read(&path).is_err());
         // Unknown names fail when planning, before any run.
         assert!(Plan::new(&configs(), dir.path(), vec![spec("nope", 0)]).is_err());
+    }
+
+    #[test]
+    fn a_run_folder_is_held_by_one_process_and_a_dead_ones_lock_is_taken_over() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let run = dir.path().join("cross-room/n2m2/seed-0");
+        let lock = RunLock::acquire(&run).expect("first");
+        let path = run.join(LOCK_FILE);
+        let err = RunLock::acquire(&run).expect_err("held").to_string();
+        assert!(
+            err.contains(&format!("pid {}", std::process::id()))
+                && err.contains("is running this run")
+                && err.contains(LOCK_FILE),
+            "{err}"
+        );
+        drop(lock);
+        assert!(!path.exists(), "released when dropped");
+        // A killed process's lock: no such pid on this host.
+        std::fs::write(&path, format!("4294967295 {}\n", host_name())).expect("write");
+        let taken = RunLock::acquire(&run).expect("stale lock taken over");
+        let text = std::fs::read_to_string(&path).expect("read");
+        assert!(text.starts_with(&std::process::id().to_string()), "{text}");
+        drop(taken);
+        // Another machine's process cannot be checked: refused while its
+        // lock is fresh, taken over once it is stale.
+        std::fs::write(&path, "4294967295 some-other-node\n").expect("write");
+        let err = RunLock::acquire(&run).expect_err("other host").to_string();
+        assert!(err.contains("pid 4294967295 on some-other-node"), "{err}");
+        let old = std::time::SystemTime::now() - LOCK_STALE - std::time::Duration::from_secs(1);
+        let f = std::fs::OpenOptions::new()
+            .write(true)
+            .open(&path)
+            .expect("open");
+        f.set_modified(old).expect("age the lock");
+        drop(RunLock::acquire(&run).expect("stale lock of another host taken over"));
+        std::fs::write(&path, "garbage").expect("write");
+        let err = RunLock::acquire(&run).expect_err("unreadable").to_string();
+        assert!(
+            err.contains("`garbage`") && err.contains("delete the file"),
+            "{err}"
+        );
     }
 
     #[test]
