@@ -867,7 +867,9 @@ fn run_seed<A: Learner>(
                 agent.set_plan_eval(false);
             }
             let (last, spent) = evaluate_learner(agent, &mut eval_envs, &final_seeds);
-            agent.set_plan_eval(planner.eval);
+            if last_by_actor {
+                agent.set_plan_eval(planner.eval);
+            }
             let last = last.map_err(|e| invalid("evaluation", e))?;
             crate::runs::write_atomic(
                 &last_dir.join("episodes.jsonl"),

@@ -395,7 +395,8 @@ impl RunLock {
         let heartbeat = std::thread::Builder::new()
             .name("run-lock".into())
             .spawn(move || {
-                while !flag.load(std::sync::atomic::Ordering::Acquire) {
+                // Woken early (unparked) by the drop that stops it.
+                loop {
                     std::thread::park_timeout(LOCK_HEARTBEAT);
                     if flag.load(std::sync::atomic::Ordering::Acquire) {
                         break;
