@@ -204,8 +204,8 @@ fn execute_logged(p: &PlannedRun, total: usize) -> Result<FinishedRun> {
                 eprintln!("{}", timing_line(&method, t));
             }
             eprintln!(
-                "{label}: done in {:.0} s, results in {}",
-                r.record.wall_s.unwrap_or(0.0),
+                "{label}: done in{}, results in {}",
+                run_time(&r.record),
                 r.dir.display()
             );
             eprintln!(
@@ -332,8 +332,7 @@ fn execute_children(plan_path: &Path, plan: &Plan, which: &[usize], jobs: usize)
                     let wall = mm_experiment::runs::read_record(&p.dir())
                         .ok()
                         .flatten()
-                        .and_then(|r| r.wall_s)
-                        .map_or_else(String::new, |w| format!(" in {w:.0} s"));
+                        .map_or_else(String::new, |r| format!(" in{}", run_time(&r)));
                     say(
                         &bar,
                         format!(
@@ -430,6 +429,7 @@ pub(crate) fn report_runs(out: &Path, name: &str, runs: Vec<FinishedRun>) -> Res
     for t in tables(&groups) {
         println!("{}", t.table.to_markdown());
     }
+    println!("{}", mm_experiment::time_markdown(&groups));
     eprintln!(
         "report: {} and {} more files in {}",
         files.markdown.display(),
@@ -835,4 +835,14 @@ pub(crate) fn report(args: &ReportArgs) -> Result<ExitCode> {
         dir.display()
     );
     Ok(ExitCode::SUCCESS)
+}
+
+/// A finished run's time: " 1234 s (CPU 1100 s)", the CPU part where the
+/// record has it.
+fn run_time(r: &mm_experiment::RunRecord) -> String {
+    let mut t = format!(" {:.0} s", r.wall_s.unwrap_or(0.0));
+    if let Some(cpu) = r.cpu_s {
+        t.push_str(&format!(" (CPU {cpu:.0} s)"));
+    }
+    t
 }

@@ -66,6 +66,14 @@ pub(crate) fn timing_line(method: &str, t: &TrainedSeed) -> String {
         w.curve_evaluation.as_secs_f64(),
         w.final_evaluation.as_secs_f64()
     );
+    if let Some(c) = &t.cpu {
+        line.push_str(&format!(
+            " (CPU: {:.0} s, {:.0} s, {:.0} s)",
+            c.training.as_secs_f64(),
+            c.curve_evaluation.as_secs_f64(),
+            c.final_evaluation.as_secs_f64()
+        ));
+    }
     let tm = &t.timing;
     if tm.plans > 0 || tm.wm_steps > 0 {
         let share = |d: std::time::Duration| 100.0 * d.as_secs_f64() / train.max(1e-9);

@@ -70,6 +70,7 @@ pub fn execute(
     let run = &planned.run;
     let c = &resolved.config;
     let started = Instant::now();
+    let started_cpu = crate::clock::process_cpu();
     let mut record = RunRecord {
         run: run.clone(),
         config_hash: planned.config_hash.clone(),
@@ -77,6 +78,7 @@ pub fn execute(
         failure_threshold: c.eval.failure_threshold,
         git_rev,
         wall_s: None,
+        cpu_s: None,
         selected_env_steps: None,
     };
     // A run that evaluates another's checkpoints (a transfer run, an
@@ -173,6 +175,13 @@ pub fn execute(
         .as_ref()
         .map_or(std::time::Duration::ZERO, |t| t.wall_before_resume);
     record.wall_s = Some((started.elapsed() + before).as_secs_f64());
+    let cpu_before = match &trained {
+        Some(t) => t.cpu_before_resume,
+        None => Some(std::time::Duration::ZERO),
+    };
+    record.cpu_s = cpu_before
+        .zip(crate::clock::cpu_since(started_cpu))
+        .map(|(b, d)| (b + d).as_secs_f64());
     record.selected_env_steps = trained.as_ref().and_then(|t| t.selected);
     let curve = trained.as_ref().map(|t| t.curve.as_slice()).unwrap_or(&[]);
     let training_episodes = trained

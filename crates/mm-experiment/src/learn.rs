@@ -27,6 +27,10 @@ pub struct TrainedSeed {
     pub final_metrics: Vec<EpisodeMetrics>,
     /// Wall time by phase.
     pub wall: SeedWall,
+    /// CPU time by phase (the process's, every thread); `None` where the
+    /// platform has no CPU clock or the run resumed from a resume file
+    /// written before CPU times were kept.
+    pub cpu: Option<SeedWall>,
     /// Where the agent's time went (planning, world model); zeros for
     /// methods without them.
     pub timing: Timing,
@@ -37,12 +41,15 @@ pub struct TrainedSeed {
     /// Wall time spent before the resume (training and curve evaluations
     /// of the interrupted invocations), zero if not resumed.
     pub wall_before_resume: Duration,
+    /// CPU time spent before the resume, zero if not resumed, `None` when
+    /// unknown (a resume file without it).
+    pub cpu_before_resume: Option<Duration>,
     /// With `train.select = "best"`: the environment steps of the
     /// evaluation whose networks were selected and finally evaluated.
     pub selected: Option<u64>,
 }
 
-/// Wall time of one seed by phase.
+/// Wall (or CPU) time of one seed by phase.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct SeedWall {
     /// Training, evaluations during training excluded.
@@ -550,15 +557,19 @@ pub fn evaluate_checkpoint(
     evaluate_policy(&mut *policy, &mut eval_envs, &seeds).map_err(|e| invalid("evaluation", e))
 }
 
+/// Wall or CPU time spent so far: (training, evaluation).
+type Spent = (Duration, Duration);
+
 /// Writes the resume file: the agent, the environments, the loop and the
-/// wall time so far.
+/// wall and (when known) CPU time so far.
 fn save_resume<A: Learner>(
     path: &Path,
     seed: u64,
     agent: &A,
     envs: &ParVecEnv<MmEnv>,
     ls: &LoopState,
-    wall: (Duration, Duration),
+    wall: Spent,
+    cpu: Option<Spent>,
 ) -> mm_core::Result<()> {
     let mut state = State::new();
     agent.save_state("agent", &mut state)?;
@@ -569,6 +580,12 @@ fn save_resume<A: Learner>(
         "wall",
         mm_core::state::Array::U64(vec![nanos(wall.0), nanos(wall.1)]),
     );
+    if let Some(cpu) = cpu {
+        state.put(
+            "cpu",
+            mm_core::state::Array::U64(vec![nanos(cpu.0), nanos(cpu.1)]),
+        );
+    }
     let meta = std::collections::BTreeMap::from([
         ("kind".to_owned(), "mm-experiment-resume".to_owned()),
         ("seed".to_owned(), seed.to_string()),
@@ -578,15 +595,17 @@ fn save_resume<A: Learner>(
 }
 
 /// Restores the agent and the environments from the resume file and
-/// returns the loop's state and the wall time (training, evaluation) spent
-/// before. A file that is not a resume file of this seed, or whose state
-/// does not fit the agent or the environments, is an error naming it.
+/// returns the loop's state and the wall and CPU time (training,
+/// evaluation) spent before, the CPU time `None` in a file written before
+/// it was kept. A file that is not a resume file of this seed, or whose
+/// state does not fit the agent or the environments, is an error naming
+/// it.
 fn load_resume<A: Learner>(
     path: &Path,
     seed: u64,
     agent: &mut A,
     envs: &mut ParVecEnv<MmEnv>,
-) -> Result<(LoopState, (Duration, Duration))> {
+) -> Result<(LoopState, Spent, Option<Spent>)> {
     let bad = |message: String| ConfigError::Run {
         dir: path.to_path_buf(),
         message: format!(
@@ -607,12 +626,19 @@ fn load_resume<A: Learner>(
         .map_err(|e| bad(e.to_string()))?;
     let ls =
         LoopState::load_state("loop", &state, envs.spec().obs).map_err(|e| bad(e.to_string()))?;
-    let wall = state.u64s("wall").map_err(|e| bad(e.to_string()))?;
-    let (t, e) = match wall {
-        [t, e] => (Duration::from_nanos(*t), Duration::from_nanos(*e)),
-        _ => return Err(bad("the wall times are malformed".into())),
+    let pair = |name: &str| -> Result<Spent> {
+        match state.u64s(name).map_err(|e| bad(e.to_string()))? {
+            [t, e] => Ok((Duration::from_nanos(*t), Duration::from_nanos(*e))),
+            _ => Err(bad(format!("the {name} times are malformed"))),
+        }
     };
-    Ok((ls, (t, e)))
+    let wall = pair("wall")?;
+    let cpu = if state.contains("cpu") {
+        Some(pair("cpu")?)
+    } else {
+        None
+    };
+    Ok((ls, wall, cpu))
 }
 
 /// The scripted oracle as the roll-ins' guide ([`crate::train::JumpStart`]):
@@ -679,6 +705,7 @@ fn run_seed<A: Learner>(
 ) -> Result<TrainedSeed> {
     let dir = dirs.run;
     let started = Instant::now();
+    let started_cpu = crate::clock::process_cpu();
     // Demonstrations are not part of the resume state: they are the
     // cache's, the same before and after an interruption.
     if config.demos.enabled {
@@ -719,8 +746,8 @@ fn run_seed<A: Learner>(
     };
     let best_dir = dir.join(BEST_DIR);
     let resume_path = dir.join(RESUME_FILE);
-    let (from, before) = if resume && resume_path.exists() {
-        let (ls, before) = load_resume(&resume_path, seed, agent, &mut vec_env)?;
+    let (from, before, cpu_before) = if resume && resume_path.exists() {
+        let (ls, before, cpu_before) = load_resume(&resume_path, seed, agent, &mut vec_env)?;
         tracing::info!(
             seed,
             env_steps = ls.env_steps,
@@ -728,10 +755,20 @@ fn run_seed<A: Learner>(
             "resumed from {}",
             resume_path.display()
         );
-        (Some(ls), before)
+        if cpu_before.is_none() {
+            tracing::warn!(
+                seed,
+                "the resume file keeps no CPU time (written before it was kept): this run reports none"
+            );
+        }
+        (Some(ls), before, cpu_before)
     } else {
-        (None, (Duration::ZERO, Duration::ZERO))
+        let zero = (Duration::ZERO, Duration::ZERO);
+        (None, zero, Some(zero))
     };
+    // The CPU clock is whole only with a start and everything before it.
+    let started_cpu = started_cpu.filter(|_| cpu_before.is_some());
+    let cpu_before = cpu_before.filter(|_| started_cpu.is_some());
     let resumed_from = from.as_ref().map(|ls| ls.env_steps);
     // The best evaluation so far (its networks are in `best_dir`): the
     // resumed curve's, recomputed rather than stored.
@@ -745,6 +782,13 @@ fn run_seed<A: Learner>(
     let mut saved_at: Option<u64> = resumed_from;
     let eval_time = std::cell::Cell::new(before.1);
     let wall_before = before.0 + before.1;
+    let eval_cpu = std::cell::Cell::new(cpu_before.map_or(Duration::ZERO, |c| c.1));
+    let cpu_before_total = cpu_before.map(|c| c.0 + c.1);
+    // Training and evaluation CPU so far, `None` without a whole clock.
+    let cpu_so_far = || {
+        let used = cpu_before_total? + crate::clock::cpu_since(started_cpu)?;
+        Some((used.saturating_sub(eval_cpu.get()), eval_cpu.get()))
+    };
     let js = &config.jump_start;
     let jump_start = js.enabled.then(|| crate::train::JumpStart {
         max_steps: js.max_steps,
@@ -771,8 +815,9 @@ fn run_seed<A: Learner>(
         from,
         jump_start.map(|_| &mut oracle as &mut dyn crate::train::Guide<ParVecEnv<MmEnv>>),
         |agent| {
-            let (metrics, spent) = evaluate_learner(agent, &mut eval_envs, &curve_seeds);
+            let (metrics, spent, cpu) = evaluate_learner(agent, &mut eval_envs, &curve_seeds);
             eval_time.set(eval_time.get() + spent);
+            eval_cpu.set(eval_cpu.get() + cpu.unwrap_or_default());
             let metrics = metrics?;
             agent.checkpoint(dir)?;
             saved_at = Some(agent.observed_steps());
@@ -811,6 +856,7 @@ fn run_seed<A: Learner>(
                 envs,
                 ls,
                 (wall.saturating_sub(eval_time.get()), eval_time.get()),
+                cpu_so_far(),
             )?;
             tracing::info!(
                 seed,
@@ -843,7 +889,7 @@ fn run_seed<A: Learner>(
     // When the best evaluation is the last one, the two are the same
     // networks, and their one final evaluation serves both (for `ours` a
     // final evaluation plans at every step: minutes, not seconds).
-    let mut reused: Option<(Vec<EpisodeMetrics>, Duration)> = None;
+    let mut reused: Option<(Vec<EpisodeMetrics>, Duration, Option<Duration>)> = None;
     let selected = match select {
         CheckpointSelect::Last => None,
         CheckpointSelect::Best => {
@@ -866,7 +912,7 @@ fn run_seed<A: Learner>(
             if last_by_actor {
                 agent.set_plan_eval(false);
             }
-            let (last, spent) = evaluate_learner(agent, &mut eval_envs, &final_seeds);
+            let (last, spent, cpu) = evaluate_learner(agent, &mut eval_envs, &final_seeds);
             if last_by_actor {
                 agent.set_plan_eval(planner.eval);
             }
@@ -882,9 +928,10 @@ fn run_seed<A: Learner>(
                     env_steps = at,
                     "the best evaluation is the last: its networks' final evaluation is the last networks'"
                 );
-                reused = Some((last, spent));
+                reused = Some((last, spent, cpu));
             } else {
                 eval_time.set(eval_time.get() + spent);
+                eval_cpu.set(eval_cpu.get() + cpu.unwrap_or_default());
                 agent
                     .restore(&best_dir)
                     .map_err(|e| failed(&format!("cannot load {}", best_dir.display()), &e))?;
@@ -903,14 +950,20 @@ fn run_seed<A: Learner>(
         }
     };
     // A reused evaluation is the final one: its time is not training's.
-    let reused_time = reused.as_ref().map_or(Duration::ZERO, |(_, spent)| *spent);
+    let reused_time = reused
+        .as_ref()
+        .map_or(Duration::ZERO, |(_, spent, _)| *spent);
+    let reused_cpu = reused
+        .as_ref()
+        .map_or(Some(Duration::ZERO), |(_, _, cpu)| *cpu);
     let trained = (wall_before + started.elapsed()).saturating_sub(reused_time);
+    let trained_cpu = cpu_so_far().and_then(|(t, e)| Some((t.saturating_sub(reused_cpu?), e)));
     let eval_time = eval_time.get();
-    let (final_metrics, final_eval) = match reused {
+    let (final_metrics, final_eval, final_cpu) = match reused {
         Some(done) => done,
         None => {
-            let (metrics, spent) = evaluate_learner(agent, &mut eval_envs, &final_seeds);
-            (metrics.map_err(|e| invalid("evaluation", e))?, spent)
+            let (metrics, spent, cpu) = evaluate_learner(agent, &mut eval_envs, &final_seeds);
+            (metrics.map_err(|e| invalid("evaluation", e))?, spent, cpu)
         }
     };
     tracing::info!(
@@ -940,27 +993,39 @@ fn run_seed<A: Learner>(
             curve_evaluation: eval_time,
             final_evaluation: final_eval,
         },
+        cpu: trained_cpu
+            .zip(final_cpu)
+            .map(|((training, curve), fin)| SeedWall {
+                training,
+                curve_evaluation: curve,
+                final_evaluation: fin,
+            }),
         timing,
         training_episodes: done.finished,
         resumed_from,
         wall_before_resume: wall_before,
+        cpu_before_resume: cpu_before_total,
         selected,
     })
 }
 
 /// `agent`'s deterministic evaluation on `seeds`, on its evaluation
 /// stream (switched back to training after, whatever the outcome), and
-/// the wall time it took.
+/// the wall and CPU time it took.
 fn evaluate_learner<A: Learner>(
     agent: &mut A,
     envs: &mut [MmEnv],
     seeds: &[u64],
-) -> (mm_core::Result<Vec<EpisodeMetrics>>, Duration) {
-    let t = Instant::now();
+) -> (
+    mm_core::Result<Vec<EpisodeMetrics>>,
+    Duration,
+    Option<Duration>,
+) {
+    let (t, cpu) = (Instant::now(), crate::clock::process_cpu());
     agent.set_evaluating(true);
     let metrics = evaluate_policy(agent, envs, seeds);
     agent.set_evaluating(false);
-    (metrics, t.elapsed())
+    (metrics, t.elapsed(), crate::clock::cpu_since(cpu))
 }
 
 /// The folder in a run's folder that holds the best evaluation's networks

@@ -3,6 +3,7 @@
 //! components arrive, the training and evaluation loops and the results they
 //! write. `xtask` only parses arguments and calls this crate.
 
+pub mod clock;
 mod config;
 pub mod demos;
 mod error;
@@ -42,7 +43,7 @@ pub use pendulum::{
 pub use plan_check::{PlanCheck, PlanCheckBudget, Probe, plan_check, spearman};
 pub use reevaluate::{EVAL_PLANNER_KEYS, Reevaluation, reevaluate_run, reevaluation_dir};
 pub use results::{
-    Group, ReportFiles, TitledTable, curve_metrics, group_runs, tables, timing_csv, write_group,
-    write_plots, write_report,
+    Group, ReportFiles, TitledTable, curve_metrics, group_runs, tables, time_markdown, timing_csv,
+    write_group, write_plots, write_report,
 };
 pub use runs::{FinishedRun, Plan, PlannedRun, RunRecord, RunSpec, RunStatus, config_hash};

@@ -267,6 +267,7 @@ pub fn write_report(out: &Path, groups: &[Group]) -> Result<ReportFiles> {
             }
         }
     }
+    md.push_str(&time_markdown(groups));
     let _ = writeln!(md, "## Where the final evaluation's episodes end\n");
     for g in groups {
         let on = match &g.from {
@@ -299,6 +300,64 @@ pub fn write_report(out: &Path, groups: &[Group]) -> Result<ReportFiles> {
         tables_markdown: md,
         files,
     })
+}
+
+/// The wall and CPU seconds of some groups' runs, as a Markdown section:
+/// per method and scene the mean per seed and the sum, then the sums over
+/// every run. Wall time on a shared machine depends on what ran beside;
+/// the CPU time is what a run cost, and on `n` free cores a plan of
+/// single-threaded runs needs at least its CPU sum over `n`. A run without
+/// a recorded CPU time (before 2026-12-24, or resumed from a file that kept
+/// none) is left out of the CPU columns, which say over how many runs they
+/// are.
+pub fn time_markdown(groups: &[Group]) -> String {
+    let mut md = String::from(
+        "## Time per run\n\n| method | scene | runs | wall per run (s) | CPU per run (s) | wall in all (s) | CPU in all (s) |\n|---|---|---|---|---|---|---|\n",
+    );
+    let (mut wall_all, mut cpu_all, mut runs_all, mut cpu_runs_all) = (0.0, 0.0, 0, 0);
+    for g in groups {
+        let walls: Vec<f64> = g.runs.iter().filter_map(|r| r.record.wall_s).collect();
+        let cpus: Vec<f64> = g.runs.iter().filter_map(|r| r.record.cpu_s).collect();
+        let (wall, cpu) = (walls.iter().sum::<f64>(), cpus.iter().sum::<f64>());
+        let per = |sum: f64, n: usize, of: usize| match n {
+            0 => "-".to_owned(),
+            n if n == of => format!("{:.0}", sum / n as f64),
+            n => format!("{:.0} ({n} of {of})", sum / n as f64),
+        };
+        let on = match &g.from {
+            None => g.scene.clone(),
+            Some(f) => format!("{} (from {f})", g.scene),
+        };
+        let _ = writeln!(
+            md,
+            "| {} | {on} | {} | {} | {} | {wall:.0} | {} |",
+            g.method,
+            g.runs.len(),
+            per(wall, walls.len(), g.runs.len()),
+            per(cpu, cpus.len(), g.runs.len()),
+            if cpus.is_empty() {
+                "-".to_owned()
+            } else {
+                format!("{cpu:.0}")
+            }
+        );
+        wall_all += wall;
+        cpu_all += cpu;
+        runs_all += g.runs.len();
+        cpu_runs_all += cpus.len();
+    }
+    let _ = writeln!(
+        md,
+        "| all | | {runs_all} | | | {wall_all:.0} | {} |\n",
+        if cpu_runs_all == 0 {
+            "-".to_owned()
+        } else if cpu_runs_all == runs_all {
+            format!("{cpu_all:.0}")
+        } else {
+            format!("{cpu_all:.0} ({cpu_runs_all} of {runs_all} runs)")
+        }
+    );
+    md
 }
 
 /// The plots of [`write_report`].
@@ -403,11 +462,20 @@ const TIMING_HEADER: &str = "seed,quantity,value\n";
 /// the training, curve-evaluation and final-evaluation wall times, and
 /// within them the time in planning (training and evaluation), filtering
 /// and world-model training, plus the `plans`, `wm_steps`,
-/// `plan_fallbacks` and `plan_declines` counts).
+/// `plan_fallbacks` and `plan_declines` counts; then, where the CPU time is
+/// known, `training_cpu_s`, `curve_evaluation_cpu_s` and
+/// `final_evaluation_cpu_s`).
 pub fn timing_csv(seeds: &[TrainedSeed]) -> String {
     let mut csv = String::from(TIMING_HEADER);
     for s in seeds {
         let (w, t) = (&s.wall, &s.timing);
+        let cpu = s.cpu.iter().flat_map(|c| {
+            [
+                ("training_cpu_s", c.training.as_secs_f64()),
+                ("curve_evaluation_cpu_s", c.curve_evaluation.as_secs_f64()),
+                ("final_evaluation_cpu_s", c.final_evaluation.as_secs_f64()),
+            ]
+        });
         for (name, value) in [
             ("training_s", w.training.as_secs_f64()),
             ("curve_evaluation_s", w.curve_evaluation.as_secs_f64()),
@@ -421,7 +489,10 @@ pub fn timing_csv(seeds: &[TrainedSeed]) -> String {
             ("wm_steps", t.wm_steps as f64),
             ("plan_fallbacks", t.plan_fallbacks as f64),
             ("plan_declines", t.plan_declines as f64),
-        ] {
+        ]
+        .into_iter()
+        .chain(cpu)
+        {
             let _ = writeln!(csv, "{},{name},{value}", s.seed);
         }
     }
@@ -443,4 +514,59 @@ pub fn curve_metrics(
         ("return", s.mean_return),
         ("goals", s.goal_rate),
     ]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::runs::{RunRecord, RunSpec, RunStatus};
+
+    fn finished(method: &str, seed: u64, wall_s: f64, cpu_s: Option<f64>) -> FinishedRun {
+        FinishedRun {
+            dir: PathBuf::from(format!("runs/cross-room/{method}/seed-{seed}")),
+            record: RunRecord {
+                run: RunSpec {
+                    scene: "cross-room".into(),
+                    method: method.into(),
+                    profile: "default".into(),
+                    overrides: vec![],
+                    seed,
+                    from: None,
+                    evaluates: None,
+                },
+                config_hash: "abc".into(),
+                status: RunStatus::Done,
+                failure_threshold: 20,
+                git_rev: None,
+                wall_s: Some(wall_s),
+                cpu_s,
+                selected_env_steps: None,
+            },
+            episodes: vec![],
+            curve: vec![],
+        }
+    }
+
+    #[test]
+    fn the_time_section_sums_wall_and_cpu_and_says_which_runs_lack_cpu() {
+        let groups = group_runs(vec![
+            finished("n2m2", 0, 1000.0, Some(900.0)),
+            finished("n2m2", 1, 1200.0, Some(1100.0)),
+            finished("ours", 0, 3000.0, None),
+            finished("ours", 1, 2000.0, Some(1800.0)),
+        ]);
+        let md = time_markdown(&groups);
+        assert!(
+            md.contains("| n2m2 | cross-room | 2 | 1100 | 1000 | 2200 | 2000 |"),
+            "{md}"
+        );
+        assert!(
+            md.contains("| ours | cross-room | 2 | 2500 | 1800 (1 of 2) | 5000 | 1800 |"),
+            "{md}"
+        );
+        assert!(
+            md.contains("| all | | 4 | | | 7200 | 3800 (3 of 4 runs) |"),
+            "{md}"
+        );
+    }
 }

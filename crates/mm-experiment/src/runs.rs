@@ -262,6 +262,12 @@ pub struct RunRecord {
     /// resumed from.
     #[serde(default)]
     pub wall_s: Option<f64>,
+    /// CPU time of the whole run, seconds (user and system, every thread
+    /// of its process; when done), with the interrupted invocations' as
+    /// `wall_s`; absent where it is unknown (a platform without the clock,
+    /// a run resumed from a file that kept none, a run before 2026-12-24).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cpu_s: Option<f64>,
     /// With `train.select = "best"`: the environment steps of the
     /// checkpoint selected as the run's result.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -1167,6 +1173,7 @@ mod tests {
             failure_threshold: 20,
             git_rev: None,
             wall_s: None,
+            cpu_s: None,
             selected_env_steps: None,
         };
         write_record(dir.path(), &record).expect("write");

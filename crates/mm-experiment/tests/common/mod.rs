@@ -140,6 +140,19 @@ pub(crate) fn resumed_equals_whole(train: Train, config: &ExperimentConfig, file
     assert_eq!(resumed.training_episodes, whole.training_episodes);
     assert_eq!(resumed.final_metrics, whole.final_metrics);
     assert_eq!(resumed.timing.wm_steps, whole.timing.wm_steps);
+    // The CPU time is kept across the interruption: the resumed run counts
+    // the interrupted invocation's up to its checkpoint.
+    let zero = std::time::Duration::ZERO;
+    assert_eq!(whole.cpu_before_resume, Some(zero));
+    assert!(
+        whole
+            .cpu
+            .is_some_and(|c| c.training > zero && c.final_evaluation > zero)
+    );
+    assert!(resumed.cpu_before_resume.is_some_and(|c| c > zero));
+    let (w, r) = (whole.cpu.unwrap(), resumed.cpu.unwrap());
+    assert!(r.training + r.curve_evaluation >= resumed.cpu_before_resume.unwrap());
+    assert!(w.curve_evaluation > zero && r.curve_evaluation > zero);
     for file in files {
         let read = |d: &Path| mm_nn::checkpoint::Checkpoint::read(&d.join(file)).unwrap();
         // Compared as content (the files' metadata order is a hash map's).
