@@ -204,7 +204,7 @@ fn execute_logged(p: &PlannedRun, total: usize) -> Result<FinishedRun> {
                 eprintln!("{}", timing_line(&method, t));
             }
             eprintln!(
-                "{label}: done in{}, results in {}",
+                "{label}: done in {}, results in {}",
                 run_time(&r.record),
                 r.dir.display()
             );
@@ -332,7 +332,7 @@ fn execute_children(plan_path: &Path, plan: &Plan, which: &[usize], jobs: usize)
                     let wall = mm_experiment::runs::read_record(&p.dir())
                         .ok()
                         .flatten()
-                        .map_or_else(String::new, |r| format!(" in{}", run_time(&r)));
+                        .map_or_else(String::new, |r| format!(" in {}", run_time(&r)));
                     say(
                         &bar,
                         format!(
@@ -837,10 +837,10 @@ pub(crate) fn report(args: &ReportArgs) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// A finished run's time: " 1234 s (CPU 1100 s)", the CPU part where the
+/// A finished run's time: "1234 s (CPU 1100 s)", the CPU part where the
 /// record has it.
 fn run_time(r: &mm_experiment::RunRecord) -> String {
-    let mut t = format!(" {:.0} s", r.wall_s.unwrap_or(0.0));
+    let mut t = format!("{:.0} s", r.wall_s.unwrap_or(0.0));
     if let Some(cpu) = r.cpu_s {
         t.push_str(&format!(" (CPU {cpu:.0} s)"));
     }

@@ -766,9 +766,6 @@ fn run_seed<A: Learner>(
         let zero = (Duration::ZERO, Duration::ZERO);
         (None, zero, Some(zero))
     };
-    // The CPU clock is whole only with a start and everything before it.
-    let started_cpu = started_cpu.filter(|_| cpu_before.is_some());
-    let cpu_before = cpu_before.filter(|_| started_cpu.is_some());
     let resumed_from = from.as_ref().map(|ls| ls.env_steps);
     // The best evaluation so far (its networks are in `best_dir`): the
     // resumed curve's, recomputed rather than stored.
