@@ -175,12 +175,25 @@ fn execute_logged(p: &PlannedRun, total: usize) -> Result<FinishedRun> {
                     ),
                 );
                 say(&bar, format!("  episodes end: {}", ends.summary()));
-                if !point.training.is_empty() {
-                    let stats: Vec<String> = point
+                let clock = |name: &str| {
+                    point
                         .training
                         .iter()
-                        .map(|(n, v)| format!("{n} {v:.4}"))
-                        .collect();
+                        .find(|(n, _)| n == name)
+                        .map(|(_, v)| *v)
+                };
+                if let Some(wall) = clock(mm_experiment::clock::TRAINING_WALL) {
+                    let cpu = clock(mm_experiment::clock::TRAINING_CPU)
+                        .map_or_else(String::new, |c| format!(" (CPU {c:.0} s)"));
+                    say(&bar, format!("  trained for {wall:.0} s{cpu} so far"));
+                }
+                let stats: Vec<String> = point
+                    .training
+                    .iter()
+                    .filter(|(n, _)| !mm_experiment::clock::is_clock(n))
+                    .map(|(n, v)| format!("{n} {v:.4}"))
+                    .collect();
+                if !stats.is_empty() {
                     say(
                         &bar,
                         format!("  training since the last point: {}", stats.join(", ")),

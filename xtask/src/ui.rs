@@ -94,6 +94,12 @@ pub(crate) fn timing_line(method: &str, t: &TrainedSeed) -> String {
                 tm.plan_fallbacks
             ));
         }
+        if tm.stand_ins > 0 {
+            line.push_str(&format!(
+                "; on {} training steps drawn to plan the actor's mode acted instead (planner.train_acts)",
+                tm.stand_ins
+            ));
+        }
         if tm.plan_declines > 0 {
             line.push_str(&format!(
                 "; {} plans declined (the elites did not clear the trust margin over the actor's sequence), where the actor acted",

@@ -9,6 +9,19 @@
 
 use std::time::Duration;
 
+/// The curve points' `training` statistic of the wall seconds a run had
+/// spent training (not evaluating its curve) when the point was taken,
+/// across resumes.
+pub const TRAINING_WALL: &str = "training_wall_s";
+
+/// The same in CPU seconds (absent where the run keeps no CPU time).
+pub const TRAINING_CPU: &str = "training_cpu_s";
+
+/// Whether a curve point's statistic is one of the clocks above.
+pub fn is_clock(name: &str) -> bool {
+    name == TRAINING_WALL || name == TRAINING_CPU
+}
+
 /// The CPU time this process has used so far, `None` where the platform
 /// has no such clock.
 pub fn process_cpu() -> Option<Duration> {
@@ -32,14 +45,23 @@ mod tests {
         let start = process_cpu().expect("a CPU clock on this platform");
         let mut x = 0u64;
         let busy = std::time::Instant::now();
-        while busy.elapsed() < Duration::from_millis(300) {
-            x = x.wrapping_mul(6364136223846793005).wrapping_add(1);
-            std::hint::black_box(x);
+        // Work until the clock shows 100 ms of it: on a loaded machine the
+        // core is taken away for part of the wall time, so the bound is on
+        // the wall time the clock may take to get there (other test
+        // threads only add to the process's clock).
+        let mut worked = Duration::ZERO;
+        while worked < Duration::from_millis(100) && busy.elapsed() < Duration::from_secs(60) {
+            for _ in 0..100_000 {
+                x = x.wrapping_mul(6364136223846793005).wrapping_add(1);
+                std::hint::black_box(x);
+            }
+            worked = cpu_since(Some(start)).expect("a second reading");
         }
-        // At least part of the 300 ms of work (a loaded machine can take
-        // the core away for some of it; other test threads only add).
-        let worked = cpu_since(Some(start)).expect("a second reading");
-        assert!(worked > Duration::from_millis(60), "worked: {worked:?}");
+        assert!(
+            worked >= Duration::from_millis(100),
+            "worked: {worked:?} in {:?}",
+            busy.elapsed()
+        );
         assert_eq!(cpu_since(None), None);
     }
 }

@@ -811,7 +811,13 @@ fn run_seed<A: Learner>(
         },
         from,
         jump_start.map(|_| &mut oracle as &mut dyn crate::train::Guide<ParVecEnv<MmEnv>>),
-        |agent| {
+        |agent, training| {
+            // The training time so far, before this evaluation adds its own.
+            let wall = (wall_before + started.elapsed()).saturating_sub(eval_time.get());
+            training.push((crate::clock::TRAINING_WALL.into(), wall.as_secs_f64()));
+            if let Some((cpu, _)) = cpu_so_far() {
+                training.push((crate::clock::TRAINING_CPU.into(), cpu.as_secs_f64()));
+            }
             let (metrics, spent, cpu) = evaluate_learner(agent, &mut eval_envs, &curve_seeds);
             eval_time.set(eval_time.get() + spent);
             eval_cpu.set(eval_cpu.get() + cpu.unwrap_or_default());

@@ -25,7 +25,7 @@ pub use config::{
     AesConfig, CheckpointSelect, DemoConfig, DemoRepeat, DreamerConfig, EncoderConfig, EnvConfig,
     EvalConfig, ExperimentConfig, ImaginationMode, LastTest, Layout, MethodConfig, MethodKind,
     PlanInit, PlannerConfig, ResolvedConfig, RewardConfig, RssmConfig, RunConfig, SacConfig,
-    SceneConfig, Selection, TdMpc2Config, TrainConfig, available, resolve,
+    SceneConfig, Selection, TdMpc2Config, TrainActs, TrainConfig, available, resolve,
 };
 pub use error::{ConfigError, Result};
 pub use eval::{eval_episode_seed, evaluate_scripted, is_scripted, validation_episode_seed};

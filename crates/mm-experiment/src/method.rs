@@ -54,6 +54,10 @@ pub fn ours_settings(config: &ExperimentConfig) -> OursSettings {
         plan_train: p.train,
         plan_eval: p.eval,
         train_plan_fraction: p.train_plan_fraction,
+        planned_steps: match p.train_acts {
+            crate::config::TrainActs::Plan => mm_method::PlannedSteps::Plan,
+            crate::config::TrainActs::ActorMean => mm_method::PlannedSteps::ActorMean,
+        },
         schedule: HorizonSchedule {
             start: p.horizon_start,
             end: p.horizon_end,

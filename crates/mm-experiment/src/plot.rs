@@ -32,6 +32,12 @@ pub struct CurveSeries {
     pub color: usize,
     /// Training episodes at each point (mean over seeds).
     pub episodes: Vec<f64>,
+    /// Seconds of training (wall, not counting the curve's evaluations)
+    /// at each point, mean over seeds; `None` when a seed's run kept no
+    /// clock (runs before 2026-12-24).
+    pub wall_s: Option<Vec<f64>>,
+    /// The same in CPU seconds.
+    pub cpu_s: Option<Vec<f64>>,
     /// TCR of each seed at each point.
     pub tcr: Vec<Vec<f64>>,
     /// Goals reached of each seed at each point.
@@ -124,7 +130,91 @@ macro_rules! png_and_svg {
 /// (right) against training episodes, one line per method (mean over
 /// seeds) in a band of one standard deviation; `<stem>.png|svg`.
 pub fn curves(stem: &Path, scene: &str, series: &[CurveSeries]) -> Result<Vec<PathBuf>> {
-    png_and_svg!(stem, (1400, 560), |root| draw_curves(&root, scene, series))
+    let panels = [
+        Panel {
+            x_desc: "training episodes".into(),
+            x: |s| Some(&s.episodes),
+            y_desc: "TCR (%)",
+            y: |s| &s.tcr,
+        },
+        Panel {
+            x_desc: "training episodes".into(),
+            x: |s| Some(&s.episodes),
+            y_desc: "goals reached (%)",
+            y: |s| &s.goals,
+        },
+    ];
+    let title = format!("{scene}: evaluations during training (mean over seeds, band: ± 1 std)");
+    png_and_svg!(stem, (1400, 560), |root| draw_curves(
+        &root, &title, series, &panels
+    ))
+}
+
+/// Learning against time: TCR against training wall time (left) and
+/// training CPU time (right), the curve's own evaluations not counted, in
+/// hours (minutes when every clock stays under two hours), one line per
+/// method (mean over seeds) in a band of one standard deviation;
+/// `<stem>.png|svg`. A method whose runs kept no clock is left out of a
+/// panel (see [`CurveSeries::wall_s`]); `None` when no method has one.
+pub fn curves_in_time(
+    stem: &Path,
+    scene: &str,
+    series: &[CurveSeries],
+) -> Result<Option<Vec<PathBuf>>> {
+    let longest = series
+        .iter()
+        .flat_map(|s| [&s.wall_s, &s.cpu_s])
+        .flatten()
+        .flatten()
+        .copied()
+        .fold(None, |m: Option<f64>, x| Some(m.map_or(x, |m| m.max(x))));
+    let Some(longest) = longest else {
+        return Ok(None);
+    };
+    let (unit, per) = if longest >= 7200.0 {
+        ("h", 3600.0)
+    } else {
+        ("min", 60.0)
+    };
+    let in_unit = |v: &Option<Vec<f64>>| v.as_ref().map(|v| v.iter().map(|x| x / per).collect());
+    let scaled: Vec<CurveSeries> = series
+        .iter()
+        .map(|s| CurveSeries {
+            wall_s: in_unit(&s.wall_s),
+            cpu_s: in_unit(&s.cpu_s),
+            ..s.clone()
+        })
+        .collect();
+    let panels = [
+        Panel {
+            x_desc: format!("training wall time ({unit})"),
+            x: |s| s.wall_s.as_ref(),
+            y_desc: "TCR (%)",
+            y: |s| &s.tcr,
+        },
+        Panel {
+            x_desc: format!("training CPU time ({unit})"),
+            x: |s| s.cpu_s.as_ref(),
+            y_desc: "TCR (%)",
+            y: |s| &s.tcr,
+        },
+    ];
+    let series = &scaled;
+    let title = format!(
+        "{scene}: learning against time (curve evaluations not counted; mean over seeds, band: ± 1 std)"
+    );
+    let files = png_and_svg!(stem, (1400, 560), |root| draw_curves(
+        &root, &title, series, &panels
+    ));
+    files.map(Some)
+}
+
+/// One panel of a curves figure: what its axes show of each series.
+struct Panel {
+    x_desc: String,
+    x: fn(&CurveSeries) -> Option<&Vec<f64>>,
+    y_desc: &'static str,
+    y: fn(&CurveSeries) -> &Vec<Vec<f64>>,
 }
 
 /// The four metrics of the final evaluation as horizontal bars, one per
@@ -150,34 +240,33 @@ fn band(values: &[Vec<f64>]) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
 
 fn draw_curves<DB: DrawingBackend>(
     root: &DrawingArea<DB, Shift>,
-    scene: &str,
+    title: &str,
     series: &[CurveSeries],
+    panels: &[Panel],
 ) -> Drawn
 where
     DB::ErrorType: 'static,
 {
     root.fill(&WHITE)?;
-    let root = root.titled(
-        &format!("{scene}: evaluations during training (mean over seeds, band: ± 1 std)"),
-        ("sans-serif", 22),
-    )?;
-    let x_max = series
-        .iter()
-        .flat_map(|s| s.episodes.iter().copied())
-        .fold(1.0_f64, f64::max);
-    let panels = root.split_evenly((1, 2));
-    for (area, (label, pick)) in panels.iter().zip([
-        (
-            "TCR (%)",
-            (|s: &CurveSeries| &s.tcr) as fn(&CurveSeries) -> &Vec<Vec<f64>>,
-        ),
-        ("goals reached (%)", |s: &CurveSeries| &s.goals),
-    ]) {
-        let y_max = series
+    let root = root.titled(title, ("sans-serif", 22))?;
+    let areas = root.split_evenly((1, panels.len()));
+    for (area, panel) in areas.iter().zip(panels) {
+        let shown: Vec<(&CurveSeries, &Vec<f64>)> = series
             .iter()
-            .flat_map(|s| pick(s).iter().flatten().copied())
+            .filter_map(|s| (panel.x)(s).map(|x| (s, x)))
+            .collect();
+        let x_max = shown
+            .iter()
+            .flat_map(|(_, x)| x.iter().copied())
+            .fold(0.0_f64, f64::max);
+        let x_max = if x_max > 0.0 { x_max } else { 1.0 };
+        let y_max = shown
+            .iter()
+            .flat_map(|(s, _)| (panel.y)(s).iter().flatten().copied())
             .fold(0.0_f64, f64::max);
         let y_max = (y_max * 1.15).clamp(10.0, 100.0);
+        // Whole numbers on a long axis, tenths on a short one.
+        let decimals = if x_max >= 20.0 { 0 } else { 1 };
         let mut chart = ChartBuilder::on(area)
             .margin(16)
             .x_label_area_size(44)
@@ -186,20 +275,20 @@ where
         chart
             .configure_mesh()
             .light_line_style(WHITE.mix(0.0))
-            .x_desc("training episodes")
-            .y_desc(label)
-            .x_label_formatter(&|x| format!("{x:.0}"))
+            .x_desc(&panel.x_desc)
+            .y_desc(panel.y_desc)
+            .x_label_formatter(&|x| format!("{x:.decimals$}"))
             .y_label_formatter(&|y| format!("{y:.0}"))
             .label_style(("sans-serif", 15))
             .axis_desc_style(("sans-serif", 17))
             .draw()?;
-        for s in series {
+        for (s, x) in shown {
             let c = color(s.color);
-            let (mean, lo, hi) = band(pick(s));
-            let mut outline: Vec<(f64, f64)> = s.episodes.iter().copied().zip(hi).collect();
-            outline.extend(s.episodes.iter().copied().zip(lo).rev());
+            let (mean, lo, hi) = band((panel.y)(s));
+            let mut outline: Vec<(f64, f64)> = x.iter().copied().zip(hi).collect();
+            outline.extend(x.iter().copied().zip(lo).rev());
             chart.draw_series(std::iter::once(Polygon::new(outline, c.mix(0.18).filled())))?;
-            let line: Vec<(f64, f64)> = s.episodes.iter().copied().zip(mean).collect();
+            let line: Vec<(f64, f64)> = x.iter().copied().zip(mean).collect();
             chart
                 .draw_series(LineSeries::new(line.clone(), c.stroke_width(3)))?
                 .label(s.method.clone())
@@ -343,10 +432,18 @@ mod tests {
             method: "ours".into(),
             color: 0,
             episodes: vec![10.0, 20.0, 30.0],
+            wall_s: Some(vec![360.0, 720.0, 1260.0]),
+            cpu_s: None,
             tcr: vec![vec![0.0, 2.0], vec![5.0, 9.0], vec![20.0, 30.0]],
             goals: vec![vec![10.0, 12.0], vec![30.0, 40.0], vec![50.0, 60.0]],
         }];
-        let files = curves(&dir.path().join("curves-x"), "x", &series).expect("curves");
+        let mut files = curves(&dir.path().join("curves-x"), "x", &series).expect("curves");
+        let timed = curves_in_time(&dir.path().join("time-x"), "x", &series).expect("time");
+        files.extend(timed.expect("a series with a clock is drawn"));
+        let mut untimed = series.clone();
+        untimed[0].wall_s = None;
+        let none = curves_in_time(&dir.path().join("none-x"), "x", &untimed).expect("none");
+        assert!(none.is_none(), "no clock, no figure");
         let bars_files = bars(
             &dir.path().join("metrics-x"),
             "x",
@@ -375,6 +472,8 @@ mod tests {
         }
         let png = std::fs::read(&files[0]).expect("png");
         assert_eq!(&png[1..4], b"PNG");
+        let time_svg = std::fs::read_to_string(&files[3]).expect("time svg");
+        assert!(time_svg.contains("training wall time (min)") && time_svg.contains("ours"));
         let svg = std::fs::read_to_string(&bars_files[1]).expect("svg");
         assert!(svg.contains("<svg") && svg.contains("n2m2") && svg.contains("TCR"));
         // Nothing temporary is left behind.

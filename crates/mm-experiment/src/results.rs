@@ -240,7 +240,9 @@ pub struct ReportFiles {
 /// method, scene and metric: mean, std, seeds), `curves.csv` (every
 /// learning curve, long format), and the plots: per training scene the
 /// TCR and goals-reached curves against training episodes with a band over
-/// seeds (`curves-<scene>.png|svg`, paper Fig. 4), per table and scene a
+/// seeds (`curves-<scene>.png|svg`, paper Fig. 4) and TCR against the
+/// training wall and CPU time where the runs kept their clocks
+/// (`curves-time-<scene>.png|svg`), per table and scene a
 /// bar chart of the four metrics (`metrics-<scene>.png|svg`,
 /// `transfer-<from>-<scene>.png|svg`).
 pub fn write_report(out: &Path, groups: &[Group]) -> Result<ReportFiles> {
@@ -379,6 +381,8 @@ pub fn write_plots(out: &Path, groups: &[Group]) -> Result<Vec<PathBuf>> {
         if !series.is_empty() {
             let stem = out.join(format!("curves-{scene}"));
             written.extend(plot::curves(&stem, scene, &series)?);
+            let stem = out.join(format!("curves-time-{scene}"));
+            written.extend(plot::curves_in_time(&stem, scene, &series)?.unwrap_or_default());
         }
         let bars: Vec<BarGroup> = groups
             .iter()
@@ -432,9 +436,25 @@ fn curve_series(g: &Group) -> Option<CurveSeries> {
         return None;
     }
     let criterion = g.criterion();
+    // Seconds of a clock at each point, mean over seeds, where every
+    // seed's every point has it.
+    let seconds = |name: &str| -> Option<Vec<f64>> {
+        (0..points)
+            .map(|i| {
+                let sum: f64 = g
+                    .runs
+                    .iter()
+                    .map(|r| r.curve[i].stat(name))
+                    .sum::<Option<f64>>()?;
+                Some(sum / g.runs.len() as f64)
+            })
+            .collect()
+    };
     let mut s = CurveSeries {
         method: g.method.clone(),
         color: method_color(&g.method),
+        wall_s: seconds(crate::clock::TRAINING_WALL),
+        cpu_s: seconds(crate::clock::TRAINING_CPU),
         episodes: Vec::with_capacity(points),
         tcr: Vec::with_capacity(points),
         goals: Vec::with_capacity(points),
@@ -462,7 +482,7 @@ const TIMING_HEADER: &str = "seed,quantity,value\n";
 /// the training, curve-evaluation and final-evaluation wall times, and
 /// within them the time in planning (training and evaluation), filtering
 /// and world-model training, plus the `plans`, `wm_steps`,
-/// `plan_fallbacks` and `plan_declines` counts; then, where the CPU time is
+/// `plan_fallbacks`, `plan_declines` and `plan_stand_ins` counts; then, where the CPU time is
 /// known, `training_cpu_s`, `curve_evaluation_cpu_s` and
 /// `final_evaluation_cpu_s`).
 pub fn timing_csv(seeds: &[TrainedSeed]) -> String {
@@ -489,6 +509,7 @@ pub fn timing_csv(seeds: &[TrainedSeed]) -> String {
             ("wm_steps", t.wm_steps as f64),
             ("plan_fallbacks", t.plan_fallbacks as f64),
             ("plan_declines", t.plan_declines as f64),
+            ("plan_stand_ins", t.stand_ins as f64),
         ]
         .into_iter()
         .chain(cpu)
@@ -567,6 +588,57 @@ mod tests {
         assert!(
             md.contains("| all | | 4 | | | 7200 | 3800 (3 of 4 runs) |"),
             "{md}"
+        );
+    }
+
+    #[test]
+    fn curves_in_time_average_the_clocks_and_need_them_on_every_seed() {
+        let point = |steps: u64, clocks: &[(&str, f64)]| crate::train::CurvePoint {
+            env_steps: steps,
+            episodes: steps / 100,
+            metrics: vec![],
+            training: clocks.iter().map(|(n, v)| ((*n).to_owned(), *v)).collect(),
+        };
+        let (wall, cpu) = (crate::clock::TRAINING_WALL, crate::clock::TRAINING_CPU);
+        let mut a = finished("ours", 0, 1.0, None);
+        a.curve = vec![
+            point(1000, &[("q_mean", -1.0), (wall, 3600.0), (cpu, 1800.0)]),
+            point(2000, &[(wall, 7200.0), (cpu, 3600.0)]),
+        ];
+        let mut b = finished("ours", 1, 1.0, None);
+        b.curve = vec![
+            point(1000, &[(wall, 10800.0)]),
+            point(2000, &[(wall, 14400.0)]),
+        ];
+        let groups = group_runs(vec![a, b]);
+        let s = curve_series(&groups[0]).expect("a series");
+        assert_eq!(s.wall_s, Some(vec![7200.0, 10800.0]));
+        // Seed 1 kept no CPU clock: no CPU axis rather than half of one.
+        assert_eq!(s.cpu_s, None);
+        let csv = crate::runs::curves_csv(
+            &groups[0].runs[0].curve,
+            groups[0].criterion(),
+            0,
+            "cross-room",
+            "ours",
+        );
+        assert!(
+            csv.contains("1000,10,training_wall_s,3600,0,cross-room,ours"),
+            "{csv}"
+        );
+        assert!(
+            csv.contains("2000,20,training_cpu_s,3600,0,cross-room,ours"),
+            "{csv}"
+        );
+        // Points that measured the same learning are equal whatever their
+        // clocks read; any other statistic tells them apart.
+        assert_eq!(
+            point(1000, &[(wall, 1.0)]),
+            point(1000, &[(wall, 2.0), (cpu, 1.0)])
+        );
+        assert_ne!(
+            point(1000, &[("q_mean", 1.0)]),
+            point(1000, &[("q_mean", 2.0)])
         );
     }
 }

@@ -758,7 +758,10 @@ pub(crate) fn write_record(dir: &Path, record: &RunRecord) -> Result<()> {
 /// The header of every `curves.csv`.
 pub const CURVES_HEADER: &str = "step,episode,metric,value,seed,scene,method\n";
 
-/// A learning curve in long format, without the header.
+/// A learning curve in long format, with its header: per point the
+/// evaluation's metrics, then the training clocks where the run kept them
+/// (`training_wall_s`, `training_cpu_s`: seconds of training, not counting
+/// the curve's evaluations, when the point was taken).
 pub fn curves_csv(
     curve: &[CurvePoint],
     criterion: TcrCriterion,
@@ -767,8 +770,11 @@ pub fn curves_csv(
     method: &str,
 ) -> String {
     let mut csv = String::from(CURVES_HEADER);
+    let clocks = [crate::clock::TRAINING_WALL, crate::clock::TRAINING_CPU];
     for p in curve {
-        for (metric, value) in crate::curve_metrics(&p.metrics, criterion) {
+        let metrics = crate::curve_metrics(&p.metrics, criterion).into_iter();
+        let times = clocks.iter().filter_map(|&c| Some((c, p.stat(c)?)));
+        for (metric, value) in metrics.chain(times) {
             csv.push_str(&format!(
                 "{},{},{metric},{value},{seed},{scene},{method}\n",
                 p.env_steps, p.episodes

@@ -108,8 +108,11 @@ pub enum Progress {
     },
 }
 
-/// One evaluation during training.
-#[derive(Debug, Clone, PartialEq)]
+/// One evaluation during training. Two points are equal when they
+/// measured the same learning: the training clocks among the statistics
+/// (`clock::TRAINING_WALL`, `clock::TRAINING_CPU`) are not compared, since
+/// no two runs take the same time.
+#[derive(Debug, Clone)]
 pub struct CurvePoint {
     /// Environment steps at the evaluation.
     pub env_steps: u64,
@@ -119,8 +122,35 @@ pub struct CurvePoint {
     pub metrics: Vec<EpisodeMetrics>,
     /// The learner's update statistics since the previous evaluation
     /// (`alpha`, `entropy`, `q_mean`, the losses, ...), each the mean over
-    /// those updates; empty when none ran.
+    /// those updates; empty when none ran. Runs of the experiment platform
+    /// add the training time so far (`clock::TRAINING_WALL`, `TRAINING_CPU`).
     pub training: Vec<(String, f64)>,
+}
+
+impl PartialEq for CurvePoint {
+    fn eq(&self, other: &Self) -> bool {
+        let learned = |p: &Self| {
+            p.training
+                .iter()
+                .filter(|(n, _)| !crate::clock::is_clock(n))
+                .cloned()
+                .collect::<Vec<_>>()
+        };
+        self.env_steps == other.env_steps
+            && self.episodes == other.episodes
+            && self.metrics == other.metrics
+            && learned(self) == learned(other)
+    }
+}
+
+impl CurvePoint {
+    /// The `training` statistic `name`, if the point has it.
+    pub fn stat(&self, name: &str) -> Option<f64> {
+        self.training
+            .iter()
+            .find(|(n, _)| n == name)
+            .map(|(_, v)| *v)
+    }
 }
 
 /// Means of update statistics over the updates since the last reset, each
@@ -463,13 +493,14 @@ where
     A: Agent + ?Sized,
     V: VecEnv + ?Sized,
 {
+    let mut evaluate = evaluate;
     let done = train_resumable(
         agent,
         env,
         plan,
         None,
         None,
-        evaluate,
+        |agent, _| evaluate(agent),
         |_, _, _| Ok(()),
         progress,
     )?;
@@ -482,7 +513,10 @@ where
 /// environments having been restored to the same checkpoint by the caller.
 /// With [`TrainPlan::jump_start`], `guide` drives each episode's roll-in
 /// (an error without one); the share of guided steps is in each curve
-/// point's `training` statistics (`guided_share`).
+/// point's `training` statistics (`guided_share`). `evaluate` gets the
+/// point's `training` statistics before it runs and may add its own (the
+/// run's clocks: `learn::run_seed` adds the training time so far, so a
+/// curve can be drawn against time as well as steps).
 /// Returns the loop's final state (the curve and every training episode).
 #[allow(clippy::too_many_arguments)]
 pub fn train_resumable<A, V>(
@@ -491,7 +525,7 @@ pub fn train_resumable<A, V>(
     plan: TrainPlan,
     resume: Option<LoopState>,
     mut guide: Option<&mut dyn Guide<V>>,
-    mut evaluate: impl FnMut(&mut A) -> mm_core::Result<Vec<EpisodeMetrics>>,
+    mut evaluate: impl FnMut(&mut A, &mut Vec<(String, f64)>) -> mm_core::Result<Vec<EpisodeMetrics>>,
     mut checkpoint: impl FnMut(&A, &V, &LoopState) -> mm_core::Result<()>,
     mut progress: impl FnMut(&Progress),
 ) -> mm_core::Result<LoopState>
@@ -643,10 +677,11 @@ where
                 training.push(("guided_share".into(), guided as f64 / stepped.max(1) as f64));
                 (guided, stepped) = (0, 0);
             }
+            let metrics = evaluate(agent, &mut training)?;
             let point = CurvePoint {
                 env_steps: ls.env_steps,
                 episodes: ls.episodes,
-                metrics: evaluate(agent)?,
+                metrics,
                 training,
             };
             progress(&Progress::Evaluated(point.clone()));

@@ -64,6 +64,24 @@ fn the_mpfp_switches_turn_planning_off_where_they_say() {
     assert_eq!(no_train.timing.wm_steps, 20);
 }
 
+/// `planner.train_acts = "actor-mean"`, the control: the training steps
+/// drawn to plan act with the actor's mode and never search, the world
+/// model still trains and the final evaluation still plans.
+#[test]
+fn the_actor_mean_control_stands_in_for_the_training_plans_only() {
+    let mut config = tiny("ours").config;
+    config.planner.train_acts = mm_experiment::TrainActs::ActorMean;
+    let t = run_config(&config, tempfile::tempdir().unwrap().path());
+    assert_eq!(t.timing.planning_train, std::time::Duration::ZERO);
+    assert!(t.timing.stand_ins > 0, "{:?}", t.timing);
+    assert!(t.timing.planning_eval > std::time::Duration::ZERO);
+    assert_eq!(t.timing.wm_steps, 20);
+    // The stand-ins change what training collects.
+    let planned = run("ours", tempfile::tempdir().unwrap().path());
+    assert_eq!(planned.timing.stand_ins, 0);
+    assert_ne!(t.curve, planned.curve);
+}
+
 /// `planner.validate = false`: the curve's validation episodes act with the
 /// actor alone, exactly as where evaluation never plans, and the final
 /// evaluation still plans.

@@ -218,7 +218,7 @@ fn jump_start_guides_a_drawn_prefix_of_each_episode_and_anneals_to_none() {
         plan,
         None,
         Some(&mut guide),
-        |_| Ok(Vec::new()),
+        |_, _| Ok(Vec::new()),
         |_, _, _| Ok(()),
         |p| {
             if let Progress::Evaluated(point) = p {

@@ -31,6 +31,6 @@ mod tdmpc2;
 pub use dreamer::{
     ACTOR_CRITIC_FILE, DreamerAgent, DreamerSettings, DreamerTiming, WORLD_MODEL_FILE,
 };
-pub use ours::{LastPlan, OursAgent, OursSettings, Timing};
+pub use ours::{LastPlan, OursAgent, OursSettings, PlannedSteps, Timing};
 pub use sac_agent::SacAgent;
 pub use tdmpc2::{MODEL_FILE as TDMPC2_MODEL_FILE, TdMpc2Agent, TdMpc2Settings, TdMpc2Timing};

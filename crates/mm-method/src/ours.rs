@@ -21,6 +21,20 @@ use crate::slots::{
     record_actions, save_streams,
 };
 
+/// What acts on the training steps drawn to plan
+/// ([`OursSettings::train_plan_fraction`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum PlannedSteps {
+    /// CEM through the world model (the paper's MPFP in training).
+    #[default]
+    Plan,
+    /// The actor's deterministic action (the mode of its distribution), no
+    /// search: a control for what planning in training adds beyond acting
+    /// with less noise than the actor's sample (a plan executes the mean
+    /// of its elites). The world model still filters and trains.
+    ActorMean,
+}
+
 /// When the agent plans and how the world model keeps pace.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct OursSettings {
@@ -30,6 +44,8 @@ pub struct OursSettings {
     pub plan_eval: bool,
     /// Share of training vector steps that plan.
     pub train_plan_fraction: f32,
+    /// What acts on those steps: the planner, or the control.
+    pub planned_steps: PlannedSteps,
     /// Horizon over training.
     pub schedule: HorizonSchedule,
     /// Horizon in evaluation.
@@ -73,6 +89,9 @@ pub struct Timing {
     /// actor's own sequence, where the actor's action was executed
     /// ([`mm_planner::PlanOutcome::Declined`]).
     pub plan_declines: u64,
+    /// Training steps drawn to plan on which the actor's mode acted
+    /// instead ([`PlannedSteps::ActorMean`]), one per environment.
+    pub stand_ins: u64,
     /// Time learning the behaviour in imagination (Dreamer's actor and
     /// critic; zero for the other methods).
     pub behaviour_training: Duration,
@@ -311,7 +330,22 @@ impl Policy for OursAgent {
             self.wm.observe_rows(slots, obs, &self.scratch)?;
             self.timing.filtering += t.elapsed();
         }
-        if plan {
+        // The control: the drawn training steps act with the actor's mode.
+        let stand_in =
+            plan && !self.evaluating && self.settings.planned_steps == PlannedSteps::ActorMean;
+        if stand_in {
+            let observed = self.experience.observed();
+            self.sac
+                .act(
+                    obs,
+                    ActMode::Deterministic,
+                    observed,
+                    &mut self.sac_rng,
+                    out,
+                )
+                .map_err(mm_core::Error::other)?;
+            self.timing.stand_ins += slots.len() as u64;
+        } else if plan {
             let horizon = if self.evaluating {
                 self.settings.horizon_eval
             } else {
@@ -480,6 +514,7 @@ impl mm_core::Resumable for OursAgent {
                 nanos(t.wm_training),
                 t.plan_fallbacks,
                 t.plan_declines,
+                t.stand_ins,
             ]),
         );
         Ok(())
@@ -501,11 +536,11 @@ impl mm_core::Resumable for OursAgent {
         let timing_key = key(prefix, "timing");
         let mut t = state.u64s(&timing_key)?.to_vec();
         // Resume files from before `plan_fallbacks` hold six counters, from
-        // before `plan_declines` seven.
-        while (6..8).contains(&t.len()) {
+        // before `plan_declines` seven, from before `stand_ins` eight.
+        while (6..9).contains(&t.len()) {
             t.push(0);
         }
-        check_len(&timing_key, t.len(), 8)?;
+        check_len(&timing_key, t.len(), 9)?;
         self.timing = Timing {
             plans: t[0],
             planning_train: Duration::from_nanos(t[1]),
@@ -515,6 +550,7 @@ impl mm_core::Resumable for OursAgent {
             wm_training: Duration::from_nanos(t[5]),
             plan_fallbacks: t[6],
             plan_declines: t[7],
+            stand_ins: t[8],
             behaviour_training: Duration::ZERO,
         };
         Ok(())

@@ -427,6 +427,13 @@ pub struct PlannerConfig {
     pub max_std: f32,
     /// Share of training steps that plan (the rest act with the actor).
     pub train_plan_fraction: f32,
+    /// What acts on those steps: `plan` (the planner, the paper's MPFP in
+    /// training) or `actor-mean` (the actor's deterministic action, no
+    /// search: the control that separates what the plan adds from the lower
+    /// action noise a plan's executed mean has; docs/RESULTS.md). Absent:
+    /// `plan`, so that older runs keep their hash.
+    #[serde(skip_serializing_if = "is_plan")]
+    pub train_acts: TrainActs,
     /// Imagination mode.
     pub imagination: ImaginationMode,
     /// Where the search starts: `actor` (the paper's reading: the actor's
@@ -456,6 +463,21 @@ pub struct PlannerConfig {
 
 /// Where the planner's search starts (`[planner] init`).
 pub use mm_planner::Init as PlanInit;
+
+/// What acts on the training steps drawn to plan (`[planner] train_acts`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum TrainActs {
+    /// The planner.
+    #[default]
+    Plan,
+    /// The actor's deterministic action.
+    ActorMean,
+}
+
+fn is_plan(v: &TrainActs) -> bool {
+    *v == TrainActs::Plan
+}
 
 fn is_rollout(init: &PlanInit) -> bool {
     *init == PlanInit::Rollout
@@ -493,6 +515,7 @@ impl Default for PlannerConfig {
             min_std: cem.min_std,
             max_std: cem.max_std,
             train_plan_fraction: 1.0,
+            train_acts: TrainActs::Plan,
             imagination: ImaginationMode::DecodeReencode,
             init: PlanInit::Rollout,
             actor_candidate: false,

@@ -1,6 +1,6 @@
 //! Range checks of a resolved configuration.
 
-use super::types::{ExperimentConfig, MethodKind};
+use super::types::{ExperimentConfig, MethodKind, TrainActs};
 
 use mm_core::Checker;
 pub(crate) use mm_core::Violation;
@@ -49,6 +49,13 @@ impl ExperimentConfig {
             0.0,
             1.0,
         );
+        if p.train_acts == TrainActs::ActorMean && !p.train {
+            c.fail(
+                "planner.train_acts",
+                "`actor-mean` acts on the training steps drawn to plan: set planner.train = true"
+                    .into(),
+            );
+        }
         if let Some(m) = p.trust_margin {
             if !m.is_finite() {
                 c.fail("planner.trust_margin", format!("{m} must be finite"));
@@ -145,6 +152,14 @@ mod tests {
             &|c| c.planner.trust_margin = Some(1.0),
             "planner.trust_margin",
             "actor_candidate",
+        );
+        check(
+            &|c| {
+                c.planner.train_acts = TrainActs::ActorMean;
+                c.planner.train = false;
+            },
+            "planner.train_acts",
+            "planner.train = true",
         );
         check(
             &|c| {
