@@ -72,11 +72,17 @@ fn train(method: &str) -> TrainedSeed {
 
 /// SHA-256 of everything a run's `episodes.jsonl`, `curve.jsonl` and
 /// `training-episodes.jsonl` are written from (`{:?}` prints every float
-/// exactly).
+/// exactly), but the curve points' training clocks, which no two runs
+/// share.
 fn fingerprint(t: &TrainedSeed) -> String {
+    let mut curve = t.curve.clone();
+    for p in &mut curve {
+        p.training
+            .retain(|(n, _)| !mm_experiment::clock::is_clock(n));
+    }
     let text = format!(
         "{:?}\n{:?}\n{:?}",
-        t.curve, t.final_metrics, t.training_episodes
+        curve, t.final_metrics, t.training_episodes
     );
     let digest = Sha256::digest(text.as_bytes());
     digest.iter().fold(String::new(), |mut s, b| {
