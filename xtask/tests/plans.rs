@@ -543,9 +543,11 @@ fn a_run_killed_mid_training_resumes_exactly() {
     );
     assert!(!resume.exists(), "a finished run keeps no resume file");
     for file in ["training-episodes.jsonl", "curve.jsonl", "episodes.jsonl"] {
+        // The curve points' training clocks differ between any two runs.
         let read = |root: &Path| {
-            std::fs::read_to_string(root.join("cross-room/n2m2/seed-0").join(file))
-                .unwrap_or_else(|e| panic!("{file}: {e}"))
+            let text = std::fs::read_to_string(root.join("cross-room/n2m2/seed-0").join(file))
+                .unwrap_or_else(|e| panic!("{file}: {e}"));
+            without_clocks(&text)
         };
         assert!(
             read(&killed) == read(&whole),
@@ -556,4 +558,20 @@ fn a_run_killed_mid_training_resumes_exactly() {
     assert!(episodes.lines().count() > 4, "{episodes}");
     let record = std::fs::read_to_string(run_dir.join("run.json")).expect("run.json");
     assert!(record.contains("\"status\": \"done\""), "{record}");
+}
+
+/// `text` without the `["training_wall_s",x]` and `["training_cpu_s",x]`
+/// entries of curve points (and the comma before each).
+fn without_clocks(text: &str) -> String {
+    let mut out = text.to_owned();
+    for name in ["training_wall_s", "training_cpu_s"] {
+        // After another entry, or first (then with the comma after it).
+        for (open, tail) in [(format!(",[\"{name}\","), 1), (format!("[\"{name}\","), 2)] {
+            while let Some(at) = out.find(&open) {
+                let end = out[at..].find(']').map_or(out.len(), |e| at + e + tail);
+                out.replace_range(at..end.min(out.len()), "");
+            }
+        }
+    }
+    out
 }
