@@ -175,15 +175,9 @@ fn execute_logged(p: &PlannedRun, total: usize) -> Result<FinishedRun> {
                     ),
                 );
                 say(&bar, format!("  episodes end: {}", ends.summary()));
-                let clock = |name: &str| {
-                    point
-                        .training
-                        .iter()
-                        .find(|(n, _)| n == name)
-                        .map(|(_, v)| *v)
-                };
-                if let Some(wall) = clock(mm_experiment::clock::TRAINING_WALL) {
-                    let cpu = clock(mm_experiment::clock::TRAINING_CPU)
+                if let Some(wall) = point.stat(mm_experiment::clock::TRAINING_WALL) {
+                    let cpu = point
+                        .stat(mm_experiment::clock::TRAINING_CPU)
                         .map_or_else(String::new, |c| format!(" (CPU {c:.0} s)"));
                     say(&bar, format!("  trained for {wall:.0} s{cpu} so far"));
                 }

@@ -542,36 +542,30 @@ fn a_run_killed_mid_training_resumes_exactly() {
         "{log}"
     );
     assert!(!resume.exists(), "a finished run keeps no resume file");
-    for file in ["training-episodes.jsonl", "curve.jsonl", "episodes.jsonl"] {
-        // The curve points' training clocks differ between any two runs.
+    let seed_dir = |root: &Path| root.join("cross-room/n2m2/seed-0");
+    for file in ["training-episodes.jsonl", "episodes.jsonl"] {
         let read = |root: &Path| {
-            let text = std::fs::read_to_string(root.join("cross-room/n2m2/seed-0").join(file))
-                .unwrap_or_else(|e| panic!("{file}: {e}"));
-            without_clocks(&text)
+            std::fs::read_to_string(seed_dir(root).join(file))
+                .unwrap_or_else(|e| panic!("{file}: {e}"))
         };
         assert!(
             read(&killed) == read(&whole),
             "{file} differs after the resume"
         );
     }
+    // The curve as read back: every point equal but for its training
+    // clocks, which differ between any two runs (`CurvePoint`'s equality).
+    let curve = |root: &Path| {
+        mm_experiment::runs::load_run(&seed_dir(root))
+            .expect("a finished run")
+            .curve
+    };
+    assert!(
+        curve(&killed) == curve(&whole),
+        "curve.jsonl differs after the resume"
+    );
     let episodes = std::fs::read_to_string(run_dir.join("training-episodes.jsonl")).expect("read");
     assert!(episodes.lines().count() > 4, "{episodes}");
     let record = std::fs::read_to_string(run_dir.join("run.json")).expect("run.json");
     assert!(record.contains("\"status\": \"done\""), "{record}");
-}
-
-/// `text` without the `["training_wall_s",x]` and `["training_cpu_s",x]`
-/// entries of curve points (and the comma before each).
-fn without_clocks(text: &str) -> String {
-    let mut out = text.to_owned();
-    for name in ["training_wall_s", "training_cpu_s"] {
-        // After another entry, or first (then with the comma after it).
-        for (open, tail) in [(format!(",[\"{name}\","), 1), (format!("[\"{name}\","), 2)] {
-            while let Some(at) = out.find(&open) {
-                let end = out[at..].find(']').map_or(out.len(), |e| at + e + tail);
-                out.replace_range(at..end.min(out.len()), "");
-            }
-        }
-    }
-    out
 }

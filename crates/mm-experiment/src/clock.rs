@@ -17,9 +17,12 @@ pub const TRAINING_WALL: &str = "training_wall_s";
 /// The same in CPU seconds (absent where the run keeps no CPU time).
 pub const TRAINING_CPU: &str = "training_cpu_s";
 
-/// Whether a curve point's statistic is one of the clocks above.
+/// Both clocks, in the order `curves.csv` writes them.
+pub const CLOCKS: [&str; 2] = [TRAINING_WALL, TRAINING_CPU];
+
+/// Whether a curve point's statistic is one of the [`CLOCKS`].
 pub fn is_clock(name: &str) -> bool {
-    name == TRAINING_WALL || name == TRAINING_CPU
+    CLOCKS.contains(&name)
 }
 
 /// The CPU time this process has used so far, `None` where the platform

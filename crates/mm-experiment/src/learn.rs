@@ -781,6 +781,11 @@ fn run_seed<A: Learner>(
     let wall_before = before.0 + before.1;
     let eval_cpu = std::cell::Cell::new(cpu_before.map_or(Duration::ZERO, |c| c.1));
     let cpu_before_total = cpu_before.map(|c| c.0 + c.1);
+    // Training and evaluation wall time so far, across resumes.
+    let wall_so_far = || {
+        let wall = wall_before + started.elapsed();
+        (wall.saturating_sub(eval_time.get()), eval_time.get())
+    };
     // Training and evaluation CPU so far, `None` without a whole clock.
     let cpu_so_far = || {
         let used = cpu_before_total? + crate::clock::cpu_since(started_cpu)?;
@@ -813,7 +818,7 @@ fn run_seed<A: Learner>(
         jump_start.map(|_| &mut oracle as &mut dyn crate::train::Guide<ParVecEnv<MmEnv>>),
         |agent, training| {
             // The training time so far, before this evaluation adds its own.
-            let wall = (wall_before + started.elapsed()).saturating_sub(eval_time.get());
+            let (wall, _) = wall_so_far();
             training.push((crate::clock::TRAINING_WALL.into(), wall.as_secs_f64()));
             if let Some((cpu, _)) = cpu_so_far() {
                 training.push((crate::clock::TRAINING_CPU.into(), cpu.as_secs_f64()));
@@ -850,7 +855,6 @@ fn run_seed<A: Learner>(
             Ok(metrics)
         },
         |agent, envs, ls| {
-            let wall = wall_before + started.elapsed();
             let t = Instant::now();
             save_resume(
                 &resume_path,
@@ -858,7 +862,7 @@ fn run_seed<A: Learner>(
                 agent,
                 envs,
                 ls,
-                (wall.saturating_sub(eval_time.get()), eval_time.get()),
+                wall_so_far(),
                 cpu_so_far(),
             )?;
             tracing::info!(

@@ -770,10 +770,11 @@ pub fn curves_csv(
     method: &str,
 ) -> String {
     let mut csv = String::from(CURVES_HEADER);
-    let clocks = [crate::clock::TRAINING_WALL, crate::clock::TRAINING_CPU];
     for p in curve {
         let metrics = crate::curve_metrics(&p.metrics, criterion).into_iter();
-        let times = clocks.iter().filter_map(|&c| Some((c, p.stat(c)?)));
+        let times = crate::clock::CLOCKS
+            .iter()
+            .filter_map(|&c| Some((c, p.stat(c)?)));
         for (metric, value) in metrics.chain(times) {
             csv.push_str(&format!(
                 "{},{},{metric},{value},{seed},{scene},{method}\n",

@@ -129,21 +129,22 @@ pub struct CurvePoint {
 
 impl PartialEq for CurvePoint {
     fn eq(&self, other: &Self) -> bool {
-        let learned = |p: &Self| {
-            p.training
-                .iter()
-                .filter(|(n, _)| !crate::clock::is_clock(n))
-                .cloned()
-                .collect::<Vec<_>>()
-        };
         self.env_steps == other.env_steps
             && self.episodes == other.episodes
             && self.metrics == other.metrics
-            && learned(self) == learned(other)
+            && self.learned().eq(other.learned())
     }
 }
 
 impl CurvePoint {
+    /// The `training` statistics but the clocks: what the point measured of
+    /// the learner.
+    fn learned(&self) -> impl Iterator<Item = &(String, f64)> {
+        self.training
+            .iter()
+            .filter(|(n, _)| !crate::clock::is_clock(n))
+    }
+
     /// The `training` statistic `name`, if the point has it.
     pub fn stat(&self, name: &str) -> Option<f64> {
         self.training

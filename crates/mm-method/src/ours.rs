@@ -333,19 +333,7 @@ impl Policy for OursAgent {
         // The control: the drawn training steps act with the actor's mode.
         let stand_in =
             plan && !self.evaluating && self.settings.planned_steps == PlannedSteps::ActorMean;
-        if stand_in {
-            let observed = self.experience.observed();
-            self.sac
-                .act(
-                    obs,
-                    ActMode::Deterministic,
-                    observed,
-                    &mut self.sac_rng,
-                    out,
-                )
-                .map_err(mm_core::Error::other)?;
-            self.timing.stand_ins += slots.len() as u64;
-        } else if plan {
+        if plan && !stand_in {
             let horizon = if self.evaluating {
                 self.settings.horizon_eval
             } else {
@@ -410,6 +398,12 @@ impl Policy for OursAgent {
                 self.timing.planning_train += spent;
             }
         } else {
+            let mode = if stand_in {
+                self.timing.stand_ins += slots.len() as u64;
+                ActMode::Deterministic
+            } else {
+                mode
+            };
             let observed = self.experience.observed();
             self.sac
                 .act(obs, mode, observed, &mut self.sac_rng, out)
