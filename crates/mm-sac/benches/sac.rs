@@ -3,16 +3,19 @@
 //! (conv widths 16/32/32, MLP 256), and batched action selection for 16
 //! environments, on both backends (`MM_BENCH_BACKEND=cpu` or `burn` for
 //! one). The PyTorch counterpart is `tools/sac_torch_bench.py`.
+//! `update_default_profile_cpu` is the update the default profile's runs
+//! make (`configs/profiles/default.toml`: batch 128, conv 8/16/16,
+//! LayerNorm critics, Huber loss, global clipping at 10), on the CPU path.
 #![expect(clippy::unwrap_used, reason = "benchmark setup")]
 
 use std::hint::black_box;
 use std::time::Duration;
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use mm_core::{ActMode, Episode, ObsBatch, ObsSpec, Observation, StepInfo};
+use mm_core::{ActMode, ActionSpec, EnvSpec, Episode, ObsBatch, ObsSpec, Observation, StepInfo};
 use mm_nn::{LrSchedule, MapEncoderConfig};
 use mm_replay::{Store, StoreConfig, TransitionBatch};
-use mm_sac::{Backend, Sac, SacConfig};
+use mm_sac::{Backend, DemoMix, EncoderParams, Sac, SacConfig, SacParams};
 use rand::{RngExt as _, SeedableRng as _};
 use rand_chacha::ChaCha8Rng;
 
@@ -41,6 +44,36 @@ fn config(channels: [usize; 3]) -> SacConfig {
         bc_alpha: None,
         bc_q_filter: false,
     }
+}
+
+/// The default profile's `[sac]` section (its values as
+/// `configs/profiles/default.toml` sets them over the crate's defaults).
+fn default_profile() -> SacConfig {
+    let params = SacParams {
+        batch_size: 128,
+        replay_size: 200_000,
+        tau: 0.005,
+        lr_start: 3e-4,
+        warmup_steps: 2_000,
+        init_alpha: 0.1,
+        encoder: EncoderParams {
+            channels: [8, 16, 16],
+            hidden: 256,
+        },
+        discount_periods: false,
+        critic_layer_norm: true,
+        backend: Backend::Cpu,
+        ..SacParams::default()
+    };
+    let spec = EnvSpec {
+        obs: ObsSpec {
+            map_side: 30,
+            map_resolution: 0.1,
+            state_dim: 41,
+        },
+        action: ActionSpec { dim: 2 },
+    };
+    params.agent_config(&spec, 250_000, DemoMix::default()).sac
 }
 
 fn obs(rng: &mut ChaCha8Rng) -> Observation {
@@ -106,6 +139,14 @@ fn benches(c: &mut Criterion) {
         let mut out = vec![0.0; 32];
         group.bench_function(format!("act_16_envs_conv{name}"), |bench| {
             bench.iter(|| sac.act(&o, ActMode::Stochastic, &mut out).unwrap())
+        });
+    }
+    if only.as_deref().is_none_or(|o| o == "cpu") {
+        let b = batch(128);
+        let mut sac = Sac::with_backend(default_profile(), 0, Backend::Cpu).unwrap();
+        sac.update(&b).unwrap();
+        group.bench_function("update_default_profile_cpu", |bench| {
+            bench.iter(|| black_box(sac.update(&b).unwrap()))
         });
     }
     group.finish();
