@@ -6,6 +6,9 @@
 //! `update_default_profile_cpu` is the update the default profile's runs
 //! make (`configs/profiles/default.toml`: batch 128, conv 8/16/16,
 //! LayerNorm critics, Huber loss, global clipping at 10), on the CPU path.
+//! `MM_BENCH_CLOCK=cpu` times the updates in process CPU time instead of
+//! wall time (every thread's), which a machine shared with other work
+//! disturbs far less: compare two builds with it.
 #![expect(clippy::unwrap_used, reason = "benchmark setup")]
 
 use std::hint::black_box;
@@ -107,6 +110,20 @@ fn batch(n: usize) -> TransitionBatch {
     b
 }
 
+/// Times `iters` calls of `f` in wall time, or in process CPU time under
+/// `MM_BENCH_CLOCK=cpu`.
+fn timed(iters: u64, mut f: impl FnMut()) -> Duration {
+    if std::env::var("MM_BENCH_CLOCK").is_ok_and(|c| c == "cpu") {
+        let start = cpu_time::ProcessTime::now();
+        (0..iters).for_each(|_| f());
+        start.elapsed()
+    } else {
+        let start = std::time::Instant::now();
+        (0..iters).for_each(|_| f());
+        start.elapsed()
+    }
+}
+
 fn benches(c: &mut Criterion) {
     let b = batch(256);
     let mut group = c.benchmark_group("sac");
@@ -124,7 +141,11 @@ fn benches(c: &mut Criterion) {
         sac.update(&b).unwrap();
         let name = format!("{name}_{bname}");
         group.bench_function(format!("update_batch256_conv{name}"), |bench| {
-            bench.iter(|| black_box(sac.update(&b).unwrap()))
+            bench.iter_custom(|iters| {
+                timed(iters, || {
+                    black_box(sac.update(&b).unwrap());
+                })
+            })
         });
         let mut rng = ChaCha8Rng::seed_from_u64(2);
         let spec = ObsSpec {
@@ -146,7 +167,11 @@ fn benches(c: &mut Criterion) {
         let mut sac = Sac::with_backend(default_profile(), 0, Backend::Cpu).unwrap();
         sac.update(&b).unwrap();
         group.bench_function("update_default_profile_cpu", |bench| {
-            bench.iter(|| black_box(sac.update(&b).unwrap()))
+            bench.iter_custom(|iters| {
+                timed(iters, || {
+                    black_box(sac.update(&b).unwrap());
+                })
+            })
         });
     }
     group.finish();

@@ -85,6 +85,17 @@ fn im2col(input: &[f32], rows: usize, side: usize, c: usize, patches: &mut Vec<f
     let k = 9 * c;
     // Every value is written below (a copy or a padding zero): no clearing.
     patches.resize(rows * side * side * k, 0.0);
+    match c {
+        8 => im2col_fixed::<8>(input, rows, side, patches),
+        16 => im2col_fixed::<16>(input, rows, side, patches),
+        32 => im2col_fixed::<32>(input, rows, side, patches),
+        _ => im2col_any(input, rows, side, c, patches),
+    }
+}
+
+/// [`im2col`] for any channel count, into `patches` of the right length.
+fn im2col_any(input: &[f32], rows: usize, side: usize, c: usize, patches: &mut [f32]) {
+    let k = 9 * c;
     for b in 0..rows {
         let img = &input[b * side * side * c..][..side * side * c];
         for y in 0..side {
@@ -106,6 +117,36 @@ fn im2col(input: &[f32], rows: usize, side: usize, c: usize, patches: &mut Vec<f
                             }
                             _ => dst.iter_mut().for_each(|d| *d = 0.0),
                         }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// [`im2col`] for `C` input channels: each tap's `C` values move as one
+/// fixed-size array (a few vector moves), where a loop over a run-time
+/// width became a `memmove` call per tap (16% of a SAC update at the
+/// default profile's sizes, 2026-12-24). The same values in the same
+/// places.
+fn im2col_fixed<const C: usize>(input: &[f32], rows: usize, side: usize, patches: &mut [f32]) {
+    let (pixels, _) = input.as_chunks::<C>();
+    let (taps, _) = patches.as_chunks_mut::<C>();
+    let cells = side * side;
+    for b in 0..rows {
+        let img = &pixels[b * cells..][..cells];
+        let out = &mut taps[b * cells * 9..][..cells * 9];
+        for y in 0..side {
+            for x in 0..side {
+                let row = &mut out[(y * side + x) * 9..][..9];
+                for ky in 0..3 {
+                    let iy = (y + ky).checked_sub(1).filter(|&v| v < side);
+                    for kx in 0..3 {
+                        let ix = (x + kx).checked_sub(1).filter(|&v| v < side);
+                        row[ky * 3 + kx] = match (iy, ix) {
+                            (Some(iy), Some(ix)) => img[iy * side + ix],
+                            _ => [0.0; C],
+                        };
                     }
                 }
             }
@@ -158,6 +199,9 @@ fn conv1_direct(input: &[f32], rows: usize, side: usize, w: &[f32], c_out: usize
             (true, 8) => conv1_gather::<8>(img, side, w, o),
             (true, 16) => conv1_gather::<16>(img, side, w, o),
             (true, 32) => conv1_gather::<32>(img, side, w, o),
+            (false, 8) => conv1_scatter::<8>(img, side, w, o),
+            (false, 16) => conv1_scatter::<16>(img, side, w, o),
+            (false, 32) => conv1_scatter::<32>(img, side, w, o),
             _ => occupied_taps(img, 1, side, |v, tap, pixel| {
                 let o = &mut o[pixel * c_out..][..c_out];
                 for (o, &wv) in o.iter_mut().zip(&w[tap * c_out..][..c_out]) {
@@ -166,6 +210,19 @@ fn conv1_direct(input: &[f32], rows: usize, side: usize, w: &[f32], c_out: usize
             }),
         }
     }
+}
+
+/// [`conv1_direct`] for one sparse map and `C` output channels, scattered
+/// from its occupied cells as the run-time-width loop does (the same terms
+/// in the same order), each tap's `C` weights as one array.
+fn conv1_scatter<const C: usize>(img: &[f32], side: usize, w: &[f32], out: &mut [f32]) {
+    let (w, _) = w.as_chunks::<C>();
+    let (out, _) = out.as_chunks_mut::<C>();
+    occupied_taps(img, 1, side, |v, tap, pixel| {
+        for (o, &wv) in out[pixel].iter_mut().zip(&w[tap]) {
+            *o += v * wv;
+        }
+    });
 }
 
 /// [`conv1_direct`] for one map, gathered: each output pixel's `C`
@@ -210,9 +267,33 @@ fn conv1_weight_grad(
     c_out: usize,
     dw: &mut [f32],
 ) {
+    match c_out {
+        8 => return conv1_weight_grad_fixed::<8>(input, rows, side, dconv, dw),
+        16 => return conv1_weight_grad_fixed::<16>(input, rows, side, dconv, dw),
+        32 => return conv1_weight_grad_fixed::<32>(input, rows, side, dconv, dw),
+        _ => {}
+    }
     occupied_taps(input, rows, side, |v, tap, pixel| {
         let g = &dconv[pixel * c_out..][..c_out];
         for (d, &gv) in dw[tap * c_out..][..c_out].iter_mut().zip(g) {
+            *d += v * gv;
+        }
+    });
+}
+
+/// [`conv1_weight_grad`] for `C` output channels: the same terms in the
+/// same order, each tap's and pixel's `C` values as one array.
+fn conv1_weight_grad_fixed<const C: usize>(
+    input: &[f32],
+    rows: usize,
+    side: usize,
+    dconv: &[f32],
+    dw: &mut [f32],
+) {
+    let (dconv, _) = dconv.as_chunks::<C>();
+    let (dw, _) = dw.as_chunks_mut::<C>();
+    occupied_taps(input, rows, side, |v, tap, pixel| {
+        for (d, &gv) in dw[tap].iter_mut().zip(&dconv[pixel]) {
             *d += v * gv;
         }
     });
@@ -633,6 +714,66 @@ fn stage_backward<'s>(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The first convolution's weight gradient for a specialised width
+    /// equals the run-time-width scatter bit for bit.
+    #[test]
+    fn fixed_width_first_weight_gradient_equals_the_generic_one() {
+        let (rows, side) = (2, 7);
+        let cells = side * side;
+        let input: Vec<f32> = (0..rows * cells)
+            .map(|i| f32::from(u8::from(i % 3 == 0 || i % 7 == 1)))
+            .collect();
+        for c in [8, 16, 32] {
+            let dconv: Vec<f32> = (0..rows * cells * c)
+                .map(|i| (i as f32 * 0.37).sin())
+                .collect();
+            let mut got = vec![0.5f32; 9 * c];
+            conv1_weight_grad(&input, rows, side, &dconv, c, &mut got);
+            let mut want = vec![0.5f32; 9 * c];
+            occupied_taps(&input, rows, side, |v, tap, pixel| {
+                for (d, &g) in want[tap * c..][..c]
+                    .iter_mut()
+                    .zip(&dconv[pixel * c..][..c])
+                {
+                    *d += v * g;
+                }
+            });
+            assert_eq!(
+                got.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                want.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                "c = {c}"
+            );
+        }
+    }
+
+    /// The fixed-width im2col writes what the run-time-width one writes,
+    /// padding included, for each specialised width (two samples, an odd
+    /// side), and the dispatcher picks it.
+    #[test]
+    fn fixed_width_im2col_equals_the_generic_one() {
+        let (rows, side) = (2, 7);
+        for c in [8, 16, 32] {
+            let input: Vec<f32> = (0..rows * side * side * c)
+                .map(|i| i as f32 * 0.25 - 3.0)
+                .collect();
+            let len = rows * side * side * 9 * c;
+            let mut want = vec![f32::NAN; len];
+            im2col_any(&input, rows, side, c, &mut want);
+            let mut got = vec![f32::NAN; len];
+            match c {
+                8 => im2col_fixed::<8>(&input, rows, side, &mut got),
+                16 => im2col_fixed::<16>(&input, rows, side, &mut got),
+                _ => im2col_fixed::<32>(&input, rows, side, &mut got),
+            }
+            assert_eq!(got, want, "c = {c}");
+            let mut dispatched = vec![f32::NAN; len];
+            im2col(&input, rows, side, c, &mut dispatched);
+            assert_eq!(dispatched, want, "dispatched, c = {c}");
+            // Padding taps are zeros: pixel (0, 0)'s first tap.
+            assert!(want[..c].iter().all(|&v| v == 0.0));
+        }
+    }
 
     /// The first convolution gathered (dense maps) equals the scattered
     /// one bit for bit, for every specialised width and a generic one, on
