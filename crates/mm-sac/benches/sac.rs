@@ -18,7 +18,7 @@ use criterion::{Criterion, criterion_group, criterion_main};
 use mm_core::{ActMode, ActionSpec, EnvSpec, Episode, ObsBatch, ObsSpec, Observation, StepInfo};
 use mm_nn::{LrSchedule, MapEncoderConfig};
 use mm_replay::{Store, StoreConfig, TransitionBatch};
-use mm_sac::{Backend, DemoMix, EncoderParams, Sac, SacConfig, SacParams};
+use mm_sac::{Backend, DemoMix, Sac, SacConfig, SacParams};
 use rand::{RngExt as _, SeedableRng as _};
 use rand_chacha::ChaCha8Rng;
 
@@ -49,25 +49,18 @@ fn config(channels: [usize; 3]) -> SacConfig {
     }
 }
 
-/// The default profile's `[sac]` section (its values as
-/// `configs/profiles/default.toml` sets them over the crate's defaults).
+/// The default profile's `[sac]` section, read from
+/// `configs/profiles/default.toml` over the crate's defaults (no method
+/// file sets `[sac]`), so that the benchmark follows the profile; the CPU
+/// path whatever its backend.
 fn default_profile() -> SacConfig {
-    let params = SacParams {
-        batch_size: 128,
-        replay_size: 200_000,
-        tau: 0.005,
-        lr_start: 3e-4,
-        warmup_steps: 2_000,
-        init_alpha: 0.1,
-        encoder: EncoderParams {
-            channels: [8, 16, 16],
-            hidden: 256,
-        },
-        discount_periods: false,
-        critic_layer_norm: true,
-        backend: Backend::Cpu,
-        ..SacParams::default()
-    };
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../configs/profiles/default.toml"
+    );
+    let profile: toml::Table = std::fs::read_to_string(path).unwrap().parse().unwrap();
+    let mut params: SacParams = profile["sac"].clone().try_into().unwrap();
+    params.backend = Backend::Cpu;
     let spec = EnvSpec {
         obs: ObsSpec {
             map_side: 30,
@@ -113,14 +106,12 @@ fn batch(n: usize) -> TransitionBatch {
 /// Times `iters` calls of `f` in wall time, or in process CPU time under
 /// `MM_BENCH_CLOCK=cpu`.
 fn timed(iters: u64, mut f: impl FnMut()) -> Duration {
+    let (wall, cpu) = (std::time::Instant::now(), cpu_time::ProcessTime::now());
+    (0..iters).for_each(|_| f());
     if std::env::var("MM_BENCH_CLOCK").is_ok_and(|c| c == "cpu") {
-        let start = cpu_time::ProcessTime::now();
-        (0..iters).for_each(|_| f());
-        start.elapsed()
+        cpu.elapsed()
     } else {
-        let start = std::time::Instant::now();
-        (0..iters).for_each(|_| f());
-        start.elapsed()
+        wall.elapsed()
     }
 }
 

@@ -268,11 +268,22 @@ fn conv1_weight_grad(
     dw: &mut [f32],
 ) {
     match c_out {
-        8 => return conv1_weight_grad_fixed::<8>(input, rows, side, dconv, dw),
-        16 => return conv1_weight_grad_fixed::<16>(input, rows, side, dconv, dw),
-        32 => return conv1_weight_grad_fixed::<32>(input, rows, side, dconv, dw),
-        _ => {}
+        8 => conv1_weight_grad_fixed::<8>(input, rows, side, dconv, dw),
+        16 => conv1_weight_grad_fixed::<16>(input, rows, side, dconv, dw),
+        32 => conv1_weight_grad_fixed::<32>(input, rows, side, dconv, dw),
+        _ => conv1_weight_grad_any(input, rows, side, dconv, c_out, dw),
     }
+}
+
+/// [`conv1_weight_grad`] for any channel count.
+fn conv1_weight_grad_any(
+    input: &[f32],
+    rows: usize,
+    side: usize,
+    dconv: &[f32],
+    c_out: usize,
+    dw: &mut [f32],
+) {
     occupied_taps(input, rows, side, |v, tap, pixel| {
         let g = &dconv[pixel * c_out..][..c_out];
         for (d, &gv) in dw[tap * c_out..][..c_out].iter_mut().zip(g) {
@@ -731,14 +742,7 @@ mod tests {
             let mut got = vec![0.5f32; 9 * c];
             conv1_weight_grad(&input, rows, side, &dconv, c, &mut got);
             let mut want = vec![0.5f32; 9 * c];
-            occupied_taps(&input, rows, side, |v, tap, pixel| {
-                for (d, &g) in want[tap * c..][..c]
-                    .iter_mut()
-                    .zip(&dconv[pixel * c..][..c])
-                {
-                    *d += v * g;
-                }
-            });
+            conv1_weight_grad_any(&input, rows, side, &dconv, c, &mut want);
             assert_eq!(
                 got.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
                 want.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
