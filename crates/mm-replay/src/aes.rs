@@ -67,6 +67,14 @@ pub struct AesConfig {
     /// otherwise the navigation at the start of every episode wins every
     /// tie, as when no term marks a stretch).
     pub spread_ties: bool,
+    /// Share of every window batch drawn uniformly over every window
+    /// position of every held episode (as without AES, importance weight
+    /// 1), the rest from the kept windows by priority: `round(share *
+    /// batch)` rows, the last of the batch. The paper's "balance between
+    /// common navigation and critical failure experience" (section 4.1)
+    /// made explicit; 0 (the default) is the paper's AES, where every row
+    /// is a kept window, and 1 draws as without AES while AES still scores.
+    pub uniform_share: f64,
 }
 
 /// Running means of equation 6's raw terms (`max(0, LOF - 1)`,
@@ -152,6 +160,7 @@ impl Default for AesConfig {
             initial_error: 1.0,
             normalise: false,
             spread_ties: false,
+            uniform_share: 0.0,
         }
     }
 }
@@ -191,6 +200,9 @@ impl AesConfig {
         if !(self.initial_error.is_finite() && self.initial_error >= 0.0) {
             return bad("initial_error", self.initial_error);
         }
+        if !(0.0..=1.0).contains(&self.uniform_share) {
+            return bad("uniform_share (must be in [0, 1])", self.uniform_share);
+        }
         Ok(())
     }
 
@@ -204,6 +216,12 @@ impl AesConfig {
     /// over `len` transitions.
     pub fn window_priority(&self, score: f64, len: usize) -> f64 {
         (score / len.max(1) as f64 + self.eps).powf(self.alpha)
+    }
+
+    /// Rows of a batch of `batch` windows drawn uniformly
+    /// ([`AesConfig::uniform_share`]); the others are kept windows.
+    pub fn uniform_rows(&self, batch: usize) -> usize {
+        ((self.uniform_share * batch as f64).round() as usize).min(batch)
     }
 }
 

@@ -53,10 +53,19 @@ pub struct AesParams {
     /// off. The `ours*` method files set it.
     #[serde(skip_serializing_if = "is_false")]
     pub spread_ties: bool,
+    /// Share of every world-model batch drawn as uniform windows, the rest
+    /// by AES ([`AesConfig::uniform_share`]); absent: 0, the paper's AES,
+    /// so configs without it keep their hash.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub uniform_share: f32,
 }
 
 fn is_false(v: &bool) -> bool {
     !*v
+}
+
+fn is_zero(v: &f32) -> bool {
+    *v == 0.0
 }
 
 impl Default for AesParams {
@@ -81,6 +90,7 @@ impl Default for AesParams {
             beta: base.beta as f32,
             normalise: base.normalise,
             spread_ties: base.spread_ties,
+            uniform_share: base.uniform_share as f32,
         }
     }
 }
@@ -104,6 +114,7 @@ impl AesParams {
         c.positive("aes.keep_fraction", f64::from(self.keep_fraction));
         c.range("aes.alpha", self.alpha, 0.0, 10.0);
         c.range("aes.beta", self.beta, 0.0, 1.0);
+        c.range("aes.uniform_share", self.uniform_share, 0.0, 1.0);
         c.finish()
     }
 
@@ -133,6 +144,7 @@ impl AesParams {
             beta: f64::from(self.beta),
             normalise: self.normalise,
             spread_ties: self.spread_ties,
+            uniform_share: f64::from(self.uniform_share),
             ..base
         });
         WindowConfig { length, aes }
@@ -154,6 +166,17 @@ mod tests {
         assert_eq!(aes.weights, base.weights);
         assert_eq!(aes.lof, base.lof);
         assert!((aes.keep_fraction - base.keep_fraction).abs() < 1e-7);
+        assert_eq!(aes.uniform_share, 0.0);
+        let mixed = AesParams {
+            uniform_share: 0.5,
+            ..p.clone()
+        };
+        let share = mixed.window_config(32).aes.map(|a| a.uniform_share);
+        assert_eq!(share, Some(0.5));
+        // Written only when set, so that configs without it keep their hash.
+        let written = |p: &AesParams| serde_json::to_string(p).unwrap_or_default();
+        assert!(!written(&p).contains("uniform_share"));
+        assert!(written(&mixed).contains("\"uniform_share\":0.5"));
         let off = AesParams {
             enabled: false,
             ..p
@@ -168,5 +191,11 @@ mod tests {
             ..AesParams::default()
         };
         assert_eq!(p.validate().expect_err("beta > 1").key, "aes.beta");
+        let p = AesParams {
+            uniform_share: -0.1,
+            ..AesParams::default()
+        };
+        let key = p.validate().expect_err("a negative share").key;
+        assert_eq!(key, "aes.uniform_share");
     }
 }

@@ -77,8 +77,11 @@ impl Store {
     /// proportion to their priority (stratified: one draw in each of `batch`
     /// equal slices of the total mass, as in prioritized replay), with
     /// importance weights; without, uniformly (with replacement) over every
-    /// window position of every held episode. Errors: windows not
-    /// configured, an empty store.
+    /// window position of every held episode. With AES and a
+    /// [`crate::AesConfig::uniform_share`], that share of the rows (the
+    /// batch's last) is drawn uniformly, weight 1, and the others by
+    /// priority, stratified over their own count and weighted against
+    /// their own largest. Errors: windows not configured, an empty store.
     pub fn sample_windows(
         &self,
         batch: usize,
@@ -95,14 +98,16 @@ impl Store {
         }
         out.windows.clear();
         out.weights.clear();
-        match aes {
-            Some(aes) => {
+        let uniform_rows = aes.map_or(batch, |a| a.uniform_rows(batch));
+        if let Some(aes) = aes {
+            let prioritized = batch - uniform_rows;
+            if prioritized > 0 {
                 let total = self.tree.total();
                 let last = total.next_down();
                 let mut largest = 0.0f64;
-                for b in 0..batch {
+                for b in 0..prioritized {
                     let u: f64 = rng.random();
-                    let mass = ((b as f64 + u) * total / batch as f64).min(last);
+                    let mass = ((b as f64 + u) * total / prioritized as f64).min(last);
                     let slot = self.tree.find(mass)?;
                     let Some((episode, start, len)) = self.slots[slot] else {
                         // A free slot has priority 0 and cannot be found.
@@ -123,20 +128,18 @@ impl Store {
                     *w = (f64::from(*w) / largest) as f32;
                 }
             }
-            None => {
-                for _ in 0..batch {
-                    let g = rng.random_range(0..self.window_positions);
-                    let e = self.window_starts.partition_point(|&s| s <= g) - 1;
-                    let ep = &self.episodes[e];
-                    out.windows.push(WindowRef {
-                        episode: ep.id,
-                        start: g - self.window_starts[e],
-                        len: ep.len.min(length),
-                        slot: None,
-                    });
-                    out.weights.push(1.0);
-                }
-            }
+        }
+        for _ in 0..uniform_rows {
+            let g = rng.random_range(0..self.window_positions);
+            let e = self.window_starts.partition_point(|&s| s <= g) - 1;
+            let ep = &self.episodes[e];
+            out.windows.push(WindowRef {
+                episode: ep.id,
+                start: g - self.window_starts[e],
+                len: ep.len.min(length),
+                slot: None,
+            });
+            out.weights.push(1.0);
         }
         self.gather(length, out)
     }
@@ -300,6 +303,7 @@ mod tests {
             initial_error: 1.0,
             normalise: false,
             spread_ties: false,
+            uniform_share: 0.0,
         }
     }
 
@@ -404,6 +408,57 @@ mod tests {
         add(&mut off, &episode(1.0, 64, false, &[40, 41, 42, 43, 44]));
         let b = sample(&off, 10, &mut rng);
         assert!(b.windows.iter().all(|w| w.start == 0));
+    }
+
+    #[test]
+    fn a_uniform_share_draws_its_rows_over_every_position() {
+        let failures = [40, 41, 42, 43, 44];
+        let mixed = AesConfig {
+            uniform_share: 0.5,
+            ..aes(false, true, false)
+        };
+        let mut s = store(10_000, 16, Some(mixed));
+        add(&mut s, &episode(1.0, 64, false, &failures));
+        // One kept window (start 29, as above); the uniform half of every
+        // batch covers all 49 positions, weight 1, and reports no error.
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let mut starts = std::collections::BTreeSet::new();
+        for _ in 0..200 {
+            let b = sample(&s, 8, &mut rng);
+            assert_eq!(b.windows.len(), 8);
+            for (i, w) in b.windows.iter().enumerate() {
+                if i < 4 {
+                    assert_eq!((w.start, w.slot.is_some()), (29, true));
+                } else {
+                    assert!(w.slot.is_none());
+                    assert_eq!(b.weights[i], 1.0);
+                    starts.insert(w.start);
+                }
+            }
+        }
+        assert_eq!(starts.len(), 49);
+        // A share of 1 draws exactly the windows AES off draws.
+        let all = AesConfig {
+            uniform_share: 1.0,
+            ..aes(false, true, false)
+        };
+        let mut a = store(10_000, 16, Some(all));
+        let mut u = store(10_000, 16, None);
+        for (k, len) in [(1.0, 64), (2.0, 9), (3.0, 30)] {
+            add(&mut a, &episode(k, len, false, &[]));
+            add(&mut u, &episode(k, len, false, &[]));
+        }
+        let (mut ra, mut ru) = (ChaCha8Rng::seed_from_u64(4), ChaCha8Rng::seed_from_u64(4));
+        assert_eq!(sample(&a, 50, &mut ra), sample(&u, 50, &mut ru));
+        // Rounding: a share of 0.3 of 8 rows is 2 uniform rows.
+        assert_eq!(
+            AesConfig {
+                uniform_share: 0.3,
+                ..aes(true, true, true)
+            }
+            .uniform_rows(8),
+            2
+        );
     }
 
     #[test]
@@ -561,6 +616,13 @@ mod tests {
         let ok = aes(true, true, true);
         assert!(bad(AesConfig { eps: 0.0, ..ok }).contains("eps"));
         assert!(bad(AesConfig { beta: 2.0, ..ok }).contains("beta"));
+        assert!(
+            bad(AesConfig {
+                uniform_share: 1.5,
+                ..ok
+            })
+            .contains("uniform_share")
+        );
         assert!(
             bad(AesConfig {
                 keep_fraction: 0.0,
