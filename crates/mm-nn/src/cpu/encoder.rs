@@ -202,14 +202,28 @@ fn conv1_direct(input: &[f32], rows: usize, side: usize, w: &[f32], c_out: usize
             (false, 8) => conv1_scatter::<8>(img, side, w, o),
             (false, 16) => conv1_scatter::<16>(img, side, w, o),
             (false, 32) => conv1_scatter::<32>(img, side, w, o),
-            _ => occupied_taps(img, 1, side, |v, tap, pixel| {
-                let o = &mut o[pixel * c_out..][..c_out];
-                for (o, &wv) in o.iter_mut().zip(&w[tap * c_out..][..c_out]) {
-                    *o += v * wv;
-                }
-            }),
+            _ => conv1_scatter_any(img, 1, side, w, c_out, o),
         }
     }
+}
+
+/// [`conv1_direct`] for any channel count, scattered from the occupied
+/// cells of `rows` maps (whatever their density): the reference the
+/// specialised paths are tested against.
+fn conv1_scatter_any(
+    input: &[f32],
+    rows: usize,
+    side: usize,
+    w: &[f32],
+    c_out: usize,
+    out: &mut [f32],
+) {
+    occupied_taps(input, rows, side, |v, tap, pixel| {
+        let o = &mut out[pixel * c_out..][..c_out];
+        for (o, &wv) in o.iter_mut().zip(&w[tap * c_out..][..c_out]) {
+            *o += v * wv;
+        }
+    });
 }
 
 /// [`conv1_direct`] for one sparse map and `C` output channels, scattered
@@ -808,14 +822,7 @@ mod tests {
             let mut got = start.clone();
             conv1_direct(&input, 2, side, &w, c_out, &mut got);
             let mut want = start;
-            occupied_taps(&input, 2, side, |v, tap, pixel| {
-                for (o, &wv) in want[pixel * c_out..][..c_out]
-                    .iter_mut()
-                    .zip(&w[tap * c_out..][..c_out])
-                {
-                    *o += v * wv;
-                }
-            });
+            conv1_scatter_any(&input, 2, side, &w, c_out, &mut want);
             assert_eq!(
                 got.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
                 want.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
