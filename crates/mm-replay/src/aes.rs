@@ -75,6 +75,15 @@ pub struct AesConfig {
     /// made explicit; 0 (the default) is the paper's AES, where every row
     /// is a kept window, and 1 draws as without AES while AES still scores.
     pub uniform_share: f64,
+    /// A kept window's sampling mass is its priority times the transitions
+    /// of its episode it stands for (the episode's length over its kept
+    /// windows), and its importance weight corrects toward sampling every
+    /// held transition equally ([`crate::Store::sample_windows`]). Off (the
+    /// paper's reading, the default), every kept window weighs only its
+    /// priority: with episodes shorter than about `4 * length` transitions
+    /// each keeps one window, so sampling is per episode and a 5-step
+    /// episode is drawn as often as a 40-step one.
+    pub transition_mass: bool,
 }
 
 /// Running means of equation 6's raw terms (`max(0, LOF - 1)`,
@@ -161,6 +170,7 @@ impl Default for AesConfig {
             normalise: false,
             spread_ties: false,
             uniform_share: 0.0,
+            transition_mass: false,
         }
     }
 }
@@ -216,6 +226,16 @@ impl AesConfig {
     /// over `len` transitions.
     pub fn window_priority(&self, score: f64, len: usize) -> f64 {
         (score / len.max(1) as f64 + self.eps).powf(self.alpha)
+    }
+
+    /// The sampling mass of each of the `kept` windows of an episode of
+    /// `len` transitions ([`AesConfig::transition_mass`]; 1 when off).
+    pub fn window_mass(&self, len: usize, kept: usize) -> f64 {
+        if self.transition_mass {
+            len as f64 / kept.max(1) as f64
+        } else {
+            1.0
+        }
     }
 
     /// Rows of a batch of `batch` windows drawn uniformly

@@ -58,6 +58,12 @@ pub struct AesParams {
     /// so configs without it keep their hash.
     #[serde(skip_serializing_if = "is_zero")]
     pub uniform_share: f32,
+    /// A kept window's sampling mass weighted by the transitions it stands
+    /// for, so that equal priorities sample every transition equally
+    /// ([`AesConfig::transition_mass`]); absent: off, the paper's reading,
+    /// so configs without it keep their hash.
+    #[serde(skip_serializing_if = "is_false")]
+    pub transition_mass: bool,
 }
 
 fn is_false(v: &bool) -> bool {
@@ -91,6 +97,7 @@ impl Default for AesParams {
             normalise: base.normalise,
             spread_ties: base.spread_ties,
             uniform_share: base.uniform_share as f32,
+            transition_mass: base.transition_mass,
         }
     }
 }
@@ -145,6 +152,7 @@ impl AesParams {
             normalise: self.normalise,
             spread_ties: self.spread_ties,
             uniform_share: f64::from(self.uniform_share),
+            transition_mass: self.transition_mass,
             ..base
         });
         WindowConfig { length, aes }
@@ -177,6 +185,16 @@ mod tests {
         let written = |p: &AesParams| serde_json::to_string(p).unwrap_or_default();
         assert!(!written(&p).contains("uniform_share"));
         assert!(written(&mixed).contains("\"uniform_share\":0.5"));
+        assert!(!written(&p).contains("transition_mass"));
+        let massed = AesParams {
+            transition_mass: true,
+            ..p.clone()
+        };
+        assert!(written(&massed).contains("\"transition_mass\":true"));
+        assert_eq!(
+            massed.window_config(32).aes.map(|a| a.transition_mass),
+            Some(true)
+        );
         let off = AesParams {
             enabled: false,
             ..p

@@ -61,6 +61,13 @@ pub(crate) struct Stored {
     pub(crate) aes: Option<EpisodeAes>,
 }
 
+impl Stored {
+    /// Kept AES windows of the episode (0 when AES is off).
+    pub(crate) fn kept_count(&self) -> usize {
+        self.aes.as_ref().map_or(0, |a| a.windows.len())
+    }
+}
+
 /// What AES keeps per episode.
 #[derive(Debug, Clone, PartialEq)]
 pub(crate) struct EpisodeAes {
@@ -299,9 +306,11 @@ impl Store {
                 .observe_episode(&aes.weights, &lof, &stored.ik_failures);
             let scored = self.choose_windows(&stored, &aes, &lof, length)?;
             let mut kept = Vec::with_capacity(scored.len());
+            let mass = aes.window_mass(stored.len, scored.len());
             for (start, len, score) in scored {
                 let slot = self.take_slot();
-                self.tree.set(slot, aes.window_priority(score, len))?;
+                self.tree
+                    .set(slot, aes.window_priority(score, len) * mass)?;
                 self.slots[slot] = Some((stored.id, start, len));
                 self.kept += 1;
                 kept.push((start, len, slot));

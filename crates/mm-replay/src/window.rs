@@ -78,6 +78,10 @@ impl Store {
     /// equal slices of the total mass, as in prioritized replay), with
     /// importance weights; without, uniformly (with replacement) over every
     /// window position of every held episode. With AES and a
+    /// [`crate::AesConfig::transition_mass`], each kept window's mass is
+    /// its priority times the transitions it stands for and its weight
+    /// `(P_target / P)^beta` with `P_target` its share of the held
+    /// transitions. With a
     /// [`crate::AesConfig::uniform_share`], that share of the rows (the
     /// batch's last) is drawn uniformly, weight 1, and the others by
     /// priority, stratified over their own count and weighted against
@@ -113,8 +117,18 @@ impl Store {
                         // A free slot has priority 0 and cannot be found.
                         return Err(Error::Empty);
                     };
-                    let p = self.tree.get(slot) / total;
-                    let w = (self.kept as f64 * p).powf(-aes.beta);
+                    let value = self.tree.get(slot);
+                    let w = if aes.transition_mass {
+                        // Toward every held transition equally: the
+                        // target draws this window with probability
+                        // mass / transitions, AES with value / total, and
+                        // value / mass is the window's priority.
+                        let ep = self.episode(episode).ok_or(Error::Empty)?;
+                        let mass = aes.window_mass(ep.len, ep.kept_count());
+                        (total * mass / (self.transitions as f64 * value)).powf(aes.beta)
+                    } else {
+                        (self.kept as f64 * (value / total)).powf(-aes.beta)
+                    };
                     largest = largest.max(w);
                     out.weights.push(w as f32);
                     out.windows.push(WindowRef {
@@ -244,9 +258,11 @@ impl Store {
                 continue;
             };
             let ik = &ep.ik_failures[win.start..win.start + win.len];
+            let episode_len = ep.len;
             let Some(state) = ep.aes.as_mut() else {
                 continue;
             };
+            let mass = aes.window_mass(episode_len, state.windows.len());
             let span = win.start..win.start + win.len;
             for (slot_error, &e) in state.errors[span.clone()].iter_mut().zip(row) {
                 *slot_error = f64::from(e);
@@ -259,7 +275,7 @@ impl Store {
                 &state.errors[span],
                 divisors,
             )?;
-            let priority = aes.window_priority(p.iter().sum(), win.len);
+            let priority = aes.window_priority(p.iter().sum(), win.len) * mass;
             self.max_error = max_error;
             self.tree.set(slot, priority)?;
         }
@@ -304,6 +320,7 @@ mod tests {
             normalise: false,
             spread_ties: false,
             uniform_share: 0.0,
+            transition_mass: false,
         }
     }
 
@@ -459,6 +476,70 @@ mod tests {
             .uniform_rows(8),
             2
         );
+    }
+
+    #[test]
+    fn transition_mass_samples_episodes_by_their_length() {
+        // Two short episodes, one window each, equal priorities (no term
+        // on): per window they are drawn equally often; weighted by their
+        // transitions, the 24-step one three times as often as the 8-step
+        // one: each held transition equally, which is the importance
+        // weights' target, so both weigh 1.
+        let massed = AesConfig {
+            transition_mass: true,
+            ..aes(false, false, false)
+        };
+        let draws = |config: AesConfig| {
+            let mut s = store(10_000, 32, Some(config));
+            add(&mut s, &episode(1.0, 8, false, &[]));
+            add(&mut s, &episode(2.0, 24, false, &[]));
+            assert_eq!(s.kept_windows(), 2);
+            let mut rng = ChaCha8Rng::seed_from_u64(5);
+            let b = sample(&s, 4000, &mut rng);
+            let long = b.windows.iter().filter(|w| w.episode == 1).count();
+            let weight = |id: u64| {
+                let i = b.windows.iter().position(|w| w.episode == id);
+                i.map_or(f32::NAN, |i| b.weights[i])
+            };
+            (long, weight(0), weight(1))
+        };
+        let (long, w_short, w_long) = draws(aes(false, false, false));
+        assert!(long.abs_diff(2000) <= 1, "{long}");
+        assert_eq!((w_short, w_long), (1.0, 1.0));
+        let (long, w_short, w_long) = draws(massed);
+        assert!(long.abs_diff(3000) <= 1, "{long}");
+        assert_eq!((w_short, w_long), (1.0, 1.0));
+        // An error report keeps the mass: with the short episode's window
+        // at twice the long one's priority (errors 1.99 and 0.99, eps 0.01,
+        // alpha 1) the masses are 8 x 2 against 24 x 1, drawn 2 : 3, and
+        // the weights undo the priorities toward the transitions' shares
+        // (1 : 3): (0.25 / 0.4)^beta against (0.75 / 0.6)^beta.
+        let mut s = store(
+            10_000,
+            32,
+            Some(AesConfig {
+                transition_mass: true,
+                ..aes(false, false, true)
+            }),
+        );
+        add(&mut s, &episode(1.0, 8, false, &[]));
+        add(&mut s, &episode(2.0, 24, false, &[]));
+        let mut rng = ChaCha8Rng::seed_from_u64(6);
+        let b = sample(&s, 64, &mut rng);
+        let errors: Vec<f32> = b
+            .windows
+            .iter()
+            .flat_map(|w| [if w.episode == 0 { 1.99 } else { 0.99 }; 32])
+            .collect();
+        s.update_prediction_errors(&b, &errors)
+            .unwrap_or_else(|e| panic!("{e}"));
+        let b = sample(&s, 5000, &mut rng);
+        let short = b.windows.iter().filter(|w| w.episode == 0).count();
+        assert!(short.abs_diff(2000) <= 1, "{short}");
+        for (w, &weight) in b.windows.iter().zip(&b.weights) {
+            let expected = if w.episode == 0 { 0.5f32.sqrt() } else { 1.0 };
+            assert!((weight - expected).abs() < 1e-5, "{weight}");
+        }
     }
 
     #[test]
