@@ -79,6 +79,10 @@ pub fn sac_agent_config(config: &ExperimentConfig) -> Result<SacAgentConfig> {
             fraction: f64::from(config.demos.fraction),
             bc_alpha: config.demos.bc_alpha,
             bc_q_filter: config.demos.q_filter,
+            fade_steps: config
+                .demos
+                .fade_until
+                .map(|f| ((f64::from(f) * config.train.env_steps as f64).round() as u64).max(1)),
         }
     } else {
         mm_sac::DemoMix::default()

@@ -45,6 +45,7 @@ pub fn pendulum_sac() -> SacAgentConfig {
         n_step: 1,
         discount_periods: true,
         demo_fraction: 0.0,
+        demo_fade_steps: None,
         reward_scale: 1.0,
     }
 }

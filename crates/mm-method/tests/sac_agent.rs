@@ -23,6 +23,7 @@ fn agent_config() -> SacAgentConfig {
         n_step: 1,
         discount_periods: true,
         demo_fraction: 0.0,
+        demo_fade_steps: None,
         reward_scale: 1.0,
     }
 }
@@ -72,6 +73,7 @@ fn the_agent_warms_up_then_keeps_the_replay_ratio() {
                 n_step: 1,
                 discount_periods: true,
                 demo_fraction: 0.0,
+                demo_fade_steps: None,
                 reward_scale: 1.0,
             },
             1

@@ -39,6 +39,11 @@ pub struct SacAgentConfig {
     /// 0.5).
     #[serde(default)]
     pub demo_fraction: f64,
+    /// Environment steps over which the demonstrations' share fades
+    /// linearly from `demo_fraction` to none (and with it the cloning term,
+    /// which acts on those rows only); `None`: the share stays (RLPD).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub demo_fade_steps: Option<u64>,
     /// Factor on every reward SAC learns from (Haarnoja et al. 2018's
     /// "reward scale"; 1: the environment's rewards).
     #[serde(default = "unit")]
@@ -88,6 +93,11 @@ impl SacLearner {
         if config.n_step == 0 {
             return Err(Error::Config(
                 "n_step = 0 (need at least one reward)".into(),
+            ));
+        }
+        if config.demo_fade_steps == Some(0) {
+            return Err(Error::Config(
+                "demo_fade_steps = 0 (need at least one step, or none)".into(),
             ));
         }
         if !(0.0..1.0).contains(&config.demo_fraction) {
@@ -166,6 +176,16 @@ impl SacLearner {
         mm_core::QFunction::q_values(&mut self.sac, obs, actions, out)
     }
 
+    /// The demonstrations' share of a batch at `env_steps`
+    /// ([`SacAgentConfig::demo_fade_steps`]).
+    pub fn demo_share(&self, env_steps: u64) -> f64 {
+        let f = self.config.demo_fraction;
+        match self.config.demo_fade_steps {
+            Some(n) => f * (1.0 - env_steps as f64 / n as f64).max(0.0),
+            None => f,
+        }
+    }
+
     fn updates_due(&self, env_steps: u64) -> u64 {
         let past = env_steps.saturating_sub(self.config.warmup_steps);
         (past as f64 * self.config.updates_per_step).floor() as u64
@@ -193,7 +213,7 @@ impl SacLearner {
         let batch = self.config.batch_size;
         let demos = experience.demonstrations();
         let from_demos = match demos {
-            Some(_) => (batch as f64 * self.config.demo_fraction).round() as usize,
+            Some(_) => (batch as f64 * self.demo_share(env_steps)).round() as usize,
             None => 0,
         };
         let store = experience.store();

@@ -121,6 +121,9 @@ pub struct DemoMix {
     /// Nair et al.'s Q-filter on the cloning term
     /// ([`crate::SacConfig::bc_q_filter`]).
     pub bc_q_filter: bool,
+    /// Environment steps over which the share fades to none
+    /// ([`crate::SacAgentConfig::demo_fade_steps`]).
+    pub fade_steps: Option<u64>,
 }
 
 impl SacParams {
@@ -204,6 +207,7 @@ impl SacParams {
             discount_periods: self.discount_periods,
             reward_scale: self.reward_scale,
             demo_fraction: demos.fraction,
+            demo_fade_steps: demos.fade_steps,
         }
     }
 }

@@ -428,3 +428,29 @@ fn backends_agree_with_demonstrations(
         "loaded Q",
     );
 }
+
+#[test]
+fn the_demonstrations_share_fades_to_none_and_a_zero_fade_is_refused() {
+    let agent = |fade: Option<u64>| mm_sac::SacAgentConfig {
+        sac: config(),
+        batch_size: 8,
+        replay_size: 100,
+        updates_per_step: 1.0,
+        warmup_steps: 0,
+        backend: Backend::Cpu,
+        n_step: 1,
+        discount_periods: true,
+        demo_fraction: 0.5,
+        demo_fade_steps: fade,
+        reward_scale: 1.0,
+    };
+    let constant = mm_sac::SacLearner::new(agent(None), 1).expect("learner");
+    assert_eq!(constant.demo_share(1_000_000), 0.5);
+    let fading = mm_sac::SacLearner::new(agent(Some(100)), 1).expect("learner");
+    assert_eq!(fading.demo_share(0), 0.5);
+    assert_eq!(fading.demo_share(50), 0.25);
+    assert_eq!(fading.demo_share(100), 0.0);
+    assert_eq!(fading.demo_share(1_000), 0.0);
+    let err = mm_sac::SacLearner::new(agent(Some(0)), 1).expect_err("a zero fade");
+    assert!(err.to_string().contains("demo_fade_steps"), "{err}");
+}

@@ -116,6 +116,15 @@ pub struct DemoConfig {
     /// Not written when off, so that older run folders keep their hash.
     #[serde(skip_serializing_if = "std::ops::Not::not")]
     pub q_filter: bool,
+    /// Share of the run's environment steps over which the
+    /// demonstrations' share of a batch fades linearly to none, and with
+    /// it the cloning term (which acts on those rows): the demonstrations
+    /// start learning and the agent's own experience finishes it, as
+    /// DAPG's decaying cloning weight (Rajeswaran et al. 2018). Unset: the
+    /// share stays for the whole run; not written then, so that older run
+    /// folders keep their hash.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub fade_until: Option<f32>,
 }
 
 /// How long each of the oracle's demonstrated actions is held, so that
@@ -158,6 +167,7 @@ impl Default for DemoConfig {
             fraction: 0.5,
             bc_alpha: None,
             q_filter: false,
+            fade_until: None,
             repeat: DemoRepeat::Period,
         }
     }

@@ -73,6 +73,10 @@ impl ExperimentConfig {
         if let Some(a) = d.bc_alpha {
             c.positive("demos.bc_alpha", f64::from(a));
         }
+        if let Some(f) = d.fade_until {
+            c.range("demos.fade_until", f, 0.0, 1.0);
+            c.positive("demos.fade_until", f64::from(f));
+        }
         if d.q_filter && d.bc_alpha.is_none() {
             c.fail(
                 "demos.q_filter",
@@ -143,6 +147,16 @@ mod tests {
         check(&|c| c.sac.lr_end = 1e-3, "sac.lr_end", "out of range");
         check(&|c| c.run.seeds = 0, "run.seeds", "allowed [1, 1000]");
         check(&|c| c.demos.bc_alpha = Some(-1.0), "demos.bc_alpha", "> 0");
+        check(
+            &|c| c.demos.fade_until = Some(0.0),
+            "demos.fade_until",
+            "> 0",
+        );
+        check(
+            &|c| c.demos.fade_until = Some(1.5),
+            "demos.fade_until",
+            "out of range",
+        );
         check(
             &|c| c.demos.q_filter = true,
             "demos.q_filter",
