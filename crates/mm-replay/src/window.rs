@@ -257,12 +257,11 @@ impl Store {
             let Some(ep) = self.episode_mut(win.episode) else {
                 continue;
             };
+            let mass = aes.window_mass(ep.len, ep.kept_count());
             let ik = &ep.ik_failures[win.start..win.start + win.len];
-            let episode_len = ep.len;
             let Some(state) = ep.aes.as_mut() else {
                 continue;
             };
-            let mass = aes.window_mass(episode_len, state.windows.len());
             let span = win.start..win.start + win.len;
             for (slot_error, &e) in state.errors[span.clone()].iter_mut().zip(row) {
                 *slot_error = f64::from(e);
