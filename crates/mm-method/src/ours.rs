@@ -461,6 +461,16 @@ impl Agent for OursAgent {
                 ("wm_map", map / n),
                 ("wm_kl", kl / n),
             ]);
+            // What the model's windows hold (AES against uniform windows):
+            // the share of held transitions it can see, and how often a
+            // drawn window holds its episode's end and a terminal one.
+            if let Some(c) = self.experience.store().window_coverage() {
+                stats.extend([
+                    ("wm_cover", c.transitions),
+                    ("wm_ends", c.ends),
+                    ("wm_terminals", c.terminals),
+                ]);
+            }
         }
         Ok(stats)
     }

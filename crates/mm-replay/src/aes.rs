@@ -84,6 +84,14 @@ pub struct AesConfig {
     /// each keeps one window, so sampling is per episode and a 5-step
     /// episode is drawn as often as a 40-step one.
     pub transition_mass: bool,
+    /// Every episode of at least `length` transitions also keeps its last
+    /// window (the one holding its end: the terminal transition and the
+    /// last rewards), beside its best ones, which are then chosen among the
+    /// windows before it. Off (the paper's reading, the default), the kept
+    /// windows are the best only: with one kept window per episode shorter
+    /// than about `4 * length`, an episode's end is seen only when it is
+    /// the best.
+    pub keep_last: bool,
 }
 
 /// Running means of equation 6's raw terms (`max(0, LOF - 1)`,
@@ -171,6 +179,7 @@ impl Default for AesConfig {
             spread_ties: false,
             uniform_share: 0.0,
             transition_mass: false,
+            keep_last: false,
         }
     }
 }

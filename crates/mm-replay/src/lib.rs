@@ -36,4 +36,4 @@ pub use experience::Experience;
 pub use params::AesParams;
 pub use store::{NStep, Store, StoreConfig, TransitionBatch, WindowConfig, unpack_maps};
 pub use sumtree::SumTree;
-pub use window::{WindowBatch, WindowRef};
+pub use window::{WindowBatch, WindowCoverage, WindowRef};

@@ -64,6 +64,11 @@ pub struct AesParams {
     /// so configs without it keep their hash.
     #[serde(skip_serializing_if = "is_false")]
     pub transition_mass: bool,
+    /// Every episode also keeps its last window, beside its best ones
+    /// ([`AesConfig::keep_last`]); absent: off, the paper's reading, so
+    /// configs without it keep their hash.
+    #[serde(skip_serializing_if = "is_false")]
+    pub keep_last: bool,
 }
 
 fn is_false(v: &bool) -> bool {
@@ -98,6 +103,7 @@ impl Default for AesParams {
             spread_ties: base.spread_ties,
             uniform_share: base.uniform_share as f32,
             transition_mass: base.transition_mass,
+            keep_last: base.keep_last,
         }
     }
 }
@@ -153,6 +159,7 @@ impl AesParams {
             spread_ties: self.spread_ties,
             uniform_share: f64::from(self.uniform_share),
             transition_mass: self.transition_mass,
+            keep_last: self.keep_last,
             ..base
         });
         WindowConfig { length, aes }
@@ -195,6 +202,13 @@ mod tests {
             massed.window_config(32).aes.map(|a| a.transition_mass),
             Some(true)
         );
+        assert!(!written(&p).contains("keep_last"));
+        let last = AesParams {
+            keep_last: true,
+            ..p.clone()
+        };
+        assert!(written(&last).contains("\"keep_last\":true"));
+        assert_eq!(last.window_config(32).aes.map(|a| a.keep_last), Some(true));
         let off = AesParams {
             enabled: false,
             ..p

@@ -408,14 +408,22 @@ impl Store {
         let ties = aes
             .spread_ties
             .then(|| mm_core::derive_seed(stored.id, &[0x7e5]));
-        Ok(if stored.len < length {
-            vec![(0, stored.len, p.iter().sum())]
-        } else {
-            best_windows_with_ties(&p, length, aes.kept_windows(stored.len, length), ties)
-                .into_iter()
-                .map(|(s, score)| (s, length, score))
-                .collect()
-        })
+        let n = stored.len;
+        if n < length {
+            return Ok(vec![(0, n, p.iter().sum())]);
+        }
+        let count = aes.kept_windows(n, length);
+        // With `keep_last` the best windows come from the transitions
+        // before the last window, which is kept beside them.
+        let before = if aes.keep_last { n - length } else { n };
+        let mut kept: Vec<ScoredWindow> = best_windows_with_ties(&p[..before], length, count, ties)
+            .into_iter()
+            .map(|(s, score)| (s, length, score))
+            .collect();
+        if aes.keep_last {
+            kept.push((n - length, length, p[n - length..].iter().sum()));
+        }
+        Ok(kept)
     }
 
     /// A free slot of the window tree, growing the tree when none is left.

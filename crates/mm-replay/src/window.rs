@@ -280,6 +280,69 @@ impl Store {
         }
         Ok(())
     }
+
+    /// What one row drawn by [`Store::sample_windows`] covers, in
+    /// expectation, computed exactly from the store's state (no draws, no
+    /// generator): `None` when the store has no windows or holds nothing.
+    pub fn window_coverage(&self) -> Option<WindowCoverage> {
+        let WindowConfig { aes, .. } = self.config.windows?;
+        if self.is_empty() || self.window_positions == 0 {
+            return None;
+        }
+        // Uniform rows: every episode has exactly one window position that
+        // holds its last transition (a short episode has only that one).
+        let positions = self.window_positions as f64;
+        let terminated = self.episodes.iter().filter(|e| e.terminated).count();
+        let uniform = WindowCoverage {
+            transitions: 1.0,
+            ends: self.episodes.len() as f64 / positions,
+            terminals: terminated as f64 / positions,
+        };
+        let Some(aes) = aes else {
+            return Some(uniform);
+        };
+        let total = self.tree.total();
+        let (mut ends, mut terminals, mut covered) = (0.0, 0.0, 0usize);
+        for e in &self.episodes {
+            for &(start, len, slot) in e.aes.iter().flat_map(|a| &a.windows) {
+                covered += len;
+                if start + len == e.len {
+                    let p = self.tree.get(slot) / total;
+                    ends += p;
+                    if e.terminated {
+                        terminals += p;
+                    }
+                }
+            }
+        }
+        // The share the configuration names (a batch rounds it to rows).
+        let share = aes.uniform_share;
+        let kept = WindowCoverage {
+            transitions: covered as f64 / self.transitions as f64,
+            ends,
+            terminals,
+        };
+        Some(WindowCoverage {
+            transitions: if share > 0.0 { 1.0 } else { kept.transitions },
+            ends: share * uniform.ends + (1.0 - share) * kept.ends,
+            terminals: share * uniform.terminals + (1.0 - share) * kept.terminals,
+        })
+    }
+}
+
+/// What a world model's window draws cover ([`Store::window_coverage`]):
+/// whether AES's kept windows let the model see every part of an episode,
+/// in particular its end (the terminal transition and the last rewards).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct WindowCoverage {
+    /// Share of the held transitions that some drawable window holds (1
+    /// for uniform windows; for AES, the kept windows' transitions).
+    pub transitions: f64,
+    /// Probability that a drawn row holds its episode's last transition.
+    pub ends: f64,
+    /// Probability that a drawn row holds a terminal transition (its
+    /// episode terminated rather than being truncated).
+    pub terminals: f64,
 }
 
 #[cfg(test)]
@@ -320,6 +383,7 @@ mod tests {
             spread_ties: false,
             uniform_share: 0.0,
             transition_mass: false,
+            keep_last: false,
         }
     }
 
@@ -366,6 +430,101 @@ mod tests {
         s.sample_windows(batch, rng, &mut out)
             .unwrap_or_else(|e| panic!("{e}"));
         out
+    }
+
+    /// Share of `draws` rows drawn from `s` that hold their episode's last
+    /// transition, and of those that hold a terminal one.
+    fn drawn_ends(s: &Store, draws: usize) -> (f64, f64) {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let b = sample(s, draws, &mut rng);
+        let (mut ends, mut terminals) = (0usize, 0usize);
+        for (i, w) in b.windows.iter().enumerate() {
+            let len = s.episode(w.episode).map_or(0, |e| e.len);
+            ends += usize::from(w.start + w.len == len);
+            let row = &b.terminals[i * b.length..(i + 1) * b.length];
+            terminals += usize::from(row.contains(&1.0));
+        }
+        (ends as f64 / draws as f64, terminals as f64 / draws as f64)
+    }
+
+    #[test]
+    fn coverage_is_what_the_draws_hold_and_keep_last_keeps_the_end() {
+        let episodes = [
+            episode(1.0, 20, true, &[2]),
+            episode(2.0, 5, false, &[]),
+            episode(3.0, 30, true, &[3, 4]),
+        ];
+        let fill = |aes: Option<AesConfig>| {
+            let mut s = store(1000, 8, aes);
+            for e in &episodes {
+                add(&mut s, e);
+            }
+            s
+        };
+        // Uniform: 13 + 1 + 23 positions, one of each episode's at its end.
+        let uniform = fill(None);
+        let c = uniform
+            .window_coverage()
+            .unwrap_or_else(|| panic!("windows"));
+        assert_eq!(c.transitions, 1.0);
+        assert!((c.ends - 3.0 / 37.0).abs() < 1e-12, "{c:?}");
+        assert!((c.terminals - 2.0 / 37.0).abs() < 1e-12, "{c:?}");
+        // Each check against 20,000 draws: 5 standard errors is below 0.011.
+        let close = |what: &str, exact: f64, drawn: f64| {
+            assert!(
+                (exact - drawn).abs() < 0.011,
+                "{what}: {exact} exact, {drawn} drawn"
+            );
+        };
+        let (e, t) = drawn_ends(&uniform, 20_000);
+        close("uniform ends", c.ends, e);
+        close("uniform terminals", c.terminals, t);
+        // AES keeps one window of the 20- and of the 30-step episode, at
+        // their IK failures near the start: only the short episode's end
+        // is ever drawn, and no terminal.
+        let best = fill(Some(aes(false, true, false)));
+        let c = best.window_coverage().unwrap_or_else(|| panic!("windows"));
+        assert!((c.transitions - 21.0 / 55.0).abs() < 1e-12, "{c:?}");
+        assert!(c.ends > 0.0 && c.terminals == 0.0, "{c:?}");
+        let (e, t) = drawn_ends(&best, 20_000);
+        close("AES ends", c.ends, e);
+        assert_eq!(t, 0.0);
+        // With the last windows kept as well, every terminal end is drawn.
+        let last = fill(Some(AesConfig {
+            keep_last: true,
+            ..aes(false, true, false)
+        }));
+        let ends: Vec<_> = last
+            .episodes
+            .iter()
+            .map(|e| {
+                let w = &e.aes.as_ref().unwrap_or_else(|| panic!("AES")).windows;
+                (w.len(), w.iter().any(|&(s, l, _)| s + l == e.len))
+            })
+            .collect();
+        // The 20-step episode: its best window before step 12 and the last;
+        // the short one: its only window; the 30-step one: best and last.
+        assert_eq!(ends, [(2, true), (1, true), (2, true)]);
+        let c = last.window_coverage().unwrap_or_else(|| panic!("windows"));
+        assert!((c.transitions - 37.0 / 55.0).abs() < 1e-12, "{c:?}");
+        // Drawn by their priority: with only IK failures scored, the last
+        // windows, which hold none, are at `eps` beside the failures' 5.
+        assert!(c.terminals > 0.0 && c.terminals < c.ends, "{c:?}");
+        let (e, t) = drawn_ends(&last, 20_000);
+        close("keep_last ends", c.ends, e);
+        close("keep_last terminals", c.terminals, t);
+        // A uniform share mixes the two.
+        let mixed = fill(Some(AesConfig {
+            uniform_share: 0.5,
+            ..aes(false, true, false)
+        }));
+        let c = mixed.window_coverage().unwrap_or_else(|| panic!("windows"));
+        let (e, t) = drawn_ends(&mixed, 20_000);
+        close("mixed ends", c.ends, e);
+        close("mixed terminals", c.terminals, t);
+        assert_eq!(c.transitions, 1.0);
+        let none = store(1000, 8, None);
+        assert_eq!(none.window_coverage(), None);
     }
 
     #[test]
