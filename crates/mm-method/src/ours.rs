@@ -464,11 +464,15 @@ impl Agent for OursAgent {
             // What the model's windows hold (AES against uniform windows):
             // the share of held transitions it can see, and how often a
             // drawn window holds its episode's end and a terminal one.
-            if let Some(c) = self.experience.store().window_coverage() {
+            // Beside them, uniform windows' figures on the same store.
+            let store = self.experience.store();
+            if let (Some(c), Some(u)) = (store.window_coverage(), store.uniform_window_coverage()) {
                 stats.extend([
                     ("wm_cover", c.transitions),
                     ("wm_ends", c.ends),
                     ("wm_terminals", c.terminals),
+                    ("wm_ends_uniform", u.ends),
+                    ("wm_terminals_uniform", u.terminals),
                 ]);
             }
         }

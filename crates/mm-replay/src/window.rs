@@ -286,18 +286,7 @@ impl Store {
     /// generator): `None` when the store has no windows or holds nothing.
     pub fn window_coverage(&self) -> Option<WindowCoverage> {
         let WindowConfig { aes, .. } = self.config.windows?;
-        if self.is_empty() || self.window_positions == 0 {
-            return None;
-        }
-        // Uniform rows: every episode has exactly one window position that
-        // holds its last transition (a short episode has only that one).
-        let positions = self.window_positions as f64;
-        let terminated = self.episodes.iter().filter(|e| e.terminated).count();
-        let uniform = WindowCoverage {
-            transitions: 1.0,
-            ends: self.episodes.len() as f64 / positions,
-            terminals: terminated as f64 / positions,
-        };
+        let uniform = self.uniform_window_coverage()?;
         let Some(aes) = aes else {
             return Some(uniform);
         };
@@ -326,6 +315,25 @@ impl Store {
             transitions: if share > 0.0 { 1.0 } else { kept.transitions },
             ends: share * uniform.ends + (1.0 - share) * kept.ends,
             terminals: share * uniform.terminals + (1.0 - share) * kept.terminals,
+        })
+    }
+
+    /// [`Store::window_coverage`] of uniform windows over every position of
+    /// the episodes held (the "w/o AES" sampler), whatever this store's
+    /// sampler is: the same store's figures for comparison.
+    pub fn uniform_window_coverage(&self) -> Option<WindowCoverage> {
+        self.config.windows?;
+        if self.is_empty() || self.window_positions == 0 {
+            return None;
+        }
+        // Every episode has exactly one window position that holds its last
+        // transition (a short episode has only that one).
+        let positions = self.window_positions as f64;
+        let terminated = self.episodes.iter().filter(|e| e.terminated).count();
+        Some(WindowCoverage {
+            transitions: 1.0,
+            ends: self.episodes.len() as f64 / positions,
+            terminals: terminated as f64 / positions,
         })
     }
 }
@@ -484,6 +492,7 @@ mod tests {
         // is ever drawn, and no terminal.
         let best = fill(Some(aes(false, true, false)));
         let c = best.window_coverage().unwrap_or_else(|| panic!("windows"));
+        assert_eq!(best.uniform_window_coverage(), uniform.window_coverage());
         assert!((c.transitions - 21.0 / 55.0).abs() < 1e-12, "{c:?}");
         assert!(c.ends > 0.0 && c.terminals == 0.0, "{c:?}");
         let (e, t) = drawn_ends(&best, 20_000);
@@ -525,6 +534,7 @@ mod tests {
         assert_eq!(c.transitions, 1.0);
         let none = store(1000, 8, None);
         assert_eq!(none.window_coverage(), None);
+        assert_eq!(none.uniform_window_coverage(), None);
     }
 
     #[test]
