@@ -304,17 +304,18 @@ impl Store {
                 }
             }
         }
-        // The share the configuration names (a batch rounds it to rows).
+        // The share the configuration names (a batch rounds it to rows);
+        // with any uniform rows every held transition can be drawn.
         let share = aes.uniform_share;
-        let kept = WindowCoverage {
-            transitions: covered as f64 / self.transitions as f64,
-            ends,
-            terminals,
-        };
+        let mix = |uniform: f64, kept: f64| share * uniform + (1.0 - share) * kept;
         Some(WindowCoverage {
-            transitions: if share > 0.0 { 1.0 } else { kept.transitions },
-            ends: share * uniform.ends + (1.0 - share) * kept.ends,
-            terminals: share * uniform.terminals + (1.0 - share) * kept.terminals,
+            transitions: if share > 0.0 {
+                1.0
+            } else {
+                covered as f64 / self.transitions as f64
+            },
+            ends: mix(uniform.ends, ends),
+            terminals: mix(uniform.terminals, terminals),
         })
     }
 
