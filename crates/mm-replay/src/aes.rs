@@ -92,6 +92,15 @@ pub struct AesConfig {
     /// than about `4 * length`, an episode's end is seen only when it is
     /// the best.
     pub keep_last: bool,
+    /// Every window position of every episode is kept, each drawn in
+    /// proportion to its own priority (prioritized replay's reading: no
+    /// window is discarded, the priorities alone decide what is seen);
+    /// an error report then updates every position overlapping the
+    /// reported transitions. Supersedes `keep_fraction` and `keep_last`.
+    /// Off (the paper's reading, the default): only an episode's best
+    /// windows ("the sliding windows with the highest total
+    /// prioritization", section 4.1) enter the tree.
+    pub every_position: bool,
 }
 
 /// Running means of equation 6's raw terms (`max(0, LOF - 1)`,
@@ -180,6 +189,7 @@ impl Default for AesConfig {
             uniform_share: 0.0,
             transition_mass: false,
             keep_last: false,
+            every_position: false,
         }
     }
 }

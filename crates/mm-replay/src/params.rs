@@ -69,6 +69,11 @@ pub struct AesParams {
     /// configs without it keep their hash.
     #[serde(skip_serializing_if = "is_false")]
     pub keep_last: bool,
+    /// Every window position kept and drawn by its own priority, none
+    /// discarded ([`AesConfig::every_position`]); absent: off, the paper's
+    /// reading, so configs without it keep their hash.
+    #[serde(skip_serializing_if = "is_false")]
+    pub every_position: bool,
 }
 
 fn is_false(v: &bool) -> bool {
@@ -104,6 +109,7 @@ impl Default for AesParams {
             uniform_share: base.uniform_share as f32,
             transition_mass: base.transition_mass,
             keep_last: base.keep_last,
+            every_position: base.every_position,
         }
     }
 }
@@ -160,6 +166,7 @@ impl AesParams {
             uniform_share: f64::from(self.uniform_share),
             transition_mass: self.transition_mass,
             keep_last: self.keep_last,
+            every_position: self.every_position,
             ..base
         });
         WindowConfig { length, aes }
@@ -209,6 +216,14 @@ mod tests {
         };
         assert!(written(&last).contains("\"keep_last\":true"));
         assert_eq!(last.window_config(32).aes.map(|a| a.keep_last), Some(true));
+        assert!(!written(&p).contains("every_position"));
+        let every = AesParams {
+            every_position: true,
+            ..p.clone()
+        };
+        assert!(written(&every).contains("\"every_position\":true"));
+        let aes = every.window_config(32).aes;
+        assert_eq!(aes.map(|a| a.every_position), Some(true));
         let off = AesParams {
             enabled: false,
             ..p

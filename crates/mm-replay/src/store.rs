@@ -412,6 +412,11 @@ impl Store {
         if n < length {
             return Ok(vec![(0, n, p.iter().sum())]);
         }
+        if aes.every_position {
+            return Ok((0..=n - length)
+                .map(|s| (s, length, p[s..s + length].iter().sum()))
+                .collect());
+        }
         let count = aes.kept_windows(n, length);
         // With `keep_last` the best windows come from the transitions
         // before the last window, which is kept beside them.

@@ -243,6 +243,7 @@ impl Store {
                 batch.length
             )));
         }
+        let mut updates = Vec::new();
         for (b, win) in batch.windows.iter().enumerate() {
             let Some(slot) = win.slot else { continue };
             if self.slots.get(slot).copied().flatten() != Some((win.episode, win.start, win.len)) {
@@ -258,7 +259,6 @@ impl Store {
                 continue;
             };
             let mass = aes.window_mass(ep.len, ep.kept_count());
-            let ik = &ep.ik_failures[win.start..win.start + win.len];
             let Some(state) = ep.aes.as_mut() else {
                 continue;
             };
@@ -267,16 +267,28 @@ impl Store {
                 *slot_error = f64::from(e);
                 max_error = max_error.max(f64::from(e));
             }
-            let p = total_priorities_scaled(
-                &aes.weights,
-                &state.lof[span.clone()],
-                ik,
-                &state.errors[span],
-                divisors,
-            )?;
-            let priority = aes.window_priority(p.iter().sum(), win.len) * mass;
+            // Every kept window holding a reported transition is rescored:
+            // the drawn one, and with `every_position` the positions that
+            // overlap it (kept windows are otherwise disjoint).
+            updates.clear();
+            for &(start, len, kept_slot) in &state.windows {
+                if start >= span.end || start + len <= span.start {
+                    continue;
+                }
+                let at = start..start + len;
+                let p = total_priorities_scaled(
+                    &aes.weights,
+                    &state.lof[at.clone()],
+                    &ep.ik_failures[at.clone()],
+                    &state.errors[at],
+                    divisors,
+                )?;
+                updates.push((kept_slot, aes.window_priority(p.iter().sum(), len) * mass));
+            }
             self.max_error = max_error;
-            self.tree.set(slot, priority)?;
+            for &(kept_slot, priority) in &updates {
+                self.tree.set(kept_slot, priority)?;
+            }
         }
         Ok(())
     }
@@ -292,9 +304,24 @@ impl Store {
         };
         let total = self.tree.total();
         let (mut ends, mut terminals, mut covered) = (0.0, 0.0, 0usize);
+        let mut spans = Vec::new();
         for e in &self.episodes {
+            // The transitions some kept window holds: the union of their
+            // spans (they overlap with `every_position`).
+            spans.clear();
+            spans.extend(
+                e.aes
+                    .iter()
+                    .flat_map(|a| &a.windows)
+                    .map(|w| (w.0, w.0 + w.1)),
+            );
+            spans.sort_unstable();
+            let mut reached = 0;
+            for &(start, end) in &spans {
+                covered += end.saturating_sub(start.max(reached));
+                reached = reached.max(end);
+            }
             for &(start, len, slot) in e.aes.iter().flat_map(|a| &a.windows) {
-                covered += len;
                 if start + len == e.len {
                     let p = self.tree.get(slot) / total;
                     ends += p;
@@ -393,6 +420,7 @@ mod tests {
             uniform_share: 0.0,
             transition_mass: false,
             keep_last: false,
+            every_position: false,
         }
     }
 
@@ -709,6 +737,82 @@ mod tests {
             let expected = if w.episode == 0 { 0.5f32.sqrt() } else { 1.0 };
             assert!((weight - expected).abs() < 1e-5, "{weight}");
         }
+    }
+
+    #[test]
+    fn every_position_is_kept_drawn_by_priority_and_rescored_where_it_overlaps() {
+        let every = AesConfig {
+            every_position: true,
+            ..aes(false, true, true)
+        };
+        // Capacity 30: the second 20-step episode evicts the first.
+        let mut s = store(30, 8, Some(every));
+        add(&mut s, &episode(1.0, 20, true, &[10]));
+        // 13 positions, every transition and the end drawable.
+        assert_eq!(s.kept_windows(), 13);
+        let c = s.window_coverage().unwrap_or_else(|| panic!("windows"));
+        assert_eq!(c.transitions, 1.0);
+        // Each position's priority is its mean P_total (the IK failure's 5
+        // on starts 3..=10, errors at 1 everywhere) + eps, to alpha = 1.
+        let expected = |s: &Store, q: usize| {
+            let ep = &s.episodes[0];
+            let a = ep.aes.as_ref().unwrap_or_else(|| panic!("AES"));
+            let sum: f64 = (q..q + 8)
+                .map(|i| a.errors[i] + if ep.ik_failures[i] { 5.0 } else { 0.0 })
+                .sum();
+            sum / 8.0 + 0.01
+        };
+        let slot_of = |s: &Store, q: usize| {
+            let a = s.episodes[0].aes.as_ref().unwrap_or_else(|| panic!("AES"));
+            let (start, len, slot) = a.windows[q];
+            assert_eq!((start, len), (q, 8));
+            slot
+        };
+        let total: f64 = (0..13).map(|q| expected(&s, q)).sum();
+        let mut rng = ChaCha8Rng::seed_from_u64(12);
+        let b = sample(&s, 20_000, &mut rng);
+        for q in 0..13 {
+            assert!((s.tree.get(slot_of(&s, q)) - expected(&s, q)).abs() < 1e-12);
+            let drawn = b.windows.iter().filter(|w| w.start == q).count() as f64 / 20_000.0;
+            let p = expected(&s, q) / total;
+            assert!(
+                (drawn - p).abs() < 0.01,
+                "position {q}: {drawn} drawn, {p} exact"
+            );
+        }
+        // A zero loss reported on the window at 6 rescores the 13
+        // positions it overlaps (starts 0..=12 overlap 6..14): all of them
+        // here; the errors outside 6..14 stay at 1.
+        let mut one = sample(&s, 1, &mut rng);
+        let slot = slot_of(&s, 6);
+        one.windows[0] = WindowRef {
+            episode: 0,
+            start: 6,
+            len: 8,
+            slot: Some(slot),
+        };
+        s.update_prediction_errors(&one, &[0.0; 8])
+            .unwrap_or_else(|e| panic!("{e}"));
+        for q in 0..13 {
+            assert!((s.tree.get(slot_of(&s, q)) - expected(&s, q)).abs() < 1e-12);
+        }
+        assert!(s.tree.get(slot_of(&s, 0)) < 1.01 && s.tree.get(slot_of(&s, 12)) < 1.01);
+        // A report on the window at 0 leaves the positions from 8 on alone.
+        let before = s.tree.get(slot_of(&s, 8));
+        one.windows[0].start = 0;
+        one.windows[0].slot = Some(slot_of(&s, 0));
+        s.update_prediction_errors(&one, &[2.0; 8])
+            .unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(s.tree.get(slot_of(&s, 8)), before);
+        assert!((s.tree.get(slot_of(&s, 7)) - expected(&s, 7)).abs() < 1e-12);
+        // Eviction frees the first episode's 13 positions for the second's.
+        add(&mut s, &episode(2.0, 20, false, &[]));
+        assert_eq!((s.episodes(), s.kept_windows()), (1, 13));
+        assert!(
+            (s.tree.total() - 13.0 * (2.0 + 0.01)).abs() < 1e-9,
+            "{}",
+            s.tree.total()
+        );
     }
 
     #[test]
