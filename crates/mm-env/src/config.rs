@@ -276,6 +276,22 @@ pub struct EnvConfig {
     /// from before this key keep their configuration's hash.
     #[serde(skip_serializing_if = "is_default")]
     pub train_chain_share: f32,
+    /// With `train_task = "segments"`, the share of the training episodes
+    /// that are not whole chains which are N^2M^2's random single-goal
+    /// task instead of a segment of the chain (mobile-rl
+    /// `scripts/modulation/envs/tasks.py`, `SimpleObstacleTask`: a 6D goal
+    /// 0.5-8 m from the base, its roll, pitch and yaw uniform), in the
+    /// episode's own scene: the robot at the scene's start, the door
+    /// closed, nothing held. N^2M^2 trains on that task alone; the chain's
+    /// segments teach the door and the object. Not written when 0, so that
+    /// runs from before this key keep their configuration's hash.
+    #[serde(skip_serializing_if = "is_default")]
+    pub train_random_share: f32,
+    /// The random goals' flange height range, m (N^2M^2: the robot's
+    /// `z_min` to `z_max`, 0.2-1.5 m for its TIAGo). Not written at its
+    /// default.
+    #[serde(skip_serializing_if = "is_default_heights")]
+    pub train_random_heights: [f32; 2],
     /// With `train_task = "segments"`, the relative weight with which each
     /// kind of goal is drawn as a segment (all 1: uniform over the chain's
     /// goals, as N^2M^2's task sampling). A curriculum on the chain's
@@ -410,6 +426,8 @@ impl Default for EnvConfig {
             train_failure_threshold: 20,
             train_task: TrainTask::Chain,
             train_chain_share: 0.0,
+            train_random_share: 0.0,
+            train_random_heights: DEFAULT_RANDOM_HEIGHTS,
             train_segment_weights: SegmentWeights::default(),
             plan_lookahead: Vec::new(),
             clearance_rays: 0,
@@ -460,6 +478,9 @@ impl SegmentWeights {
             GoalKind::DoorGrasp => self.door_grasp,
             GoalKind::DoorOpen => self.door_open,
             GoalKind::Place => self.place,
+            // Never a goal of a chain: random episodes are drawn by
+            // `env.train_random_share` instead.
+            GoalKind::Reach => 0.0,
         }
     }
 }
@@ -478,6 +499,17 @@ impl EnvConfig {
 }
 
 /// Whether `v` is its type's default (a key not written at its default).
+/// [`EnvConfig::train_random_heights`]'s default, m: N^2M^2's lower bound
+/// (its TIAGo's `z_min`) and the height up to which a collision-free
+/// Husky base reaches a pose of uniform orientation with the UR5 as often
+/// as lower down (cross-room, 200 single draws per 0.2 m band: 80-82%
+/// feasible from 0.1 to 1.3 m, 17% at 1.3-1.5 m, none above 1.5 m).
+pub const DEFAULT_RANDOM_HEIGHTS: [f32; 2] = [0.2, 1.3];
+
+fn is_default_heights(v: &[f32; 2]) -> bool {
+    *v == DEFAULT_RANDOM_HEIGHTS
+}
+
 fn is_default<T: Default + PartialEq>(v: &T) -> bool {
     *v == T::default()
 }
@@ -531,6 +563,10 @@ impl EnvConfig {
             100_000,
         );
         c.range("env.train_chain_share", self.train_chain_share, 0.0, 1.0);
+        c.range("env.train_random_share", self.train_random_share, 0.0, 1.0);
+        let [lo, hi] = self.train_random_heights;
+        c.range("env.train_random_heights", lo, 0.0, 3.0);
+        c.range("env.train_random_heights", hi, lo, 3.0);
         for &k in &self.plan_lookahead {
             c.range("env.plan_lookahead", k, 1, 1000);
         }

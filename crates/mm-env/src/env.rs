@@ -50,7 +50,11 @@ use nalgebra::{Isometry3, UnitQuaternion, Vector3};
 
 use crate::config::{ArmOnFailure, BaseOnCollision, EnvConfig, SceneConfig, TrainTask};
 use crate::motion::{GoalKind, MotionGenerator, MotionParams};
-use crate::scene::{Scene, base_candidates, footprint_rect, generate, reachable_from};
+use crate::scene::{Scene, base_candidates, footprint_rect, generate, random_goal, reachable_from};
+
+/// Draws of [`random_goal`] before a random training episode falls back to
+/// the chain's first goal.
+const RANDOM_GOAL_TRIES: usize = 50;
 use crate::{Error, Result};
 
 /// Length of the state vector without `env.plan_lookahead`'s poses
@@ -287,6 +291,7 @@ impl MmEnv {
         match self.task_kind {
             TrainTask::Chain => self.start_scene(scene),
             TrainTask::Segments if self.chain_episode(seed) => self.start_scene(scene),
+            TrainTask::Segments if self.random_episode(seed) => self.start_random(scene, seed),
             TrainTask::Segments => self.start_segment(scene, seed),
         }
         Ok(())
@@ -302,6 +307,50 @@ impl MmEnv {
                 rand_chacha::ChaCha8Rng::seed_from_u64(mm_core::derive_seed(seed, &[0xc4a1]));
             rng.random::<f32>() < share
         }
+    }
+
+    /// Whether the segment-training episode of `seed` is N^2M^2's random
+    /// single-goal task (`config.train_random_share` of the episodes that
+    /// are not whole chains).
+    fn random_episode(&self, seed: u64) -> bool {
+        use rand::{RngExt as _, SeedableRng as _};
+        let share = self.config.train_random_share;
+        share > 0.0 && {
+            let mut rng =
+                rand_chacha::ChaCha8Rng::seed_from_u64(mm_core::derive_seed(seed, &[0x7a4d]));
+            rng.random::<f32>() < share
+        }
+    }
+
+    /// N^2M^2's random single-goal task in `scene`'s world (mobile-rl
+    /// `scripts/modulation/envs/tasks.py`, `SimpleObstacleTask`): the robot
+    /// at the scene's start, the arm at home, the door closed, nothing
+    /// held, one [`GoalKind::Reach`] goal drawn by [`random_goal`] from
+    /// `seed`. When no draw is feasible, the scene's chain's first goal
+    /// alone (as a segment episode that starts the chain).
+    fn start_random(&mut self, mut scene: Scene, seed: u64) {
+        if let Some(door) = scene.world.door.as_mut() {
+            door.angle = 0.0;
+        }
+        let [lo, hi] = self.config.train_random_heights;
+        let goal = random_goal(
+            &scene,
+            &self.robot,
+            (f64::from(lo), f64::from(hi)),
+            mm_core::derive_seed(seed, &[0x7a4e]),
+            RANDOM_GOAL_TRIES,
+        );
+        match goal {
+            Some(pose) => {
+                scene.goals = vec![crate::motion::Goal {
+                    pose,
+                    kind: GoalKind::Reach,
+                }];
+                scene.object = None;
+            }
+            None => scene.goals.truncate(1),
+        }
+        self.start_scene(scene);
     }
 
     /// One goal of `scene`'s chain, drawn from `seed`: the robot where the
@@ -733,6 +782,7 @@ impl MmEnv {
                         self.task.holding = false;
                         self.task.placed = true;
                     }
+                    GoalKind::Reach => {}
                 }
                 success = !self.plan.next_goal(&self.scene.goals, &self.scene.world);
             }

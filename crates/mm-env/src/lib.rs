@@ -27,8 +27,8 @@ mod world;
 
 pub use astar::Grid;
 pub use config::{
-    ArmOnFailure, BaseOnCollision, EnvConfig, FrameSkip, Layout, RewardConfig, RotationGap,
-    SceneConfig, SegmentWeights, TrainTask,
+    ArmOnFailure, BaseOnCollision, DEFAULT_RANDOM_HEIGHTS, EnvConfig, FrameSkip, Layout,
+    RewardConfig, RotationGap, SceneConfig, SegmentWeights, TrainTask,
 };
 pub use env::{
     MmEnv, STATE_DIM, STATE_LAYOUT, TaskState, TraceStep, record_oracle_with_bursts, run_episode,
@@ -40,7 +40,7 @@ pub use oracle::OracleState;
 pub use render::{render_episode, render_episode_rgb};
 pub use scene::{
     Scene, base_candidates, base_grid, feasible_base, footprint_rect, generate, gripper_down,
-    gripper_horizontal, reachable_from,
+    gripper_horizontal, random_goal, reachable_from,
 };
 pub use vec_env::ParVecEnv;
 pub use world::{Door, Mover, Obstacle, ObstacleKind, Raster, World};

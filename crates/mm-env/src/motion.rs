@@ -28,6 +28,9 @@ pub enum GoalKind {
     DoorOpen,
     /// Place the object (it is released).
     Place,
+    /// Reach the pose, no gripper action: N^2M^2's random single-goal
+    /// training task (`env.train_random_share`), never part of a chain.
+    Reach,
 }
 
 /// A 6D goal of the EE in the world.

@@ -197,6 +197,7 @@ fn draw(scene: &Scene, world: &World, footprint: (f64, f64), trace: &[TraceStep]
             GoalKind::DoorGrasp => Rgb([230, 200, 0]),
             GoalKind::DoorOpen => Rgb([240, 130, 0]),
             GoalKind::Place => Rgb([0, 90, 255]),
+            GoalKind::Reach => Rgb([200, 0, 200]),
         };
         let p = g.pose.translation.vector;
         cv.disk([p.x, p.y], 4.0, c);

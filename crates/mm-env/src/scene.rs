@@ -609,6 +609,64 @@ pub fn feasible_base(
     })
 }
 
+/// The goal of N^2M^2's random single-goal task in `scene`'s world
+/// (mobile-rl `scripts/modulation/envs/simulator_api.py`,
+/// `sample_circle_goal` as `tasks.py`'s `SimpleObstacleTask` calls it): a
+/// flange pose at a distance uniform in 0.5-8 m from the scene's start in a
+/// uniform direction, clipped into the bounds less 0.5 m, its height
+/// uniform in `heights`, its roll, pitch and yaw each uniform in `[0, 2
+/// pi)`. Beyond N^2M^2, whose open maps make nearly every draw feasible, a
+/// draw is kept only outside every obstacle taller than it and when a
+/// collision-free base pose connected to the start reaches it with the
+/// door closed (the scenes' own test, [`generate`]); `None` after `tries`
+/// draws. The draws follow from `seed` alone.
+pub fn random_goal(
+    scene: &Scene,
+    robot: &MobileManipulator,
+    heights: (f64, f64),
+    seed: u64,
+    tries: usize,
+) -> Option<Isometry3<f64>> {
+    let rng = &mut ChaCha8Rng::seed_from_u64(seed);
+    let (x0, y0, x1, y1) = scene.world.bounds;
+    let mut candidate = scene.clone();
+    if let Some(door) = candidate.world.door.as_mut() {
+        door.angle = 0.0;
+    }
+    for _ in 0..tries {
+        let dist = rng.random_range(0.5..8.0);
+        let direction = rng.random_range(0.0..PI);
+        let side = if rng.random::<bool>() { 1.0 } else { -1.0 };
+        let x = (scene.start.x + dist * direction.cos()).clamp(x0 + 0.5, x1 - 0.5);
+        let y = (scene.start.y + side * dist * direction.sin()).clamp(y0 + 0.5, y1 - 0.5);
+        let z = rng.random_range(heights.0..=heights.1);
+        let [roll, pitch, yaw] = std::array::from_fn(|_| rng.random_range(0.0..2.0 * PI));
+        let pose = Isometry3::from_parts(
+            Translation3::new(x, y, z),
+            UnitQuaternion::from_euler_angles(roll, pitch, yaw),
+        );
+        let world = &candidate.world;
+        let inside = world
+            .statics
+            .iter()
+            .any(|o| o.height + 0.05 > z && o.rect.inflated(0.05).contains(x, y))
+            || world
+                .door
+                .is_some_and(|d| d.panel().inflated(0.05).contains(x, y));
+        if inside {
+            continue;
+        }
+        candidate.goals = vec![Goal {
+            pose,
+            kind: GoalKind::Reach,
+        }];
+        if solvable(&candidate, robot) {
+            return Some(pose);
+        }
+    }
+    None
+}
+
 /// The base's planning grid: obstacles (and the door as it is) grown by
 /// `inflate` metres, at `resolution`.
 pub fn base_grid(world: &World, resolution: f64, inflate: f64) -> Grid {

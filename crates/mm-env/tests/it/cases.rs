@@ -677,3 +677,66 @@ fn each_layouts_goal_names_match_its_scenes() {
     }
     assert_eq!(Layout::from_name("kitchen"), None);
 }
+
+#[test]
+fn a_random_share_trains_on_n2m2s_random_goals_in_the_episodes_scene() {
+    let with_share = |share: f32| EnvConfig {
+        train_task: TrainTask::Segments,
+        train_random_share: share,
+        ..EnvConfig::default()
+    };
+    let robot = mm_kinematics::MobileManipulator::default();
+    let mut chain = MmEnv::new(EnvConfig::default(), SceneConfig::default(), 20).expect("valid");
+    let mut all = MmEnv::training(with_share(1.0), SceneConfig::default()).expect("valid");
+    let mut again = MmEnv::training(with_share(1.0), SceneConfig::default()).expect("valid");
+    let mut half = MmEnv::training(with_share(0.5), SceneConfig::default()).expect("valid");
+    let mut segments = MmEnv::training(with_share(0.0), SceneConfig::default()).expect("valid");
+    let [lo, hi] = mm_env::DEFAULT_RANDOM_HEIGHTS.map(f64::from);
+    let (mut random, mut tilted) = (0, 0);
+    for seed in 0..40 {
+        chain.reset(seed).expect("reset");
+        let first = all.reset(seed).expect("reset");
+        assert_eq!(again.reset(seed).expect("reset"), first, "seed {seed}");
+        let s = all.scene();
+        assert_eq!(s.goals.len(), 1, "seed {seed}");
+        let goal = s.goals[0];
+        assert_eq!(goal.kind, GoalKind::Reach, "seed {seed}");
+        assert_eq!(again.scene().goals, s.goals);
+        // At the chain's start, the door closed, the goal feasible.
+        assert_eq!(s.start, chain.scene().start);
+        assert!(s.world.door.is_none_or(|d| d.angle == 0.0));
+        let z = goal.pose.translation.vector.z;
+        assert!((lo..=hi).contains(&z), "seed {seed}: height {z}");
+        assert!(mm_env::feasible_base(&s.world, &robot, &goal.pose).is_some());
+        // Orientations uniform: most gripper axes are neither down nor level.
+        let axis = goal.pose.rotation * Vector3::z();
+        tilted += usize::from(axis.z.abs() > 0.2 && axis.z.abs() < 0.98);
+        // An episode runs on it.
+        for _ in 0..5 {
+            all.step(&[0.5, 0.0]).expect("step");
+        }
+        half.reset(seed).expect("reset");
+        segments.reset(seed).expect("reset");
+        if half.scene().goals[0].kind == GoalKind::Reach {
+            random += 1;
+        } else {
+            assert_eq!(half.scene().goals, segments.scene().goals, "seed {seed}");
+        }
+    }
+    assert!(
+        (8..=32).contains(&random),
+        "{random} of 40 random at share 0.5"
+    );
+    assert!(tilted >= 20, "{tilted} of 40 goals tilted");
+    let bad = with_share(1.5).validate().expect_err("out of range");
+    assert!(bad.to_string().contains("env.train_random_share"), "{bad}");
+    let upside_down = EnvConfig {
+        train_random_heights: [1.0, 0.5],
+        ..with_share(0.5)
+    };
+    let bad = upside_down.validate().expect_err("inverted range");
+    assert!(
+        bad.to_string().contains("env.train_random_heights"),
+        "{bad}"
+    );
+}
