@@ -55,6 +55,17 @@ use crate::scene::{Scene, base_candidates, footprint_rect, generate, random_goal
 /// Draws of [`random_goal`] before a random training episode falls back to
 /// the chain's first goal.
 const RANDOM_GOAL_TRIES: usize = 50;
+
+/// Whether the episode of `seed` is among a `share` of episodes, drawn from
+/// the seed and a `tag` naming the choice (never when `share` is 0, which
+/// then draws nothing).
+fn drawn_with_share(seed: u64, tag: u64, share: f32) -> bool {
+    use rand::{RngExt as _, SeedableRng as _};
+    share > 0.0 && {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(mm_core::derive_seed(seed, &[tag]));
+        rng.random::<f32>() < share
+    }
+}
 use crate::{Error, Result};
 
 /// Length of the state vector without `env.plan_lookahead`'s poses
@@ -300,26 +311,14 @@ impl MmEnv {
     /// Whether the segment-training episode of `seed` is the whole chain
     /// (`config.train_chain_share` of them).
     fn chain_episode(&self, seed: u64) -> bool {
-        use rand::{RngExt as _, SeedableRng as _};
-        let share = self.config.train_chain_share;
-        share > 0.0 && {
-            let mut rng =
-                rand_chacha::ChaCha8Rng::seed_from_u64(mm_core::derive_seed(seed, &[0xc4a1]));
-            rng.random::<f32>() < share
-        }
+        drawn_with_share(seed, 0xc4a1, self.config.train_chain_share)
     }
 
     /// Whether the segment-training episode of `seed` is N^2M^2's random
     /// single-goal task (`config.train_random_share` of the episodes that
     /// are not whole chains).
     fn random_episode(&self, seed: u64) -> bool {
-        use rand::{RngExt as _, SeedableRng as _};
-        let share = self.config.train_random_share;
-        share > 0.0 && {
-            let mut rng =
-                rand_chacha::ChaCha8Rng::seed_from_u64(mm_core::derive_seed(seed, &[0x7a4d]));
-            rng.random::<f32>() < share
-        }
+        drawn_with_share(seed, 0x7a4d, self.config.train_random_share)
     }
 
     /// N^2M^2's random single-goal task in `scene`'s world (mobile-rl
