@@ -498,7 +498,6 @@ impl EnvConfig {
     }
 }
 
-/// Whether `v` is its type's default (a key not written at its default).
 /// [`EnvConfig::train_random_heights`]'s default, m: N^2M^2's lower bound
 /// (its TIAGo's `z_min`) and the height up to which a collision-free
 /// Husky base reaches a pose of uniform orientation with the UR5 as often
@@ -510,6 +509,7 @@ fn is_default_heights(v: &[f32; 2]) -> bool {
     *v == DEFAULT_RANDOM_HEIGHTS
 }
 
+/// Whether `v` is its type's default (a key not written at its default).
 fn is_default<T: Default + PartialEq>(v: &T) -> bool {
     *v == T::default()
 }

@@ -51,6 +51,7 @@ use nalgebra::{Isometry3, UnitQuaternion, Vector3};
 use crate::config::{ArmOnFailure, BaseOnCollision, EnvConfig, SceneConfig, TrainTask};
 use crate::motion::{GoalKind, MotionGenerator, MotionParams};
 use crate::scene::{Scene, base_candidates, footprint_rect, generate, random_goal, reachable_from};
+use crate::{Error, Result};
 
 /// Draws of [`random_goal`] before a random training episode falls back to
 /// the chain's first goal.
@@ -66,7 +67,6 @@ fn drawn_with_share(seed: u64, tag: u64, share: f32) -> bool {
         rng.random::<f32>() < share
     }
 }
-use crate::{Error, Result};
 
 /// Length of the state vector without `env.plan_lookahead`'s poses
 /// ([`MmEnv::state_dim`]).

@@ -309,19 +309,8 @@ impl Store {
             // The transitions some kept window holds: the union of their
             // spans (they overlap with `every_position`).
             spans.clear();
-            spans.extend(
-                e.aes
-                    .iter()
-                    .flat_map(|a| &a.windows)
-                    .map(|w| (w.0, w.0 + w.1)),
-            );
-            spans.sort_unstable();
-            let mut reached = 0;
-            for &(start, end) in &spans {
-                covered += end.saturating_sub(start.max(reached));
-                reached = reached.max(end);
-            }
             for &(start, len, slot) in e.aes.iter().flat_map(|a| &a.windows) {
+                spans.push((start, start + len));
                 if start + len == e.len {
                     let p = self.tree.get(slot) / total;
                     ends += p;
@@ -329,6 +318,12 @@ impl Store {
                         terminals += p;
                     }
                 }
+            }
+            spans.sort_unstable();
+            let mut reached = 0;
+            for &(start, end) in &spans {
+                covered += end.saturating_sub(start.max(reached));
+                reached = reached.max(end);
             }
         }
         // The share the configuration names (a batch rounds it to rows);
