@@ -105,6 +105,15 @@ pub trait Env: Send {
         let _ = discount;
         refuse_repeat(repeat)
     }
+
+    /// Tells the environment how many environment steps the training loop
+    /// has taken (summed over a vector's environments), for a curriculum
+    /// the environment keeps over its training tasks: each following
+    /// [`Env::reset`] may read it. Environments without one ignore it
+    /// (the default).
+    fn set_env_steps(&mut self, env_steps: u64) {
+        let _ = env_steps;
+    }
 }
 
 /// The error of an environment without action repeat asked for `repeat`.
@@ -170,6 +179,9 @@ impl<E: Env + ?Sized> Env for Box<E> {
     fn set_action_repeat(&mut self, repeat: u32, discount: f32) -> Result<()> {
         (**self).set_action_repeat(repeat, discount)
     }
+    fn set_env_steps(&mut self, env_steps: u64) {
+        (**self).set_env_steps(env_steps);
+    }
 }
 
 /// The outcome of one [`VecEnv::step`], one entry per environment.
@@ -218,6 +230,12 @@ pub trait VecEnv {
     fn set_action_repeat(&mut self, repeat: u32, discount: f32) -> Result<()> {
         let _ = discount;
         refuse_repeat(repeat)
+    }
+
+    /// [`Env::set_env_steps`] on every environment (the training loop
+    /// calls it before each step); the default ignores it.
+    fn set_env_steps(&mut self, env_steps: u64) {
+        let _ = env_steps;
     }
 }
 
@@ -362,6 +380,12 @@ impl<E: Env> VecEnv for SequentialVecEnv<E> {
         self.envs
             .iter_mut()
             .try_for_each(|e| e.set_action_repeat(repeat, discount))
+    }
+
+    fn set_env_steps(&mut self, env_steps: u64) {
+        for env in &mut self.envs {
+            env.set_env_steps(env_steps);
+        }
     }
 }
 

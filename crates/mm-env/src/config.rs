@@ -287,6 +287,15 @@ pub struct EnvConfig {
     /// runs from before this key keep their configuration's hash.
     #[serde(skip_serializing_if = "is_default")]
     pub train_random_share: f32,
+    /// A curriculum on [`train_random_share`](Self::train_random_share):
+    /// the share falls linearly from its value at the first environment
+    /// step to 0 at this one (the training loop's count, summed over its
+    /// environments, [`mm_core::Env::set_env_steps`]); 0 keeps it constant.
+    /// Each episode takes the share of the step it starts at. Not written
+    /// when 0, so that runs from before this key keep their
+    /// configuration's hash.
+    #[serde(skip_serializing_if = "is_default")]
+    pub train_random_anneal_steps: u64,
     /// The random goals' flange height range, m (N^2M^2: the robot's
     /// `z_min` to `z_max`, 0.2-1.5 m for its TIAGo). Not written at its
     /// default.
@@ -427,6 +436,7 @@ impl Default for EnvConfig {
             train_task: TrainTask::Chain,
             train_chain_share: 0.0,
             train_random_share: 0.0,
+            train_random_anneal_steps: 0,
             train_random_heights: DEFAULT_RANDOM_HEIGHTS,
             train_segment_weights: SegmentWeights::default(),
             plan_lookahead: Vec::new(),
@@ -495,6 +505,21 @@ impl EnvConfig {
             + 9 * self.plan_lookahead.len()
             + self.clearance_rays as usize
             + usize::from(self.frame_skip.observed())
+    }
+
+    /// The share of random single-goal episodes among the training
+    /// episodes that start at the training loop's environment step
+    /// `env_steps`: [`train_random_share`](Self::train_random_share),
+    /// falling linearly to 0 at
+    /// [`train_random_anneal_steps`](Self::train_random_anneal_steps)
+    /// when that is set.
+    pub fn random_share_at(&self, env_steps: u64) -> f32 {
+        let until = self.train_random_anneal_steps;
+        if until == 0 {
+            return self.train_random_share;
+        }
+        let left = until.saturating_sub(env_steps) as f64 / until as f64;
+        (f64::from(self.train_random_share) * left) as f32
     }
 }
 

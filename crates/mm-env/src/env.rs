@@ -149,6 +149,8 @@ pub struct MmEnv {
     repeat: u32,
     /// The discount of the repeats' rewards.
     repeat_discount: f32,
+    /// The training loop's environment steps ([`mm_core::Env::set_env_steps`]).
+    env_steps: u64,
 }
 
 impl MmEnv {
@@ -202,6 +204,7 @@ impl MmEnv {
             oracle: crate::oracle::OracleState::default(),
             repeat: 1,
             repeat_discount: 1.0,
+            env_steps: 0,
         };
         env.reset_with(0)?;
         env.done = true;
@@ -318,7 +321,8 @@ impl MmEnv {
     /// single-goal task (`config.train_random_share` of the episodes that
     /// are not whole chains).
     fn random_episode(&self, seed: u64) -> bool {
-        drawn_with_share(seed, 0x7a4d, self.config.train_random_share)
+        let share = self.config.random_share_at(self.env_steps);
+        drawn_with_share(seed, 0x7a4d, share)
     }
 
     /// N^2M^2's random single-goal task in `scene`'s world (mobile-rl
@@ -695,6 +699,11 @@ impl mm_core::Env for MmEnv {
         self.repeat = repeat;
         self.repeat_discount = discount;
         Ok(())
+    }
+
+    /// Read by `env.train_random_anneal_steps` when an episode starts.
+    fn set_env_steps(&mut self, env_steps: u64) {
+        self.env_steps = env_steps;
     }
 }
 

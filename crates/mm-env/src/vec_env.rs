@@ -28,6 +28,12 @@ pub struct ParVecEnv<E> {
     repeats: Vec<Vec<u32>>,
     /// The repeat and discount the environments step with now.
     repeat: (u32, f32),
+    /// The training loop's environment steps ([`VecEnv::set_env_steps`]).
+    env_steps: u64,
+    /// The environment steps at which each environment's episode in
+    /// progress started: its reset read them, so its replay sets them
+    /// again ([`Resumable`]).
+    starts: Vec<u64>,
 }
 
 impl<E: Env> ParVecEnv<E> {
@@ -52,6 +58,8 @@ impl<E: Env> ParVecEnv<E> {
             last: vec![None; envs.len()],
             repeats: vec![Vec::new(); envs.len()],
             repeat: (1, 1.0),
+            env_steps: 0,
+            starts: vec![0; envs.len()],
             envs,
             episodes,
             seed,
@@ -89,6 +97,7 @@ impl<E: Env> ParVecEnv<E> {
             });
         };
         let start = episode_seed(self.seed, index, self.episodes[index]);
+        env.set_env_steps(self.starts[index]);
         let obs = replay(
             env,
             index,
@@ -175,6 +184,7 @@ impl<E: Env> VecEnv for ParVecEnv<E> {
             self.actions[i].clear();
             self.repeats[i].clear();
             self.last[i] = Some(o);
+            self.starts[i] = self.env_steps;
         }
         Ok(batch)
     }
@@ -205,6 +215,7 @@ impl<E: Env> VecEnv for ParVecEnv<E> {
             if let Some(first) = &s.reset_obs {
                 self.actions[i].clear();
                 self.repeats[i].clear();
+                self.starts[i] = self.env_steps;
                 self.last[i] = Some(first.clone());
             } else {
                 self.actions[i].extend_from_slice(&actions[i * dim..(i + 1) * dim]);
@@ -222,6 +233,13 @@ impl<E: Env> VecEnv for ParVecEnv<E> {
         self.repeat = (repeat, discount);
         Ok(())
     }
+
+    fn set_env_steps(&mut self, env_steps: u64) {
+        for env in &mut self.envs {
+            env.set_env_steps(env_steps);
+        }
+        self.env_steps = env_steps;
+    }
 }
 
 fn replay_error(key: String, why: String) -> mm_core::Error {
@@ -236,7 +254,10 @@ fn replay_error(key: String, why: String) -> mm_core::Error {
 /// episode that ends during the replay, is an error (an environment that is
 /// not deterministic, or another scene or config). With frame skip, each
 /// step's action repeat is saved and replayed too (not written when every
-/// repeat is 1, so that older files load unchanged).
+/// repeat is 1, so that older files load unchanged); so are the
+/// environment steps each episode started at (not written when all are 0).
+/// Loading leaves the vector at the latest of those steps: the training
+/// loop sets its own count before its next step.
 impl<E: Env> Resumable for ParVecEnv<E> {
     fn save_state(&self, prefix: &str, state: &mut State) -> Result<()> {
         state.put_u64(key(prefix, "seed"), self.seed);
@@ -256,6 +277,9 @@ impl<E: Env> Resumable for ParVecEnv<E> {
                 let r = r.iter().map(|&r| u64::from(r)).collect();
                 state.put(key(prefix, &format!("repeats.{i}")), Array::U64(r));
             }
+        }
+        if self.starts.iter().any(|&s| s != 0) {
+            state.put(key(prefix, "starts"), Array::U64(self.starts.clone()));
         }
         Ok(())
     }
@@ -300,6 +324,14 @@ impl<E: Env> Resumable for ParVecEnv<E> {
             let repeats = actions.iter().map(|a| vec![1; a.len() / dim]).collect();
             ((1, 1.0), repeats)
         };
+        let starts_key = key(prefix, "starts");
+        let starts = if state.contains(&starts_key) {
+            let s = state.u64s(&starts_key)?.to_vec();
+            mm_core::state::check_len(&starts_key, s.len(), self.envs.len())?;
+            s
+        } else {
+            vec![0; self.envs.len()]
+        };
         let seed = self.seed;
         let replayed: Vec<Result<Observation>> = self.pool.install(|| {
             self.envs
@@ -307,6 +339,7 @@ impl<E: Env> Resumable for ParVecEnv<E> {
                 .enumerate()
                 .map(|(i, env)| {
                     let start = episode_seed(seed, i, episodes[i]);
+                    env.set_env_steps(starts[i]);
                     replay(
                         env,
                         i,
@@ -336,6 +369,9 @@ impl<E: Env> Resumable for ParVecEnv<E> {
         self.actions = actions;
         self.repeats = repeats;
         self.repeat = repeat;
+        let latest = starts.iter().copied().max().unwrap_or(0);
+        self.starts = starts;
+        self.set_env_steps(latest);
         Ok(())
     }
 }

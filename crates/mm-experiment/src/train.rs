@@ -619,6 +619,9 @@ where
             }
         }
         stepped += n as u64;
+        // Episodes that reset on this step read it (a training-task
+        // curriculum, `env.train_random_anneal_steps`).
+        env.set_env_steps(ls.env_steps);
         let vs = env.step(&actions)?;
         transitions.clear();
         for i in 0..n {

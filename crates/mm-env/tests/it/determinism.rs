@@ -175,3 +175,73 @@ fn frame_skip_repeats_observes_and_resumes_identically() {
         assert_eq!(x, y, "step {t}");
     }
 }
+
+#[test]
+fn an_annealed_random_share_follows_the_loops_steps_and_resumes_at_each_episodes_start() {
+    use mm_core::{Resumable as _, State};
+    use mm_env::{GoalKind, TrainTask};
+    let config = EnvConfig {
+        train_task: TrainTask::Segments,
+        train_random_share: 1.0,
+        train_random_anneal_steps: 1_000,
+        ..EnvConfig::default()
+    };
+    assert_eq!(config.random_share_at(0), 1.0);
+    assert_eq!(config.random_share_at(250), 0.75);
+    assert_eq!(config.random_share_at(1_000), 0.0);
+    assert_eq!(config.random_share_at(5_000), 0.0);
+    let constant = EnvConfig {
+        train_random_anneal_steps: 0,
+        ..config.clone()
+    };
+    assert_eq!(constant.random_share_at(5_000), 1.0);
+
+    // Every episode starting at step 0 is a random goal, none from 1,000 on.
+    let mut e = MmEnv::training(config.clone(), scene(Layout::CrossRoom)).expect("env");
+    for seed in 0..8 {
+        e.set_env_steps(0);
+        e.reset(seed).expect("reset");
+        assert_eq!(e.scene().goals[0].kind, GoalKind::Reach, "seed {seed}");
+        e.set_env_steps(1_000);
+        e.reset(seed).expect("reset");
+        assert_ne!(e.scene().goals[0].kind, GoalKind::Reach, "seed {seed}");
+    }
+
+    // Episodes begun at step 0 (random goals) and saved at step 2,000 (where
+    // a reset draws segments) replay as the random goals they are.
+    let make = || {
+        let envs = (0..2)
+            .map(|_| MmEnv::training(config.clone(), scene(Layout::CrossRoom)).expect("env"))
+            .collect();
+        ParVecEnv::new(envs, 5, 1).expect("vector")
+    };
+    let mut v = make();
+    v.reset().expect("reset");
+    for t in 0..10 {
+        v.set_env_steps(2_000 + t as u64);
+        let a = actions(t);
+        let s = v.step(&[a[0], a[1], a[1], a[0]]).expect("step");
+        assert!(s.final_obs.iter().all(Option::is_none), "no episode ends");
+    }
+    assert!(
+        v.envs()
+            .iter()
+            .all(|e| e.scene().goals[0].kind == GoalKind::Reach)
+    );
+    let mut state = State::new();
+    v.save_state("envs", &mut state).expect("saved");
+    let mut w = make();
+    w.set_env_steps(2_010);
+    w.load_state("envs", &state)
+        .expect("restored at the episodes' start");
+    for t in 10..60 {
+        v.set_env_steps(2_000 + t as u64);
+        w.set_env_steps(2_000 + t as u64);
+        let a = actions(t);
+        let (x, y) = (
+            v.step(&[a[0], a[1], a[1], a[0]]).expect("step"),
+            w.step(&[a[0], a[1], a[1], a[0]]).expect("step"),
+        );
+        assert_eq!(x, y, "step {t}");
+    }
+}
