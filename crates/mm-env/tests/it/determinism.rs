@@ -16,6 +16,14 @@ fn actions(i: usize) -> [f32; 2] {
     [t.sin(), (1.3 * t).cos()]
 }
 
+/// Two cross-room training environments of `config` in a vector seeded 5.
+fn training_pair(config: &EnvConfig) -> ParVecEnv<MmEnv> {
+    let envs = (0..2)
+        .map(|_| MmEnv::training(config.clone(), scene(Layout::CrossRoom)).expect("env"))
+        .collect();
+    ParVecEnv::new(envs, 5, 1).expect("vector")
+}
+
 fn bits(v: &[f32]) -> Vec<u32> {
     v.iter().map(|x| x.to_bits()).collect()
 }
@@ -148,12 +156,7 @@ fn frame_skip_repeats_observes_and_resumes_identically() {
     assert!(skipping.set_action_repeat(0, 0.5).is_err());
     assert!(skipping.set_action_repeat(2, 1.5).is_err());
 
-    let make = || {
-        let envs = (0..2)
-            .map(|_| MmEnv::training(config.clone(), scene(Layout::CrossRoom)).expect("env"))
-            .collect();
-        ParVecEnv::new(envs, 5, 1).expect("vector")
-    };
+    let make = || training_pair(&config);
     let mut v = make();
     v.reset().expect("reset");
     for t in 0..40 {
@@ -209,12 +212,7 @@ fn an_annealed_random_share_follows_the_loops_steps_and_resumes_at_each_episodes
 
     // Episodes begun at step 0 (random goals) and saved at step 2,000 (where
     // a reset draws segments) replay as the random goals they are.
-    let make = || {
-        let envs = (0..2)
-            .map(|_| MmEnv::training(config.clone(), scene(Layout::CrossRoom)).expect("env"))
-            .collect();
-        ParVecEnv::new(envs, 5, 1).expect("vector")
-    };
+    let make = || training_pair(&config);
     let mut v = make();
     v.reset().expect("reset");
     for t in 0..10 {
