@@ -589,6 +589,12 @@ impl EnvConfig {
         );
         c.range("env.train_chain_share", self.train_chain_share, 0.0, 1.0);
         c.range("env.train_random_share", self.train_random_share, 0.0, 1.0);
+        if self.train_random_anneal_steps > 0 && self.train_random_share == 0.0 {
+            c.fail(
+                "env.train_random_anneal_steps",
+                "anneals env.train_random_share, which is 0: set the share to anneal from".into(),
+            );
+        }
         let [lo, hi] = self.train_random_heights;
         c.range("env.train_random_heights", lo, 0.0, 3.0);
         c.range("env.train_random_heights", hi, lo, 3.0);

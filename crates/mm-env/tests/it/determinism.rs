@@ -198,6 +198,15 @@ fn an_annealed_random_share_follows_the_loops_steps_and_resumes_at_each_episodes
         ..config.clone()
     };
     assert_eq!(constant.random_share_at(5_000), 1.0);
+    let nothing = EnvConfig {
+        train_random_share: 0.0,
+        ..config.clone()
+    };
+    let bad = nothing.validate().expect_err("nothing to anneal");
+    assert!(
+        bad.to_string().contains("env.train_random_anneal_steps"),
+        "{bad}"
+    );
 
     // Every episode starting at step 0 is a random goal, none from 1,000 on.
     let mut e = MmEnv::training(config.clone(), scene(Layout::CrossRoom)).expect("env");
