@@ -156,8 +156,7 @@ fn frame_skip_repeats_observes_and_resumes_identically() {
     assert!(skipping.set_action_repeat(0, 0.5).is_err());
     assert!(skipping.set_action_repeat(2, 1.5).is_err());
 
-    let make = || training_pair(&config);
-    let mut v = make();
+    let mut v = training_pair(&config);
     v.reset().expect("reset");
     for t in 0..40 {
         v.set_action_repeat(if t < 20 { 4 } else { 2 }, 0.99)
@@ -167,7 +166,7 @@ fn frame_skip_repeats_observes_and_resumes_identically() {
     }
     let mut state = State::new();
     v.save_state("envs", &mut state).expect("saved");
-    let mut w = make();
+    let mut w = training_pair(&config);
     w.load_state("envs", &state).expect("restored");
     for t in 40..80 {
         let a = actions(t);
@@ -221,8 +220,7 @@ fn an_annealed_random_share_follows_the_loops_steps_and_resumes_at_each_episodes
 
     // Episodes begun at step 0 (random goals) and saved at step 2,000 (where
     // a reset draws segments) replay as the random goals they are.
-    let make = || training_pair(&config);
-    let mut v = make();
+    let mut v = training_pair(&config);
     v.reset().expect("reset");
     for t in 0..10 {
         v.set_env_steps(2_000 + t as u64);
@@ -237,7 +235,7 @@ fn an_annealed_random_share_follows_the_loops_steps_and_resumes_at_each_episodes
     );
     let mut state = State::new();
     v.save_state("envs", &mut state).expect("saved");
-    let mut w = make();
+    let mut w = training_pair(&config);
     w.set_env_steps(2_010);
     w.load_state("envs", &state)
         .expect("restored at the episodes' start");
