@@ -41,7 +41,10 @@ pub use pendulum::{
     pendulum_tdmpc2, pendulum_tdmpc2_agent, sac_pendulum, tdmpc2_pendulum,
 };
 pub use plan_check::{PlanCheck, PlanCheckBudget, Probe, plan_check, spearman};
-pub use reevaluate::{EVAL_PLANNER_KEYS, Reevaluation, reevaluate_run, reevaluation_dir};
+pub use reevaluate::{
+    EVAL_PLANNER_KEYS, Reevaluation, reevaluate_run, reevaluate_run_on, reevaluation_dir,
+    reevaluation_dir_on,
+};
 pub use results::{
     Group, ReportFiles, TitledTable, curve_metrics, group_runs, tables, time_markdown, timing_csv,
     write_group, write_plots, write_report,

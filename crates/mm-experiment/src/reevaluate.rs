@@ -57,12 +57,23 @@ pub struct Reevaluation {
 /// The folder under run `dir` where an evaluation with `overrides` goes
 /// (`as-trained` without overrides).
 pub fn reevaluation_dir(dir: &Path, overrides: &[String]) -> PathBuf {
+    reevaluation_dir_on(dir, None, overrides)
+}
+
+/// [`reevaluation_dir`] of an evaluation on another `scene` than the run
+/// trained on: `<dir>/evaluations/on-<scene>/<settings>` (`None`: the
+/// run's own scene, [`reevaluation_dir`]'s folder).
+pub fn reevaluation_dir_on(dir: &Path, scene: Option<&str>, overrides: &[String]) -> PathBuf {
     let label = if overrides.is_empty() {
         "as-trained".to_owned()
     } else {
         overrides.join(",").replace(['/', ' '], "_")
     };
-    dir.join("evaluations").join(label)
+    let base = dir.join("evaluations");
+    match scene {
+        Some(scene) => base.join(format!("on-{scene}")).join(label),
+        None => base.join(label),
+    }
 }
 
 /// The finished learning run in `dir` and its configuration as recorded,
@@ -135,13 +146,38 @@ pub(crate) fn resolve_for_evaluation(
 /// whose configuration no longer resolves to its recorded hash (the
 /// config files changed since it was trained).
 pub fn reevaluate_run(configs: &Path, dir: &Path, overrides: &[String]) -> Result<Reevaluation> {
-    let (spec, config) = resolve_for_evaluation(configs, dir, overrides, None)?;
+    reevaluate_run_on(configs, dir, None, overrides)
+}
+
+/// [`reevaluate_run`] on `scene` instead of the scene the run trained on
+/// (`None` or the run's own scene: the same as [`reevaluate_run`]): the
+/// networks transferred without retraining, as a `cargo xtask transfer`
+/// run evaluates them (the same configuration: the target scene's file
+/// under the run's method, profile and overrides, the same episodes), with
+/// evaluation-only `overrides` on top, which a transfer run cannot take
+/// without training its source again. The episodes go to
+/// [`reevaluation_dir_on`]. Refused as [`reevaluate_run`] is, and for a
+/// scene without a file under `configs/scenes/`.
+pub fn reevaluate_run_on(
+    configs: &Path,
+    dir: &Path,
+    scene: Option<&str>,
+    overrides: &[String],
+) -> Result<Reevaluation> {
+    let (spec, mut config) = resolve_for_evaluation(configs, dir, overrides, None)?;
     let refuse = |message: String| ConfigError::Run {
         dir: dir.to_owned(),
         message,
     };
+    let scene = scene.filter(|s| *s != spec.scene);
+    if let Some(scene) = scene {
+        let mut on = spec.clone();
+        on.scene = scene.to_owned();
+        on.overrides.extend(overrides.iter().cloned());
+        config = on.resolve(configs)?.config;
+    }
     let episodes = evaluate_checkpoint(&config, spec.seed, dir)?;
-    let out = reevaluation_dir(dir, overrides);
+    let out = reevaluation_dir_on(dir, scene, overrides);
     std::fs::create_dir_all(&out)
         .map_err(|e| refuse(format!("creating {}: {e}", out.display())))?;
     let written = out.join("episodes.jsonl");

@@ -393,6 +393,74 @@ fn a_finished_run_is_evaluated_again_under_other_settings_and_bad_requests_are_r
 }
 
 #[test]
+fn networks_evaluated_on_another_scene_act_as_their_transfer_run_and_take_evaluation_settings() {
+    use mm_experiment::{
+        Plan, RunSpec, execute, reevaluate_run_on, reevaluation_dir, reevaluation_dir_on,
+        runs::load_run,
+    };
+    let out = tempfile::tempdir().unwrap();
+    let trained = RunSpec {
+        scene: "cross-room".into(),
+        method: "n2m2".into(),
+        profile: "smoke".into(),
+        overrides: vec!["eval.episodes=3".into(), "env.frame_skip.max=3".into()],
+        seed: 0,
+        from: None,
+        evaluates: None,
+    };
+    let transfer = RunSpec {
+        scene: "home-scene".into(),
+        from: Some("cross-room".into()),
+        ..trained.clone()
+    };
+    let plan = Plan::new(&configs(), out.path(), vec![trained, transfer]).unwrap();
+    for planned in &plan.runs {
+        execute(planned, None, &mut |_| {}, &|| {}).unwrap();
+    }
+    let (dir, transfer_dir) = (plan.runs[0].dir(), plan.runs[1].dir());
+    let transferred = load_run(&transfer_dir).unwrap().episodes;
+
+    // On the target scene: the transfer run's episodes, one for one.
+    let on = reevaluate_run_on(&configs(), &dir, Some("home-scene"), &[]).unwrap();
+    assert_eq!(on.episodes, transferred);
+    assert_eq!(
+        on.written,
+        reevaluation_dir_on(&dir, Some("home-scene"), &[]).join("episodes.jsonl")
+    );
+    assert!(on.written.exists());
+    // Its own scene named: the run's own evaluation, in its own folder.
+    let own = reevaluate_run_on(&configs(), &dir, Some("cross-room"), &[]).unwrap();
+    assert_eq!(own.episodes, load_run(&dir).unwrap().episodes);
+    assert_eq!(
+        own.written,
+        reevaluation_dir(&dir, &[]).join("episodes.jsonl")
+    );
+    // With an evaluation setting on top, which a transfer run cannot take
+    // without training its source again.
+    let held = vec!["eval.action_repeat=3".to_owned()];
+    let other = reevaluate_run_on(&configs(), &dir, Some("home-scene"), &held).unwrap();
+    assert_ne!(other.episodes, transferred);
+    assert!(
+        reevaluation_dir_on(&dir, Some("home-scene"), &held)
+            .join("episodes.jsonl")
+            .exists()
+    );
+    let err = reevaluate_run_on(&configs(), &dir, Some("no-such-scene"), &[])
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("no-such-scene"), "{err}");
+    let err = reevaluate_run_on(
+        &configs(),
+        &dir,
+        Some("home-scene"),
+        &["sac.tau=0.1".into()],
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(err.contains("only evaluation settings"), "{err}");
+}
+
+#[test]
 fn plan_check_rolls_the_candidates_out_in_the_simulator_and_refuses_what_does_not_plan() {
     use mm_experiment::{Plan, PlanCheckBudget, execute, plan_check};
     let out = tempfile::tempdir().unwrap();
