@@ -327,11 +327,9 @@ fn a_resumed_selecting_run_selects_as_the_uninterrupted_one() {
     assert!(same_networks(dir.path(), whole_dir.path()));
 }
 
-#[test]
-fn a_finished_run_is_evaluated_again_under_other_settings_and_bad_requests_are_refused() {
-    use mm_experiment::{Plan, RunSpec, execute, reevaluate_run, reevaluation_dir, runs::load_run};
-    let out = tempfile::tempdir().unwrap();
-    let spec = RunSpec {
+/// The `n2m2` smoke run the re-evaluation tests train and evaluate again.
+fn evaluated_n2m2_spec() -> mm_experiment::RunSpec {
+    mm_experiment::RunSpec {
         scene: "cross-room".into(),
         method: "n2m2".into(),
         profile: "smoke".into(),
@@ -339,7 +337,14 @@ fn a_finished_run_is_evaluated_again_under_other_settings_and_bad_requests_are_r
         seed: 0,
         from: None,
         evaluates: None,
-    };
+    }
+}
+
+#[test]
+fn a_finished_run_is_evaluated_again_under_other_settings_and_bad_requests_are_refused() {
+    use mm_experiment::{Plan, execute, reevaluate_run, reevaluation_dir, runs::load_run};
+    let out = tempfile::tempdir().unwrap();
+    let spec = evaluated_n2m2_spec();
     let plan = Plan::new(&configs(), out.path(), vec![spec]).unwrap();
     let planned = &plan.runs[0];
     execute(planned, None, &mut |_| {}, &|| {}).unwrap();
@@ -399,15 +404,7 @@ fn networks_evaluated_on_another_scene_act_as_their_transfer_run_and_take_evalua
         runs::load_run,
     };
     let out = tempfile::tempdir().unwrap();
-    let trained = RunSpec {
-        scene: "cross-room".into(),
-        method: "n2m2".into(),
-        profile: "smoke".into(),
-        overrides: vec!["eval.episodes=3".into(), "env.frame_skip.max=3".into()],
-        seed: 0,
-        from: None,
-        evaluates: None,
-    };
+    let trained = evaluated_n2m2_spec();
     let transfer = RunSpec {
         scene: "home-scene".into(),
         from: Some("cross-room".into()),
