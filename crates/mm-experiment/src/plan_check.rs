@@ -159,6 +159,7 @@ pub fn plan_check(
     let (spec, config) = resolve_for_evaluation(
         configs,
         dir,
+        None,
         overrides,
         budget.allow_config_drift.then_some(&mut drift),
     )?;

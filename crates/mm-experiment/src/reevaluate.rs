@@ -77,14 +77,16 @@ pub fn reevaluation_dir_on(dir: &Path, scene: Option<&str>, overrides: &[String]
 }
 
 /// The finished learning run in `dir` and its configuration as recorded,
-/// resolved under `configs` with evaluation-only `overrides` on top;
-/// refused as [`reevaluate_run`] says. With `drift` given, a configuration
+/// resolved under `configs` with evaluation-only `overrides` on top, on
+/// `scene` when given (the run's transfer configuration there) and on the
+/// run's own scene otherwise; refused as [`reevaluate_run`] says. With `drift` given, a configuration
 /// that no longer resolves to the run's hash is not refused: the message
 /// goes into `drift` (for diagnostics, whose networks still load only if
 /// their sizes match).
 pub(crate) fn resolve_for_evaluation(
     configs: &Path,
     dir: &Path,
+    scene: Option<&str>,
     overrides: &[String],
     drift: Option<&mut Option<String>>,
 ) -> Result<(RunSpec, crate::ExperimentConfig)> {
@@ -131,6 +133,9 @@ pub(crate) fn resolve_for_evaluation(
         }
     }
     let mut with = spec.clone();
+    if let Some(scene) = scene {
+        scene.clone_into(&mut with.scene);
+    }
     with.overrides.extend(overrides.iter().cloned());
     let config = with.resolve(configs)?.config;
     Ok((spec, config))
@@ -164,18 +169,12 @@ pub fn reevaluate_run_on(
     scene: Option<&str>,
     overrides: &[String],
 ) -> Result<Reevaluation> {
-    let (spec, mut config) = resolve_for_evaluation(configs, dir, overrides, None)?;
+    let (spec, config) = resolve_for_evaluation(configs, dir, scene, overrides, None)?;
     let refuse = |message: String| ConfigError::Run {
         dir: dir.to_owned(),
         message,
     };
     let scene = scene.filter(|s| *s != spec.scene);
-    if let Some(scene) = scene {
-        let mut on = spec.clone();
-        on.scene = scene.to_owned();
-        on.overrides.extend(overrides.iter().cloned());
-        config = on.resolve(configs)?.config;
-    }
     let episodes = evaluate_checkpoint(&config, spec.seed, dir)?;
     let out = reevaluation_dir_on(dir, scene, overrides);
     std::fs::create_dir_all(&out)
